@@ -1,0 +1,45 @@
+"""``frictionlab simulate SCENARIO``: run each case of a scenario and print its metrics."""
+
+import json
+from pathlib import Path
+
+from .. import scenario as scen
+from ..loop.closed import simulate
+
+
+def register(sub):
+    p = sub.add_parser("simulate", help="simulate a scenario's cases and print the metrics")
+    p.add_argument("scenario", help="preset name or path to a scenario .toml")
+    p.add_argument("--case", action="append", help="run only this case (repeatable)")
+    p.add_argument("--out", type=Path, help="folder for per-case CSV time series and PNG plots")
+    p.add_argument("--json", action="store_true", help="print one JSON object per case")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    sc = scen.load(args.scenario)
+    cases = [sc.case(n) for n in args.case] if args.case else list(sc.cases)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+    if not args.json:
+        print(f"scenario {sc.name}: {sc.horizon.t_end:g} s, output every {sc.horizon.dt_out:g} s")
+        print(f"{'case':<16}{'observer':<11}{'controller':<11}{'rejection':<10}{'rms_rad':>12}{'max|e|_rad':>12}{'sim_s':>8}")
+    for case in cases:
+        res = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances, actuator=sc.actuator)
+        if args.json:
+            print(json.dumps({"case": case.name, "observer": case.observer_label, "controller": case.controller.kind,
+                              "rejection": case.controller.rejection, **res.summary()}), flush=True)
+        else:
+            m = res.metrics
+            print(f"{case.name:<16}{case.observer_label:<11}{case.controller.kind:<11}{str(case.controller.rejection):<10}"
+                  f"{m['rms_rad']:>12.5g}{m['max_abs_error_rad']:>12.4g}{res.sim_wall_s:>8.3f}", flush=True)
+        if args.out is not None:
+            from ..plotting import plot_result
+
+            res.write_csv(args.out / f"{case.name}.csv")
+            fig, _ = plot_result(res)
+            fig.savefig(args.out / f"{case.name}.png", dpi=120)
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
+    return 0

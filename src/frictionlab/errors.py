@@ -1,0 +1,18 @@
+"""Exceptions raised by frictionlab.
+
+Every error says which field or scenario it concerns, the offending value and what is allowed,
+so a user can fix the input without reading the source.
+"""
+
+
+class ConfigError(ValueError):
+    """An invalid parameter, scenario key or option value."""
+
+
+class IntegrationError(RuntimeError):
+    """CVODES (or another integrator) failed; carries the scenario/case and the failure time."""
+
+    def __init__(self, message: str, *, case: str | None = None, time: float | None = None):
+        super().__init__(message)
+        self.case = case
+        self.time = time

@@ -1,0 +1,89 @@
+"""CVODES through CasADi: validated options, one place that builds and runs integrators.
+
+States are integrated in scaled form ξ = x / S with S the typical magnitude of each state, so the
+single scalar ``atol`` resolves every state (the bristle state z is ~1e-3 rad, δ̂ ~1e2 rad/s²).
+"""
+
+import re
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ._validate import check_fields, positive
+from .errors import ConfigError, IntegrationError
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """CVODES tolerances on the scaled states: rtol, atol (dimensionless), max_num_steps per
+    output interval."""
+
+    rtol: float = 1e-7
+    atol: float = 1e-9
+    max_num_steps: int = 100_000
+
+    def __post_init__(self):
+        check_fields(self, {"rtol": positive, "atol": positive})
+        if not isinstance(self.max_num_steps, int) or isinstance(self.max_num_steps, bool) or self.max_num_steps < 1:
+            raise ConfigError(f"Tolerances.max_num_steps = {self.max_num_steps!r} is invalid: must be an integer >= 1")
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """t_end: simulated time [s]; dt_out: output grid spacing [s] (must divide into t_end)."""
+
+    t_end: float = 20.0
+    dt_out: float = 1e-3
+
+    def __post_init__(self):
+        check_fields(self, {"t_end": positive, "dt_out": positive})
+        if self.dt_out > self.t_end:
+            raise ConfigError(f"Horizon.dt_out = {self.dt_out!r} is invalid: must be <= t_end = {self.t_end!r}")
+
+    def grid(self) -> np.ndarray:
+        n = max(1, int(round(self.t_end / self.dt_out)))
+        return np.linspace(0.0, self.t_end, n + 1)
+
+
+def scaled_dae(t, x, ode, scale, quad=None) -> tuple[dict, ca.SX]:
+    """Rewrite ẋ = f(t, x) as ξ̇ = f(t, S ξ)/S. Returns the dae dict and the scaled symbol ξ."""
+    scale = np.asarray(scale, dtype=float)
+    xi = ca.SX.sym("xi", x.numel())
+    phys = ca.DM(scale) * xi
+    ode_s = ca.substitute(ode, x, phys) / ca.DM(scale)
+    dae = {"t": t, "x": xi, "ode": ode_s}
+    if quad is not None:
+        dae["quad"] = ca.substitute(quad, x, phys)
+    return dae, xi
+
+
+def cvodes(name: str, dae: dict, tgrid: np.ndarray, tol: Tolerances, **extra) -> ca.Function:
+    """A CVODES integrator returning the state at every point of ``tgrid`` (t0 = tgrid[0])."""
+    opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps,
+            "show_eval_warnings": False, **extra}
+    return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
+
+
+def run(integrator: ca.Function, *, case: str, **inputs) -> tuple[dict, float, dict]:
+    """Call the integrator; return (outputs as numpy, wall time of the call [s], CVODES stats).
+
+    A failure raises IntegrationError naming the case and the time CVODES had reached.
+    """
+    t0 = time.perf_counter()
+    try:
+        out = integrator(**inputs)
+    except RuntimeError as exc:
+        stats = integrator.stats()
+        t_fail = float(stats.get("tcur", float("nan")))
+        flag = re.search(r'CVode returned "(\w+)"', str(exc))
+        reason = flag.group(1) if flag else str(exc).splitlines()[-1]
+        raise IntegrationError(
+            f"case {case!r}: CVODES failed near t = {t_fail:.6g} s ({reason}); "
+            f"try looser tolerances, a larger max_num_steps or check the parameters",
+            case=case, time=t_fail) from None
+    wall = time.perf_counter() - t0
+    stats = {k: v for k, v in integrator.stats().items()
+             if k in ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "qlast")}
+    return {k: np.asarray(v) for k, v in out.items()}, wall, stats

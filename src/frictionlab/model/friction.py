@@ -1,0 +1,70 @@
+"""LuGre dynamic friction (paper eqs. 2-3) and its static (Stribeck) map.
+
+Units are SI for the rotary axis (N·m, rad, rad/s); the translational literature uses the same
+equations with N, m, m/s and the same numbers.
+"""
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .._validate import check_fields, nonnegative, positive
+from ..errors import ConfigError
+
+
+@dataclass(frozen=True)
+class LuGre:
+    """LuGre friction parameters.
+
+    sigma0: bristle stiffness [N·m/rad]; sigma1: bristle damping [N·m·s/rad];
+    sigma2: viscous coefficient, the paper's f_v [N·m·s/rad]; Fc: Coulomb level [N·m];
+    Fs: static (breakaway) level [N·m]; vs: Stribeck velocity [rad/s].
+    """
+
+    sigma0: float = 280.0
+    sigma1: float = 1.0
+    sigma2: float = 0.0
+    Fc: float = 0.22
+    Fs: float = 0.39
+    vs: float = 0.1
+
+    def __post_init__(self):
+        check_fields(self, {"sigma0": positive, "sigma1": nonnegative, "sigma2": nonnegative,
+                            "Fc": positive, "Fs": positive, "vs": positive})
+        if self.Fc > self.Fs:
+            raise ConfigError(f"LuGre.Fc = {self.Fc!r} is invalid: must be <= Fs = {self.Fs!r}")
+
+    @property
+    def z_max(self) -> float:
+        """Bound on |z| for a bristle state that starts inside it [rad]: Fs/σ0."""
+        return self.Fs / self.sigma0
+
+
+def stribeck(fr: LuGre, v):
+    """σ0·g(v) of eq. (3): the steady-sliding friction level at velocity v [N·m].
+
+    Works on CasADi expressions and on numpy arrays alike.
+    """
+    lib = ca if isinstance(v, (ca.SX, ca.MX, ca.DM)) else np
+    return fr.Fc + (fr.Fs - fr.Fc) * lib.exp(-(v / fr.vs) ** 2)
+
+
+def static_friction(fr: LuGre, v):
+    """Steady-state LuGre friction at constant velocity v: σ0·g(v)·sgn(v) + σ2·v [N·m]."""
+    lib = ca if isinstance(v, (ca.SX, ca.MX, ca.DM)) else np
+    return stribeck(fr, v) * lib.sign(v) + fr.sigma2 * v
+
+
+def lugre(fr: LuGre, z, v):
+    """Bristle rate ż and friction torque F for bristle state z [rad] at velocity v [rad/s]."""
+    zdot = v - fr.sigma0 * ca.fabs(v) / stribeck(fr, v) * z
+    force = fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+    return zdot, force
+
+
+def lugre_function(fr: LuGre) -> ca.Function:
+    """Named CasADi function ``lugre(z, v) -> (zdot, F)``."""
+    z, v = ca.SX.sym("z"), ca.SX.sym("v")
+    zdot, force = lugre(fr, z, v)
+    return ca.Function("lugre", [z, v], [zdot, force], ["z", "v"], ["zdot", "F"])

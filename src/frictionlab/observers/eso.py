@@ -1,0 +1,80 @@
+"""Extended-state disturbance observer (paper eqs. 4-5), linear for a = 1.
+
+State x̂ = (x̂ [rad], v̂ [rad/s], δ̂ [rad/s²]) where δ̂ estimates the total disturbance as an
+acceleration, δ = −F/m. Physically consistent reading of eq. (4) (see docs/equations.md):
+
+    dx̂/dt = v̂ − H1(x̂ − y)
+    dv̂/dt = u/m + δ̂ − H2(x̂ − y)
+    dδ̂/dt =      − H3(x̂ − y),          H_i(e) = l_i·fal(e; a, ε)
+
+For a = 1 the error dynamics have the characteristic polynomial s³ + l1 s² + l2 s + l3.
+The friction-torque estimate is F̂ = −m·δ̂.
+"""
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .._validate import check_fields, in_range, positive
+from .fal import fal
+
+PARAM_NAMES = ("l1", "l2", "l3", "a", "eps", "m")
+STATE_NAMES = ("xhat", "vhat", "dhat")
+
+
+@dataclass(frozen=True)
+class ESO:
+    """Observer gains l1 [1/s], l2 [1/s²], l3 [1/s³]; exponent a in (0, 1]; linear zone eps [rad];
+    m: the inertia the observer assumes [kg·m²]."""
+
+    l1: float = 5.0
+    l2: float = 500.0
+    l3: float = 1000.0
+    a: float = 1.0
+    eps: float = 0.01
+    m: float = 0.0025
+
+    def __post_init__(self):
+        check_fields(self, {"l1": positive, "l2": positive, "l3": positive, "eps": positive, "m": positive})
+        in_range("ESO", "a", self.a, 0.0, 1.0)
+
+    @property
+    def linear(self) -> bool:
+        return self.a == 1.0
+
+    def vector(self) -> np.ndarray:
+        """Numeric parameter vector p, ordered as PARAM_NAMES."""
+        return np.array([getattr(self, n) for n in PARAM_NAMES], dtype=float)
+
+    def state_scale(self, disturbance_scale: float) -> tuple[float, float, float]:
+        """Typical magnitudes of (x̂, v̂, δ̂); δ̂ ~ F/m so pass e.g. Fs/m."""
+        return (1.0, 1.0, disturbance_scale)
+
+    def linear_poles(self, gain_multiplier: float = 1.0) -> np.ndarray:
+        """Poles of the error dynamics with every gain multiplied by ``gain_multiplier``
+        (1 for a = 1; ε^(a-1) inside the linear zone of fal)."""
+        k = gain_multiplier
+        return np.roots([1.0, k * self.l1, k * self.l2, k * self.l3])
+
+
+def eso_rhs(xhat, y, u, p):
+    """Observer right-hand side for state xhat, measured position y, applied torque u, params p."""
+    l1, l2, l3, a, eps, m = (p[i] for i in range(len(PARAM_NAMES)))
+    e = xhat[0] - y
+    g = fal(e, a, eps)
+    return ca.vertcat(xhat[1] - l1 * g, u / m + xhat[2] - l2 * g, -l3 * g)
+
+
+def estimates(xhat, p):
+    """(x̂, v̂, F̂) with the friction-torque estimate F̂ = −m·δ̂ [N·m]."""
+    m = p[PARAM_NAMES.index("m")]
+    return xhat[0], xhat[1], -m * xhat[2]
+
+
+def eso_function() -> ca.Function:
+    """Named function ``eso(xhat, y, u, p) -> xhat_dot``, p ordered as PARAM_NAMES."""
+    xhat, y, u = ca.SX.sym("xhat", 3), ca.SX.sym("y"), ca.SX.sym("u")
+    p = ca.SX.sym("p", len(PARAM_NAMES))
+    return ca.Function("eso", [xhat, y, u, p], [eso_rhs(xhat, y, u, p)],
+                       ["xhat", "y", "u", "p"], ["xhat_dot"])
