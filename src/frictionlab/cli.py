@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario")
+COMMANDS = ("simulate", "scenario", "reproduce")
 
 
 def build_parser() -> argparse.ArgumentParser:

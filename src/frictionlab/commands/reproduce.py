@@ -1,0 +1,27 @@
+"""``frictionlab reproduce [--out DIR]``: the paper's Section 5, every case and figure, in one report."""
+
+from pathlib import Path
+
+from .. import scenario as scen
+from ..integrate import Horizon
+
+
+def register(sub):
+    p = sub.add_parser("reproduce", help="reproduce the paper: RMS table, figures, sensitivity, report.md")
+    p.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results/)")
+    p.add_argument("--scenario", default="paper", help="preset name or .toml path (default: paper)")
+    p.add_argument("--t-end", type=float, help="override the horizon [s] (e.g. a quick check)")
+    p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from ..studies.report import write_reproduction
+
+    sc = scen.load(args.scenario)
+    if args.t_end is not None:
+        import dataclasses
+
+        sc = dataclasses.replace(sc, horizon=Horizon(t_end=args.t_end, dt_out=sc.horizon.dt_out))
+    write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity)
+    return 0

@@ -1,0 +1,176 @@
+"""Writes the reproduction report: figures, CSV tables and report.md, from computed results."""
+
+import csv
+import math
+import time
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..integrate import Horizon
+from ..loop.open_loop import simulate_open_loop
+from ..plotting import plt
+from ..scenario import Scenario
+from . import figures, reproduce
+
+# Fig. 4's drive (reading 13 in paper_readings.md): a spring pulled sinusoidally.
+SPRING_K, SPRING_A, SPRING_W = 1.0, 1.0, math.pi / 2
+SPRING_TEXT = "spring drive u = 1 N·m/rad · (sin(πt/2) rad − x)"
+
+
+def _save(fig, path: Path) -> None:
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_csv(path: Path, rows: list[dict], columns) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _md_table(rows: list[dict], columns, fmt=None) -> str:
+    fmt = fmt or {}
+    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        cells = []
+        for c in columns:
+            v = r.get(c, "")
+            cells.append(fmt[c](v) if c in fmt and v != "" else (f"{v:.4g}" if isinstance(v, float) else str(v)))
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def _fig4(sc: Scenario, out: Path) -> None:
+    obs = {sc.case(n).observer_label: sc.case(n).observer for n in ("pd_lin_rej", "pd_nl_rej")}
+    horizon = Horizon(t_end=min(8.0, sc.horizon.t_end * 2), dt_out=sc.horizon.dt_out)
+    ol = simulate_open_loop(sc.plant, lambda t, x: SPRING_K * (SPRING_A * ca.sin(SPRING_W * t) - x[0]), obs,
+                            horizon=horizon, tol=sc.tolerances, name="fig4_open_loop")
+    _save(figures.fig4_open_loop(ol, torque_text=SPRING_TEXT)[0], out / "fig4.png")
+    return ol
+
+
+def _open_loop_rows(ol) -> list[dict]:
+    rows = []
+    for name, est in ol.estimates.items():
+        rms = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2)))  # noqa: E731
+        rows.append({"observer": name, "rms_x_err_rad": rms(est["xhat"], ol.x), "rms_v_err_rad_s": rms(est["vhat"], ol.v),
+                     "rms_F_err_Nm": rms(est["Fhat"], ol.F)})
+    return rows
+
+
+def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: bool = True,
+                       extra_sections=()) -> dict:
+    """Run every case, write figures, tables and report.md to ``out``; return the table rows.
+
+    ``extra_sections`` are callables ``(sc, out, progress) -> markdown`` appended to the report.
+    """
+    t_start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    progress(f"reproduce: scenario {sc.name}, {sc.horizon.t_end:g} s, {len(sc.cases)} cases")
+    results = reproduce.run_cases(sc, progress=progress)
+    table = [reproduce.table_row(sc.case(n), r.metrics["rms_rad"]) for n, r in results.items()]
+    write_csv(out / "rms_table.csv", table, reproduce.TABLE_COLUMNS)
+
+    nl_eps = sc.case("pd_nl_rej").observer.eps
+    _save(figures.fig2_fal(nl_eps)[0], out / "fig2.png")
+    ol = _fig4(sc, out)
+    progress("  fig4 open-loop observers done")
+    _save(figures.fig_errors(results, ["pd_lin_rej", "pd_nl_rej"],
+                             title="Fig. 5: tracking error, PD + disturbance rejection, linear vs nonlinear observer")[0],
+          out / "fig5.png")
+    _save(figures.fig_errors(results, ["npd_nl_rej"], title="Fig. 6: tracking error, NPD + nonlinear observer + rejection")[0],
+          out / "fig6.png")
+    _save(figures.fig7_reference(sc.reference, results["npd_nl_rej"].t)[0], out / "fig7.png")
+    _save(figures.fig8_tracking(results["npd_nl_rej"])[0], out / "fig8.png")
+    _save(figures.fig9_friction(results["npd_nl_rej"])[0], out / "fig9.png")
+    _save(figures.fig_errors(results, list(results), title="All cases: tracking error")[0], out / "all_errors.png")
+
+    sens = []
+    if sensitivity:
+        sens = reproduce.run_sensitivity(sc, progress=progress)
+        write_csv(out / "sensitivity.csv", sens, ("parameter", "value", "case", "rms_rad", "paper_rms_rad", "ratio"))
+        _save(figures.fig_sensitivity(sens)[0], out / "sensitivity.png")
+
+    extras = [section(sc, out, progress) for section in extra_sections]
+    elapsed = time.perf_counter() - t_start
+    (out / "report.md").write_text(_report_md(sc, results, table, ol, sens, extras, elapsed))
+    progress(f"reproduce: wrote {out}/report.md in {elapsed:.1f} s")
+    return {"table": table, "sensitivity": sens, "elapsed_s": elapsed}
+
+
+def _report_md(sc, results, table, ol, sens, extras, elapsed) -> str:
+    ratio_fmt = {"ratio": lambda v: f"{v:.3g}", "rms_rad": lambda v: f"{v:.4g}"}
+    md = [f"# Reproduction of the NDOB/NPD friction-compensation paper (scenario `{sc.name}`)", "",
+          f"Generated by `frictionlab reproduce`. Horizon {sc.horizon.t_end:g} s, output grid {sc.horizon.dt_out:g} s, "
+          f"CVODES rtol {sc.tolerances.rtol:g}, atol {sc.tolerances.atol:g} on states scaled to order one. "
+          "RMS per eq. (8) from a CVODES quadrature of e² over the whole horizon. "
+          f"Whole run: {elapsed:.1f} s wall.", "",
+          "## RMS tracking error", "", _md_table(table, reproduce.TABLE_COLUMNS, ratio_fmt), ""]
+    md += _discussion(results, sens)
+    md += ["## Figures", ""]
+    for f, cap in [("fig2", "Fig. 2: fal against the linear gain"), ("fig4", "Fig. 4: observers in open loop"),
+                   ("fig5", "Fig. 5: PD + rejection, linear vs nonlinear observer"), ("fig6", "Fig. 6: NPD + rejection"),
+                   ("fig7", "Fig. 7: reference"), ("fig8", "Fig. 8: tracking response"),
+                   ("fig9", "Fig. 9: true vs estimated friction"), ("all_errors", "All cases")]:
+        md += [f"![{cap}]({f}.png)", ""]
+    md += ["Open-loop observer errors (Fig. 4, " + SPRING_TEXT + "):", "",
+           _md_table(_open_loop_rows(ol), ["observer", "rms_x_err_rad", "rms_v_err_rad_s", "rms_F_err_Nm"]), ""]
+    readings = resources.files("frictionlab.studies").joinpath("paper_readings.md").read_text()
+    md += [readings.replace("# What the paper does not say", "## What the paper does not say", 1), ""]
+    if sens:
+        md += _sensitivity_md(sens)
+    for section in extras:
+        md += [section, ""]
+    md += ["## Every parameter used", "", "The scenario, exactly as run (`frictionlab scenario " + sc.name + "`):", "",
+           "```toml", sc.source.strip(), "```", ""]
+    return "\n".join(md)
+
+
+def _discussion(results, sens) -> list[str]:
+    rms = {n: r.metrics["rms_rad"] for n, r in results.items()}
+    lines = ["### What the numbers say", ""]
+    claims = [("pd_nl_rej", "pd_lin_rej", "the nonlinear observer beats the linear one (PD + rejection)"),
+              ("npd_nl_rej", "pd_nl_rej", "NPD beats PD (nonlinear observer + rejection)"),
+              ("pd_nl_rej", "pd_nl", "rejection helps with the nonlinear observer")]
+    for better, worse, text in claims:
+        if better in rms and worse in rms:
+            verdict = "holds" if rms[better] < rms[worse] else "does NOT hold"
+            lines.append(f"- The paper's claim that {text} {verdict} here: {rms[better]:.4g} vs {rms[worse]:.4g} rad "
+                         f"({rms[worse] / rms[better]:.2g}×).")
+    for name, paper in reproduce.PAPER_RMS.items():
+        if name in rms:
+            lines.append(f"- `{name}`: {rms[name]:.4g} rad against the paper's {paper} rad, ratio {rms[name] / paper:.3g}.")
+    if "pd_true" in rms and "pd_lin_rej" in rms and rms["pd_lin_rej"] > rms["pd_true"]:
+        lines.append(f"- With the paper's gains the linear observer makes PD worse than PD on the true states "
+                     f"({rms['pd_lin_rej']:.4g} vs {rms['pd_true']:.4g} rad): its error dynamics have a slow real pole "
+                     f"near −l3/l2 = −2 1/s, so its friction estimate lags the friction by about half a second.")
+    lines.append("")
+    return lines
+
+
+def _sensitivity_md(sens) -> list[str]:
+    md = ["## Sensitivity to the unstated choices", "",
+          "Each row changes one choice of the reported cases and keeps the others at the preset: ε (the linear zone of "
+          "every fal, observer and NPD alike), the horizon T of eq. (8), each observer gain and all three together "
+          "(×0.5, ×1.5), and the feedforward m·ẍ_r. Table in `sensitivity.csv`.", "",
+          "![sensitivity](sensitivity.png)", ""]
+    cases = list(dict.fromkeys(r["case"] for r in sens))
+    params = list(dict.fromkeys(r["parameter"] for r in sens))
+    md += ["| case | parameter | RMS range [rad] | max/min | paper [rad] |", "|---|---|---|---|---|"]
+    for c in cases:
+        for p in params:
+            vals = [r["rms_rad"] for r in sens if r["case"] == c and r["parameter"] == p]
+            md.append(f"| {c} | {p} | {min(vals):.4g} – {max(vals):.4g} | {max(vals) / min(vals):.3g} | "
+                      f"{reproduce.PAPER_RMS[c]} |")
+    md += ["", "Closest reading to each of the paper's values (one choice changed at a time):", ""]
+    for c, r in reproduce.closest_reading(sens).items():
+        md.append(f"- `{c}`: {r['parameter']} = {r['value']:g} gives {r['rms_rad']:.4g} rad, ratio {r['ratio']:.3g} "
+                  f"to the paper's {r['paper_rms_rad']}.")
+    md += ["", "We did not tune anything to match: the preset is fixed before the comparison, and the sweep only "
+           "shows how far each unstated choice can move the numbers.", ""]
+    return md

@@ -1,0 +1,105 @@
+"""Reproduction of the paper's Section 5: the RMS table beside the paper's values and the
+sensitivity of the reported cases to the choices the paper leaves unstated."""
+
+import dataclasses
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+from ..integrate import Horizon
+from ..loop.closed import Case, simulate
+from ..scenario import Scenario
+
+# Section 5 of the paper: the only three RMS values it prints [rad].
+PAPER_RMS = {"pd_lin_rej": 0.0769, "pd_nl_rej": 0.0479, "npd_nl_rej": 0.0028}
+REPORTED = tuple(PAPER_RMS)
+TABLE_COLUMNS = ("case", "observer", "controller", "rejection", "rms_rad", "paper_rms_rad", "ratio")
+
+EPS_VALUES = (1e-4, 1e-3, 1e-2, 1e-1)
+HORIZON_FACTORS = (0.5, 1.0, 2.0)  # × the scenario's horizon (10, 20, 40 s for the paper preset)
+GAIN_FACTORS = (0.5, 1.5)
+
+
+def table_row(case: Case, rms: float) -> dict:
+    paper = PAPER_RMS.get(case.name)
+    return {"case": case.name, "observer": case.observer_label, "controller": case.controller.kind,
+            "rejection": case.controller.rejection, "rms_rad": rms,
+            "paper_rms_rad": "" if paper is None else paper, "ratio": "" if paper is None else rms / paper}
+
+
+def run_cases(sc: Scenario, *, horizon: Horizon | None = None, progress=None) -> dict:
+    """Simulate every case of the scenario; returns {case name: SimResult}."""
+    results = {}
+    for case in sc.cases:
+        res = simulate(sc.plant, sc.reference, case, horizon=horizon or sc.horizon, tol=sc.tolerances,
+                       actuator=sc.actuator)
+        results[case.name] = res
+        if progress:
+            progress(f"  {case.name:<12} rms {res.metrics['rms_rad']:.5g} rad  ({res.sim_wall_s:.2f} s)")
+    return results
+
+
+def _variant(case: Case, parameter: str, value) -> Case:
+    """The case with one unstated choice changed."""
+    obs, ctrl = case.observer, case.controller
+    if parameter == "eps":  # the linear zone of every fal in the loop (observer and NPD alike)
+        obs = obs and dataclasses.replace(obs, eps=value)
+        ctrl = dataclasses.replace(ctrl, eps=value)
+    elif parameter in ("l1", "l2", "l3"):
+        obs = dataclasses.replace(obs, **{parameter: getattr(obs, parameter) * value})
+    elif parameter == "l_all":
+        obs = dataclasses.replace(obs, l1=obs.l1 * value, l2=obs.l2 * value, l3=obs.l3 * value)
+    elif parameter == "feedforward":
+        ctrl = dataclasses.replace(ctrl, feedforward=value)
+    elif parameter != "horizon":
+        raise ValueError(parameter)
+    return dataclasses.replace(case, observer=obs, controller=ctrl)
+
+
+def sensitivity_plan(sc: Scenario) -> list[tuple]:
+    """(parameter, value, case) for every variant of the reported cases."""
+    plan = []
+    for name in REPORTED:
+        base = sc.case(name)
+        plan += [("eps", v, base) for v in EPS_VALUES]
+        plan += [("horizon", f * sc.horizon.t_end, base) for f in HORIZON_FACTORS]
+        for gain in ("l1", "l2", "l3", "l_all"):
+            plan += [(gain, f, base) for f in GAIN_FACTORS]
+        plan += [("feedforward", v, base) for v in (True, False)]
+    return plan
+
+
+def _run_variant(args) -> dict:
+    sc, parameter, value, base = args
+    case = _variant(base, parameter, value)
+    horizon = Horizon(t_end=value, dt_out=sc.horizon.dt_out) if parameter == "horizon" else sc.horizon
+    res = simulate(sc.plant, sc.reference, case, horizon=horizon, tol=sc.tolerances, actuator=sc.actuator)
+    paper = PAPER_RMS[base.name]
+    return {"parameter": parameter, "value": value, "case": base.name, "rms_rad": res.metrics["rms_rad"],
+            "paper_rms_rad": paper, "ratio": res.metrics["rms_rad"] / paper}
+
+
+def run_sensitivity(sc: Scenario, *, workers: int | None = None, progress=None) -> list[dict]:
+    """RMS of the paper's three reported cases over ε, horizon, observer gains (×0.5, ×1.5) and
+    the PD feedforward, in worker processes (results are deterministic and ordered)."""
+    plan = [(sc, *item) for item in sensitivity_plan(sc)]
+    workers = workers or min(2, os.cpu_count() or 1)
+    if workers == 1:
+        rows = [_run_variant(item) for item in plan]
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            rows = list(pool.map(_run_variant, plan))
+    if progress:
+        progress(f"  sensitivity: {len(rows)} runs")
+    return rows
+
+
+def closest_reading(rows: list[dict]) -> dict:
+    """For each reported case, the variant whose RMS is closest to the paper's (in log ratio)."""
+    import math
+
+    best = {}
+    for r in rows:
+        score = abs(math.log(r["ratio"]))
+        if r["case"] not in best or score < best[r["case"]][0]:
+            best[r["case"]] = (score, r)
+    return {k: v[1] for k, v in best.items()}

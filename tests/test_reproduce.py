@@ -1,0 +1,78 @@
+"""The paper reproduction: the files it writes, determinism, and the paper's scientific claims."""
+
+import csv
+import dataclasses
+
+import pytest
+
+from frictionlab import scenario
+from frictionlab.cli import main
+from frictionlab.studies import reproduce
+
+FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
+         "rms_table.csv", "sensitivity.csv", "report.md"]
+
+
+@pytest.fixture(scope="module")
+def paper_results():
+    sc = scenario.load("paper")
+    return {n: r.metrics["rms_rad"] for n, r in reproduce.run_cases(sc).items()}
+
+
+def test_reduced_reproduce_writes_report(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--t-end", "4"]) == 0
+    for name in FILES:
+        assert (tmp_path / name).stat().st_size > 0, name
+    rows = list(csv.DictReader(open(tmp_path / "rms_table.csv")))
+    assert tuple(rows[0]) == reproduce.TABLE_COLUMNS
+    assert {r["case"] for r in rows} >= {"pd_true", "pd_lin", "pd_lin_rej", "pd_nl", "pd_nl_rej",
+                                         "npd_nl_rej", "npd_lin_rej"}
+    for r in rows:
+        assert float(r["rms_rad"]) > 0
+        assert (r["paper_rms_rad"] == "") == (r["case"] not in reproduce.PAPER_RMS)
+    sens = list(csv.DictReader(open(tmp_path / "sensitivity.csv")))
+    eps = {float(r["value"]) for r in sens if r["parameter"] == "eps"}
+    assert len(eps) >= 4 and min(eps) <= 1e-4 and max(eps) >= 1e-1
+    assert len({float(r["value"]) for r in sens if r["parameter"] == "horizon"}) >= 3
+    report = (tmp_path / "report.md").read_text()
+    assert "What the paper does not say" in report and "## Sensitivity" in report
+    out = capsys.readouterr().out
+    assert out.count(" rms ") == len(rows)  # one progress line per case
+
+
+def test_rerun_gives_identical_numbers():
+    sc = scenario.load("paper")
+    sc = dataclasses.replace(sc, horizon=dataclasses.replace(sc.horizon, t_end=3.0))
+    a = {n: r.metrics for n, r in reproduce.run_cases(sc).items()}
+    b = {n: r.metrics for n, r in reproduce.run_cases(sc).items()}
+    assert a == b
+
+
+def test_nonlinear_observer_beats_linear_with_rejection(paper_results):
+    # The paper reports a 1.6x reduction (0.0769 -> 0.0479 rad). We require at least that factor,
+    # far outside the integration error (rtol 1e-7 moves the RMS by < 1e-5 relative).
+    assert paper_results["pd_lin_rej"] / paper_results["pd_nl_rej"] > 1.6
+
+
+def test_npd_beats_pd(paper_results):
+    # The paper reports 17x (0.0479 -> 0.0028 rad). Its claim is "NPD gives much better tracking";
+    # we require a factor of 3, below what we measure (6.5x) but far above any numerical noise.
+    assert paper_results["pd_nl_rej"] / paper_results["npd_nl_rej"] > 3.0
+
+
+def test_rejection_helps_nonlinear_observer(paper_results):
+    assert paper_results["pd_nl"] / paper_results["pd_nl_rej"] > 1.5
+
+
+def test_readme_table_matches_a_fresh_run(paper_results):
+    """The README's results table is what the code computes now (to the 4 digits it prints)."""
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    seen = 0
+    for line in readme.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0].strip("`") in paper_results and len(cells) >= 5:
+            assert float(cells[4]) == pytest.approx(paper_results[cells[0].strip("`")], rel=1e-3), cells[0]
+            seen += 1
+    assert seen == len(paper_results)
