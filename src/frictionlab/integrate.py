@@ -75,8 +75,11 @@ def run(integrator: ca.Function, *, case: str, **inputs) -> tuple[dict, float, d
     try:
         out = integrator(**inputs)
     except RuntimeError as exc:
-        stats = integrator.stats()
-        t_fail = float(stats.get("tcur", float("nan")))
+        try:
+            t_fail = float(integrator.stats().get("tcur", float("nan")))
+        except RuntimeError:  # failed before CVODES ran (e.g. bad input shapes)
+            raise IntegrationError(f"case {case!r}: integrator call failed: {str(exc).splitlines()[-1]}",
+                                   case=case) from None
         flag = re.search(r'CVode returned "(\w+)"', str(exc))
         reason = flag.group(1) if flag else str(exc).splitlines()[-1]
         raise IntegrationError(

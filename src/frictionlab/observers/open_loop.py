@@ -30,6 +30,7 @@ def observe(eso: ESO, t, y, u, *, xhat0=(0.0, 0.0, 0.0), tol: Tolerances = Toler
     F = cvodes("observe", dae, t, tol)
     slopes = np.diff(y) / np.diff(t)
     W = np.vstack([y[:-1], slopes, t[:-1], u[:-1]])
+    W = np.hstack([W[:, :1], W])  # column k acts on (t[k-1], t[k]]; column 0 on the empty [t0, t0]
     out, _, _ = run(F, case="observe", x0=np.asarray(xhat0, float) / eso.state_scale(disturbance_scale), u=W)
     X = out["xf"] * np.asarray(eso.state_scale(disturbance_scale))[:, None]
     p = eso.vector()

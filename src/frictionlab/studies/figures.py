@@ -119,8 +119,9 @@ def fig9_friction(res):
 
 def fig_sensitivity(rows: list[dict]):
     """RMS of the reported cases against each unstated choice, with the paper's value."""
-    params = ["eps", "horizon", "l1", "l2", "l3", "l_all"]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    params = ["eps", "horizon", "l1", "l2", "l3", "l_all", "bandwidth"]
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
+    axes.ravel()[-1].set_axis_off()
     for ax, param in zip(axes.ravel(), params):
         for case in dict.fromkeys(r["case"] for r in rows):
             sel = [r for r in rows if r["parameter"] == param and r["case"] == case]
@@ -128,7 +129,7 @@ def fig_sensitivity(rows: list[dict]):
             ax.plot(xs, [r["rms_rad"] for r in sel], "o-", color=CASE_COLORS.get(case), label=_label(case))
             ax.axhline(sel[0]["paper_rms_rad"], color=CASE_COLORS.get(case), ls="--", lw=0.8)
         ax.set_yscale("log")
-        if param == "eps":
+        if param in ("eps", "bandwidth"):
             ax.set_xscale("log")
         ax.set_xlabel({"eps": "ε [rad]", "horizon": "horizon [s]"}.get(param, f"{param} factor"))
         ax.set_ylabel("RMS error [rad]")

@@ -157,7 +157,8 @@ def _sensitivity_md(sens) -> list[str]:
     md = ["## Sensitivity to the unstated choices", "",
           "Each row changes one choice of the reported cases and keeps the others at the preset: ε (the linear zone of "
           "every fal, observer and NPD alike), the horizon T of eq. (8), each observer gain and all three together "
-          "(×0.5, ×1.5), and the feedforward m·ẍ_r. Table in `sensitivity.csv`.", "",
+          "(×0.5, ×1.5), the observer bandwidth k (l1·k, l2·k², l3·k³, which moves every pole by k; k = 0.5, 2) "
+          "and the feedforward m·ẍ_r. Table in `sensitivity.csv`.", "",
           "![sensitivity](sensitivity.png)", ""]
     cases = list(dict.fromkeys(r["case"] for r in sens))
     params = list(dict.fromkeys(r["parameter"] for r in sens))
@@ -171,6 +172,20 @@ def _sensitivity_md(sens) -> list[str]:
     for c, r in reproduce.closest_reading(sens).items():
         md.append(f"- `{c}`: {r['parameter']} = {r['value']:g} gives {r['rms_rad']:.4g} rad, ratio {r['ratio']:.3g} "
                   f"to the paper's {r['paper_rms_rad']}.")
+    joint = reproduce.best_joint_reading(sens)
+    if joint:
+        p, v = joint[0]["parameter"], joint[0]["value"]
+        md += ["", f"One choice for all three reported cases at once: {p} = {v:g} comes closest (smallest worst-case "
+               "ratio), giving " + "; ".join(f"`{r['case']}` {r['rms_rad']:.4g} rad (ratio {r['ratio']:.3g})" for r in joint)
+               + ". This is a hypothesis about the paper's set-up, not a reading we adopt: the preset keeps the "
+               "printed gains."]
     md += ["", "We did not tune anything to match: the preset is fixed before the comparison, and the sweep only "
-           "shows how far each unstated choice can move the numbers.", ""]
+           "shows how far each unstated choice can move the numbers.", "",
+           "Most likely reasons for the differences, in our reading of the sweep: the RMS of the observer cases is "
+           "governed by how fast the friction estimate follows the friction, i.e. by the observer's slowest pole "
+           "(about −l3/l2 = −2 1/s with the printed gains) and, for the nonlinear cases, by ε, which multiplies "
+           "every gain by ε^(a−1) inside the linear zone. A faster observer than the printed gains give (a bandwidth "
+           "factor k > 1, or gains defined on another time or unit scale) or a smaller ε than our 0.01 rad moves "
+           "our numbers towards the paper's; the horizon and the feedforward barely matter. The paper gives "
+           "neither ε nor its simulation set-up (solver, step, sampling), so we cannot tell which it used.", ""]
     return md

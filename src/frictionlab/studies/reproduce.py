@@ -17,6 +17,8 @@ TABLE_COLUMNS = ("case", "observer", "controller", "rejection", "rms_rad", "pape
 EPS_VALUES = (1e-4, 1e-3, 1e-2, 1e-1)
 HORIZON_FACTORS = (0.5, 1.0, 2.0)  # × the scenario's horizon (10, 20, 40 s for the paper preset)
 GAIN_FACTORS = (0.5, 1.5)
+# Observer bandwidth scaling (l1·k, l2·k², l3·k³): moves every pole by k, the usual ESO tuning knob.
+BANDWIDTH_FACTORS = (0.5, 2.0)
 
 
 def table_row(case: Case, rms: float) -> dict:
@@ -48,6 +50,8 @@ def _variant(case: Case, parameter: str, value) -> Case:
         obs = dataclasses.replace(obs, **{parameter: getattr(obs, parameter) * value})
     elif parameter == "l_all":
         obs = dataclasses.replace(obs, l1=obs.l1 * value, l2=obs.l2 * value, l3=obs.l3 * value)
+    elif parameter == "bandwidth":
+        obs = dataclasses.replace(obs, l1=obs.l1 * value, l2=obs.l2 * value**2, l3=obs.l3 * value**3)
     elif parameter == "feedforward":
         ctrl = dataclasses.replace(ctrl, feedforward=value)
     elif parameter != "horizon":
@@ -64,6 +68,7 @@ def sensitivity_plan(sc: Scenario) -> list[tuple]:
         plan += [("horizon", f * sc.horizon.t_end, base) for f in HORIZON_FACTORS]
         for gain in ("l1", "l2", "l3", "l_all"):
             plan += [(gain, f, base) for f in GAIN_FACTORS]
+        plan += [("bandwidth", k, base) for k in BANDWIDTH_FACTORS]
         plan += [("feedforward", v, base) for v in (True, False)]
     return plan
 
@@ -91,6 +96,18 @@ def run_sensitivity(sc: Scenario, *, workers: int | None = None, progress=None) 
     if progress:
         progress(f"  sensitivity: {len(rows)} runs")
     return rows
+
+
+def best_joint_reading(rows: list[dict]) -> list[dict]:
+    """The single variant (parameter, value) that brings all reported cases closest to the paper
+    at once: smallest worst-case |log(ratio)|. Returns its rows, one per case."""
+    import math
+
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["parameter"], r["value"]), []).append(r)
+    full = [g for g in groups.values() if len(g) == len(REPORTED)]
+    return min(full, key=lambda g: max(abs(math.log(r["ratio"])) for r in g)) if full else []
 
 
 def closest_reading(rows: list[dict]) -> dict:
