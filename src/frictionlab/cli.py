@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario", "reproduce")
+COMMANDS = ("simulate", "scenario", "reproduce", "codegen")
 
 
 def build_parser() -> argparse.ArgumentParser:

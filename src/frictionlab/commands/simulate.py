@@ -22,10 +22,16 @@ def run(args):
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     if not args.json:
-        print(f"scenario {sc.name}: {sc.horizon.t_end:g} s, output every {sc.horizon.dt_out:g} s")
+        print(f"scenario {sc.name}: {sc.horizon.t_end:g} s, output every {sc.horizon.dt_out:g} s"
+              + (f", sampled loop at Ts = {sc.sampling.Ts:g} s" if sc.sampling is not None else ""))
         print(f"{'case':<16}{'observer':<11}{'controller':<11}{'rejection':<10}{'rms_rad':>12}{'max|e|_rad':>12}{'sim_s':>8}")
     for case in cases:
-        res = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances, actuator=sc.actuator)
+        if sc.sampling is not None:  # [sampling] section: the digital loop (frictionlab.sampled)
+            from ..sampled.loop import simulate_scenario_case
+
+            res = simulate_scenario_case(sc, case)
+        else:
+            res = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances, actuator=sc.actuator)
         if args.json:
             print(json.dumps({"case": case.name, "observer": case.observer_label, "controller": case.controller.kind,
                               "rejection": case.controller.rejection, **res.summary()}), flush=True)

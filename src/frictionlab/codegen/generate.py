@@ -1,0 +1,132 @@
+"""``generate``: write the C99 folder (kernels, API, client, benchmark, Makefile) and the
+serialised CasADi functions for a scenario."""
+
+import math
+import re
+from pathlib import Path
+
+import casadi as ca
+
+from .. import __version__
+from ..controllers.pd import control_function
+from ..errors import ConfigError
+from ..loop.closed import closed_loop_model
+from ..model.plant import plant_function
+from ..observers.eso import eso_function
+from ..sampled.discrete import check_discrete_stability, check_ts, observer_step_function
+from ..sampled.loop import sample_step_function
+from ..scenario import Scenario
+from . import templates
+from .kernels import control_kernel, generate_kernels, observer_kernel
+
+API_VERSION = 1
+DEFAULT_TS = 1e-4   # 10 kHz when the scenario has no [sampling] section
+
+
+def c_prefix(name: str) -> str:
+    """A C identifier from a scenario name: lower case, [a-z0-9_], not starting with a digit."""
+    p = re.sub(r"[^a-z0-9_]", "_", name.lower()).strip("_") or "frictionlab"
+    return p if not p[0].isdigit() else f"fl_{p}"
+
+
+def _c(x: float) -> str:
+    """A double literal that round-trips exactly (HUGE_VAL for +inf)."""
+    if math.isinf(x) and x > 0:
+        return "HUGE_VAL"
+    if not math.isfinite(x):
+        raise ConfigError(f"codegen: parameter value {x!r} cannot be written to C")
+    return repr(float(x))
+
+
+def observer_cases(sc: Scenario) -> list:
+    """The scenario's cases that have an observer (the C API is observer-based)."""
+    cases = [c for c in sc.cases if c.observer is not None]
+    if not cases:
+        raise ConfigError(f"scenario {sc.name!r}: codegen needs at least one case with an observer")
+    return cases
+
+
+def default_params(sc: Scenario, case, Ts: float) -> tuple[list[float], list[float]]:
+    """(observer parameters, control parameters) in the C structs' field order."""
+    o, c = case.observer, case.controller
+    return ([o.l1, o.l2, o.l3, o.a, o.eps, o.m, Ts],
+            [c.kp, c.kd, c.a, c.eps, c.m, float(c.feedforward), float(c.rejection), sc.actuator.u_max])
+
+
+def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None = None,
+             default_case: str | None = None, Ts: float | None = None) -> dict:
+    """Write the generated folder ``out``; return {"prefix", "files", "casadi", "default_case", "Ts"}.
+
+    Ts: the sample time baked into the defaults (scenario sampling.Ts, else 1e-4 s); it stays a
+    run-time parameter of the C API. ``out`` must be empty or absent unless ``force``.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"codegen --out = {str(out)!r} is a file; give a folder")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise ConfigError(f"codegen --out = {str(out)!r} is not empty; pass --force to overwrite its files")
+    Ts = check_ts(Ts if Ts is not None else (sc.sampling.Ts if sc.sampling is not None else DEFAULT_TS))
+    P = prefix if prefix is not None else c_prefix(sc.name)
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", P):
+        raise ConfigError(f"codegen --prefix = {P!r} is invalid: must be a C identifier")
+    cases = observer_cases(sc)
+    names = [c.name for c in cases]
+    if default_case is None:
+        default_case = next((c.name for c in cases if c.controller.rejection), names[0])
+    if default_case not in names:
+        raise ConfigError(f"codegen --case = {default_case!r} is invalid: must be one of {names} (cases with an observer)")
+    for c in cases:
+        check_discrete_stability(c.observer, Ts, "euler")
+
+    out.mkdir(parents=True, exist_ok=True)
+    kc, kh, sizes = generate_kernels(P, out)
+    rows = []
+    for c in cases:
+        po, pc = default_params(sc, c, Ts)
+        rows.append(f'  {{"{c.name}", {{{{{", ".join(map(_c, po))}}}, {{{", ".join(map(_c, pc))}}}}}}}')
+    subs = {"P": P, "PU": P.upper(), "api_version": API_VERSION, "version": __version__, "scenario": sc.name,
+            "default_case": default_case, "cases": ",\n".join(rows), "name_len": max(map(len, names)) + 1, "case_list": ", ".join(names)}
+    for role in ("obs", "ctl"):
+        for k, v in sizes[role.upper()].items():
+            subs[f"{role}_{k}"] = v
+    casadi_files = export_casadi(sc, out / "casadi", P, Ts)
+    subs["casadi_list"] = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
+    files = {f"{P}.h": templates.HEADER, f"{P}.c": templates.SOURCE, "example_client.c": templates.CLIENT,
+             "bench.c": templates.BENCH, "Makefile": templates.MAKEFILE, "README.md": templates.README}
+    for name, tpl in files.items():
+        (out / name).write_text(tpl.substitute(subs))
+    return {"prefix": P, "files": sorted([kc, kh, *files]), "casadi": sorted(casadi_files), "default_case": default_case,
+            "Ts": Ts}
+
+
+def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float) -> dict:
+    """Serialise the model, the observers, the controller and each case's closed loop (continuous
+    and one sample at Ts) with ``casadi.Function.save``; return {file: description}."""
+    folder.mkdir(parents=True, exist_ok=True)
+    made = {}
+
+    def save(f: ca.Function, name: str, what: str):
+        f.save(str(folder / name))
+        made[name] = what
+
+    save(plant_function(sc.plant), "plant.casadi", "plant(t, x, u) -> (xdot, F), x = (x, v, z)")
+    save(eso_function(), "eso.casadi", "continuous observer eso(xhat, y, u, p) -> xhat_dot")
+    for disc in ("euler", "zoh"):
+        save(observer_step_function(disc), f"observer_step_{disc}.casadi",
+             f"one {disc} observer sample observer_step(xhat, y, u, p) -> xhat_next")
+    save(control_function(), "control.casadi", "control(ref, est, p) -> u (unsaturated)")
+    save(observer_kernel(P), "observer_kernel.casadi", "the function generated as C observer kernel")
+    save(control_kernel(P), "control_kernel.casadi", "the function generated as C control kernel")
+    for case in sc.cases:
+        t, X, xdot, quad, outputs, _ = closed_loop_model(sc.plant, sc.reference, case, sc.actuator)
+        f = ca.Function(f"closed_loop_{case.name}", [t, X], [xdot, quad, outputs], ["t", "X"], ["Xdot", "quad", "outputs"])
+        save(f, f"closed_loop_{case.name}.casadi",
+             f"case {case.name}: continuous closed loop (t, X) -> (Xdot, quad = (e^2, u^2), outputs)")
+        s = sc.sampling
+        step = sample_step_function(sc.plant, sc.reference, case, Ts=Ts,
+                                    discretisation=s.discretisation if s is not None and case.observer is not None
+                                    and (case.observer.linear or s.discretisation == "euler") else "euler",
+                                    delay=s.delay if s is not None else False, actuator=sc.actuator)
+        save(step, f"sample_step_{case.name}.casadi",
+             f"case {case.name}: one sample of the digital loop at Ts = {Ts:g} s (c, t, n, qstep) -> (c_next, out)")
+    return made

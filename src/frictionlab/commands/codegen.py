@@ -1,0 +1,30 @@
+"""``frictionlab codegen SCENARIO --out DIR``: C99 observer/controller and .casadi exports."""
+
+from pathlib import Path
+
+from .. import scenario as scen
+
+
+def register(sub):
+    p = sub.add_parser("codegen", help="write C99 code of the observer and controller, and .casadi functions")
+    p.add_argument("scenario", help="preset name or path to a scenario .toml")
+    p.add_argument("--out", type=Path, required=True, help="folder to write (must be empty or absent)")
+    p.add_argument("--force", action="store_true", help="overwrite the files of a non-empty folder")
+    p.add_argument("--case", help="case whose parameters are the C defaults (default: first with rejection)")
+    p.add_argument("--prefix", help="C symbol prefix (default: from the scenario name)")
+    p.add_argument("--Ts", type=float, help="default sample time [s] (default: sampling.Ts, else 1e-4)")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    sc = scen.load(args.scenario)
+    from ..codegen import generate
+
+    info = generate(sc, args.out, force=args.force, prefix=args.prefix, default_case=args.case, Ts=args.Ts)
+    print(f"wrote {args.out}: prefix {info['prefix']}, default case {info['default_case']}, Ts = {info['Ts']:g} s")
+    for name in info["files"]:
+        print(f"  {name}")
+    for name in info["casadi"]:
+        print(f"  casadi/{name}")
+    print(f"build: make -C {args.out}")
+    return 0

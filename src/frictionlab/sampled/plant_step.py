@@ -1,0 +1,57 @@
+"""The continuous plant over one sample with the torque held (zero-order hold).
+
+Classical RK4 (order 4) in ``n`` equal substeps of h = Ts/n ≤ h_max. The plant is stiff: the
+presliding mode √(σ0/m) ≈ 335 rad/s and the bristle relaxation σ0|v|/g(v) ≈ 2,500 1/s at
+2 rad/s. RK4's stability interval on the negative real axis is |hλ| < 2.785; the default
+h_max = 50 µs keeps |hλ| ≤ 0.13 there, twenty times inside it, where the local error
+(hλ)^5/120 is below 4e-7 per substep. The order and the agreement with CVODES are tested in
+tests/test_sampled_plant_step.py.
+
+Alongside the state, the step integrates the quadratures ∫(x_r − x)² dt and ∫u² dt with the
+same stages, so the RMS of eq. (8) is a quadrature, as in the continuous loop.
+"""
+
+import math
+
+import casadi as ca
+
+from ..errors import ConfigError
+from ..model.plant import Plant, plant_rhs
+from ..model.reference import Reference
+
+#: Declared convergence order of the fixed-step scheme.
+ORDER = 4
+H_MAX = 50e-6
+
+
+def substeps(Ts: float, h_max: float = H_MAX) -> int:
+    """Number of RK4 substeps per sample so that h = Ts/n <= h_max."""
+    if isinstance(h_max, bool) or not isinstance(h_max, (int, float)) or not math.isfinite(h_max) or h_max <= 0:
+        raise ConfigError(f"h_max = {h_max!r} is invalid: must be a finite number > 0 [s]")
+    return max(1, math.ceil(Ts / h_max - 1e-9))
+
+
+def plant_step_function(plant: Plant, ref: Reference, Ts: float, n: int) -> ca.Function:
+    """Named function ``plant_step(t, x, q, u) -> (x_next, q_next)``: the plant state x = (x, v, z)
+    and quadratures q = (∫e² dt, ∫u² dt) advanced from t to t + Ts with u held, n RK4 substeps."""
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ConfigError(f"substeps = {n!r} is invalid: must be an integer >= 1")
+    t, x, q, u = ca.SX.sym("t"), ca.SX.sym("x", 3), ca.SX.sym("q", 2), ca.SX.sym("u")
+    xs, xr_s = ca.SX.sym("xs", 3), ca.SX.sym("xr")
+    xdot, _ = plant_rhs(plant, xs, u)
+    rhs = ca.Function("rhs", [xs, xr_s, u], [xdot, ca.vertcat((xr_s - xs[0]) ** 2, u**2)])
+    h = Ts / n
+    # The reference at the substep ends and midpoints, each evaluated once: k2 and k3 share the
+    # midpoint, and a substep's end is the next one's start.
+    ends = [ref.expr(t + i * h) for i in range(n + 1)]
+    mids = [ref.expr(t + (i + 0.5) * h) for i in range(n)]
+    xk, qk = x, q
+    for i in range(n):
+        k1, g1 = rhs(xk, ends[i], u)
+        k2, g2 = rhs(xk + h / 2 * k1, mids[i], u)
+        k3, g3 = rhs(xk + h / 2 * k2, mids[i], u)
+        k4, g4 = rhs(xk + h * k3, ends[i + 1], u)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        qk = qk + h / 6 * (g1 + 2 * g2 + 2 * g3 + g4)
+    return ca.Function("plant_step", [t, x, q, u], [xk, qk], ["t", "x", "q", "u"], ["x_next", "q_next"],
+                       {"cse": True})

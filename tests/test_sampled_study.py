@@ -1,0 +1,77 @@
+"""The sampling study (rows, table, figure) and the sampled-loop benchmark script."""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from frictionlab import scenario
+from frictionlab.errors import ConfigError
+from frictionlab.sampled import simulate_sampled
+from frictionlab.sampled.study import format_table, plot_sampling_study, run_sampling_study
+
+SC = scenario.load("paper")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return run_sampling_study(SC, rates_hz=(1000, 5000), counts=(2**12, None), cases=("pd_lin_rej", "npd_nl_rej"),
+                              t_end=2.0)
+
+
+def test_study_rows(rows):
+    assert len(rows) == 2 * 2 * 2
+    keys = {"case", "observer", "controller", "rate_hz", "encoder_counts", "rms_rad", "rms_continuous_rad", "status"}
+    assert all(keys <= set(r) for r in rows)
+    assert all(r["status"] == "ok" and np.isfinite(r["rms_rad"]) for r in rows)
+    # Each row is the sampled loop run with those settings (no caching across rows).
+    r = next(r for r in rows if r["case"] == "npd_nl_rej" and r["rate_hz"] == 1000 and r["encoder_counts"] == 2**12)
+    direct = simulate_sampled(SC.plant, SC.reference, SC.case("npd_nl_rej"), Ts=1e-3,
+                              horizon=type(SC.horizon)(t_end=2.0, dt_out=1e-3), encoder_counts=2**12)
+    assert r["rms_rad"] == direct.metrics["rms_rad"]
+    # At 5 kHz with an ideal sensor the sampled loop is within 5 % of the continuous loop (the
+    # difference is O(Ts): measured ~1 % here).
+    for r in rows:
+        if r["rate_hz"] == 5000 and r["encoder_counts"] is None:
+            assert r["rms_rad"] == pytest.approx(r["rms_continuous_rad"], rel=0.05)
+
+
+def test_study_table_and_figure(rows):
+    table = format_table(rows)
+    assert table.count("\n") == 2 + 4 - 1 and "2^12" in table and "ideal" in table
+    fig, axes = plot_sampling_study(rows)
+    assert len(axes) == 2 and axes[0].get_xscale() == "log"
+    assert len(axes[0].lines) >= 2
+
+
+def test_unstable_rate_gives_a_row_not_an_exception():
+    import dataclasses
+
+    obs = dataclasses.replace(SC.observers["nonlinear"], l1=500.0, l2=1e5, l3=1e6)
+    case = dataclasses.replace(SC.case("npd_nl_rej"), observer=obs)
+    sc = dataclasses.replace(SC, cases=(case,))
+    rows = run_sampling_study(sc, rates_hz=(1000,), counts=(2**16,), cases=("npd_nl_rej",), t_end=0.1, continuous=False)
+    assert rows[0]["status"].startswith("unstable") and math.isnan(rows[0]["rms_rad"])
+
+
+def test_study_bad_input():
+    with pytest.raises(ConfigError, match="rates_hz"):
+        run_sampling_study(SC, rates_hz=(0,), t_end=0.1)
+    with pytest.raises(ConfigError, match="no observer"):
+        run_sampling_study(SC, cases=("pd_true",), t_end=0.1)
+
+
+def test_bench_sampled_script_runs(capsys):
+    assert _script("bench_sampled").main(["--t-end", "0.2", "--baseline-t-end", "0.02", "--no-jit"]) == 0
+    out = capsys.readouterr().out
+    assert "ratio Python loop / mapaccum, CasADi VM" in out
