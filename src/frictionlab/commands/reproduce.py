@@ -12,10 +12,12 @@ def register(sub):
     p.add_argument("--scenario", default="paper", help="preset name or .toml path (default: paper)")
     p.add_argument("--t-end", type=float, help="override the horizon [s] (e.g. a quick check)")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study")
+    p.add_argument("--no-sampled", action="store_true", help="skip the sampled-loop study")
     p.set_defaults(func=run)
 
 
 def run(args):
+    from ..studies import sections
     from ..studies.report import write_reproduction
 
     sc = scen.load(args.scenario)
@@ -23,5 +25,6 @@ def run(args):
         import dataclasses
 
         sc = dataclasses.replace(sc, horizon=Horizon(t_end=args.t_end, dt_out=sc.horizon.dt_out))
-    write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity)
+    extra = [] if args.no_sampled else [sections.sampling_section]
+    write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity, extra_sections=extra)
     return 0
