@@ -4,6 +4,7 @@ States are integrated in scaled form ξ = x / S with S the typical magnitude of 
 single scalar ``atol`` resolves every state (the bristle state z is ~1e-3 rad, δ̂ ~1e2 rad/s²).
 """
 
+import math
 import re
 import time
 from dataclasses import dataclass
@@ -18,16 +19,25 @@ from .errors import ConfigError, IntegrationError
 @dataclass(frozen=True)
 class Tolerances:
     """CVODES tolerances on the scaled states: rtol, atol (dimensionless), max_num_steps per
-    output interval."""
+    output interval, and max_step: the largest step CVODES may take [s] (inf: no limit).
+
+    The step limit is an accuracy setting for loops that stick and slip: the BDF error estimate
+    assumes a smooth right-hand side, and a long step across a breakaway (the kinks of |v| in
+    LuGre and of fal) misplaces it without the estimate noticing. On the paper's npd_nl_rej,
+    max_step = 1 ms cuts the RMS error 16x at rtol 1e-7 (scripts/bench_simulate.py)."""
 
     rtol: float = 1e-7
     atol: float = 1e-9
     max_num_steps: int = 100_000
+    max_step: float = math.inf
 
     def __post_init__(self):
         check_fields(self, {"rtol": positive, "atol": positive})
         if not isinstance(self.max_num_steps, int) or isinstance(self.max_num_steps, bool) or self.max_num_steps < 1:
             raise ConfigError(f"Tolerances.max_num_steps = {self.max_num_steps!r} is invalid: must be an integer >= 1")
+        v = self.max_step
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0:
+            raise ConfigError(f"Tolerances.max_step = {v!r} is invalid: must be > 0 [s] (inf for no limit)")
 
 
 @dataclass(frozen=True)
@@ -63,6 +73,8 @@ def cvodes(name: str, dae: dict, tgrid: np.ndarray, tol: Tolerances, **extra) ->
     """A CVODES integrator returning the state at every point of ``tgrid`` (t0 = tgrid[0])."""
     opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps,
             "show_eval_warnings": False, **extra}
+    if math.isfinite(tol.max_step):
+        opts["max_step_size"] = float(tol.max_step)
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
 
 
