@@ -50,7 +50,8 @@ def test_rerun_gives_identical_numbers():
 
 def test_nonlinear_observer_beats_linear_with_rejection(paper_results):
     # The paper reports a 1.6x reduction (0.0769 -> 0.0479 rad). We require at least that factor,
-    # far outside the integration error (rtol 1e-7 moves the RMS by < 1e-5 relative).
+    # far outside the integration error of the preset (< 3e-4 relative on the RMS, see
+    # tests/test_accuracy.py and scripts/bench_simulate.py).
     assert paper_results["pd_lin_rej"] / paper_results["pd_nl_rej"] > 1.6
 
 

@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario", "reproduce", "codegen")
+COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +24,9 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except (ConfigError, IntegrationError) as exc:
         print(f"frictionlab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. --out not writable: say which path, no traceback
+        print(f"frictionlab {args.command}: error: {exc.strerror}: {exc.filename!r}", file=sys.stderr)
         return 2
 
 
