@@ -1,0 +1,74 @@
+"""Model-based LuGre compensation with known parameters (Canudas de Wit et al. 1995): the causal
+rung of the ladder that knows the friction model but not the future.
+
+    u = sat( ff·m·ẍ_r + kp (x_r − x) + kd (ẋ_r − v) + F̂ ),   F̂ from ``LuGreObserver``
+
+The controller measures position and velocity. State X = (x, v, z, ẑ), integrated by CVODES
+with the RMS of eq. (8) as a quadrature, as in ``closed.py``.
+"""
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .._validate import check_fields, nonnegative, positive
+from ..errors import ConfigError
+from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
+from ..model.actuator import Actuator
+from ..model.plant import Plant, plant_rhs
+from ..model.reference import Reference, derivatives
+from ..observers.lugre_known import LuGreObserver, lugre_observer_rhs
+from .result import SimResult, tracking_metrics
+
+
+@dataclass(frozen=True)
+class ModelBasedCase:
+    """name; kp [N·m/rad], kd [N·m·s/rad]: PD gains; m: inertia of the feedforward [kg·m²];
+    feedforward: add m·ẍ_r; observer: the known-parameter LuGre observer."""
+
+    name: str
+    observer: LuGreObserver
+    kp: float = 2.0
+    kd: float = 0.015
+    m: float = 0.0025
+    feedforward: bool = True
+
+    def __post_init__(self):
+        check_fields(self, {"kp": positive, "kd": nonnegative, "m": positive})
+        if not isinstance(self.feedforward, bool):
+            raise ConfigError(f"ModelBasedCase.feedforward = {self.feedforward!r} is invalid: must be true or false")
+
+
+def model_based_model(plant: Plant, ref: Reference, case: ModelBasedCase, actuator: Actuator = Actuator()):
+    """Symbolic loop: (t, X, Ẋ, quadratures (e², u²), outputs (x_r, ẋ_r, u, F, F̂), scale)."""
+    t, X = ca.SX.sym("t"), ca.SX.sym("X", 4)
+    xr, vr, ar = derivatives(ref, t)
+    x, v, zh = X[0], X[1], X[3]
+    zh_dot, fhat = lugre_observer_rhs(case.observer, zh, v, x - xr)
+    ff = case.m * ar if case.feedforward else 0
+    u = actuator.apply(ff + case.kp * (xr - x) + case.kd * (vr - v) + fhat)
+    xdot, force = plant_rhs(plant, X[:3], u)
+    zmax = plant.friction.z_max
+    scale = np.array([*plant.state_scale(), zmax])
+    return (t, X, ca.vertcat(xdot, zh_dot), ca.vertcat((xr - x) ** 2, u**2),
+            ca.vertcat(xr, vr, u, force, fhat), scale)
+
+
+def simulate_model_based(plant: Plant, ref: Reference, case: ModelBasedCase, *, horizon: Horizon = Horizon(),
+                         tol: Tolerances = Tolerances(), actuator: Actuator = Actuator(), x0=None) -> SimResult:
+    """Integrate the model-based loop with CVODES; x0 = (x, v, z, ẑ), zeros by default."""
+    t, X, xdot, quad, outputs, scale = model_based_model(plant, ref, case, actuator)
+    tgrid = horizon.grid()
+    dae, _ = scaled_dae(t, X, xdot, scale, quad)
+    F = cvodes(f"model_based_{case.name}", dae, tgrid, tol)
+    x0 = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (4,):
+        raise ConfigError(f"case {case.name!r}: x0 must have 4 entries (x, v, z, zhat), got {x0.shape}")
+    out, wall, stats = run(F, case=case.name, x0=x0 / scale)
+    Xg = out["xf"] * scale[:, None]
+    Y = np.asarray(ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)(tgrid[None, :], Xg))
+    xr, vr, u, force, fhat = Y
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, out["qf"][:, -1])
+    return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=Xg[0], vhat=Xg[1], Fhat=fhat,
+                     u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)

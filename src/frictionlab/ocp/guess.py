@@ -1,0 +1,64 @@
+"""Initial guesses for the bound, each clipped to the torque limit.
+
+* inverse dynamics (NUMERICS.md): x = x_r, v = ẋ_r, z integrated along ẋ_r by CVODES,
+  u = m·ẍ_r + F(z, ẋ_r) averaged over each hold block;
+* a closed loop's own trajectory (e.g. the NPD loop run with the same saturation), sampled at
+  the collocation points, its torque averaged over each hold block.
+"""
+
+import casadi as ca
+import numpy as np
+
+from ..integrate import Tolerances, cvodes, run
+from ..loop.result import SimResult
+from ..model.friction import lugre
+from ..model.plant import Plant
+from ..model.reference import Reference, derivatives
+from .collocation import Transcription, radau_coefficients
+
+
+def _block_mean(tr: Transcription, u_points: np.ndarray) -> np.ndarray:
+    """Mean over each hold block of a torque given at the collocation points (Radau weights)."""
+    m = tr.mesh
+    _, _, B = radau_coefficients(m.d)
+    per_interval = u_points.reshape(m.N, m.d) @ B
+    return per_interval.reshape(m.M, m.per).mean(axis=1)
+
+
+def inverse_dynamics(tr: Transcription, plant: Plant, ref: Reference, u_max: float,
+                     tol: Tolerances = Tolerances()) -> np.ndarray:
+    """w0 from the reference's inverse dynamics, torque clipped to ±u_max."""
+    tp = tr.mesh.points()
+    t, z = ca.SX.sym("t"), ca.SX.sym("z")
+    _, vr, ar = derivatives(ref, t)
+    zdot, _ = lugre(plant.friction, z * plant.friction.z_max, vr)
+    dae = {"t": t, "x": z, "ode": zdot / plant.friction.z_max}
+    F = cvodes("bound_guess_z", dae, np.r_[0.0, tp], tol)
+    out, _, _ = run(F, case="bound inverse-dynamics guess", x0=tr.x_init[2] / plant.friction.z_max)
+    zp = out["xf"].ravel()[1:] * plant.friction.z_max
+    rp = tr.ref_points
+    _, force = lugre(plant.friction, ca.DM(zp), ca.DM(rp["vr"]))
+    u = plant.m * rp["ar"] + np.asarray(force).ravel()
+    U = np.clip(_block_mean(tr, u), -u_max, u_max)
+    return tr.pack(np.vstack([rp["xr"], rp["vr"], zp]), U)
+
+
+def from_trajectory(tr: Transcription, res: SimResult, u_max: float) -> np.ndarray:
+    """w0 from a simulated trajectory (linear interpolation onto the collocation points)."""
+    tp = tr.mesh.points()
+    X = np.vstack([np.interp(tp, res.t, getattr(res, k)) for k in ("x", "v", "z")])
+    u = np.interp(tp, res.t, res.u)
+    return tr.pack(X, np.clip(_block_mean(tr, u), -u_max, u_max))
+
+
+def refine(tr_fine: Transcription, tr_coarse: Transcription, w_coarse: np.ndarray) -> np.ndarray:
+    """w0 on a finer mesh from a coarse solution: states interpolated, torques sampled."""
+    Xc, Uc = tr_coarse.unpack(w_coarse)
+    tc = np.r_[0.0, tr_coarse.mesh.points()]
+    Xc = np.hstack([tr_coarse.x_init[:, None], Xc])
+    tf = tr_fine.mesh.points()
+    X = np.vstack([np.interp(tf, tc, Xc[i]) for i in range(3)])
+    cg = tr_coarse.mesh.control_grid()
+    mid = 0.5 * (tr_fine.mesh.control_grid()[1:] + tr_fine.mesh.control_grid()[:-1])
+    U = Uc[np.clip(np.searchsorted(cg, mid, side="right") - 1, 0, Uc.size - 1)]
+    return tr_fine.pack(X, U)

@@ -1,0 +1,81 @@
+"""Ipopt (MUMPS, exact Hessian) on a Transcription: cold and warm solves, status checks."""
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from .collocation import Transcription
+
+SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+ADVICE = {
+    "Maximum_Iterations_Exceeded": "raise max_iter, start from a better guess (warm start from a neighbouring "
+                                   "u_max or a coarser mesh) or use fewer intervals N",
+    "Infeasible_Problem_Detected": "the limits cannot be met: raise u_max or rate_max, or lengthen the hold period",
+    "Restoration_Failed": "the problem is badly conditioned near this point: raise eps_v (smoother |v|), "
+                          "raise u_max above the Coulomb level Fc so the axis can slide, or change N",
+    "Error_In_Step_Computation": "the Newton step failed: raise eps_v or change N",
+    "Maximum_CpuTime_Exceeded": "raise the time limit or use fewer intervals N",
+    "Invalid_Number_Detected": "a NaN/Inf appeared in the model: check the scenario parameters",
+}
+
+
+class SolveError(RuntimeError):
+    """Ipopt did not converge; carries Ipopt's return status and iteration count."""
+
+    def __init__(self, message: str, *, status: str, iterations: int):
+        super().__init__(message)
+        self.status = status
+        self.iterations = iterations
+
+
+def _options(tr: Transcription, *, tol, max_iter, progress, print_every, warm) -> dict:
+    ip = {"tol": tol, "acceptable_tol": 100 * tol, "max_iter": max_iter, "linear_solver": "mumps",
+          "hessian_approximation": "exact", "print_level": 5 if progress else 0,
+          "print_frequency_iter": print_every, "sb": "yes", "mu_strategy": "adaptive"}
+    if warm:
+        # A warm start is close to a solution: keep its multipliers and do not push it off its bounds.
+        ip.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                   "warm_start_slack_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-7})
+    return {"ipopt": ip, "print_time": False, "expand": True}
+
+
+def solver(tr: Transcription, *, tol=1e-8, max_iter=3000, progress=False, print_every=25, warm=False) -> ca.Function:
+    key = (tol, max_iter, progress, print_every, warm)
+    cache = tr.__dict__.setdefault("_solvers", {})
+    if key not in cache:
+        cache[key] = ca.nlpsol("bound_warm" if warm else "bound", "ipopt", tr.nlp,
+                               _options(tr, tol=tol, max_iter=max_iter, progress=progress,
+                                        print_every=print_every, warm=warm))
+    return cache[key]
+
+
+def solve(tr: Transcription, w0: np.ndarray, *, u_max: float, rate_max: float, eps_v: float, tol=1e-8,
+          max_iter=3000, progress=False, print_every=25, lam_x0=None, lam_g0=None, label="bound",
+          raise_on_failure=True) -> dict:
+    """One Ipopt solve. Returns {"w", "lam_x", "lam_g", "f", "status", "iterations", "wall_s", "success"}.
+
+    Warm-started (multipliers kept) when ``lam_x0``/``lam_g0`` are given. A failed solve raises
+    SolveError naming Ipopt's status, the iteration reached and what to change.
+    """
+    warm = lam_x0 is not None
+    S = solver(tr, tol=tol, max_iter=max_iter, progress=progress, print_every=print_every, warm=warm)
+    args = {"x0": w0, "p": tr.params(eps_v), **tr.bounds(u_max, rate_max)}
+    if warm:
+        args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+    t0 = time.perf_counter()
+    sol = S(**args)
+    wall = time.perf_counter() - t0
+    st = S.stats()
+    status, iters = st["return_status"], int(st["iter_count"])
+    out = {"w": np.asarray(sol["x"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel(),
+           "lam_g": np.asarray(sol["lam_g"]).ravel(), "f": float(sol["f"]), "status": status,
+           "iterations": iters, "wall_s": wall, "success": status in SUCCESS}
+    if not out["success"] and raise_on_failure:
+        advice = ADVICE.get(status, "check the limits (u_max, rate_max), eps_v and N")
+        raise SolveError(f"{label}: Ipopt returned {status!r} after {iters} iterations "
+                         f"(N = {tr.mesh.N}, u_max = {u_max:g} N·m, eps_v = {eps_v:g} rad/s); {advice}",
+                         status=status, iterations=iters)
+    return out
+

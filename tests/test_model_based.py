@@ -1,0 +1,56 @@
+"""Model-based LuGre compensation with known parameters (Canudas de Wit et al. 1995)."""
+
+import numpy as np
+import pytest
+
+from frictionlab.errors import ConfigError
+from frictionlab.integrate import Horizon, Tolerances
+from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
+from frictionlab.model.actuator import Actuator
+from frictionlab.observers.lugre_known import LuGreObserver, lugre_observer_function
+
+
+def test_known_model_without_injection_cancels_friction_exactly(paper):
+    """k = 0 and ẑ(0) = z(0): the observer is a copy of the bristle dynamics fed by the true v,
+    so ẑ ≡ z, F̂ ≡ F, and with the feedforward the error obeys m ë + kd ė + kp e = 0 from rest:
+    e ≡ 0 up to the integrator's tolerance."""
+    case = ModelBasedCase("mb", LuGreObserver(paper.plant.friction, k=0.0), m=paper.plant.m)
+    tol = Tolerances(rtol=1e-9, atol=1e-11)
+    res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(5.0, 1e-3), tol=tol)
+    # F̂ − F is the difference of two integrations of the same ODE: bounded by ~atol·Fs (1e-11·0.39)
+    # amplified by the loop; 1e-7 N·m is 1e-6 of the friction level.
+    assert np.max(np.abs(res.Fhat - res.F)) < 1e-7
+    assert res.metrics["rms_rad"] < 1e-7
+
+
+def test_injection_changes_the_estimate_but_stays_bounded(paper):
+    case = ModelBasedCase("mb", LuGreObserver(paper.plant.friction, k=10.0), m=paper.plant.m)
+    res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(5.0, 1e-3))
+    assert np.all(np.isfinite(res.Fhat))
+    assert np.max(np.abs(res.Fhat)) < 2 * paper.plant.friction.Fs
+    assert res.metrics["rms_rad"] < 0.01
+
+
+def test_saturation_is_applied(paper):
+    case = ModelBasedCase("mb", LuGreObserver(paper.plant.friction, k=1.0), m=paper.plant.m)
+    res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(3.0, 1e-3),
+                               actuator=Actuator(u_max=0.3))
+    assert np.max(np.abs(res.u)) <= 0.3 + 1e-12
+
+
+def test_observer_function_is_named():
+    f = lugre_observer_function(LuGreObserver())
+    assert f.name() == "lugre_observer" and f.name_in() == ["zhat", "v", "e"]
+    zdot, fhat = f(0.0, 0.0, 0.0)
+    assert float(zdot) == 0.0 and float(fhat) == 0.0
+
+
+@pytest.mark.parametrize("kw, field", [({"kp": 0.0}, "kp"), ({"kd": -1.0}, "kd"), ({"feedforward": 1}, "feedforward")])
+def test_bad_case_parameters(kw, field):
+    with pytest.raises(ConfigError, match=field):
+        ModelBasedCase("mb", LuGreObserver(), **kw)
+
+
+def test_bad_observer_gain():
+    with pytest.raises(ConfigError, match="k"):
+        LuGreObserver(k=-1.0)

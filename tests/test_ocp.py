@@ -1,0 +1,198 @@
+"""The optimal-control bound: known optima, collocation vs multiple shooting, solver status,
+failure messages, replay verification and the bound-below-closed-loops property."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from frictionlab.errors import ConfigError
+from frictionlab.integrate import Horizon
+from frictionlab.loop import simulate
+from frictionlab.model import LuGre, Plant
+from frictionlab.model.actuator import Actuator
+from frictionlab.model.reference import Expression, Sine, Step
+from frictionlab.ocp import BoundOptions, SolveError, bound
+from frictionlab.ocp.collocation import radau_coefficients, transcribe
+from frictionlab.ocp.problem import limits_for, smooth_plant_rhs
+from frictionlab.ocp.solve import rms_of, run_starts
+
+# Friction-free within round-off: |F| <= Fs = 1e-8 N·m against torques of order 1e-2 N·m; σ0 = Fs
+# keeps z of order one and its relaxation rate |v|, so the "frictionless" plant is not stiff.
+FRICTIONLESS = LuGre(sigma0=1e-8, sigma1=0.0, sigma2=0.0, Fc=1e-8, Fs=1e-8, vs=0.1)
+M = 0.0025
+
+
+@pytest.mark.parametrize("d", [3, 4, 5])
+def test_radau_coefficients_integrate_and_differentiate_polynomials(d):
+    tau, C, B = radau_coefficients(d)
+    for k in range(2 * d - 1):  # Radau quadrature is exact to degree 2d - 2
+        assert np.dot(B, tau[1:] ** k) == pytest.approx(1 / (k + 1), rel=1e-12)
+    for k in range(d + 1):      # the interpolant on d + 1 nodes differentiates degree <= d exactly
+        deriv = C.T @ tau**k
+        assert np.allclose(deriv[1:], k * tau[1:] ** max(k - 1, 0) if k else 0, atol=1e-10)
+
+
+def test_double_integrator_closed_form():
+    """x_r = A t²/2 needs acceleration A, the limit allows b = u_max/m < A. Any admissible x has
+    x(t) <= b t²/2, so e(t) >= (A - b) t²/2 pointwise and u = u_max is optimal:
+    RMS = (A - b) T² / sqrt(20)."""
+    A, b, T = 4.0, 1.0, 1.0
+    plant = Plant(m=M, friction=FRICTIONLESS)
+    res = bound(plant, Expression(f"0.5*{A}*t**2"), t_end=T, opts=BoundOptions(N=20, u_max=M * b),
+                starts=("inverse_dynamics",), mesh_check=False)
+    assert res.status == "Solve_Succeeded"
+    exact = (A - b) * T**2 / math.sqrt(20)
+    # Radau (d = 3) integrates the degree-4 error exactly and the optimal x is quadratic, so only
+    # Ipopt's tolerance and the 1e-8 N·m of residual friction remain: 1e-6 relative.
+    assert res.rms_bound_rad == pytest.approx(exact, rel=1e-6)
+    assert np.allclose(res.u, M * b, rtol=1e-6)
+    # The open-loop replay on the exact plant agrees too (no unstable friction branch here).
+    assert res.replay_open["ratio"] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_frictionless_loose_limits_bound_is_near_zero():
+    plant = Plant(m=M, friction=FRICTIONLESS)
+    # Starts at rest like the plant (x_r(0) = ẋ_r(0) = 0); needs |m ẍ_r| <= 0.0025·0.25·π² ≈ 0.006 N·m.
+    ref = Expression("0.25*(1-cos(pi*t))")
+    res = bound(plant, ref, t_end=2.0, opts=BoundOptions(N=100, u_max=1.0), starts=("inverse_dynamics",),
+                mesh_check=False)
+    assert res.status == "Solve_Succeeded"
+    # A torque held over h = 0.02 s follows ẍ_r to O(h): position error ~ h²·|ẍ_r'|·h/12 ~ 1e-6 rad
+    # between grid points; the RMS of x_r itself is 0.31 rad.
+    assert res.rms_bound_rad < 1e-5
+    assert any("does not bind" in n for n in res.notes)
+
+
+def _shooting_bound(plant, ref, T, M_int, u_max, eps_v, substeps, U0):
+    """Independent reference: multiple shooting with RK4 (``substeps`` per interval), the cost as
+    an RK4 quadrature of (x_r − x)², torque piecewise constant on M_int intervals."""
+    h = T / M_int
+    x, u, t = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("t")
+    xr = ref.expr(t)
+    f, _ = smooth_plant_rhs(plant, x[:3], u, eps_v)
+    S = np.array([1.0, 1.0, plant.friction.z_max, 1.0])
+    rhs = ca.Function("rhs", [x, u, t], [ca.vertcat(f, (xr - x[0]) ** 2)])
+    xs, us, ts = ca.SX.sym("xs", 4), ca.SX.sym("us"), ca.SX.sym("ts")
+    xk, dt = xs * S, h / substeps
+    for i in range(substeps):
+        tk = ts + i * dt
+        k1 = rhs(xk, us, tk)
+        k2 = rhs(xk + dt / 2 * k1, us, tk + dt / 2)
+        k3 = rhs(xk + dt / 2 * k2, us, tk + dt / 2)
+        k4 = rhs(xk + dt * k3, us, tk + dt)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("step", [xs, us, ts], [xk / S])
+    Xv, Uv = ca.MX.sym("X", 4, M_int + 1), ca.MX.sym("U", 1, M_int)
+    Xn = step.map(M_int)(Xv[:, :-1], Uv, ca.DM(np.arange(M_int) * h).T)
+    g = ca.vertcat(Xv[:, 0], ca.vec(Xv[:, 1:] - Xn))
+    w = ca.vertcat(ca.vec(Xv), Uv.T)
+    nlp = {"x": w, "f": Xv[3, -1] / T / 1e-6, "g": g}
+    S_ = ca.nlpsol("shoot", "ipopt", nlp, {"ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10},
+                                           "print_time": False, "expand": True})
+    nx = 4 * (M_int + 1)
+    lbx = np.r_[np.full(nx, -np.inf), np.full(M_int, -u_max)]
+    ubx = np.r_[np.full(nx, np.inf), np.full(M_int, u_max)]
+    # Start from U0 and the states it produces (forward RK4), so both methods are compared at
+    # the same local optimum of this non-convex problem rather than at two different ones.
+    Xs = [np.zeros(4)]
+    for k in range(M_int):
+        Xs.append(np.asarray(step(Xs[-1], U0[k], k * h)).ravel())
+    sol = S_(x0=np.r_[np.concatenate(Xs), U0], lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+    assert S_.stats()["return_status"] == "Solve_Succeeded"
+    return math.sqrt(float(sol["f"]) * 1e-6)
+
+
+def test_collocation_agrees_with_multiple_shooting():
+    """A 0.6 s step on the paper's LuGre axis, torque limit binding (0.3 N·m < Fs), the torque
+    held over 30 intervals of 20 ms in both methods: collocation refines each into 8 Radau
+    intervals, shooting takes 160 RK4 steps of 0.125 ms (40 steps of 0.5 ms were 10x off: the
+    smoothed |v| with ε_v = 1e-3 rad/s makes the dynamics near v = 0 too stiff for them)."""
+    plant = Plant()
+    ref = Step(amplitude=0.05, t0=0.1, rise=0.2)
+    T, eps = 0.6, 1e-3
+    res = bound(plant, ref, t_end=T, opts=BoundOptions(N=240, hold=0.02, u_max=0.3, eps_v=eps),
+                starts=("inverse_dynamics",), mesh_check=False)
+    assert res.status == "Solve_Succeeded"
+    shoot = _shooting_bound(plant, ref, T, 30, 0.3, eps, 160, res.u[::8])
+    # Two discretisations of one continuous problem (same torque space); measured agreement 4e-5
+    # relative (collocation is mesh-converged: N = 240/480/960 agree to 1e-4), asserted at 1e-3.
+    assert res.rms_bound_rad == pytest.approx(shoot, rel=1e-3)
+
+
+def test_hold_and_rate_limit_are_respected():
+    plant = Plant()
+    ref = Sine(amplitude=0.2, frequency=0.5)
+    res = bound(plant, ref, t_end=1.0, opts=BoundOptions(N=100, hold=0.05, u_max=0.35, rate_max=5.0),
+                starts=("inverse_dynamics",), mesh_check=False)
+    assert res.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    blocks = res.u.reshape(20, 5)
+    assert np.all(blocks == blocks[:, :1])                      # constant over each 0.05 s hold
+    assert np.max(np.abs(np.diff(blocks[:, 0]))) <= 5.0 * 0.05 * (1 + 1e-6)
+    assert np.max(np.abs(res.u)) <= 0.35 * (1 + 1e-6)
+
+
+def test_failed_solve_raises_with_status_and_advice():
+    with pytest.raises(SolveError) as info:
+        bound(Plant(), Sine(amplitude=0.2, frequency=0.5), t_end=1.0, opts=BoundOptions(N=50, u_max=0.3, max_iter=2),
+              starts=("inverse_dynamics",), mesh_check=False)
+    msg = str(info.value)
+    assert info.value.status == "Maximum_Iterations_Exceeded"
+    assert "Maximum_Iterations_Exceeded" in msg and "raise max_iter" in msg
+
+
+@pytest.mark.parametrize("kw, field", [({"N": 0}, "N"), ({"degree": 2}, "degree"), ({"u_max": -1.0}, "u_max"),
+                                       ({"eps_v": 0.0}, "eps_v"), ({"hold": float("nan")}, "hold")])
+def test_bad_options_are_config_errors(kw, field):
+    with pytest.raises(ConfigError, match=field):
+        BoundOptions(**kw)
+
+
+def test_hold_must_divide_horizon():
+    with pytest.raises(ConfigError, match="hold"):
+        transcribe(Plant(), Sine(), BoundOptions(N=10, hold=0.3), 1.0)
+
+
+def test_default_limit_and_override():
+    assert limits_for(Actuator())[0] == 0.3
+    assert limits_for(Actuator(u_max=0.5))[0] == 0.5
+    assert limits_for(Actuator(u_max=0.5), 0.4)[0] == 0.4
+    with pytest.raises(ConfigError, match="u_max"):
+        limits_for(Actuator(), -1.0)
+
+
+def test_replay_verification_on_reduced_horizon(paper):
+    """Paper plant over 2 s. Without a limit the stabilised replay reproduces the optimiser's
+    RMS; under the binding default limit the back-off replay does (10% is the issue's criterion)."""
+    loose = bound(paper.plant, paper.reference, t_end=2.0, opts=BoundOptions(N=400), starts=("inverse_dynamics",),
+                  mesh_check=False)
+    assert abs(loose.replay_stabilised["ratio"] - 1) <= 0.1
+    tight = bound(paper.plant, paper.reference, t_end=2.0, opts=BoundOptions(N=200, u_max=0.3),
+                  starts=("inverse_dynamics",), mesh_check=False)
+    assert tight.replay_backoff["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert abs(tight.replay_backoff["ratio"] - 1) <= 0.1
+
+
+def test_bound_never_exceeds_the_closed_loops(paper):
+    """A closed-loop trajectory is feasible, so the best found (from several starts, one of them
+    the NPD loop's own trajectory) must not exceed any closed loop's RMS under the same limit."""
+    T, u_max = 2.0, 0.3
+    case = paper.case("npd_nl_rej")
+    res = bound(paper.plant, paper.reference, t_end=T, opts=BoundOptions(N=200, u_max=u_max),
+                starts=("inverse_dynamics", "loop"), loop_case=case, mesh_check=False)
+    assert [s["status"] for s in res.starts] == ["Solve_Succeeded"] * 2
+    loops = [simulate(paper.plant, paper.reference, c, horizon=Horizon(T, 1e-3), tol=paper.tolerances,
+                      actuator=Actuator(u_max=u_max)).metrics["rms_rad"] for c in paper.cases]
+    assert res.rms_bound_rad <= min(loops)
+    assert res.rms_bound_rad == min(s["rms_rad"] for s in res.starts)
+
+
+def test_homotopy_start_reaches_the_target_smoothing(paper):
+    from frictionlab.ocp.collocation import transcribe as tr_
+
+    opts = BoundOptions(N=100, u_max=0.3)
+    tr = tr_(paper.plant, paper.reference, opts, 1.0)
+    records, sols = run_starts(tr, paper.plant, paper.reference, opts, starts=("homotopy",))
+    assert records[0]["status"] == "Solve_Succeeded"
+    assert records[0]["rms_rad"] == pytest.approx(rms_of(sols[0][1]))

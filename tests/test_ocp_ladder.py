@@ -1,0 +1,56 @@
+"""Ladder, frontier, their plots, the ``bound`` CLI and the benchmark script on short horizons."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from frictionlab.cli import main
+from frictionlab.ocp.ladder import BOUND, MODEL_BASED, plot_frontier, plot_ladder, run_frontier, run_ladder
+
+
+def test_ladder_rows_and_bound_below_every_rung(paper):
+    rows = run_ladder(paper, u_max=0.3, N=100, t_end=1.0, starts=("inverse_dynamics",))
+    assert [r["rung"] for r in rows][-2:] == [MODEL_BASED, BOUND]
+    assert len(rows) == 6
+    bound_rms = rows[-1]["rms_rad"]
+    assert all(bound_rms <= r["rms_rad"] for r in rows[:-1])
+    fig, ax = plot_ladder(rows)
+    assert len(ax.patches) == 6
+
+
+def test_frontier_rows_cover_every_limit(paper):
+    limits = [0.2, 0.25, 0.3, 0.35, 0.45, float("inf")]
+    rows = run_frontier(paper, limits, N=50, t_end=0.5)
+    for um in limits:
+        rungs = [r["rung"] for r in rows if r["u_max_Nm"] == um]
+        assert BOUND in rungs and MODEL_BASED in rungs and len(rungs) == 6
+    b = {r["u_max_Nm"]: r["rms_rad"] for r in rows if r["rung"] == BOUND}
+    # A looser limit can only help (same mesh; 1e-7 rad absolute slack for solver tolerance).
+    vals = [b[u] for u in sorted(limits)]
+    assert all(x >= y - 1e-7 for x, y in zip(vals, vals[1:]))
+    fig, ax = plot_frontier(rows)
+    assert len([ln for ln in ax.lines if not ln.get_label().startswith("_")]) == 6  # plus the "no limit" marker
+
+
+def test_cli_bound_json(capsys):
+    rc = main(["bound", "paper", "--json", "--t-end", "1", "--N", "100", "--starts", "inverse_dynamics",
+               "--no-mesh-check"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("status", "rms_bound_rad", "rms_replay_rad", "iterations", "solve_wall_s"):
+        assert key in out
+    assert out["status"] == "Solve_Succeeded" and out["u_max_Nm"] == 0.3
+    assert np.isfinite(out["rms_bound_rad"])
+
+
+def test_cli_bound_bad_start(capsys):
+    assert main(["bound", "paper", "--starts", "nonsense"]) == 2
+    assert "--starts" in capsys.readouterr().err
+
+
+def test_bench_script_runs():
+    out = subprocess.run([sys.executable, "scripts/bench_ocp.py", "--N", "50", "100", "--t-end", "1"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    assert "warm" in out and "iterations" in out
