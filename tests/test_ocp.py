@@ -15,7 +15,7 @@ from frictionlab.model.actuator import Actuator
 from frictionlab.model.reference import Expression, Sine, Step
 from frictionlab.ocp import BoundOptions, SolveError, bound
 from frictionlab.ocp.collocation import radau_coefficients, transcribe
-from frictionlab.ocp.problem import limits_for, smooth_plant_rhs
+from frictionlab.ocp.problem import DEFAULT_U_MAX, limits_for, smooth_plant_rhs
 from frictionlab.ocp.solve import rms_of, run_starts
 
 # Friction-free within round-off: |F| <= Fs = 1e-8 N·m against torques of order 1e-2 N·m; σ0 = Fs
@@ -155,7 +155,7 @@ def test_hold_must_divide_horizon():
 
 
 def test_default_limit_and_override():
-    assert limits_for(Actuator())[0] == 0.3
+    assert limits_for(Actuator())[0] == DEFAULT_U_MAX == 0.4
     assert limits_for(Actuator(u_max=0.5))[0] == 0.5
     assert limits_for(Actuator(u_max=0.5), 0.4)[0] == 0.4
     with pytest.raises(ConfigError, match="u_max"):
@@ -196,3 +196,23 @@ def test_homotopy_start_reaches_the_target_smoothing(paper):
     records, sols = run_starts(tr, paper.plant, paper.reference, opts, starts=("homotopy",))
     assert records[0]["status"] == "Solve_Succeeded"
     assert records[0]["rms_rad"] == pytest.approx(rms_of(sols[0][1]))
+
+
+def test_exact_tracking_feasibility_from_inverse_dynamics():
+    """Where the reference's exact inverse-dynamics torque is within the limit the result says so
+    (the continuous-time bound is 0); where the limit cuts it, it does not."""
+    from frictionlab.ocp.guess import inverse_dynamics_torque
+
+    plant, ref, T = Plant(), Sine(amplitude=0.2, frequency=0.5), 1.0
+    tr = transcribe(plant, ref, BoundOptions(N=50), T)
+    _, u = inverse_dynamics_torque(tr, plant, ref)
+    peak = float(np.max(np.abs(u)))
+    # Independent check of the torque: m·ẍ_r + F along the reference, F ≈ ±Fs-ish while sliding.
+    assert plant.friction.Fc * 0.5 < peak < plant.friction.Fs + plant.m * 0.2 * (2 * np.pi * 0.5) ** 2 + 1e-9
+    loose = bound(plant, ref, t_end=T, opts=BoundOptions(N=50, u_max=1.5 * peak), starts=("inverse_dynamics",),
+                  mesh_check=False)
+    assert loose.inverse_dynamics["exact_tracking_feasible"]
+    assert any("exact tracking is feasible" in n for n in loose.notes)
+    tight = bound(plant, ref, t_end=T, opts=BoundOptions(N=50, u_max=0.9 * peak), starts=("inverse_dynamics",),
+                  mesh_check=False)
+    assert not tight.inverse_dynamics["exact_tracking_feasible"]

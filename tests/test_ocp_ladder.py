@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 
+from frictionlab.ocp.problem import DEFAULT_U_MAX
 from frictionlab.cli import main
 from frictionlab.ocp.ladder import BOUND, MODEL_BASED, plot_frontier, plot_ladder, run_frontier, run_ladder
 
@@ -41,7 +42,7 @@ def test_cli_bound_json(capsys):
     out = json.loads(capsys.readouterr().out)
     for key in ("status", "rms_bound_rad", "rms_replay_rad", "iterations", "solve_wall_s"):
         assert key in out
-    assert out["status"] == "Solve_Succeeded" and out["u_max_Nm"] == 0.3
+    assert out["status"] == "Solve_Succeeded" and out["u_max_Nm"] == DEFAULT_U_MAX
     assert np.isfinite(out["rms_bound_rad"])
 
 

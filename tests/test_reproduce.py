@@ -10,7 +10,8 @@ from frictionlab.cli import main
 from frictionlab.studies import reproduce
 
 FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
-         "rms_table.csv", "sensitivity.csv", "report.md"]
+         "rms_table.csv", "sensitivity.csv", "report.md", "sampling.csv", "sampling.png",
+         "ladder.csv", "ladder.png", "frontier.csv", "frontier.png"]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,11 @@ def test_reduced_reproduce_writes_report(tmp_path, capsys):
     assert len(eps) >= 4 and min(eps) <= 1e-4 and max(eps) >= 1e-1
     assert len({float(r["value"]) for r in sens if r["parameter"] == "horizon"}) >= 3
     report = (tmp_path / "report.md").read_text()
-    assert "What the paper does not say" in report and "## Sensitivity" in report
+    for section in ("What the paper does not say", "## Sensitivity", "## The digital servo loop",
+                    "optimal-control ladder", "### Frontier"):
+        assert section in report, section
+    ladder = list(csv.DictReader(open(tmp_path / "ladder.csv")))
+    assert len(ladder) == 6 and "bound" in ladder[-1]["rung"].lower()
     out = capsys.readouterr().out
     assert out.count(" rms ") == len(rows)  # one progress line per case
 

@@ -13,6 +13,7 @@ def register(sub):
     p.add_argument("--t-end", type=float, help="override the horizon [s] (e.g. a quick check)")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study")
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-loop study")
+    p.add_argument("--no-bound", action="store_true", help="skip the optimal-control ladder and frontier")
     p.set_defaults(func=run)
 
 
@@ -25,6 +26,6 @@ def run(args):
         import dataclasses
 
         sc = dataclasses.replace(sc, horizon=Horizon(t_end=args.t_end, dt_out=sc.horizon.dt_out))
-    extra = [] if args.no_sampled else [sections.sampling_section]
+    extra = ([] if args.no_sampled else [sections.sampling_section]) + ([] if args.no_bound else [sections.ladder_section])
     write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity, extra_sections=extra)
     return 0

@@ -28,6 +28,19 @@ def _block_mean(tr: Transcription, u_points: np.ndarray) -> np.ndarray:
 def inverse_dynamics(tr: Transcription, plant: Plant, ref: Reference, u_max: float,
                      tol: Tolerances = Tolerances()) -> np.ndarray:
     """w0 from the reference's inverse dynamics, torque clipped to ±u_max."""
+    return clipped(tr, *inverse_dynamics_torque(tr, plant, ref, tol), u_max)
+
+
+def clipped(tr: Transcription, X: np.ndarray, u_points: np.ndarray, u_max: float) -> np.ndarray:
+    """w0 from states and a torque at the collocation points, the torque averaged per hold block
+    and clipped to ±u_max."""
+    return tr.pack(X, np.clip(_block_mean(tr, u_points), -u_max, u_max))
+
+
+def inverse_dynamics_torque(tr: Transcription, plant: Plant, ref: Reference,
+                            tol: Tolerances = Tolerances()) -> tuple[np.ndarray, np.ndarray]:
+    """States (x_r, ẋ_r, z along ẋ_r) and the exact torque m·ẍ_r + F at the collocation points:
+    the torque that makes the exact plant follow the reference exactly."""
     tp = tr.mesh.points()
     t, z = ca.SX.sym("t"), ca.SX.sym("z")
     _, vr, ar = derivatives(ref, t)
@@ -39,16 +52,14 @@ def inverse_dynamics(tr: Transcription, plant: Plant, ref: Reference, u_max: flo
     rp = tr.ref_points
     _, force = lugre(plant.friction, ca.DM(zp), ca.DM(rp["vr"]))
     u = plant.m * rp["ar"] + np.asarray(force).ravel()
-    U = np.clip(_block_mean(tr, u), -u_max, u_max)
-    return tr.pack(np.vstack([rp["xr"], rp["vr"], zp]), U)
+    return np.vstack([rp["xr"], rp["vr"], zp]), u
 
 
 def from_trajectory(tr: Transcription, res: SimResult, u_max: float) -> np.ndarray:
     """w0 from a simulated trajectory (linear interpolation onto the collocation points)."""
     tp = tr.mesh.points()
     X = np.vstack([np.interp(tp, res.t, getattr(res, k)) for k in ("x", "v", "z")])
-    u = np.interp(tp, res.t, res.u)
-    return tr.pack(X, np.clip(_block_mean(tr, u), -u_max, u_max))
+    return clipped(tr, X, np.interp(tp, res.t, res.u), u_max)
 
 
 def refine(tr_fine: Transcription, tr_coarse: Transcription, w_coarse: np.ndarray) -> np.ndarray:

@@ -72,6 +72,10 @@ def _bound_row(res) -> dict:
             f"{s['replay_ratio']:.3g}")
     if mesh and "rel_change" in mesh:
         note += f", mesh N->2N change {100 * mesh['rel_change']:.2g}%"
+    idyn = s.get("inverse_dynamics") or {}
+    if idyn.get("exact_tracking_feasible"):
+        note += (f"; the exact inverse-dynamics torque (peak {idyn['peak_torque_Nm']:.3g} N·m) is within the limit, so "
+                 "exact tracking is feasible: the continuous-time bound is 0")
     return {"rung": BOUND, "case": "bound", "rms_rad": res.rms_bound_rad, "max_abs_torque_Nm": s["max_abs_torque_Nm"],
             "notes": note, "summary": s}
 

@@ -103,10 +103,13 @@ def smooth_plant_rhs(plant: Plant, x, u, eps_v):
 
 
 #: Torque limit used when neither the scenario's [actuator] nor --umax sets one [N·m]. The paper
-#: gives no limit, and without a binding one the bound is ~0. 0.3 N·m lies between the Coulomb
-#: (0.22) and static (0.39) friction levels: the axis can slide but not overpower the breakaway
-#: peak at once, and it is below the 0.38 N·m peak torque of the paper's closed loops.
-DEFAULT_U_MAX = 0.3
+#: gives no limit. 0.4 N·m is just above the static friction level Fs = 0.39 N·m, the smallest
+#: round limit under which every closed loop of the paper still breaks away (below Fs the PD and
+#: NPD loops stay stuck, see the frontier); the ladder of the report uses the same limit. It
+#: binds for the loops whose peak torque exceeds it; for the bound it does not bind, so the bound
+#: is ~0 up to discretisation, which the notes say. Limits below Fs make Ipopt exploit the
+#: bristle dynamics with torque wiggles a 20 ms mesh cannot resolve (docs/ocp.md).
+DEFAULT_U_MAX = 0.4
 
 
 def limits_for(actuator, u_max: float | None = None, rate_max: float | None = None) -> tuple[float, float, str]:

@@ -39,6 +39,7 @@ class BoundResult:
     replay_stabilised: dict = field(default_factory=dict)
     replay_backoff: dict = field(default_factory=dict)
     mesh: dict | None = None
+    inverse_dynamics: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     w: np.ndarray | None = field(default=None, repr=False)
     lam_x: np.ndarray | None = field(default=None, repr=False)
@@ -65,7 +66,7 @@ class BoundResult:
             "rms_achievable_rad": (self.replay_backoff or {}).get("rms_replay_rad", rs.get("rms_rad")),
             "iterations": self.iterations, "solve_wall_s": self.solve_wall_s, "best_start": self.best_start,
             "starts": self.starts, "starts_spread_rad": f(self.spread_rad),
-            "mesh_check": self.mesh, "u_max_Nm": f(self.u_max), "rate_max_Nm_per_s": f(self.rate_max),
+            "mesh_check": self.mesh, "inverse_dynamics": self.inverse_dynamics or None, "u_max_Nm": f(self.u_max), "rate_max_Nm_per_s": f(self.rate_max),
             "hold_s": self.hold, "N": self.N, "degree": self.degree, "eps_v_rad_per_s": self.eps_v,
             "t_end_s": self.t_end, "max_abs_torque_Nm": float(np.max(np.abs(self.u))), "notes": self.notes,
         }

@@ -58,13 +58,15 @@ def _solve(tr, w0, opts, eps_v, label, **kw):
 
 
 def run_starts(tr: Transcription, plant: Plant, ref: Reference, opts: BoundOptions, *, starts=STARTS,
-               loop_case: Case | None = None, loop_result=None, tol: Tolerances = Tolerances()) -> tuple[list, list]:
+               loop_case: Case | None = None, loop_result=None, tol: Tolerances = Tolerances(),
+               inverse=None) -> tuple[list, list]:
     """Solve from each start. Returns (records, solutions); a failed start is recorded, not raised.
 
     The ``loop`` start uses ``loop_result`` (a SimResult run with the same saturation) when given,
     else simulates ``loop_case`` with |u| <= u_max."""
     records, sols = [], []
-    w_id = guess.inverse_dynamics(tr, plant, ref, opts.u_max, tol)
+    X_id, u_id = inverse if inverse is not None else guess.inverse_dynamics_torque(tr, plant, ref, tol)
+    w_id = guess.clipped(tr, X_id, u_id, opts.u_max)
     for name in starts:
         if name == "inverse_dynamics":
             sol = _solve(tr, w_id, opts, opts.eps_v, "bound (inverse-dynamics start)")
@@ -103,14 +105,15 @@ def stabilised_gains(plant: Plant) -> tuple[float, float]:
 
 def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = BoundOptions(),
           starts=STARTS, loop_case: Case | None = None, loop_result=None, mesh_check: bool = True,
-          tol: Tolerances = Tolerances()) -> BoundResult:
+          backoff: bool = True, tol: Tolerances = Tolerances()) -> BoundResult:
     """Best tracking RMS [rad] over [0, t_end] under ``opts``' limits, with replays and mesh check.
 
     Raises SolveError (Ipopt's status, iterations and what to change) when no start converges.
     """
     tr = transcribe(plant, ref, opts, t_end)
+    inverse = guess.inverse_dynamics_torque(tr, plant, ref, tol)
     records, sols = run_starts(tr, plant, ref, opts, starts=starts, loop_case=loop_case, loop_result=loop_result,
-                               tol=tol)
+                               tol=tol, inverse=inverse)
     ok = [(n, s) for n, s in sols if s["success"]]
     if not ok:
         worst = sols[-1][1] if sols else {"status": "no start run", "iterations": 0}
@@ -128,6 +131,7 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
                       xr=sample_reference(ref, tr.mesh.grid())["xr"],
                       starts=records, w=best["w"], lam_x=best["lam_x"], lam_g=best["lam_g"])
     res.transcription = tr
+    res.inverse_dynamics = exact_tracking_check(tr, inverse[1], opts)
     nodes = tr.nodes(X)
     for key, gains in (("replay_open", (0.0, 0.0)), ("replay_stabilised", stabilised_gains(plant))):
         rp = replay(plant, ref, tr.mesh, nodes, res.u, u_max=opts.u_max, kp=gains[0], kd=gains[1], tol=tol)
@@ -135,12 +139,26 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
         setattr(res, key, {"rms_rad": rp["rms_rad"], "ratio": ratio, "within_10pct": bool(abs(ratio - 1) <= 0.1),
                            "rms_correction_Nm": rp["rms_correction_Nm"], "kp": gains[0], "kd": gains[1],
                            "wall_s": rp["wall_s"]})
-    if math.isfinite(opts.u_max):
+    # The back-off check verifies an optimum that rides the limit; where the limit does not bind
+    # it would only re-solve a different, binding problem.
+    if backoff and _binds(res):
         res.replay_backoff = backoff_replay(tr, best, plant, ref, opts, tol)
     if mesh_check:
         res.mesh = check_mesh(tr, best, plant, ref, opts, t_end)
     res.notes = notes_for(res, plant)
     return res
+
+
+def exact_tracking_check(tr: Transcription, u: np.ndarray, opts: BoundOptions) -> dict:
+    """Does the reference's exact inverse-dynamics torque satisfy the limits? Then a controller
+    with full knowledge tracks exactly (RMS 0) in continuous time, and the optimiser's small
+    number is the residue of holding the torque constant over each interval. ``u``: that torque
+    at the collocation points."""
+    peak = float(np.max(np.abs(u)))
+    tp = tr.mesh.points()
+    rate = float(np.max(np.abs(np.diff(u) / np.diff(tp)))) if u.size > 1 else 0.0
+    feasible = peak <= opts.u_max and rate <= opts.rate_max and opts.hold is None
+    return {"peak_torque_Nm": peak, "peak_rate_Nm_per_s": rate, "exact_tracking_feasible": bool(feasible)}
 
 
 def backoff_replay(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts: BoundOptions,
@@ -180,15 +198,26 @@ def check_mesh(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts
     if sol["success"]:
         rms2 = rms_of(sol)
         rel = abs(rms2 - rms1) / max(rms2, 1e-300)
-        out.update({"rms_2N_rad": rms2, "rel_change": rel, "within_5pct": bool(rel < 0.05)})
+        out.update({"rms_2N_rad": rms2, "abs_change_rad": abs(rms2 - rms1), "rel_change": rel,
+                    "within_5pct": bool(rel < 0.05)})
     return out
+
+
+def _binds(res: BoundResult) -> bool:
+    """Whether the optimal torque reaches the torque limit."""
+    return math.isfinite(res.u_max) and float(np.max(np.abs(res.u))) >= 0.999 * res.u_max
 
 
 def notes_for(res: BoundResult, plant: Plant) -> list[str]:
     fr = plant.friction
     notes = ["local optimum of a non-convex NLP: an achievable benchmark with full knowledge of plant and "
              "reference, tight where the starts agree; not a certified lower bound"]
-    if not math.isfinite(res.u_max) or float(np.max(np.abs(res.u))) < 0.999 * res.u_max:
+    idyn = res.inverse_dynamics
+    if idyn.get("exact_tracking_feasible"):
+        notes.append(f"the reference's inverse-dynamics torque (peak {idyn['peak_torque_Nm']:.4g} N·m) satisfies the "
+                     f"limits: with full knowledge exact tracking is feasible, the bound in continuous time is 0, and "
+                     f"{res.rms_bound_rad:.3g} rad is the residue of a torque held over {res.t_end / res.N:.3g} s intervals")
+    if not _binds(res):
         notes.append("the torque limit does not bind: the bound is (near) zero up to discretisation, a valid answer")
     if res.u_max <= fr.Fc:
         notes.append(f"u_max = {res.u_max:g} N·m <= Fc = {fr.Fc:g} N·m: the axis cannot slide, only deflect "
