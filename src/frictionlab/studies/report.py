@@ -54,13 +54,14 @@ def _fig4(sc: Scenario, out: Path) -> None:
     return ol
 
 
+def _rms_diff(a, b) -> float:
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
 def _open_loop_rows(ol) -> list[dict]:
-    rows = []
-    for name, est in ol.estimates.items():
-        rms = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2)))  # noqa: E731
-        rows.append({"observer": name, "rms_x_err_rad": rms(est["xhat"], ol.x), "rms_v_err_rad_s": rms(est["vhat"], ol.v),
-                     "rms_F_err_Nm": rms(est["Fhat"], ol.F)})
-    return rows
+    return [{"observer": name, "rms_x_err_rad": _rms_diff(est["xhat"], ol.x),
+             "rms_v_err_rad_s": _rms_diff(est["vhat"], ol.v), "rms_F_err_Nm": _rms_diff(est["Fhat"], ol.F)}
+            for name, est in ol.estimates.items()]
 
 
 def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: bool = True,
