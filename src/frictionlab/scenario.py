@@ -6,7 +6,6 @@ the key, the value and what is allowed.
 """
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -21,6 +20,8 @@ from .model.friction import LuGre
 from .model.plant import Plant
 from .model.reference import Expression, PaperReference, Reference, Sine, Step
 from .observers.eso import ESO
+from .sampled.discrete import check_ts
+from .sampled.loop import check_noise_std, encoder_step
 
 REFERENCE_KINDS = {"paper": PaperReference, "step": Step, "sine": Sine, "expression": Expression}
 OBSERVER_DISCRETISATIONS = ("euler", "zoh")
@@ -42,19 +43,15 @@ class Sampling:
     seed: int = 0
 
     def __post_init__(self):
-        if isinstance(self.Ts, bool) or not isinstance(self.Ts, (int, float)) or not math.isfinite(self.Ts) or self.Ts <= 0:
-            raise ConfigError(f"sampling.Ts = {self.Ts!r} is invalid: must be a finite number > 0 [s]")
+        # The same checks guard simulate_sampled's keyword arguments: one rule, one message.
+        check_ts(self.Ts)
+        encoder_step(self.encoder_counts)
+        check_noise_std(self.noise_std)
         if self.discretisation not in OBSERVER_DISCRETISATIONS:
             raise ConfigError(f"sampling.discretisation = {self.discretisation!r} is invalid: "
                               f"must be one of {list(OBSERVER_DISCRETISATIONS)}")
         if not isinstance(self.delay, bool):
             raise ConfigError(f"sampling.delay = {self.delay!r} is invalid: must be true or false")
-        if self.encoder_counts is not None and (isinstance(self.encoder_counts, bool) or not isinstance(self.encoder_counts, int)
-                                                or self.encoder_counts < 1):
-            raise ConfigError(f"sampling.encoder_counts = {self.encoder_counts!r} is invalid: must be an integer >= 1 "
-                              f"(counts per revolution), or omitted for an ideal sensor")
-        if isinstance(self.noise_std, bool) or not isinstance(self.noise_std, (int, float)) or not math.isfinite(self.noise_std) or self.noise_std < 0:
-            raise ConfigError(f"sampling.noise_std = {self.noise_std!r} is invalid: must be a finite number >= 0 [rad]")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"sampling.seed = {self.seed!r} is invalid: must be an integer >= 0")
 

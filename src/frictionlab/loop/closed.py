@@ -72,25 +72,31 @@ def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuat
     return t, X, xdot, quad, outputs, np.array(scale)
 
 
+def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarray, tol: Tolerances, x0=None):
+    """Integrate a symbolic loop (t, X, Ẋ) on ``tgrid`` with its integrals ∫quad dt carried as
+    extra states. Returns (X on the grid, outputs on the grid, final integrals, wall s, stats);
+    x0 in physical units, zeros by default."""
+    nx, nq = X.numel(), quad.numel()
+    Xa = ca.SX.sym("Xa", nx + nq)
+    dae, _ = scaled_dae(t, Xa, ca.substitute(ca.vertcat(xdot, quad), X, Xa[:nx]), np.r_[scale, np.ones(nq)])
+    F = cvodes(name, dae, tgrid, tol)
+    x0 = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (nx,):
+        raise ConfigError(f"case {name!r}: x0 must have {nx} entries, got {x0.shape}")
+    out, wall, stats = run(F, case=name, x0=np.r_[x0 / scale, np.zeros(nq)])
+    Xg = out["xf"][:nx] * scale[:, None]
+    Y = np.asarray(ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)(tgrid[None, :], Xg))
+    return Xg, Y, out["xf"][nx:, -1], wall, stats
+
+
 def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Horizon(),
              tol: Tolerances = Tolerances(), actuator: Actuator = Actuator(), x0=None) -> SimResult:
     """Integrate one closed loop over ``horizon`` with CVODES; all states start at rest at 0
     unless ``x0`` (physical units, length 3 or 6) is given."""
     t, X, xdot, quad, outputs, scale = closed_loop_model(plant, ref, case, actuator)
     tgrid = horizon.grid()
-    nx, nq = X.numel(), quad.numel()
-    Xa = ca.SX.sym("Xa", nx + nq)                      # (X, ∫e² dt, ∫u² dt)
-    dae, _ = scaled_dae(t, Xa, ca.substitute(ca.vertcat(xdot, quad), X, Xa[:nx]), np.r_[scale, np.ones(nq)])
-    F = cvodes(f"closed_loop_{case.name}", dae, tgrid, tol)
-    x0 = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (nx,):
-        raise ConfigError(f"case {case.name!r}: x0 must have {nx} entries, got {x0.shape}")
-    out, wall, stats = run(F, case=case.name, x0=np.r_[x0 / scale, np.zeros(nq)])
-    Xg = out["xf"][:nx] * scale[:, None]
-    out_fn = ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)
-    Y = np.asarray(out_fn(tgrid[None, :], Xg))
+    Xg, Y, integrals, wall, stats = integrate_loop(case.name, t, X, xdot, quad, outputs, scale, tgrid, tol, x0)
     xr, vr, u, force, xh, vh, Fh = Y
-    e = xr - Xg[0]
-    metrics = tracking_metrics(tgrid, e, u, out["xf"][nx:, -1])
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, integrals)
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=xh, vhat=vh, Fhat=Fh,
                      u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)

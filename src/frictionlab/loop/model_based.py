@@ -4,7 +4,7 @@ rung of the ladder that knows the friction model but not the future.
     u = sat( ff·m·ẍ_r + kp (x_r − x) + kd (ẋ_r − v) + F̂ ),   F̂ from ``LuGreObserver``
 
 The controller measures position and velocity. State X = (x, v, z, ẑ), integrated by CVODES
-with the RMS of eq. (8) as a quadrature, as in ``closed.py``.
+with the RMS of eq. (8) integrated alongside, by ``closed.integrate_loop``.
 """
 
 from dataclasses import dataclass
@@ -14,11 +14,12 @@ import numpy as np
 
 from .._validate import check_fields, nonnegative, positive
 from ..errors import ConfigError
-from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
+from ..integrate import Horizon, Tolerances
 from ..model.actuator import Actuator
 from ..model.plant import Plant, plant_rhs
 from ..model.reference import Reference, derivatives
 from ..observers.lugre_known import LuGreObserver, lugre_observer_rhs
+from .closed import integrate_loop
 from .result import SimResult, tracking_metrics
 
 
@@ -60,15 +61,8 @@ def simulate_model_based(plant: Plant, ref: Reference, case: ModelBasedCase, *, 
     """Integrate the model-based loop with CVODES; x0 = (x, v, z, ẑ), zeros by default."""
     t, X, xdot, quad, outputs, scale = model_based_model(plant, ref, case, actuator)
     tgrid = horizon.grid()
-    dae, _ = scaled_dae(t, X, xdot, scale, quad)
-    F = cvodes(f"model_based_{case.name}", dae, tgrid, tol)
-    x0 = np.zeros(4) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (4,):
-        raise ConfigError(f"case {case.name!r}: x0 must have 4 entries (x, v, z, zhat), got {x0.shape}")
-    out, wall, stats = run(F, case=case.name, x0=x0 / scale)
-    Xg = out["xf"] * scale[:, None]
-    Y = np.asarray(ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)(tgrid[None, :], Xg))
+    Xg, Y, integrals, wall, stats = integrate_loop(case.name, t, X, xdot, quad, outputs, scale, tgrid, tol, x0)
     xr, vr, u, force, fhat = Y
-    metrics = tracking_metrics(tgrid, xr - Xg[0], u, out["qf"][:, -1])
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, integrals)
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=Xg[0], vhat=Xg[1], Fhat=fhat,
                      u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)

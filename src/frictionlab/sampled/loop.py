@@ -49,6 +49,12 @@ def encoder_step(counts: int | None) -> float:
     return 2 * np.pi / counts
 
 
+def check_noise_std(noise_std) -> float:
+    if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or not np.isfinite(noise_std) or noise_std < 0:
+        raise ConfigError(f"sampling.noise_std = {noise_std!r} is invalid: must be a finite number >= 0 [rad]")
+    return float(noise_std)
+
+
 def quantise(x, qstep):
     """Round x to the nearest multiple of qstep (identity where qstep = 0); both if_else branches
     stay finite (the divisor is never 0), so neither poisons the other (casadi#1805)."""
@@ -170,8 +176,7 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     """
     Ts = check_ts(Ts)
     qstep = encoder_step(encoder_counts)
-    if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or not np.isfinite(noise_std) or noise_std < 0:
-        raise ConfigError(f"sampling.noise_std = {noise_std!r} is invalid: must be a finite number >= 0 [rad]")
+    noise_std = check_noise_std(noise_std)
     N = int(round(horizon.t_end / Ts))
     if N < 1:
         raise ConfigError(f"sampling.Ts = {Ts!r} is invalid: must be <= horizon.t_end = {horizon.t_end!r}")

@@ -8,7 +8,7 @@ import numpy as np
 from ..errors import ConfigError, IntegrationError
 from ..integrate import Horizon
 from ..loop.closed import simulate
-from .loop import sample_step_function, simulate_sampled
+from .loop import encoder_step, sample_step_function, simulate_sampled
 
 STUDY_CASES = ("pd_lin_rej", "pd_nl_rej", "npd_nl_rej", "npd_lin_rej")
 
@@ -73,19 +73,15 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
                     rows.append(_failed(base, n, f"diverged: {exc}"))
                     continue
                 m = res.metrics
-                rows.append({**base, "encoder_counts": n, "encoder_step_rad": _qstep(n), "rms_rad": m["rms_rad"],
+                rows.append({**base, "encoder_counts": n, "encoder_step_rad": encoder_step(n), "rms_rad": m["rms_rad"],
                              "max_abs_error_rad": m["max_abs_error_rad"], "rms_torque_Nm": m["rms_torque_Nm"],
                              "max_abs_torque_Nm": m["max_abs_torque_Nm"], "status": "ok",
                              "sim_wall_s": res.sim_wall_s})
     return rows
 
 
-def _qstep(n):
-    return 0.0 if n is None else 2 * math.pi / n
-
-
 def _failed(base, n, why):
-    return {**base, "encoder_counts": n, "encoder_step_rad": _qstep(n), "rms_rad": math.nan,
+    return {**base, "encoder_counts": n, "encoder_step_rad": encoder_step(n), "rms_rad": math.nan,
             "max_abs_error_rad": math.nan, "rms_torque_Nm": math.nan, "max_abs_torque_Nm": math.nan,
             "status": why, "sim_wall_s": math.nan}
 
