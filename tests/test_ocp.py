@@ -52,17 +52,23 @@ def test_double_integrator_closed_form():
     assert res.replay_open["ratio"] == pytest.approx(1.0, abs=1e-4)
 
 
-def test_frictionless_loose_limits_bound_is_near_zero():
+def test_frictionless_loose_limits_bound_is_near_zero_and_converges_at_order_four():
     plant = Plant(m=M, friction=FRICTIONLESS)
     # Starts at rest like the plant (x_r(0) = ẋ_r(0) = 0); needs |m ẍ_r| <= 0.0025·0.25·π² ≈ 0.006 N·m.
     ref = Expression("0.25*(1-cos(pi*t))")
-    res = bound(plant, ref, t_end=2.0, opts=BoundOptions(N=100, u_max=1.0), starts=("inverse_dynamics",),
-                mesh_check=False)
-    assert res.status == "Solve_Succeeded"
-    # A torque held over h = 0.02 s follows ẍ_r to O(h): position error ~ h²·|ẍ_r'|·h/12 ~ 1e-6 rad
-    # between grid points; the RMS of x_r itself is 0.31 rad.
-    assert res.rms_bound_rad < 1e-5
-    assert any("does not bind" in n for n in res.notes)
+    rms = []
+    for N in (50, 100, 200):
+        res = bound(plant, ref, t_end=2.0, opts=BoundOptions(N=N, u_max=1.0), starts=("inverse_dynamics",),
+                    mesh_check=False)
+        assert res.status == "Solve_Succeeded"
+        rms.append(res.rms_bound_rad)
+    assert any("no actuator limit binds" in n for n in res.notes)
+    # Exact tracking is feasible, so the bound is the residue of a piecewise-linear torque: its
+    # O(h²) interpolation error, integrated twice over an interval, leaves an O(h⁴) position
+    # error. Measured 3.8e-8, 2.3e-9, 1.5e-10 rad (order 4.0); the RMS of x_r itself is 0.31 rad.
+    orders = np.log2(np.array(rms[:-1]) / np.array(rms[1:]))
+    assert rms[1] < 1e-7
+    assert np.all(orders > 3.5), orders
 
 
 def _shooting_bound(plant, ref, T, M_int, u_max, eps_v, substeps, U0):
@@ -162,14 +168,26 @@ def test_default_limit_and_override():
         limits_for(Actuator(), -1.0)
 
 
-def test_replay_verification_on_reduced_horizon(paper):
-    """Paper plant over 2 s. Without a limit the stabilised replay reproduces the optimiser's
-    RMS; under the binding default limit the back-off replay does (10% is the issue's criterion)."""
-    loose = bound(paper.plant, paper.reference, t_end=2.0, opts=BoundOptions(N=400), starts=("inverse_dynamics",),
-                  mesh_check=False)
-    assert abs(loose.replay_stabilised["ratio"] - 1) <= 0.1
+def test_replay_and_mesh_verification_where_the_rate_limit_binds(paper):
+    """Paper plant, a 2 s move and return (the friction flips at t = 1 s), |du/dt| <= 5 N·m/s
+    binding there: the stabilised replay on the exact plant reproduces the optimiser's RMS and
+    N vs 2N agree (the issue's 10 % and 5 %). Measured: bound 2.149e-4 / 2.020e-4 / 2.018e-4 rad
+    at N = 200 / 400 / 800 (h = 10 / 5 / 2.5 ms), replay ratio 1.0000, mesh change 0.09 %."""
+    ref = Expression("0.25*(1-cos(pi*t))")
+    res = bound(paper.plant, ref, t_end=2.0, opts=BoundOptions(N=400, u_max=0.4, rate_max=5.0), starts=("homotopy",),
+                tol=paper.tolerances)
+    assert res.binding == ["rate_max"]
+    assert res.peak_rate <= 5.0 * (1 + 1e-6)
+    assert abs(res.replay_stabilised["ratio"] - 1) <= 0.1
+    assert res.mesh["status"] == "Solve_Succeeded" and res.mesh["rel_change"] < 0.05
+
+
+def test_backoff_replay_where_the_torque_limit_binds(paper):
+    """Below Fs (0.3 N·m) the optimum rides the limit, so the stabilised replay has no authority
+    left; the back-off replay (optimum at 0.9·u_max replayed within u_max) reproduces its RMS."""
     tight = bound(paper.plant, paper.reference, t_end=2.0, opts=BoundOptions(N=200, u_max=0.3),
                   starts=("inverse_dynamics",), mesh_check=False)
+    assert "u_max" in tight.binding
     assert tight.replay_backoff["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     assert abs(tight.replay_backoff["ratio"] - 1) <= 0.1
 
@@ -185,7 +203,9 @@ def test_bound_never_exceeds_the_closed_loops(paper):
     loops = [simulate(paper.plant, paper.reference, c, horizon=Horizon(T, 1e-3), tol=paper.tolerances,
                       actuator=Actuator(u_max=u_max)).metrics["rms_rad"] for c in paper.cases]
     assert res.rms_bound_rad <= min(loops)
-    assert res.rms_bound_rad == min(s["rms_rad"] for s in res.starts)
+    # The starts are solved on the coarsest mesh of the sequence, the best one carried to N.
+    assert res.sequence[0]["rms_rad"] == min(s["rms_rad"] for s in res.starts)
+    assert res.rms_bound_rad == res.sequence[-1]["rms_rad"] and res.sequence[-1]["N"] == 200
 
 
 def test_homotopy_start_reaches_the_target_smoothing(paper):

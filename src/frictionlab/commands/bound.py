@@ -14,13 +14,19 @@ from ..ocp.solve import STARTS
 def register(sub):
     p = sub.add_parser("bound", help="optimal-control bound on the tracking RMS (Ipopt, Radau collocation)")
     p.add_argument("scenario", help="preset name or path to a scenario .toml")
-    p.add_argument("--N", type=int, default=1000, help="collocation intervals over the horizon (default 1000)")
-    p.add_argument("--umax", type=float, help="torque limit [N·m] (default: the scenario's [actuator], else 0.3)")
+    p.add_argument("--N", type=int, default=BoundOptions.N, help=f"collocation intervals over the horizon (default {BoundOptions.N})")
+    p.add_argument("--umax", type=float, help="torque limit [N·m] (default: the scenario's [actuator], else ocp.problem.DEFAULT_U_MAX = 0.4)")
     p.add_argument("--rate", type=float, help="torque rate limit [N·m/s] (default: the scenario's [actuator])")
     p.add_argument("--hold", help="hold the torque piecewise constant over this period [s], or 'Ts' for the "
                                   "scenario's sampling period")
     p.add_argument("--t-end", type=float, help="horizon [s] (default: the scenario's)")
     p.add_argument("--degree", type=int, default=3, help="Radau collocation degree (>= 3)")
+    p.add_argument("--refine", type=float, default=BoundOptions.refine,
+                   help="intervals this many times shorter where |dx_r/dt| < 3 vs (stick, breakaway, reversal); "
+                        f"N stays the total (default {BoundOptions.refine:g}; 1: uniform)")
+    p.add_argument("--sequence", type=int, default=BoundOptions.sequence,
+                   help="solve on N/2^K intervals first, then halve every interval K times (default "
+                        f"{BoundOptions.sequence}; 0: solve on N directly)")
     p.add_argument("--eps-v", type=float, default=EPS_V, help=f"smoothing of |v| [rad/s] (default {EPS_V:g})")
     p.add_argument("--starts", default=",".join(STARTS), help=f"comma-separated starts from {', '.join(STARTS)}")
     p.add_argument("--no-mesh-check", action="store_true", help="skip the N vs 2N re-solve")
@@ -53,7 +59,7 @@ def run(args):
     if not (math.isfinite(t_end) and t_end > 0):
         raise ConfigError(f"--t-end = {t_end!r} is invalid: must be a finite number > 0 [s]")
     opts = BoundOptions(N=args.N, degree=args.degree, u_max=u_max, rate_max=rate, hold=_hold(args.hold, sc),
-                        eps_v=args.eps_v, progress=args.progress and not args.json)
+                        eps_v=args.eps_v, refine=args.refine, sequence=args.sequence, progress=args.progress and not args.json)
     loop_case = next((c for c in sc.cases if c.name == "npd_nl_rej"), None) or \
         next((c for c in sc.cases if c.controller.a < 1 and c.observer is not None), None)
     try:

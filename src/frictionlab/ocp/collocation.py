@@ -1,14 +1,19 @@
-"""Direct Radau collocation of the bound: scaled states, piecewise-constant torque, quadrature cost.
+"""Direct Radau collocation of the bound: scaled states, piecewise-linear or held torque, quadrature cost.
 
 Each of N intervals of length h carries the scaled state ξ = x/S at its d Radau points τ_j in
-(0, 1] (the last one is the interval's end state, so continuity is built in), and one torque per
-hold block. The collocation equations Σ_r C_rj ξ_r = h f(Sξ_j, u)/S make the state polynomial
+(0, 1] (the last one is the interval's end state, so continuity is built in). The torque is
+continuous and piecewise linear between the N + 1 grid nodes, or, with a hold period, constant
+over each hold block. Piecewise linear, the bounds |u| <= u_max at the nodes hold everywhere,
+|u_{k+1} − u_k| <= rate·h is exactly |du/dt| <= rate, and the torques of a mesh are a subset of
+those of its halving, so N vs 2N compares two approximations of one continuous-time problem
+(with a torque held per interval instead, refining the mesh would change the problem: its optimum
+is the floor of a 20 ms staircase and falls with h even where exact tracking is feasible). The collocation equations Σ_r C_rj ξ_r = h f(Sξ_j, u)/S make the state polynomial
 satisfy the smoothed ODE at each point, and the cost is the Radau quadrature of (x_r − x)² over
 every interval, so the error between grid points counts (a cost sampled at the interval ends
 alone lets the optimiser hide error between them).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -40,21 +45,33 @@ def radau_coefficients(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Mesh:
-    """Uniform mesh: N intervals of length h over [0, t_end], d Radau points each, torque held
-    over ``per`` intervals (M = N/per values)."""
+    """Uniform mesh: N intervals of length h over [0, t_end], d Radau points each. Torque: linear
+    between the N + 1 nodes (``linear``, M = N + 1 values), or held over ``per`` intervals
+    (M = N/per values)."""
 
     t_end: float
     N: int
     d: int
     per: int
+    linear: bool = False
+    nodes: tuple | None = None  # the N + 1 grid times of a non-uniform mesh (None: uniform)
 
     @property
     def h(self) -> float:
+        """Mean interval length [s]."""
         return self.t_end / self.N
+
+    def widths(self) -> np.ndarray:
+        """The N interval lengths [s]."""
+        return np.diff(self.grid())
 
     @property
     def M(self) -> int:
-        return self.N // self.per
+        return self.N + 1 if self.linear else self.N // self.per
+
+    def rate_steps(self) -> np.ndarray:
+        """Times between successive torque values (M − 1), over which |Δu| <= rate·step [s]."""
+        return self.widths() if self.linear else np.full(self.M - 1, self.h * self.per)
 
     @property
     def tau(self) -> np.ndarray:
@@ -62,20 +79,61 @@ class Mesh:
 
     def grid(self) -> np.ndarray:
         """Interval boundaries, N + 1 times [s]."""
+        if self.nodes is not None:
+            return np.asarray(self.nodes, float)
         return np.linspace(0.0, self.t_end, self.N + 1)
 
     def points(self) -> np.ndarray:
         """Collocation times, interval-major, shape (N·d,) [s]."""
-        return (self.grid()[:-1, None] + self.h * self.tau[None, 1:]).ravel()
+        return (self.grid()[:-1, None] + self.widths()[:, None] * self.tau[None, 1:]).ravel()
 
     def control_grid(self) -> np.ndarray:
-        """Times at which the held torque changes, M + 1 values [s]."""
-        return np.linspace(0.0, self.t_end, self.M + 1)
+        """Linear torque: the M node times; held torque: the M + 1 times at which it changes [s]."""
+        return self.grid() if self.linear else np.linspace(0.0, self.t_end, self.M + 1)
 
 
-def make_mesh(opts: BoundOptions, t_end: float) -> Mesh:
+def make_mesh(opts: BoundOptions, t_end: float, ref: Reference | None = None, plant: Plant | None = None) -> Mesh:
+    """The mesh of ``opts``: uniform, or (``opts.refine`` > 1, needs ``ref`` and ``plant``) with
+    intervals ``refine`` times shorter wherever |ẋ_r| < ``opts.refine_speed`` (default 3·vs)."""
     M, per = control_blocks(opts, t_end)
-    return Mesh(t_end=float(t_end), N=M * per, d=opts.degree, per=per)
+    mesh = Mesh(t_end=float(t_end), N=M * per, d=opts.degree, per=per, linear=opts.hold is None)
+    if opts.refine == 1 or ref is None or not mesh.linear:
+        return mesh
+    v_low = opts.refine_speed if opts.refine_speed is not None else 3 * plant.friction.vs
+    return replace(mesh, nodes=tuple(low_speed_nodes(ref, t_end, mesh.N, opts.refine, v_low)))
+
+
+def low_speed_nodes(ref: Reference, t_end: float, N: int, factor: float, v_low: float) -> np.ndarray:
+    """N + 1 grid times equidistributing the density ``factor`` where |ẋ_r| < v_low and 1 elsewhere.
+
+    Stick, breakaway and reversal happen at low speed, where friction changes on the presliding
+    time scale (√(m/σ0) ≈ 3 ms on the paper's axis); at speed the bristles sit at their steady
+    state and the solution is smooth, so the intervals there can be longer."""
+    ts = np.linspace(0.0, t_end, 50 * N + 1)
+    rho = np.where(np.abs(sample_reference(ref, ts)["vr"]) < v_low, float(factor), 1.0)
+    cum = np.r_[0.0, np.cumsum(0.5 * (rho[1:] + rho[:-1]) * np.diff(ts))]
+    nodes = np.interp(np.linspace(0.0, cum[-1], N + 1), cum, ts)
+    nodes[0], nodes[-1] = 0.0, t_end
+    return nodes
+
+
+def mesh_sequence(opts: BoundOptions, t_end: float, ref: Reference, plant: Plant) -> list[Mesh]:
+    """The meshes of a sequenced solve, coarsest first: N/2^k intervals, then each halved, ending
+    with N (k = opts.sequence; a held torque is solved on its one uniform mesh)."""
+    k = opts.sequence if opts.hold is None else 0
+    meshes = [make_mesh(replace(opts, N=opts.N // 2**k, sequence=0), t_end, ref, plant)]
+    for _ in range(k):
+        meshes.append(bisect(meshes[-1]))
+    return meshes
+
+
+def bisect(mesh: Mesh) -> Mesh:
+    """The mesh with every interval halved (the 2N mesh of the mesh check, nested in ``mesh``)."""
+    g = mesh.grid()
+    fine = np.empty(2 * mesh.N + 1)
+    fine[0::2], fine[1::2] = g, 0.5 * (g[1:] + g[:-1])
+    return replace(mesh, N=2 * mesh.N, per=mesh.per if mesh.linear else 2 * mesh.per,
+                   nodes=None if mesh.nodes is None else tuple(fine))
 
 
 def state_scale(plant: Plant, ref_samples: dict, t_end: float) -> np.ndarray:
@@ -124,7 +182,7 @@ class Transcription:
         ng = NX * m.d * m.N + self.n_rate
         lbg, ubg = np.zeros(ng), np.zeros(ng)
         if self.n_rate:
-            du = rate_max * m.h * m.per / self.scale[3]
+            du = rate_max * m.rate_steps() / self.scale[3]
             lbg[-self.n_rate:], ubg[-self.n_rate:] = -du, du
         return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
@@ -146,9 +204,18 @@ class Transcription:
         pts = X.reshape(NX, m.N, m.d)
         return np.concatenate([self.ends(X)[:, :-1, None], pts], axis=2)
 
+    def torque_ends(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Torque at the start and at the end of each of the N intervals (equal where held)."""
+        U = np.asarray(U, float)
+        if self.mesh.linear:
+            return U[:-1], U[1:]
+        held = np.repeat(U, self.mesh.per)
+        return held, held
+
     def interval_torque(self, U: np.ndarray) -> np.ndarray:
-        """Torque on each of the N intervals from the M held values."""
-        return np.repeat(np.asarray(U, float), self.mesh.per)
+        """Mean torque on each of the N intervals."""
+        a, b = self.torque_ends(U)
+        return 0.5 * (a + b)
 
     def ends(self, X: np.ndarray) -> np.ndarray:
         """States at the N + 1 interval boundaries (3 × (N+1))."""
@@ -156,37 +223,46 @@ class Transcription:
 
 
 def transcribe(plant: Plant, ref: Reference, opts: BoundOptions, t_end: float, *,
-               x_init=(0.0, 0.0, 0.0), rate_limited: bool | None = None) -> Transcription:
-    """Build the collocation NLP for ``opts.N`` intervals over [0, t_end] (the limits are bounds)."""
-    mesh = make_mesh(opts, t_end)
-    d, N, h = mesh.d, mesh.N, mesh.h
+               x_init=(0.0, 0.0, 0.0), rate_limited: bool | None = None, mesh: Mesh | None = None) -> Transcription:
+    """Build the collocation NLP for ``opts.N`` intervals over [0, t_end] (the limits are bounds),
+    or on ``mesh`` when given."""
+    mesh = make_mesh(opts, t_end, ref, plant) if mesh is None else mesh
+    d, N = mesh.d, mesh.N
     _, C, B = radau_coefficients(d)
     tp = mesh.points()
     ref_points = sample_reference(ref, tp)
     S = state_scale(plant, ref_points, t_end)
     Sx = ca.DM(S[:3])
 
-    # One interval, scaled: start ξ0, points Ξ (3×d), torque μ, reference r (1×d), smoothing ε.
+    # One interval, scaled: start ξ0, points Ξ (3×d), torque μa at its start and μb at its end,
+    # reference r (1×d), smoothing ε.
+    tau = mesh.tau
     xi0, Xi = ca.SX.sym("xi0", NX), ca.SX.sym("Xi", NX, d)
-    mu, r, eps = ca.SX.sym("mu"), ca.SX.sym("r", 1, d), ca.SX.sym("eps")
+    mua, mub, r, eps = ca.SX.sym("mua"), ca.SX.sym("mub"), ca.SX.sym("r", 1, d), ca.SX.sym("eps")
+    h = ca.SX.sym("h")
     cols = [xi0] + [Xi[:, j] for j in range(d)]
     res, q = [], 0
     for j in range(1, d + 1):
         dxi = sum(C[k, j] * cols[k] for k in range(d + 1))
+        mu = mua + (mub - mua) * tau[j]
         f, _ = smooth_plant_rhs(plant, Sx * cols[j], S[3] * mu, eps)
         res.append(dxi - h * f / Sx)
         q += B[j - 1] * (r[j - 1] - S[0] * cols[j][0]) ** 2
-    interval = ca.Function("bound_interval", [xi0, Xi, mu, r, eps], [ca.horzcat(*res), h * q],
-                           ["xi0", "Xi", "mu", "r", "eps"], ["res", "q"])
+    interval = ca.Function("bound_interval", [xi0, Xi, mua, mub, r, h, eps], [ca.horzcat(*res), h * q],
+                           ["xi0", "Xi", "mua", "mub", "r", "h", "eps"], ["res", "q"])
 
     W = ca.MX.sym("w", NX * d * N + mesh.M)
     P = ca.MX.sym("p", N * d + 1)
     Xall = ca.reshape(W[:NX * d * N], NX, d * N)
     mu_blocks = W[NX * d * N:].T
-    mu_int = ca.reshape(ca.repmat(mu_blocks, mesh.per, 1), 1, N)
+    if mesh.linear:
+        mu_a, mu_b = mu_blocks[0, :N], mu_blocks[0, 1:]
+    else:
+        mu_a = mu_b = ca.reshape(ca.repmat(mu_blocks, mesh.per, 1), 1, N)
     x_init = np.asarray(x_init, float)
     starts = ca.horzcat(ca.DM(x_init / S[:3]), Xall[:, d - 1:d * N - 1:d]) if N > 1 else ca.DM(x_init / S[:3])
-    res_all, q_all = interval.map(N)(starts, Xall, mu_int, P[:N * d].T, P[N * d])
+    widths = ca.DM(mesh.widths()).T
+    res_all, q_all = interval.map(N)(starts, Xall, mu_a, mu_b, P[:N * d].T, widths, P[N * d])
     g = [ca.vec(res_all)]
     rate = (opts.rate_max != np.inf) if rate_limited is None else rate_limited
     n_rate = 0

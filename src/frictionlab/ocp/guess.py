@@ -1,7 +1,7 @@
 """Initial guesses for the bound, each clipped to the torque limit.
 
 * inverse dynamics (NUMERICS.md): x = x_r, v = ẋ_r, z integrated along ẋ_r by CVODES,
-  u = m·ẍ_r + F(z, ẋ_r) averaged over each hold block;
+  u = m·ẍ_r + F(z, ẋ_r) at the torque nodes (averaged over each hold block where held);
 * a closed loop's own trajectory (e.g. the NPD loop run with the same saturation), sampled at
   the collocation points, its torque averaged over each hold block.
 """
@@ -18,8 +18,11 @@ from .collocation import Transcription, radau_coefficients
 
 
 def _block_mean(tr: Transcription, u_points: np.ndarray) -> np.ndarray:
-    """Mean over each hold block of a torque given at the collocation points (Radau weights)."""
+    """The M torque values from a torque given at the collocation points: interpolated at the
+    nodes (linear torque), or its mean over each hold block (Radau weights)."""
     m = tr.mesh
+    if m.linear:
+        return np.interp(m.grid(), m.points(), u_points)
     _, _, B = radau_coefficients(m.d)
     per_interval = u_points.reshape(m.N, m.d) @ B
     return per_interval.reshape(m.M, m.per).mean(axis=1)
@@ -63,13 +66,16 @@ def from_trajectory(tr: Transcription, res: SimResult, u_max: float) -> np.ndarr
 
 
 def refine(tr_fine: Transcription, tr_coarse: Transcription, w_coarse: np.ndarray) -> np.ndarray:
-    """w0 on a finer mesh from a coarse solution: states interpolated, torques sampled."""
+    """w0 on a finer mesh from a coarse solution: states interpolated, torques interpolated
+    (linear torque: exactly the coarse torque, which the finer mesh contains) or sampled (held)."""
     Xc, Uc = tr_coarse.unpack(w_coarse)
     tc = np.r_[0.0, tr_coarse.mesh.points()]
     Xc = np.hstack([tr_coarse.x_init[:, None], Xc])
     tf = tr_fine.mesh.points()
     X = np.vstack([np.interp(tf, tc, Xc[i]) for i in range(3)])
     cg = tr_coarse.mesh.control_grid()
+    if tr_coarse.mesh.linear and tr_fine.mesh.linear:
+        return tr_fine.pack(X, np.interp(tr_fine.mesh.grid(), cg, Uc))
     mid = 0.5 * (tr_fine.mesh.control_grid()[1:] + tr_fine.mesh.control_grid()[:-1])
     U = Uc[np.clip(np.searchsorted(cg, mid, side="right") - 1, 0, Uc.size - 1)]
     return tr_fine.pack(X, U)

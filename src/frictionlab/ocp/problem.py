@@ -44,7 +44,11 @@ class BoundOptions:
     u_max [N·m], rate_max [N·m/s]: actuator limits (inf: none); hold [s]: torque held piecewise
     constant over this period (None: constant over each collocation interval); eps_v [rad/s]:
     smoothing of |v|; tol: Ipopt's tolerance on the scaled NLP; max_iter: Ipopt's iteration
-    limit; progress: print Ipopt's iteration lines every ``print_every`` iterations.
+    limit; progress: print Ipopt's iteration lines every ``print_every`` iterations; refine: the
+    intervals are this many times shorter where the reference is slow, |ẋ_r| < refine_speed
+    [rad/s] (None: 3·vs of the plant), keeping N in all (1: uniform; a held torque always uses
+    the uniform mesh); sequence: solve first on N/2^sequence intervals, then halve every interval
+    ``sequence`` times, each solve starting from the last (0: solve on N directly; not with hold).
     """
 
     N: int = 2000
@@ -57,6 +61,9 @@ class BoundOptions:
     max_iter: int = 3000
     progress: bool = False
     print_every: int = 25
+    refine: float = 4.0
+    refine_speed: float | None = None
+    sequence: int = 1
 
     def __post_init__(self):
         _positive_int("N", self.N)
@@ -71,6 +78,15 @@ class BoundOptions:
         _positive_float("tol", self.tol)
         _positive_int("max_iter", self.max_iter)
         _positive_int("print_every", self.print_every)
+        r = self.refine
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r < 1:
+            raise ConfigError(f"BoundOptions.refine = {r!r} is invalid: must be a finite number >= 1 (1: uniform mesh)")
+        if self.refine_speed is not None:
+            _positive_float("refine_speed", self.refine_speed)
+        _positive_int("sequence", self.sequence, 0)
+        if self.N % 2**self.sequence:
+            raise ConfigError(f"BoundOptions.sequence = {self.sequence!r} is invalid with N = {self.N!r}: N must be "
+                              f"divisible by 2^sequence = {2**self.sequence}")
 
 
 def control_blocks(opts: BoundOptions, t_end: float) -> tuple[int, int]:

@@ -1,8 +1,9 @@
 """Replay of an optimal torque on the exact (non-smoothed) plant with CVODES.
 
-One CVODES integrator over a single collocation interval takes the interval's torque, start time
+One CVODES integrator over a single collocation interval takes the interval's torque (its values
+at both ends, linear in between), start time
 and the optimiser's position/velocity polynomials as parameters and is chained over the N
-intervals with ``mapaccum``, so CVODES restarts at every torque jump and never steps across one.
+intervals with ``mapaccum``, so CVODES restarts at every torque node (a kink, or a jump where held) and never steps across one.
 (Feeding the torque through the integrator's ``u`` input instead made CVODES fail with repeated
 error-test failures at the first breakaway on this plant, CasADi 3.8.2.) The squared tracking
 error is a CVODES quadrature, as in the closed loops.
@@ -40,38 +41,47 @@ def _lagrange(tau_nodes: np.ndarray, s):
     return ca.vertcat(*out)
 
 
-def replay(plant: Plant, ref: Reference, mesh, X_nodes: np.ndarray, U_int: np.ndarray, *, u_max: float,
+def replay(plant: Plant, ref: Reference, mesh, X_nodes: np.ndarray, U_ends, *, u_max: float,
            kp: float = 0.0, kd: float = 0.0, tol: Tolerances = Tolerances(), x_init=(0.0, 0.0, 0.0)) -> dict:
-    """Replay the interval torques ``U_int`` (N values) on the exact plant.
+    """Replay the torque on the exact plant: ``U_ends`` = (torque at the start, at the end) of each
+    of the N intervals, linear in between (equal ends: held).
 
     X_nodes: optimiser's states at the interval start and its d collocation points, shape
     (3, N, d+1). kp [N·m/rad], kd [N·m·s/rad]: gains of the correction around (x*, v*) (0: open
     loop). Returns {"rms_rad", "t", "x", "v", "z", "rms_correction_Nm", "wall_s"} on the mesh grid.
     """
-    N, d, h = mesh.N, mesh.d, mesh.h
+    N, d = mesh.N, mesh.d
     tau_nodes = mesh.tau
+    # Time within an interval as s in [0, 1] (t = t_k + h s), so one integrator serves intervals
+    # of any length h, a parameter like the torque and the optimiser's polynomials.
     s, x = ca.SX.sym("s"), ca.SX.sym("x", 3)
-    w = ca.SX.sym("w", 2 + 2 * (d + 1))  # (u*, t_k, x* nodes, v* nodes)
-    L = _lagrange(tau_nodes, s / h)
-    xs, vs = ca.dot(L, w[2:3 + d]), ca.dot(L, w[3 + d:])
-    xr = ca.substitute(derivatives(ref, s)[0], s, s + w[1])
+    w = ca.SX.sym("w", 4 + 2 * (d + 1))  # (u* at start, u* at end, t_k, h, x* nodes, v* nodes)
+    h = w[3]
+    L = _lagrange(tau_nodes, s)
+    xs, vs = ca.dot(L, w[4:5 + d]), ca.dot(L, w[5 + d:])
+    tt = ca.SX.sym("t")
+    xr = ca.substitute(derivatives(ref, tt)[0], tt, w[2] + h * s)
     corr = kp * (xs - x[0]) + kd * (vs - x[1])
-    u_free = w[0] + corr
+    u_star = w[0] + (w[1] - w[0]) * s
+    u_free = u_star + corr
     u = ca.fmin(ca.fmax(u_free, -u_max), u_max) if np.isfinite(u_max) else u_free
     xdot, _ = plant_rhs(plant, x, u)
     scale = np.asarray(plant.state_scale())
-    dae, _ = scaled_dae(s, x, xdot, scale, ca.vertcat((xr - x[0]) ** 2, (u - w[0]) ** 2))
+    dae, _ = scaled_dae(s, x, h * xdot, scale, h * ca.vertcat((xr - x[0]) ** 2, (u - u_star) ** 2))
     dae["p"] = w
     opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps, "show_eval_warnings": False}
     max_step = getattr(tol, "max_step", np.inf)
     if np.isfinite(max_step):
-        opts["max_step_size"] = float(max_step)
-    F = ca.integrator("bound_replay_step", "cvodes", dae, 0.0, h, opts)
+        # In s units: the physical step limit over the shortest interval (conservative elsewhere).
+        opts["max_step_size"] = float(max_step / np.min(mesh.widths()))
+    F = ca.integrator("bound_replay_step", "cvodes", dae, 0.0, 1.0, opts)
     xm, wm = ca.MX.sym("xs", 3), ca.MX.sym("ws", w.numel())
     out = F(x0=xm, p=wm)
     step = ca.Function("bound_replay", [xm, wm], [out["xf"], out["qf"]], ["x", "w"], ["xf", "q"])
     chain = step.mapaccum(N)
-    W = np.vstack([np.asarray(U_int, float)[None, :], mesh.grid()[None, :-1], X_nodes[0].T, X_nodes[1].T])
+    ua, ub = (np.asarray(u, float)[None, :] for u in U_ends)
+    grid = mesh.grid()
+    W = np.vstack([ua, ub, grid[None, :-1], np.diff(grid)[None, :], X_nodes[0].T, X_nodes[1].T])
     t0 = time.perf_counter()
     try:
         Xf, Q = chain(np.asarray(x_init, float) / scale, W)

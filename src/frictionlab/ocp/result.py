@@ -10,7 +10,10 @@ class BoundResult:
     """Best tracking found by Ipopt with full knowledge of plant and reference (a local optimum:
     an achievable benchmark, tight where the starts agree, not a certified lower bound).
 
-    t: interval boundaries [s]; x, v, z: optimiser's states there; u: torque on each interval [N·m].
+    t: interval boundaries [s]; x, v, z: optimiser's states there; u: mean torque on each interval,
+    u_ends (2 × N): torque at each interval's start and end (linear in between, equal where held) [N·m].
+    iterations, solve_wall_s: Ipopt's iterations and time along the best start's mesh sequence
+    (``sequence``: one dict per level, coarsest first; the starts are solved on the coarsest).
     starts: one dict per start (name, status, rms_rad, iterations, wall_s). replay_open /
     replay_stabilised: CVODES replays on the exact plant (rms_rad, ratio). mesh: the N vs 2N check.
     """
@@ -34,12 +37,15 @@ class BoundResult:
     z: np.ndarray
     u: np.ndarray
     xr: np.ndarray
+    u_ends: np.ndarray | None = None
     starts: list = field(default_factory=list)
     replay_open: dict = field(default_factory=dict)
     replay_stabilised: dict = field(default_factory=dict)
     replay_backoff: dict = field(default_factory=dict)
     mesh: dict | None = None
     inverse_dynamics: dict = field(default_factory=dict)
+    binding: list = field(default_factory=list)
+    sequence: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     w: np.ndarray | None = field(default=None, repr=False)
     lam_x: np.ndarray | None = field(default=None, repr=False)
@@ -52,6 +58,21 @@ class BoundResult:
         ok = [s["rms_rad"] for s in self.starts if s["success"]]
         return float(max(ok) - min(ok)) if ok else float("nan")
 
+    @property
+    def peak_torque(self) -> float:
+        """max |u| [N·m] (attained at a node: the torque is linear or constant in between)."""
+        return float(np.max(np.abs(self.u_ends)))
+
+    @property
+    def peak_rate(self) -> float:
+        """Largest |du/dt| [N·m/s]: the slope of a linear torque, or a held torque's jump over its
+        hold period (the rate limit's discrete form, as constrained)."""
+        a, b = self.u_ends
+        if self.hold is None:
+            return float(np.max(np.abs(b - a) / np.diff(self.t)))
+        steps = np.abs(np.diff(a))
+        return float(np.max(steps)) / self.hold if steps.size else 0.0
+
     def summary(self) -> dict:
         """JSON-ready dict (no arrays)."""
         def f(v):
@@ -60,7 +81,9 @@ class BoundResult:
         return {
             "status": self.status, "success": self.success, "rms_bound_rad": self.rms_bound_rad,
             "rms_replay_rad": rs.get("rms_rad"), "replay_ratio": rs.get("ratio"),
-            "replay_within_10pct": rs.get("within_10pct"), "replay_correction_rms_Nm": rs.get("rms_correction_Nm"),
+            "replay_within_10pct": rs.get("within_10pct"),
+            "replay_agrees_within_tolerance": rs.get("agrees_within_tolerance"),
+            "replay_correction_rms_Nm": rs.get("rms_correction_Nm"),
             "rms_replay_open_loop_rad": ro.get("rms_rad"), "replay_open_loop_ratio": ro.get("ratio"),
             "backoff_check": self.replay_backoff or None,
             "rms_achievable_rad": (self.replay_backoff or {}).get("rms_replay_rad", rs.get("rms_rad")),
@@ -68,5 +91,8 @@ class BoundResult:
             "starts": self.starts, "starts_spread_rad": f(self.spread_rad),
             "mesh_check": self.mesh, "inverse_dynamics": self.inverse_dynamics or None, "u_max_Nm": f(self.u_max), "rate_max_Nm_per_s": f(self.rate_max),
             "hold_s": self.hold, "N": self.N, "degree": self.degree, "eps_v_rad_per_s": self.eps_v,
-            "t_end_s": self.t_end, "max_abs_torque_Nm": float(np.max(np.abs(self.u))), "notes": self.notes,
+            "t_end_s": self.t_end, "max_abs_torque_Nm": self.peak_torque,
+            "max_abs_rate_Nm_per_s": self.peak_rate,
+            "binding_limits": self.binding, "mesh_sequence": self.sequence,
+            "interval_s": [float(np.min(np.diff(self.t))), float(np.max(np.diff(self.t)))], "notes": self.notes,
         }

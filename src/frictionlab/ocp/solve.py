@@ -19,7 +19,7 @@ from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference
 from . import guess, ipopt
-from .collocation import Transcription, sample_reference, transcribe
+from .collocation import Transcription, bisect, mesh_sequence, sample_reference, transcribe
 from .ipopt import SolveError
 from .problem import HOMOTOPY_EPS, BoundOptions
 from .replay import replay
@@ -76,7 +76,7 @@ def run_starts(tr: Transcription, plant: Plant, ref: Reference, opts: BoundOptio
                 records.append(_record(name, None, status="skipped: no loop case"))
                 continue
             if res is None:
-                dt = min(1e-3, tr.mesh.h / 4)
+                dt = min(1e-3, float(np.min(tr.mesh.widths())) / 4)
                 res = simulate(plant, ref, loop_case, horizon=Horizon(tr.mesh.t_end, dt), tol=tol,
                                actuator=Actuator(u_max=opts.u_max))
             sol = _solve(tr, guess.from_trajectory(tr, res, opts.u_max), opts, opts.eps_v,
@@ -110,7 +110,8 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
 
     Raises SolveError (Ipopt's status, iterations and what to change) when no start converges.
     """
-    tr = transcribe(plant, ref, opts, t_end)
+    meshes = mesh_sequence(opts, t_end, ref, plant)
+    tr = transcribe(plant, ref, opts, t_end, mesh=meshes[0])
     inverse = guess.inverse_dynamics_torque(tr, plant, ref, tol)
     records, sols = run_starts(tr, plant, ref, opts, starts=starts, loop_case=loop_case, loop_result=loop_result,
                                tol=tol, inverse=inverse)
@@ -121,32 +122,65 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
         raise SolveError(f"bound: no start converged ({summary}); {ipopt.ADVICE.get(worst['status'], 'check the limits and N')}",
                          status=worst["status"], iterations=worst["iterations"])
     name, best = min(ok, key=lambda ns: ns[1]["f"])
+    # Mesh sequencing: each halving contains the coarser torque, so the coarse optimum is a
+    # near-solution there and the solve stays on its branch (cold solves on the fine mesh of this
+    # non-convex problem land on other local optima and take several times more iterations).
+    path = [_level(tr, best)]
+    for mesh in meshes[1:]:
+        tr2 = transcribe(plant, ref, opts, t_end, mesh=mesh)
+        sol = _solve(tr2, guess.refine(tr2, tr, best["w"]), opts, opts.eps_v, f"bound (mesh sequence, N = {mesh.N})")
+        path.append(_level(tr2, sol))
+        if not sol["success"]:
+            raise SolveError(f"bound: the mesh sequence failed at N = {mesh.N}: Ipopt returned {sol['status']!r} after "
+                             f"{sol['iterations']} iterations (N = {tr.mesh.N} had converged); "
+                             f"{ipopt.ADVICE.get(sol['status'], 'try sequence = 0 or another N')}",
+                             status=sol["status"], iterations=sol["iterations"])
+        tr, best = tr2, sol
+    if len(meshes) > 1:
+        inverse = guess.inverse_dynamics_torque(tr, plant, ref, tol)
     X, U = tr.unpack(best["w"])
     E = tr.ends(X)
     rms = rms_of(best)
-    res = BoundResult(status=best["status"], success=True, rms_bound_rad=rms, iterations=best["iterations"],
-                      solve_wall_s=best["wall_s"], best_start=name, u_max=opts.u_max, rate_max=opts.rate_max,
+    res = BoundResult(status=best["status"], success=True, rms_bound_rad=rms,
+                      iterations=sum(p["iterations"] for p in path), solve_wall_s=sum(p["wall_s"] for p in path),
+                      best_start=name, u_max=opts.u_max, rate_max=opts.rate_max,
                       hold=opts.hold, N=tr.mesh.N, degree=opts.degree, eps_v=opts.eps_v, t_end=float(t_end),
                       t=tr.mesh.grid(), x=E[0], v=E[1], z=E[2], u=tr.interval_torque(U),
+                      u_ends=np.vstack(tr.torque_ends(U)),
                       xr=sample_reference(ref, tr.mesh.grid())["xr"],
                       starts=records, w=best["w"], lam_x=best["lam_x"], lam_g=best["lam_g"])
+    res.sequence = path
     res.transcription = tr
     res.inverse_dynamics = exact_tracking_check(tr, inverse[1], opts)
     nodes = tr.nodes(X)
+    # Position resolution of the replay: CVODES' relative tolerance on the largest position.
+    # Below it the bound is zero to this toolchain and a ratio of two residues means nothing.
+    floor = tol.rtol * float(np.max(np.abs(res.xr)))
     for key, gains in (("replay_open", (0.0, 0.0)), ("replay_stabilised", stabilised_gains(plant))):
-        rp = replay(plant, ref, tr.mesh, nodes, res.u, u_max=opts.u_max, kp=gains[0], kd=gains[1], tol=tol)
+        rp = replay(plant, ref, tr.mesh, nodes, res.u_ends, u_max=opts.u_max, kp=gains[0], kd=gains[1], tol=tol)
         ratio = rp["rms_rad"] / rms if rms > 0 else float("inf")
         setattr(res, key, {"rms_rad": rp["rms_rad"], "ratio": ratio, "within_10pct": bool(abs(ratio - 1) <= 0.1),
+                           "floor_rad": floor,
+                           "agrees_within_tolerance": bool(abs(rp["rms_rad"] - rms) <= 0.1 * rms + floor),
                            "rms_correction_Nm": rp["rms_correction_Nm"], "kp": gains[0], "kd": gains[1],
                            "wall_s": rp["wall_s"]})
     # The back-off check verifies an optimum that rides the limit; where the limit does not bind
     # it would only re-solve a different, binding problem.
-    if backoff and _binds(res):
+    if backoff and "u_max" in binding_limits(res):
         res.replay_backoff = backoff_replay(tr, best, plant, ref, opts, tol)
     if mesh_check:
         res.mesh = check_mesh(tr, best, plant, ref, opts, t_end)
+        if "abs_change_rad" in res.mesh:
+            res.mesh["floor_rad"] = floor
+            res.mesh["agrees_within_tolerance"] = bool(res.mesh["abs_change_rad"] <= 0.05 * res.mesh["rms_2N_rad"] + floor)
+    res.binding = binding_limits(res)
     res.notes = notes_for(res, plant)
     return res
+
+
+def _level(tr: Transcription, sol: dict) -> dict:
+    return {"N": tr.mesh.N, "status": sol["status"], "iterations": sol["iterations"], "wall_s": sol["wall_s"],
+            "rms_rad": rms_of(sol)}
 
 
 def exact_tracking_check(tr: Transcription, u: np.ndarray, opts: BoundOptions) -> dict:
@@ -178,7 +212,7 @@ def backoff_replay(tr: Transcription, best: dict, plant: Plant, ref: Reference, 
     if sol["success"]:
         X, U = tr.unpack(sol["w"])
         kp, kd = stabilised_gains(plant)
-        rp = replay(plant, ref, tr.mesh, tr.nodes(X), tr.interval_torque(U), u_max=opts.u_max, kp=kp, kd=kd, tol=tol)
+        rp = replay(plant, ref, tr.mesh, tr.nodes(X), tr.torque_ends(U), u_max=opts.u_max, kp=kp, kd=kd, tol=tol)
         r0 = rms_of(sol)
         ratio = rp["rms_rad"] / r0 if r0 > 0 else float("inf")
         out.update({"rms_optimiser_rad": r0, "rms_replay_rad": rp["rms_rad"], "ratio": ratio,
@@ -187,11 +221,12 @@ def backoff_replay(tr: Transcription, best: dict, plant: Plant, ref: Reference, 
 
 
 def check_mesh(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts: BoundOptions, t_end: float) -> dict:
-    """Re-solve on 2N intervals from the interpolated N solution; relative change of the RMS."""
+    """Re-solve on 2N intervals (every interval halved) from the N solution, which that mesh
+    contains (piecewise-linear torque); relative change of the RMS."""
     import dataclasses
 
     opts2 = dataclasses.replace(opts, N=2 * tr.mesh.N)
-    tr2 = transcribe(plant, ref, opts2, t_end)
+    tr2 = transcribe(plant, ref, opts2, t_end, mesh=bisect(tr.mesh))
     sol = _solve(tr2, guess.refine(tr2, tr, best["w"]), opts2, opts.eps_v, "bound (mesh check, 2N)")
     rms1 = rms_of(best)
     out = {"N2": tr2.mesh.N, "status": sol["status"], "iterations": sol["iterations"], "wall_s": sol["wall_s"]}
@@ -203,9 +238,19 @@ def check_mesh(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts
     return out
 
 
-def _binds(res: BoundResult) -> bool:
-    """Whether the optimal torque reaches the torque limit."""
-    return math.isfinite(res.u_max) and float(np.max(np.abs(res.u))) >= 0.999 * res.u_max
+def binding_limits(res: BoundResult) -> list[str]:
+    """The limits the optimal torque reaches (to 0.1 %): "u_max", "rate_max"."""
+    out = []
+    if math.isfinite(res.u_max) and res.peak_torque >= 0.999 * res.u_max:
+        out.append("u_max")
+    if math.isfinite(res.rate_max) and res.peak_rate >= 0.999 * res.rate_max:
+        out.append("rate_max")
+    return out
+
+
+def _widths(res: BoundResult) -> str:
+    w = np.diff(res.t)
+    return f"{w[0]:.3g} s" if np.ptp(w) < 1e-9 * w.max() else f"{w.min():.3g}-{w.max():.3g} s"
 
 
 def notes_for(res: BoundResult, plant: Plant) -> list[str]:
@@ -216,15 +261,33 @@ def notes_for(res: BoundResult, plant: Plant) -> list[str]:
     if idyn.get("exact_tracking_feasible"):
         notes.append(f"the reference's inverse-dynamics torque (peak {idyn['peak_torque_Nm']:.4g} N·m) satisfies the "
                      f"limits: with full knowledge exact tracking is feasible, the bound in continuous time is 0, and "
-                     f"{res.rms_bound_rad:.3g} rad is the residue of a torque held over {res.t_end / res.N:.3g} s intervals")
-    if not _binds(res):
-        notes.append("the torque limit does not bind: the bound is (near) zero up to discretisation, a valid answer")
+                     f"{res.rms_bound_rad:.3g} rad is the residue of a piecewise-linear torque on {_widths(res)} "
+                     f"intervals (it falls as h^4)")
+    binding = binding_limits(res)
+    if not binding:
+        notes.append("no actuator limit binds: the bound is (near) zero up to discretisation, a valid answer")
+    if "rate_max" in binding:
+        notes.append(f"the rate limit binds: |du/dt| <= {res.rate_max:g} N·m/s holds for the optimal torque; the "
+                     f"stabilised replay's correction (rms {res.replay_stabilised.get('rms_correction_Nm', float('nan')):.2g} N·m) "
+                     f"is clipped to u_max only, not rate-limited")
     if res.u_max <= fr.Fc:
         notes.append(f"u_max = {res.u_max:g} N·m <= Fc = {fr.Fc:g} N·m: the axis cannot slide, only deflect "
                      f"the bristles (|x| <~ u_max/sigma0); the bound is close to the reference's own RMS")
-    if not res.replay_stabilised.get("within_10pct", False):
-        notes.append("stabilised replay of the optimal torque differs from the optimiser's RMS by more than 10% "
-                     "(where the optimum rides the torque limit the correction has no authority left)")
+    rs = res.replay_stabilised
+    if not rs.get("within_10pct", False):
+        if rs.get("agrees_within_tolerance"):
+            notes.append(f"the bound ({res.rms_bound_rad:.3g} rad) and its stabilised replay ({rs['rms_rad']:.3g} rad) are "
+                         f"both at the replay's resolution (CVODES rtol x max|x_r| = {rs['floor_rad']:.2g} rad): they agree "
+                         f"to that tolerance, their ratio is not meaningful, and the bound is zero at this resolution")
+        else:
+            notes.append("stabilised replay of the optimal torque differs from the optimiser's RMS by more than 10%"
+                         + (" (the optimum rides the torque limit: the correction has no authority left)"
+                            if "u_max" in binding else ""))
+    mesh = res.mesh or {}
+    if "within_5pct" in mesh and not mesh["within_5pct"]:
+        notes.append(f"mesh check: N = {mesh['N2']} changes the bound by {mesh['rel_change']:.3g} relative, "
+                     f"{mesh['abs_change_rad']:.2g} rad absolute"
+                     + (f", within the replay's resolution {mesh['floor_rad']:.2g} rad" if mesh.get("agrees_within_tolerance") else ""))
     bo = res.replay_backoff
     if bo and "within_10pct" in bo:
         notes.append(f"back-off check: at {bo['u_max_Nm']:g} N·m the optimiser reaches {bo['rms_optimiser_rad']:.3g} rad "
