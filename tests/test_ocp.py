@@ -149,10 +149,30 @@ def test_failed_solve_raises_with_status_and_advice():
 
 
 @pytest.mark.parametrize("kw, field", [({"N": 0}, "N"), ({"degree": 2}, "degree"), ({"u_max": -1.0}, "u_max"),
-                                       ({"eps_v": 0.0}, "eps_v"), ({"hold": float("nan")}, "hold")])
+                                       ({"eps_v": 0.0}, "eps_v"), ({"hold": float("nan")}, "hold"),
+                                       ({"refine": 0.5}, "refine"), ({"refine_speed": -1.0}, "refine_speed"),
+                                       ({"sequence": -1}, "sequence"), ({"N": 101}, "sequence")])
 def test_bad_options_are_config_errors(kw, field):
     with pytest.raises(ConfigError, match=field):
         BoundOptions(**kw)
+
+
+def test_low_speed_mesh_and_its_bisection(paper):
+    """Intervals are ``refine`` times shorter where |ẋ_r| < 3 vs, N stays the total, and the 2N
+    mesh of the mesh check halves every interval (so it contains the N mesh's torques)."""
+    from frictionlab.ocp.collocation import bisect, make_mesh, sample_reference
+
+    mesh = make_mesh(BoundOptions(N=400, refine=4.0), 20.0, paper.reference, paper.plant)
+    w, g = mesh.widths(), mesh.grid()
+    assert mesh.N == 400 and g[0] == 0.0 and g[-1] == 20.0 and np.all(w > 0)
+    slow = np.abs(sample_reference(paper.reference, 0.5 * (g[1:] + g[:-1]))["vr"]) < 3 * paper.plant.friction.vs
+    # Away from the switches between the two densities the ratio is exactly the factor.
+    assert np.median(w[~slow]) / np.median(w[slow]) == pytest.approx(4.0, rel=1e-3)
+    fine = bisect(mesh)
+    assert fine.N == 800 and np.array_equal(fine.grid()[::2], g)
+    assert np.allclose(fine.widths()[::2], w / 2) and np.allclose(fine.widths()[1::2], w / 2)
+    held = make_mesh(BoundOptions(N=400, hold=0.1), 20.0, paper.reference, paper.plant)
+    assert held.nodes is None and bisect(held).per == 2 * held.per  # a held torque keeps the uniform mesh
 
 
 def test_hold_must_divide_horizon():

@@ -125,7 +125,9 @@ def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None,
             prev = dataclasses.replace(prev, w=sol["w"], lam_x=sol["lam_x"], lam_g=sol["lam_g"])
         else:
             try:
-                res = bound(scenario.plant, scenario.reference, t_end=T, opts=opts,
+                # Directly on N (no mesh sequence): the closed loop's trajectory is feasible on the
+                # full mesh, a coarser mesh may not hold it.
+                res = bound(scenario.plant, scenario.reference, t_end=T, opts=dataclasses.replace(opts, sequence=0),
                             starts=("loop", "inverse_dynamics"), loop_result=best_loop,
                             mesh_check=False, tol=scenario.tolerances)
             except SolveError as exc:  # one failed limit must not hide the others: report it in the row
@@ -136,6 +138,9 @@ def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None,
                     f"stabilised replay ratio {res.replay_stabilised['ratio']:.3g}")
             if sol is not None:
                 note += f"; warm start gave {sol['status']}" + (f" at {rms_of(sol):.3g} rad" if sol["success"] else "")
+                if sol["success"] and rms_of(sol) < rms:  # keep the better of the two local optima
+                    rms = rms_of(sol)
+                    note += " (kept)"
         rows.append({"u_max_Nm": um, "rung": BOUND, "rms_rad": rms, "notes": note})
     return rows
 

@@ -47,8 +47,8 @@ def sampling_section(sc, out, progress) -> str:
 
 # The ladder and the frontier (issue 5). The ladder runs on the paper's horizon under the bound's
 # default limit; the frontier on a shorter horizon so that the whole report stays under a minute.
-MESH_H = 0.02            # [s] collocation interval of ladder and frontier (N = 1000 over 20 s)
-FRONTIER_T_END = 5.0     # [s]: the first rise and velocity reversal of eq. (10)
+MESH_H = 0.02            # [s] mean collocation interval of ladder and frontier (N = 1000 over 20 s)
+FRONTIER_T_END = 5.0     # [s]: the first rise of eq. (10), breakaway from rest included
 FRONTIER_LIMITS = (0.25, 0.3, 0.35, 0.39, 0.45, float("inf"))
 
 
@@ -65,7 +65,8 @@ def _ladder_task(args):
 
 
 def _intervals(t_end: float) -> int:
-    return max(10, round(t_end / MESH_H))
+    """Intervals at MESH_H, even (the bound's mesh sequence solves on N/2 first)."""
+    return 2 * max(5, round(t_end / MESH_H / 2))
 
 
 def ladder_section(sc, out, progress) -> str:
@@ -96,20 +97,37 @@ def ladder_section(sc, out, progress) -> str:
         f"All rungs under the same torque limit |u| <= {u_max:g} N·m (just above Fs = {sc.plant.friction.Fs:g} N·m; the "
         f"paper gives none), over the paper's {sc.horizon.t_end:g} s. The model-based rung compensates friction with the "
         "LuGre observer of Canudas de Wit et al. (1995) and the true parameters (its gain k picked from a grid); the last "
-        f"rung is the Ipopt optimum (Radau collocation, N = {_intervals(sc.horizon.t_end)}, degree 3, torque constant per interval) with full "
+        f"rung is the Ipopt optimum (Radau collocation, N = {_intervals(sc.horizon.t_end)}, degree 3, piecewise-linear torque, intervals 4x shorter at low speed) with full "
         "knowledge of friction and future reference: the best tracking found, a local optimum, not a certified bound "
         "(docs/ocp.md). Table in `ladder.csv`.", "",
         _md_table(ladder, ["rung", "rms_rad", "max_abs_torque_Nm", "notes"]), "", "![ladder](ladder.png)", "",
         _ladder_reading(ladder, u_max), "",
-        f"### Frontier: RMS against u_max ({f_t_end:g} s horizon, intervals of {MESH_H * 1e3:g} ms)", "",
+        f"### Frontier: RMS against u_max ({f_t_end:g} s horizon, mean interval {MESH_H * 1e3:g} ms)", "",
         "The closed loops run with the same saturation; the bound is warm-started from limit to limit. "
         "Table in `frontier.csv`.", "", "\n".join(ftab), "", "![frontier](frontier.png)", "",
         "Below Fs the PD and NPD loops cannot break the axis away and keep the reference's own RMS, while the "
         "known-model rung and the optimiser still move it by exploiting the bristle dynamics (a torque that rocks the "
         "presliding mode). There the optimiser's numbers are **not verified**: its torque changes on the scale of the "
-        "presliding period (about 19 ms), which the 20 ms mesh does not resolve, so they move with N and a replay on the "
-        "exact plant does not reproduce them (docs/ocp.md). Above Fs the limit does not bind and the bound is ~0 up to "
-        "discretisation.", ""])
+        "presliding period (about 19 ms), so they move with N (at 0.3 N·m over 20 s: 9.1e-5 rad at N = 2000, 6.1e-5 at "
+        "N = 4000), a replay on the exact plant does not reproduce them, and this non-convex problem has local optima "
+        "that can even lie above a closed loop's RMS (docs/ocp.md). Above Fs the limit does not bind and the bound is "
+        "~0 up to discretisation." + _frontier_violations(frontier), ""])
+
+
+def _frontier_violations(frontier) -> str:
+    """Sentences for every limit where the optimiser's best local optimum lies above a closed loop
+    (ignoring loops below 1e-6 rad: there no limit binds and the bound is the discretisation floor)."""
+    from ..ocp.ladder import BOUND as BOUND_RUNG
+
+    out = []
+    for um in sorted({r["u_max_Nm"] for r in frontier}):
+        at = [r for r in frontier if r["u_max_Nm"] == um]
+        b = next((r for r in at if r["rung"] == BOUND_RUNG), None)
+        loop = min((r for r in at if r["rung"] != BOUND_RUNG), key=lambda r: r["rms_rad"])
+        if b is not None and b["rms_rad"] > loop["rms_rad"] and loop["rms_rad"] > 1e-6:
+            out.append(f" At {um:g} N·m it is {b['rms_rad']:.3g} rad, above the {loop['rung']} rung's "
+                       f"{loop['rms_rad']:.3g} rad: a local optimum that is no bound there.")
+    return "".join(out)
 
 
 def _ladder_reading(ladder, u_max) -> str:
@@ -117,8 +135,13 @@ def _ladder_reading(ladder, u_max) -> str:
     loops = [r for r in ladder[:-1] if r["case"] != "model_based"]
     lo, hi = (min(r["rms_rad"] for r in loops) / bound_row["rms_rad"], max(r["rms_rad"] for r in loops) / bound_row["rms_rad"])
     binds = bound_row["max_abs_torque_Nm"] >= 0.999 * u_max
-    first = ("The optimum rides the torque limit." if binds else
-             "At this limit the optimum does not ride the limit: with full knowledge the axis tracks the reference to "
-             "within the discretisation of a torque held constant over each interval.")
+    exact = (bound_row.get("summary", {}).get("inverse_dynamics") or {}).get("exact_tracking_feasible", False)
+    if exact:
+        return ("At this limit the exact inverse-dynamics torque fits, so with full knowledge the axis tracks the "
+                f"reference exactly: the bound is 0 in continuous time ({bound_row['rms_rad']:.2g} rad is the residue of "
+                "the piecewise-linear torque). The observer loops' "
+                f"{min(r['rms_rad'] for r in loops):.3g} to {max(r['rms_rad'] for r in loops):.3g} rad are therefore "
+                "entirely the price of not knowing the friction; the model-based rung shows what knowing it buys.")
+    first = "The optimum rides the torque limit." if binds else "The optimum does not ride the torque limit."
     return (f"{first} The observer loops stay {lo:.3g} to {hi:.3g} times above the bound: the price of not knowing "
             "the friction (and, for the model-based rung, what knowing it buys).")
