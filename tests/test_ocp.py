@@ -256,3 +256,18 @@ def test_exact_tracking_feasibility_from_inverse_dynamics():
     tight = bound(plant, ref, t_end=T, opts=BoundOptions(N=50, u_max=0.9 * peak), starts=("inverse_dynamics",),
                   mesh_check=False)
     assert not tight.inverse_dynamics["exact_tracking_feasible"]
+
+
+@pytest.mark.slow
+def test_full_horizon_verification_under_a_binding_rate_limit(paper):
+    """The issue's targets on the paper's 20 s with N = 2000 (docs/ocp.md): under |du/dt| <= 3
+    N·m/s the stabilised replay agrees within 10 % and N = 4000 changes the bound by < 5 %.
+    Measured: 6.780e-5 rad, replay ratio 0.9996, mesh change 0.41 %; about 40 s here."""
+    res = bound(paper.plant, paper.reference, t_end=20.0, opts=BoundOptions(N=2000, u_max=0.4, rate_max=3.0),
+                starts=("inverse_dynamics", "homotopy"), tol=paper.tolerances)
+    assert res.binding == ["rate_max"]
+    assert abs(res.replay_stabilised["ratio"] - 1) <= 0.1
+    assert res.mesh["status"] == "Solve_Succeeded" and res.mesh["rel_change"] < 0.05
+    # A closed-loop trajectory is feasible only if it obeys the rate limit, which the loops do
+    # not; the NPD loop without it is still far above (7.1e-3 rad).
+    assert res.rms_bound_rad < 1e-3

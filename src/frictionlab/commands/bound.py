@@ -73,8 +73,13 @@ def run(args):
     if args.json:
         print(json.dumps(s))
         return 0
-    print(f"scenario {sc.name}: bound over {t_end:g} s, |u| <= {u_max:g} N·m ({source}), N = {res.N}, degree {res.degree}")
+    rate_txt = "" if not math.isfinite(rate) else f", |du/dt| <= {rate:g} N·m/s"
+    print(f"scenario {sc.name}: bound over {t_end:g} s, |u| <= {u_max:g} N·m ({source}){rate_txt}, N = {res.N}, "
+          f"degree {res.degree}, intervals {1e3 * s['interval_s'][0]:.3g}-{1e3 * s['interval_s'][1]:.3g} ms")
     print(f"  Ipopt status {s['status']}, {s['iterations']} iterations, {s['solve_wall_s']:.2f} s (best start: {s['best_start']})")
+    for lv in s["mesh_sequence"]:
+        print(f"    N = {lv['N']:<6} {lv['status']:<28} {lv['iterations']:>5} it  {lv['wall_s']:.2f} s  rms {lv['rms_rad']:.6g}")
+    print(f"  binding limits     {', '.join(s['binding_limits']) or 'none'}")
     print(f"  rms_bound_rad      {s['rms_bound_rad']:.6g}")
     print(f"  rms_replay_rad     {s['rms_replay_rad']:.6g}  (stabilised replay, ratio {s['replay_ratio']:.4g})")
     print(f"  open-loop replay   {s['rms_replay_open_loop_rad']:.6g}  (ratio {s['replay_open_loop_ratio']:.4g})")
