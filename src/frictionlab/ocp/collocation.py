@@ -1,16 +1,17 @@
 """Direct Radau collocation of the bound: scaled states, piecewise-linear or held torque, quadrature cost.
 
-Each of N intervals of length h carries the scaled state ξ = x/S at its d Radau points τ_j in
+Each of N intervals of length h_k carries the scaled state ξ = x/S at its d Radau points τ_j in
 (0, 1] (the last one is the interval's end state, so continuity is built in). The torque is
 continuous and piecewise linear between the N + 1 grid nodes, or, with a hold period, constant
 over each hold block. Piecewise linear, the bounds |u| <= u_max at the nodes hold everywhere,
 |u_{k+1} − u_k| <= rate·h is exactly |du/dt| <= rate, and the torques of a mesh are a subset of
 those of its halving, so N vs 2N compares two approximations of one continuous-time problem
 (with a torque held per interval instead, refining the mesh would change the problem: its optimum
-is the floor of a 20 ms staircase and falls with h even where exact tracking is feasible). The collocation equations Σ_r C_rj ξ_r = h f(Sξ_j, u)/S make the state polynomial
-satisfy the smoothed ODE at each point, and the cost is the Radau quadrature of (x_r − x)² over
-every interval, so the error between grid points counts (a cost sampled at the interval ends
-alone lets the optimiser hide error between them).
+is the floor of a 20 ms staircase and falls with h even where exact tracking is feasible).
+The collocation equations Σ_r C_rj ξ_r = h_k f(Sξ_j, u)/S make the state polynomial satisfy
+the smoothed ODE at each point, and the cost is the Radau quadrature of (x_r − x)² over every
+interval, so the error between grid points counts (a cost sampled at the interval ends alone
+lets the optimiser hide error between them).
 """
 
 from dataclasses import dataclass, replace
@@ -45,9 +46,9 @@ def radau_coefficients(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Mesh:
-    """Uniform mesh: N intervals of length h over [0, t_end], d Radau points each. Torque: linear
-    between the N + 1 nodes (``linear``, M = N + 1 values), or held over ``per`` intervals
-    (M = N/per values)."""
+    """Mesh of N intervals over [0, t_end] (uniform, or at the ``nodes`` given), d Radau points
+    each. Torque: linear between the N + 1 nodes (``linear``, M = N + 1 values), or held over
+    ``per`` intervals of a uniform mesh (M = N/per values)."""
 
     t_end: float
     N: int

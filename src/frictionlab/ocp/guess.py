@@ -3,7 +3,7 @@
 * inverse dynamics (NUMERICS.md): x = x_r, v = ẋ_r, z integrated along ẋ_r by CVODES,
   u = m·ẍ_r + F(z, ẋ_r) at the torque nodes (averaged over each hold block where held);
 * a closed loop's own trajectory (e.g. the NPD loop run with the same saturation), sampled at
-  the collocation points, its torque averaged over each hold block.
+  the collocation points, its torque at the torque nodes (averaged over each hold block where held).
 """
 
 import casadi as ca

@@ -84,7 +84,7 @@ class BoundOptions:
         if self.refine_speed is not None:
             _positive_float("refine_speed", self.refine_speed)
         _positive_int("sequence", self.sequence, 0)
-        if self.N % 2**self.sequence:
+        if self.hold is None and self.N % 2**self.sequence:
             raise ConfigError(f"BoundOptions.sequence = {self.sequence!r} is invalid with N = {self.N!r}: N must be "
                               f"divisible by 2^sequence = {2**self.sequence}")
 

@@ -1,9 +1,9 @@
 """Replay of an optimal torque on the exact (non-smoothed) plant with CVODES.
 
 One CVODES integrator over a single collocation interval takes the interval's torque (its values
-at both ends, linear in between), start time
-and the optimiser's position/velocity polynomials as parameters and is chained over the N
-intervals with ``mapaccum``, so CVODES restarts at every torque node (a kink, or a jump where held) and never steps across one.
+at both ends, linear in between), start time, length and the optimiser's position/velocity
+polynomials as parameters and is chained over the N intervals with ``mapaccum``, so CVODES
+restarts at every torque node (a kink, or a jump where held) and never steps across one.
 (Feeding the torque through the integrator's ``u`` input instead made CVODES fail with repeated
 error-test failures at the first breakaway on this plant, CasADi 3.8.2.) The squared tracking
 error is a CVODES quadrature, as in the closed loops.
@@ -72,8 +72,8 @@ def replay(plant: Plant, ref: Reference, mesh, X_nodes: np.ndarray, U_ends, *, u
     opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps, "show_eval_warnings": False}
     max_step = getattr(tol, "max_step", np.inf)
     if np.isfinite(max_step):
-        # In s units: the physical step limit over the shortest interval (conservative elsewhere).
-        opts["max_step_size"] = float(max_step / np.min(mesh.widths()))
+        # In s units: the physical step limit over the longest interval (shorter ones get less).
+        opts["max_step_size"] = float(max_step / np.max(mesh.widths()))
     F = ca.integrator("bound_replay_step", "cvodes", dae, 0.0, 1.0, opts)
     xm, wm = ca.MX.sym("xs", 3), ca.MX.sym("ws", w.numel())
     out = F(x0=xm, p=wm)
