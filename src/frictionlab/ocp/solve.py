@@ -57,6 +57,20 @@ def _solve(tr, w0, opts, eps_v, label, **kw):
                        label=label, raise_on_failure=False, **kw)
 
 
+def _homotopy(tr, w0, opts, label):
+    """Solve from w0 through the ε_v homotopy (blunt |v| first), each solution and its multipliers
+    warm-starting the next; iterations and time summed."""
+    sol, its, wall, w, lam = None, 0, 0.0, w0, None
+    for eps in [e for e in HOMOTOPY_EPS if e > opts.eps_v] + [opts.eps_v]:
+        kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
+        sol = _solve(tr, w, opts, eps, f"{label}, eps_v = {eps:g})", **kw)
+        its, wall = its + sol["iterations"], wall + sol["wall_s"]
+        if not sol["success"]:
+            break
+        w, lam = sol["w"], (sol["lam_x"], sol["lam_g"])
+    return {**sol, "iterations": its, "wall_s": wall}
+
+
 def run_starts(tr: Transcription, plant: Plant, ref: Reference, opts: BoundOptions, *, starts=STARTS,
                loop_case: Case | None = None, loop_result=None, tol: Tolerances = Tolerances(),
                inverse=None) -> tuple[list, list]:
@@ -83,15 +97,7 @@ def run_starts(tr: Transcription, plant: Plant, ref: Reference, opts: BoundOptio
                          f"bound ({res.case} start)")
             name = f"loop:{res.case}"
         elif name == "homotopy":
-            sol, its, wall, w, lam = None, 0, 0.0, w_id, None
-            for eps in [e for e in HOMOTOPY_EPS if e > opts.eps_v] + [opts.eps_v]:
-                kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-                sol = _solve(tr, w, opts, eps, f"bound (homotopy start, eps_v = {eps:g})", **kw)
-                its, wall = its + sol["iterations"], wall + sol["wall_s"]
-                if not sol["success"]:
-                    break
-                w, lam = sol["w"], (sol["lam_x"], sol["lam_g"])
-            sol = {**sol, "iterations": its, "wall_s": wall}
+            sol = _homotopy(tr, w_id, opts, "bound (homotopy start")
         else:
             raise ValueError(f"bound: unknown start {name!r}; allowed: {STARTS}")
         records.append(_record(name, sol))

@@ -125,8 +125,8 @@ def _frontier_violations(frontier) -> str:
         b = next((r for r in at if r["rung"] == BOUND_RUNG), None)
         loop = min((r for r in at if r["rung"] != BOUND_RUNG), key=lambda r: r["rms_rad"])
         if b is not None and b["rms_rad"] > loop["rms_rad"] and loop["rms_rad"] > 1e-6:
-            out.append(f" At {um:g} N·m it is {b['rms_rad']:.3g} rad, above the {loop['rung']} rung's "
-                       f"{loop['rms_rad']:.3g} rad: a local optimum that is no bound there.")
+            out.append(f" At {um:g} N·m the optimiser's best local optimum, {b['rms_rad']:.3g} rad, lies above the "
+                       f"{loop['rung']} rung's {loop['rms_rad']:.3g} rad: there it is no bound.")
     return "".join(out)
 
 
