@@ -55,3 +55,31 @@ def test_bench_script_runs():
     out = subprocess.run([sys.executable, "scripts/bench_ocp.py", "--N", "50", "100", "--t-end", "1"],
                          capture_output=True, text=True, timeout=300, check=True).stdout
     assert "warm" in out and "iterations" in out
+
+
+def test_report_names_limits_where_the_optimum_is_no_bound():
+    from frictionlab.studies.sections import _frontier_violations
+
+    rows = [{"u_max_Nm": 0.25, "rung": MODEL_BASED, "rms_rad": 1.4e-3}, {"u_max_Nm": 0.25, "rung": BOUND, "rms_rad": 2.2e-3},
+            {"u_max_Nm": 0.3, "rung": MODEL_BASED, "rms_rad": 1.1e-3}, {"u_max_Nm": 0.3, "rung": BOUND, "rms_rad": 1.6e-4},
+            # Where no limit binds the model-based loop beats the discretisation floor: not a violation.
+            {"u_max_Nm": 0.45, "rung": MODEL_BASED, "rms_rad": 1e-11}, {"u_max_Nm": 0.45, "rung": BOUND, "rms_rad": 3e-8}]
+    text = _frontier_violations(rows)
+    assert "0.25 N·m" in text and "0.00223" not in text and "0.0022 rad" in text
+    assert "0.3 N·m" not in text and "0.45" not in text
+
+
+def test_cli_bound_json_reports_sequence_and_binding(capsys):
+    rc = main(["bound", "paper", "--json", "--t-end", "2", "--N", "100", "--rate", "5", "--starts", "homotopy",
+               "--no-mesh-check"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [lv["N"] for lv in out["mesh_sequence"]] == [50, 100]
+    assert out["iterations"] == sum(lv["iterations"] for lv in out["mesh_sequence"])
+    assert out["max_abs_rate_Nm_per_s"] <= 5.0 * (1 + 1e-6)
+
+
+def test_cli_bound_odd_N_with_sequence_is_a_config_error(capsys):
+    assert main(["bound", "paper", "--N", "101"]) == 2
+    err = capsys.readouterr().err
+    assert "sequence" in err and "101" in err
