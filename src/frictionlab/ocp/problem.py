@@ -124,7 +124,8 @@ def smooth_plant_rhs(plant: Plant, x, u, eps_v):
 #: NPD loops stay stuck, see the frontier); the ladder of the report uses the same limit. It
 #: binds for the loops whose peak torque exceeds it; for the bound it does not bind, so the bound
 #: is ~0 up to discretisation, which the notes say. Limits below Fs make Ipopt exploit the
-#: bristle dynamics with torque wiggles a 20 ms mesh cannot resolve (docs/ocp.md).
+#: bristle dynamics with a torque that rocks the presliding mode, which no mesh here resolves to
+#: convergence (docs/ocp.md, "What is not verified").
 DEFAULT_U_MAX = 0.4
 
 
