@@ -282,9 +282,9 @@ def notes_for(res: BoundResult, plant: Plant) -> list[str]:
     rs = res.replay_stabilised
     if not rs.get("within_10pct", False):
         if rs.get("agrees_within_tolerance"):
-            notes.append(f"the bound ({res.rms_bound_rad:.3g} rad) and its stabilised replay ({rs['rms_rad']:.3g} rad) are "
-                         f"both at the replay's resolution (CVODES rtol x max|x_r| = {rs['floor_rad']:.2g} rad): they agree "
-                         f"to that tolerance, their ratio is not meaningful, and the bound is zero at this resolution")
+            notes.append(f"the bound ({res.rms_bound_rad:.3g} rad) and its stabilised replay ({rs['rms_rad']:.3g} rad) "
+                         f"differ by less than the replay's resolution (CVODES rtol x max|x_r| = {rs['floor_rad']:.2g} "
+                         f"rad): they agree to that tolerance and their ratio is not meaningful")
         else:
             notes.append("stabilised replay of the optimal torque differs from the optimiser's RMS by more than 10%"
                          + (" (the optimum rides the torque limit: the correction has no authority left)"
