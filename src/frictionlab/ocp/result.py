@@ -1,5 +1,6 @@
 """Result object of the bound: the optimum, its starts, replays and mesh check."""
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,7 +45,6 @@ class BoundResult:
     replay_backoff: dict = field(default_factory=dict)
     mesh: dict | None = None
     inverse_dynamics: dict = field(default_factory=dict)
-    binding: list = field(default_factory=list)
     sequence: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     w: np.ndarray | None = field(default=None, repr=False)
@@ -59,6 +59,11 @@ class BoundResult:
         return float(max(ok) - min(ok)) if ok else float("nan")
 
     @property
+    def widths(self) -> np.ndarray:
+        """The N interval lengths [s]."""
+        return np.diff(self.t)
+
+    @property
     def peak_torque(self) -> float:
         """max |u| [N·m] (attained at a node: the torque is linear or constant in between)."""
         return float(np.max(np.abs(self.u_ends)))
@@ -69,9 +74,19 @@ class BoundResult:
         hold period (the rate limit's discrete form, as constrained)."""
         a, b = self.u_ends
         if self.hold is None:
-            return float(np.max(np.abs(b - a) / np.diff(self.t)))
+            return float(np.max(np.abs(b - a) / self.widths))
         steps = np.abs(np.diff(a))
         return float(np.max(steps)) / self.hold if steps.size else 0.0
+
+    @property
+    def binding(self) -> list[str]:
+        """The limits the optimal torque reaches (to 0.1 %): "u_max", "rate_max"."""
+        out = []
+        if math.isfinite(self.u_max) and self.peak_torque >= 0.999 * self.u_max:
+            out.append("u_max")
+        if math.isfinite(self.rate_max) and self.peak_rate >= 0.999 * self.rate_max:
+            out.append("rate_max")
+        return out
 
     def summary(self) -> dict:
         """JSON-ready dict (no arrays)."""
@@ -94,5 +109,5 @@ class BoundResult:
             "t_end_s": self.t_end, "max_abs_torque_Nm": self.peak_torque,
             "max_abs_rate_Nm_per_s": self.peak_rate,
             "binding_limits": self.binding, "mesh_sequence": self.sequence,
-            "interval_s": [float(np.min(np.diff(self.t))), float(np.max(np.diff(self.t)))], "notes": self.notes,
+            "interval_s": [float(np.min(self.widths)), float(np.max(self.widths))], "notes": self.notes,
         }

@@ -172,14 +172,13 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
                            "wall_s": rp["wall_s"]})
     # The back-off check verifies an optimum that rides the limit; where the limit does not bind
     # it would only re-solve a different, binding problem.
-    if backoff and "u_max" in binding_limits(res):
+    if backoff and "u_max" in res.binding:
         res.replay_backoff = backoff_replay(tr, best, plant, ref, opts, tol)
     if mesh_check:
         res.mesh = check_mesh(tr, best, plant, ref, opts, t_end)
         if "abs_change_rad" in res.mesh:
             res.mesh["floor_rad"] = floor
             res.mesh["agrees_within_tolerance"] = bool(res.mesh["abs_change_rad"] <= 0.05 * res.mesh["rms_2N_rad"] + floor)
-    res.binding = binding_limits(res)
     res.notes = notes_for(res, plant)
     return res
 
@@ -244,18 +243,8 @@ def check_mesh(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts
     return out
 
 
-def binding_limits(res: BoundResult) -> list[str]:
-    """The limits the optimal torque reaches (to 0.1 %): "u_max", "rate_max"."""
-    out = []
-    if math.isfinite(res.u_max) and res.peak_torque >= 0.999 * res.u_max:
-        out.append("u_max")
-    if math.isfinite(res.rate_max) and res.peak_rate >= 0.999 * res.rate_max:
-        out.append("rate_max")
-    return out
-
-
 def _widths(res: BoundResult) -> str:
-    w = np.diff(res.t)
+    w = res.widths
     return f"{w[0]:.3g} s" if np.ptp(w) < 1e-9 * w.max() else f"{w.min():.3g}-{w.max():.3g} s"
 
 
@@ -269,7 +258,7 @@ def notes_for(res: BoundResult, plant: Plant) -> list[str]:
                      f"limits: with full knowledge exact tracking is feasible, the bound in continuous time is 0, and "
                      f"{res.rms_bound_rad:.3g} rad is the residue of a piecewise-linear torque on {_widths(res)} "
                      f"intervals (it falls as h^4)")
-    binding = binding_limits(res)
+    binding = res.binding
     if not binding:
         notes.append("no actuator limit binds: the bound is (near) zero up to discretisation, a valid answer")
     if "rate_max" in binding:

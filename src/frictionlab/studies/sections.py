@@ -101,15 +101,15 @@ def ladder_section(sc, out, progress) -> str:
         "knowledge of friction and future reference: the best tracking found, a local optimum, not a certified bound "
         "(docs/ocp.md). Table in `ladder.csv`.", "",
         _md_table(ladder, ["rung", "rms_rad", "max_abs_torque_Nm", "notes"]), "", "![ladder](ladder.png)", "",
-        _ladder_reading(ladder, u_max), "",
+        _ladder_reading(ladder), "",
         f"### Frontier: RMS against u_max ({f_t_end:g} s horizon, mean interval {MESH_H * 1e3:g} ms)", "",
         "The closed loops run with the same saturation; the bound is warm-started from limit to limit. "
         "Table in `frontier.csv`.", "", "\n".join(ftab), "", "![frontier](frontier.png)", "",
         "Below Fs the PD and NPD loops cannot break the axis away and keep the reference's own RMS, while the "
         "known-model rung and the optimiser still move it by exploiting the bristle dynamics (a torque that rocks the "
         "presliding mode). There the optimiser's numbers are **not verified**: its torque changes on the scale of the "
-        "presliding period (about 19 ms), so they move with N (at 0.3 N·m over 20 s: 9.1e-5 rad at N = 2000, 6.1e-5 at "
-        "N = 4000), a replay on the exact plant does not reproduce them, and this non-convex problem has local optima "
+        "presliding period (about 19 ms), so they move with N (docs/ocp.md gives N = 1000, 2000, 4000 at 0.3 N·m), "
+        "a replay on the exact plant does not reproduce them, and this non-convex problem has local optima "
         "that can even lie above a closed loop's RMS (docs/ocp.md). Above Fs the limit does not bind and the bound is "
         "~0 up to discretisation." + _frontier_violations(frontier), ""])
 
@@ -130,12 +130,13 @@ def _frontier_violations(frontier) -> str:
     return "".join(out)
 
 
-def _ladder_reading(ladder, u_max) -> str:
+def _ladder_reading(ladder) -> str:
     bound_row = ladder[-1]
     loops = [r for r in ladder[:-1] if r["case"] != "model_based"]
     lo, hi = (min(r["rms_rad"] for r in loops) / bound_row["rms_rad"], max(r["rms_rad"] for r in loops) / bound_row["rms_rad"])
-    binds = bound_row["max_abs_torque_Nm"] >= 0.999 * u_max
-    exact = (bound_row.get("summary", {}).get("inverse_dynamics") or {}).get("exact_tracking_feasible", False)
+    summary = bound_row["summary"]
+    binds = "u_max" in summary["binding_limits"]
+    exact = (summary.get("inverse_dynamics") or {}).get("exact_tracking_feasible", False)
     if exact:
         return ("At this limit the exact inverse-dynamics torque fits, so with full knowledge the axis tracks the "
                 f"reference exactly: the bound is 0 in continuous time ({bound_row['rms_rad']:.2g} rad is the residue of "
