@@ -124,6 +124,7 @@ def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None,
             rms = rms_of(sol)
             prev = dataclasses.replace(prev, w=sol["w"], lam_x=sol["lam_x"], lam_g=sol["lam_g"])
         else:
+            warm_from = prev
             try:
                 # Directly on N (no mesh sequence): the closed loop's trajectory is feasible on the
                 # full mesh, a coarser mesh may not hold it.
@@ -140,6 +141,7 @@ def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None,
                 note += f"; warm start gave {sol['status']}" + (f" at {rms_of(sol):.3g} rad" if sol["success"] else "")
                 if sol["success"] and rms_of(sol) < rms:  # keep the better of the two local optima
                     rms = rms_of(sol)
+                    prev = dataclasses.replace(warm_from, w=sol["w"], lam_x=sol["lam_x"], lam_g=sol["lam_g"])
                     note += " (kept)"
         rows.append({"u_max_Nm": um, "rung": BOUND, "rms_rad": rms, "notes": note})
     return rows
