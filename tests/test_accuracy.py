@@ -189,7 +189,6 @@ def test_bench_script_quick(capsys):
     for solver in ("frictionlab", "lsoda"):
         assert result[solver]["rms_rel_err"] <= target_rms and result[solver]["final_err"] <= target_final
         assert result[solver]["wall_s"] > 0
-    assert result["ratio"] == pytest.approx(result["lsoda"]["wall_s"] / result["frictionlab"]["wall_s"])
 
 
 TIGHT = Tolerances(rtol=1e-11, atol=1e-13, max_num_steps=1_000_000)

@@ -24,11 +24,16 @@ def test_known_model_without_injection_cancels_friction_exactly(paper):
 
 
 def test_injection_changes_the_estimate_but_stays_bounded(paper):
+    # From matching initial conditions the injection −k·e can only pull ẑ away from z: with
+    # k = 10 the estimate errs by up to 0.091 N·m and the RMS error is 2.57e-3 rad over 5 s
+    # (measured; k = 0 gives 5e-16 N·m and 1.6e-8 rad). Bands of ±5 % (the preset-level default
+    # tolerances resolve both to < 1e-4 relative): a sign error or a factor 2 in k leaves them.
     case = ModelBasedCase("mb", LuGreObserver(paper.plant.friction, k=10.0), m=paper.plant.m)
     res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(5.0, 1e-3))
     assert np.all(np.isfinite(res.Fhat))
     assert np.max(np.abs(res.Fhat)) < 2 * paper.plant.friction.Fs
-    assert res.metrics["rms_rad"] < 0.01
+    assert np.max(np.abs(res.Fhat - res.F)) == pytest.approx(0.09099, rel=0.05)
+    assert res.metrics["rms_rad"] == pytest.approx(2.5675e-3, rel=0.05)
 
 
 def test_saturation_is_applied(paper):
@@ -36,6 +41,8 @@ def test_saturation_is_applied(paper):
     res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(3.0, 1e-3),
                                actuator=Actuator(u_max=0.3))
     assert np.max(np.abs(res.u)) <= 0.3 + 1e-12
+    # and the limit binds (on 2389 of the 3001 samples, measured): the clip is exercised
+    assert np.sum(np.abs(res.u) >= 0.3 - 1e-12) > 1000
 
 
 def test_observer_function_is_named():

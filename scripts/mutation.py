@@ -1,0 +1,149 @@
+"""Mutation testing of the numerical core (issue 13): mutmut over model/, observers/,
+controllers/, loop/ and scenario.py with the fast test subset of ``[tool.mutmut]`` in
+pyproject.toml, and the score net of the equivalent mutants listed in docs/mutation.md.
+
+    python scripts/mutation.py                 # run mutmut (niced), then print the score
+    python scripts/mutation.py --results-only  # score of the last run (mutants/ folder)
+    python scripts/mutation.py --only 'frictionlab.observers.*'   # one module (mutmut globs)
+    python scripts/mutation.py --table         # the issue's hand mutations vs the default suite
+
+Slow (minutes to an hour on 2 cores): never part of the default test run or CI. Run it from the
+repository root.
+"""
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "mutation.md"
+#: A surviving mutant listed in docs/mutation.md as `equivalent: <name>` changes no behaviour.
+EQUIVALENT = re.compile(r"`(frictionlab\.[^`\s]+__mutmut_\d+)`")
+TARGET = 0.10
+
+#: The issue's table: (file, text, replacement, what), each applied alone to a scratch copy.
+TABLE = [
+    ("src/frictionlab/observers/lugre_known.py", "/ stribeck(fr, v) * zhat - obs.k * e",
+     "/ stribeck(fr, v) * zhat + obs.k * e", "lugre_known: − k·e → + k·e"),
+    ("src/frictionlab/observers/eso.py", "u / m + xhat[2] - l2 * g", "u / m - xhat[2] - l2 * g",
+     "eso: + x̂₃ → − x̂₃ in dv̂/dt"),
+    ("src/frictionlab/observers/fal.py", "** (a - 1)", "** ((a - 1) / 2)", "fal: exponent (a−1) → (a−1)/2"),
+    ("src/frictionlab/loop/result.py", "T = t[-1] - t[0]", "T = t.size * (t[1] - t[0])",
+     "result: RMS over T → over (N+1)·dt"),
+    ("src/frictionlab/controllers/pd.py", "return ff * m * ar +", "return -ff * m * ar +",
+     "pd: sign of the feedforward m·ẍ_r"),
+    ("src/frictionlab/scenario.py", '                                defaults={"m": plant.m})\n',
+     "                                )\n", "scenario: observers no longer default m to the plant's"),
+    ("src/frictionlab/scenario.py", '                                  defaults={"m": plant.m}, skip=("rejection",))',
+     '                                  skip=("rejection",))', "scenario: controllers no longer default m to the plant's"),
+]
+
+
+def module_of(name: str) -> str:
+    """frictionlab.observers.eso.x_eso_rhs__mutmut_3 -> frictionlab.observers.eso"""
+    return name.split(".x_")[0].split(".xǁ")[0]
+
+
+def results() -> dict[str, str]:
+    out = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    return dict(line.strip().rsplit(": ", 1) for line in out.splitlines() if line.strip() and ": " in line)
+
+
+def equivalent_names() -> set[str]:
+    text = DOC.read_text() if DOC.is_file() else ""
+    section = text.split("## Equivalent survivors", 1)[-1] if "## Equivalent survivors" in text else ""
+    return set(EQUIVALENT.findall(section.split("\n## ", 1)[0]))
+
+
+def score(status: dict[str, str], equivalent: set[str]) -> dict:
+    """Per module and in total: killed, surviving (survived or not covered, timeouts count as
+    killed), equivalent, and the share of non-equivalent mutants that survive."""
+    per = defaultdict(Counter)
+    for name, st in status.items():
+        mod = module_of(name)
+        if st in ("killed", "timeout", "segfault", "caught by type check"):
+            per[mod]["killed"] += 1
+        elif name in equivalent:
+            per[mod]["equivalent"] += 1
+        elif st in ("survived", "no tests", "suspicious"):
+            per[mod]["surviving"] += 1
+        else:
+            per[mod]["unchecked"] += 1
+    total = sum(per.values(), Counter())
+    return {"modules": dict(per), "total": total}
+
+
+def print_score(sc: dict) -> float:
+    print(f"{'module':<36}{'killed':>8}{'surv.':>7}{'equiv.':>8}{'unchk.':>8}{'surviving':>11}")
+    rows = list(sorted(sc["modules"].items())) + [("TOTAL", sc["total"])]
+    share = 0.0
+    for mod, c in rows:
+        live = c["killed"] + c["surviving"]
+        share = c["surviving"] / live if live else 0.0
+        print(f"{mod:<36}{c['killed']:>8}{c['surviving']:>7}{c['equivalent']:>8}{c['unchecked']:>8}{100 * share:>10.1f}%")
+    t = sc["total"]
+    print(f"surviving non-equivalent mutants: {t['surviving']} of {t['killed'] + t['surviving']} "
+          f"({100 * share:.1f} %; target <= {100 * TARGET:.0f} %)")
+    return share
+
+
+def run_table(pytest_args: list[str]) -> int:
+    """Apply each table mutation alone to a scratch copy of the tree; the default suite must fail."""
+    failures = 0
+    for path, old, new, what in TABLE:
+        with tempfile.TemporaryDirectory(prefix="mut_table_") as tmp:
+            dst = Path(tmp) / "tree"
+            shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns("mutants", ".git", "results", "__pycache__",
+                                                                      ".hypothesis", "*.egg-info"))
+            f = dst / path
+            text = f.read_text()
+            if text.count(old) != 1:
+                print(f"{what}: pattern not found once in {path}; the table needs updating")
+                failures += 1
+                continue
+            f.write_text(text.replace(old, new))
+            env = {**os.environ, "PYTHONPATH": str(dst / "src")}
+            r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *pytest_args],
+                               cwd=dst, env=env, capture_output=True, text=True)
+            failed = sorted(set(re.findall(r"^FAILED (\S+?)(?: - |$)", r.stdout, re.M)))
+            verdict = "caught" if r.returncode != 0 else "SURVIVES"
+            failures += r.returncode == 0
+            print(f"{what}: {verdict} (exit {r.returncode}, {len(failed)} failing tests)")
+            for name in failed:
+                print(f"    {name}")
+    return 1 if failures else 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results-only", action="store_true", help="do not run mutmut; score the last run")
+    p.add_argument("--only", nargs="*", default=[], help="mutant name globs passed to `mutmut run`")
+    p.add_argument("--max-children", type=int, default=None, help="parallel mutmut workers (default: cores)")
+    p.add_argument("--table", action="store_true", help="check the issue's hand mutations against the default suite")
+    p.add_argument("--pytest-args", nargs="*", default=[], help="extra pytest arguments for --table (e.g. -x)")
+    args = p.parse_args(argv)
+    if args.table:
+        return run_table(args.pytest_args)
+    if not args.results_only:
+        cmd = ["nice", sys.executable, "-m", "mutmut", "run", *args.only]
+        if args.max_children:
+            cmd[4:4] = ["--max-children", str(args.max_children)]
+        subprocess.run(cmd, cwd=ROOT, check=False)
+    status = results()
+    if args.only:
+        import fnmatch
+
+        status = {k: v for k, v in status.items() if any(fnmatch.fnmatch(k, g) for g in args.only)}
+    share = print_score(score(status, equivalent_names()))
+    return 0 if share <= TARGET else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
