@@ -308,3 +308,43 @@ def test_rms_torque_and_effort_against_closed_forms(T, dt):
     assert res.metrics["max_abs_error_rad"] == pytest.approx(E0, rel=1e-9)
     assert res.metrics["max_abs_torque_Nm"] == pytest.approx(np.max(np.abs(u_exact)), rel=1e-6)
     np.testing.assert_allclose(res.e, E0 * np.cos(w * res.t), rtol=0, atol=1e-7 * E0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The model-based loop (known LuGre parameters): with k = 0 and ẑ(0) = z(0) the observer is a copy
+# of the bristle dynamics, F̂ ≡ F is cancelled, and from a position offset x(0) = x0 the error
+# obeys m·ë + kd·ė + kp·e = 0 with e(0) = −x0, ė(0) = 0: a damped oscillation in closed form.
+# ---------------------------------------------------------------------------------------------
+def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
+    from scipy.integrate import simpson
+
+    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
+    from frictionlab.observers.lugre_known import LuGreObserver
+
+    kp, kd, m, x0 = 2.0, 0.015, paper.plant.m, 0.01
+    case = ModelBasedCase("mb_offset", LuGreObserver(paper.plant.friction, k=0.0), kp=kp, kd=kd, m=m)
+    res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(2.0, 1e-4),
+                               tol=TIGHT, x0=[x0, 0.0, 0.0, 0.0])
+    A = np.array([[0.0, 1.0], [-kp / m, -kd / m]])
+    E = np.column_stack([expm(A * t) @ np.array([-x0, 0.0]) for t in res.t[::100]])
+    # measured 2e-12 rad against an error of 1e-2 rad; the injection sign, the feedforward or the
+    # observer's cancellation wrong gives O(1e-3)
+    np.testing.assert_allclose(res.e[::100], E[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose((res.vr - res.v)[::100], E[1], rtol=0, atol=1e-7)
+    assert res.case == "mb_offset" and res.x[0] == x0 and res.t[-1] == 2.0 and res.t.size == 20001
+    np.testing.assert_array_equal(res.xhat, res.x)            # the controller measures x and v
+    np.testing.assert_array_equal(res.vhat, res.v)
+    np.testing.assert_allclose(res.Fhat, res.F, rtol=0, atol=1e-9)
+    # u = m·ẍ_r + kp·e + kd·ė + F̂ on the grid; the reference is eq. (10)
+    np.testing.assert_allclose(res.u, m * paper_accel(res.t) + kp * res.e + kd * (res.vr - res.v) + res.Fhat,
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.xr, np.arctan(4 * np.sin(0.5 * res.t)) * (1 - np.exp(-0.01 * res.t**3)),
+                               rtol=0, atol=1e-15)
+    # eq. (8) and the effort from the quadratures against Simpson's rule on the 0.1 ms grid
+    # (error ~h⁴·max|f''''| < 1e-9 relative here)
+    T = 2.0
+    assert res.metrics["rms_rad"] == pytest.approx(math.sqrt(simpson(res.e**2, x=res.t) / T), rel=1e-7)
+    assert res.metrics["effort_N2m2s"] == pytest.approx(simpson(res.u**2, x=res.t), rel=1e-7)
+    assert res.metrics["rms_torque_Nm"] == pytest.approx(math.sqrt(simpson(res.u**2, x=res.t) / T), rel=1e-7)
+    assert res.metrics["max_abs_error_rad"] == pytest.approx(x0, rel=1e-12)
+    assert res.stats["nsteps"] > 0 and res.sim_wall_s > 0

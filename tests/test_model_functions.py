@@ -9,7 +9,7 @@ import pytest
 
 from frictionlab.controllers import PARAM_NAMES as CONTROL_PARAMS
 from frictionlab.controllers import PD, control_function
-from frictionlab.model import LuGre, Plant, lugre_function, plant_function, static_friction
+from frictionlab.model import LuGre, Plant, lugre_function, plant_function, plant_ode, static_friction
 from frictionlab.model.actuator import RATE_TRACKING, Actuator, rate_limit_step, rate_limited_rhs, saturate
 from frictionlab.observers import ESO, eso_function
 
@@ -99,3 +99,55 @@ def test_rate_limit_models():
     for cmd, prev, step, want in ((1.0, 0.0, 0.1, 0.1), (-1.0, 0.0, 0.1, -0.1), (0.05, 0.0, 0.1, 0.05),
                                   (0.2, 0.25, 0.1, 0.2), (-0.3, 0.25, 0.1, 0.15)):
         assert float(rate_limit_step(ca.DM(cmd), ca.DM(prev), step)) == pytest.approx(want, abs=1e-15)
+
+
+def test_plant_ode_passes_time_and_state_to_the_input_law():
+    plant = Plant(m=0.004, friction=FR)
+    ode = plant_ode(plant, lambda t, x: 0.1 * ca.sin(3 * t) - 2.0 * x[0])
+    f = ca.Function("f", [ode["t"], ode["x"]], [ode["ode"], ode["u_expr"], ode["F_expr"]])
+    for _ in range(10):
+        t, x = RNG.uniform(0, 5), np.array([RNG.normal(), RNG.normal(0, 0.3), RNG.uniform(-1, 1) * FR.z_max])
+        xdot, u, F = (np.asarray(a).ravel() for a in f(t, x))
+        zdot, F_want = lugre_ref(FR, x[2], x[1])
+        u_want = 0.1 * math.sin(3 * t) - 2.0 * x[0]
+        assert float(u[0]) == pytest.approx(u_want, rel=1e-13, abs=1e-15)
+        np.testing.assert_allclose(xdot, [x[1], (u_want - F_want) / 0.004, zdot], rtol=1e-12, atol=1e-12)
+        assert float(F[0]) == pytest.approx(F_want, rel=1e-12, abs=1e-15)
+
+
+def test_static_friction_at_rest_and_on_symbols():
+    assert static_friction(FR, np.array([0.0]))[0] == 0.0          # sgn(0) = 0: no torque at rest
+    v = ca.SX.sym("v")
+    f = ca.Function("sf", [v], [static_friction(FR, v)])
+    for vi in (-0.3, 0.0, 0.02, 2.0):
+        want = 0.0 if vi == 0 else (FR.Fc + (FR.Fs - FR.Fc) * math.exp(-(vi / FR.vs) ** 2)) * math.copysign(1, vi) \
+            + FR.sigma2 * vi
+        assert float(f(vi)) == pytest.approx(want, rel=1e-14, abs=0)
+
+
+def test_linear_poles_are_the_roots_of_the_error_polynomial():
+    eso = ESO(l1=6.0, l2=400.0, l3=900.0)
+    for k in (1.0, 2.5):
+        s = eso.linear_poles(k) if k != 1.0 else eso.linear_poles()
+        assert s.size == 3
+        for si in s:                                   # s³ + k·l1 s² + k·l2 s + k·l3 = 0
+            assert abs(si**3 + k * 6.0 * si**2 + k * 400.0 * si + k * 900.0) < 1e-9 * (1 + abs(si) ** 3)
+        assert np.prod(-s).real == pytest.approx(k * 900.0, rel=1e-12)
+        assert np.sum(-s).real == pytest.approx(k * 6.0, rel=1e-12)
+
+
+def test_summary_keeps_integer_counts_and_float_values():
+    from frictionlab.loop import SimResult
+
+    z = np.zeros(3)
+    res = SimResult(case="c", t=z, x=z, v=z, z=z, xhat=z, vhat=z, Fhat=z, u=z, F=z, xr=z, vr=z,
+                    metrics={"rms_rad": 0.5}, stats={"nsteps": np.int64(12), "us_per_sample": 0.75,
+                                                     "qlast": 3, "tcur": np.float64(2.5)}, sim_wall_s=0.1)
+    s = res.summary()
+    assert s["stats"] == {"nsteps": 12, "us_per_sample": 0.75, "qlast": 3, "tcur": 2.5}
+    assert [type(v) for v in s["stats"].values()] == [int, float, int, float]
+    assert s["case"] == "c" and s["rms_rad"] == 0.5 and s["sim_wall_s"] == 0.1
+    import json
+
+    assert json.loads(res.to_json()) == s
+    assert '"nsteps": 12,' in res.to_json()
