@@ -78,6 +78,21 @@ def cvodes(name: str, dae: dict, tgrid: np.ndarray, tol: Tolerances, **extra) ->
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
 
 
+def failure(integrator: ca.Function, exc: RuntimeError, case: str) -> IntegrationError:
+    """The IntegrationError for a failed call of ``integrator``: the case, the time CVODES had
+    reached and its return flag."""
+    try:
+        t_fail = float(integrator.stats().get("tcur", float("nan")))
+    except RuntimeError:  # failed before CVODES ran (e.g. bad input shapes)
+        return IntegrationError(f"case {case!r}: integrator call failed: {str(exc).splitlines()[-1]}", case=case)
+    flag = re.search(r'CVode returned "(\w+)"', str(exc))
+    reason = flag.group(1) if flag else str(exc).splitlines()[-1]
+    return IntegrationError(
+        f"case {case!r}: CVODES failed near t = {t_fail:.6g} s ({reason}); "
+        f"try looser tolerances, a larger max_num_steps or check the parameters",
+        case=case, time=t_fail)
+
+
 def run(integrator: ca.Function, *, case: str, **inputs) -> tuple[dict, float, dict]:
     """Call the integrator; return (outputs as numpy, wall time of the call [s], CVODES stats).
 
@@ -87,18 +102,12 @@ def run(integrator: ca.Function, *, case: str, **inputs) -> tuple[dict, float, d
     try:
         out = integrator(**inputs)
     except RuntimeError as exc:
-        try:
-            t_fail = float(integrator.stats().get("tcur", float("nan")))
-        except RuntimeError:  # failed before CVODES ran (e.g. bad input shapes)
-            raise IntegrationError(f"case {case!r}: integrator call failed: {str(exc).splitlines()[-1]}",
-                                   case=case) from None
-        flag = re.search(r'CVode returned "(\w+)"', str(exc))
-        reason = flag.group(1) if flag else str(exc).splitlines()[-1]
-        raise IntegrationError(
-            f"case {case!r}: CVODES failed near t = {t_fail:.6g} s ({reason}); "
-            f"try looser tolerances, a larger max_num_steps or check the parameters",
-            case=case, time=t_fail) from None
+        raise failure(integrator, exc, case) from None
     wall = time.perf_counter() - t0
-    stats = {k: v for k, v in integrator.stats().items()
-             if k in ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "qlast")}
-    return {k: np.asarray(v) for k, v in out.items()}, wall, stats
+    return {k: np.asarray(v) for k, v in out.items()}, wall, cvodes_stats(integrator)
+
+
+def cvodes_stats(integrator: ca.Function) -> dict:
+    """The CVODES counters of the integrator's last call."""
+    return {k: v for k, v in integrator.stats().items()
+            if k in ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "qlast")}

@@ -13,13 +13,14 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..controllers.pd import PD, control_law
+from ..controllers.pd import PD
 from ..errors import ConfigError
 from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
 from ..model.actuator import Actuator
-from ..model.plant import Plant, plant_rhs
-from ..model.reference import Reference, derivatives
-from ..observers.eso import ESO, eso_rhs, estimates
+from ..model.plant import Plant
+from ..model.reference import Reference
+from ..observers.eso import ESO
+from .parametric import evaluate, loop_model, param_vector, structure_of
 from .result import SimResult, tracking_metrics
 
 
@@ -44,32 +45,16 @@ class Case:
 
 
 def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuator = Actuator()):
-    """Symbolic closed loop: (t, X, Ẋ, quadratures, outputs, scale).
+    """Symbolic closed loop with this case's numbers: (t, X, Ẋ, quadratures, outputs, scale).
 
-    outputs = (x_r, ẋ_r, u, F, x̂, v̂, F̂) as expressions of (t, X).
+    The parametric loop (``loop.parametric``) with p fixed; outputs = (x_r, ẋ_r, u, F, x̂, v̂, F̂)
+    as expressions of (t, X).
     """
-    nx = 6 if case.observer is not None else 3
-    t, X = ca.SX.sym("t"), ca.SX.sym("X", nx)
-    xr, vr, ar = derivatives(ref, t)
-    xp = X[:3]
-    if case.observer is not None:
-        po = ca.DM(case.observer.vector())
-        xo = X[3:]
-        est = ca.vertcat(xo[0], xo[1], xo[2])
-        xh, vh, Fh = estimates(xo, po)
-    else:
-        est = ca.vertcat(xp[0], xp[1], 0)
-        xh, vh, Fh = xp[0], xp[1], ca.SX(0)
-    # Plant and observer both receive the torque actually applied (after saturation).
-    u = actuator.apply(control_law(ca.vertcat(xr, vr, ar), est, ca.DM(case.controller.vector())))
-    xdot, force = plant_rhs(plant, xp, u)
-    scale = list(plant.state_scale())
-    if case.observer is not None:
-        xdot = ca.vertcat(xdot, eso_rhs(xo, xp[0], u, po))
-        scale += list(case.observer.state_scale(plant.friction.Fs / plant.m))
-    quad = ca.vertcat((xr - xp[0]) ** 2, u**2)
-    outputs = ca.vertcat(xr, vr, u, force, xh, vh, Fh)
-    return t, X, xdot, quad, outputs, np.array(scale)
+    m = loop_model(case.observer is not None, ref, actuator.saturates, actuator.rate_limited)
+    p = ca.DM(param_vector(plant, case, actuator))
+    fixed = [ca.substitute(m[k], m["p"], p) for k in ("xdot", "quad", "outputs")]
+    scale = np.asarray(ca.evalf(ca.substitute(m["scale"], m["p"], p))).ravel()
+    return (m["t"], m["X"], *fixed, scale)
 
 
 def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarray, tol: Tolerances, x0=None):
@@ -92,11 +77,17 @@ def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarra
 def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Horizon(),
              tol: Tolerances = Tolerances(), actuator: Actuator = Actuator(), x0=None) -> SimResult:
     """Integrate one closed loop over ``horizon`` with CVODES; all states start at rest at 0
-    unless ``x0`` (physical units, length 3 or 6) is given."""
-    t, X, xdot, quad, outputs, scale = closed_loop_model(plant, ref, case, actuator)
-    tgrid = horizon.grid()
-    Xg, Y, integrals, wall, stats = integrate_loop(case.name, t, X, xdot, quad, outputs, scale, tgrid, tol, x0)
-    xr, vr, u, force, xh, vh, Fh = Y
-    metrics = tracking_metrics(tgrid, xr - Xg[0], u, integrals)
+    unless ``x0`` (physical units: (x, v, z), then (x̂, v̂, δ̂) with an observer, then the applied
+    torque with a rate limit) is given.
+
+    Runs on ``loop.parametric.loop_function``: the loop of this case's structure is built once per
+    process and every later call with other parameter values reuses it.
+    """
+    structure = structure_of(case, ref, horizon, tol, actuator)
+    out, wall, stats = evaluate(structure, param_vector(plant, case, actuator), x0, case=case.name)
+    tgrid = structure.grid()
+    Xg = out["X"]
+    xr, vr, u, force, xh, vh, Fh = out["Y"]
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, np.array([out["ise"], out["effort"]]))
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=xh, vhat=vh, Fhat=Fh,
                      u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)

@@ -1,0 +1,211 @@
+"""The closed loop built once per structure, with every physical parameter a symbol.
+
+A case's *structure* (has it an observer, which reference, which actuator limits are active, the
+horizon, output grid and tolerances) fixes the symbolic graph and the CVODES integrator; its
+*parameters* (plant, friction, observer, controller, actuator) are one numeric vector p, ordered
+as ``PARAM_NAMES``. ``loop_function(structure)`` builds the integrator once per process and
+returns ``Function(x0, p) -> metrics``: a sweep, a tuner or an identifier calls it thousands of
+times with new p and never rebuilds. Since p is the integrator's parameter, ``ca.jacobian`` or
+``ca.gradient`` of its outputs with respect to p are CVODES forward or adjoint sensitivities.
+
+Closed-loop state X = (x, v, z[, x̂, v̂, δ̂][, u_a]): the observer's states when the case has one,
+and the applied torque u_a when the actuator is rate limited (``model.actuator``). The
+quadratures ∫e² dt and ∫u² dt ride along as two more states (see ``loop.closed``).
+"""
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+
+from ..controllers.pd import PARAM_NAMES as PD_PARAMS
+from ..controllers.pd import control_law
+from ..errors import ConfigError
+from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure
+from ..model.actuator import Actuator, rate_limited_rhs, saturate
+from ..model.plant import plant_rhs
+from ..model.reference import Reference, derivatives, reference_function
+from ..observers.eso import ESO, eso_rhs, estimates
+from ..observers.eso import PARAM_NAMES as ESO_PARAMS
+
+FRICTION_PARAMS = ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")
+PARAM_NAMES = (("plant.m",) + tuple(f"friction.{n}" for n in FRICTION_PARAMS)
+               + tuple(f"observer.{n}" for n in ESO_PARAMS) + tuple(f"controller.{n}" for n in PD_PARAMS)
+               + ("actuator.u_max", "actuator.rate_max"))
+OUTPUT_NAMES = ("xr", "vr", "u", "F", "xhat", "vhat", "Fhat")
+#: Placeholder observer for cases without one: its entries of p are unused by their graph.
+_NO_OBSERVER = ESO()
+
+
+@dataclass(frozen=True)
+class LoopStructure:
+    """Everything that fixes the symbolic loop and its integrator: the cache key.
+
+    observer: the case has an ESO; reference: x_r(t); saturates / rate_limited: a finite u_max /
+    rate_max (the rate limit adds the applied torque as a state); t_end, dt_out [s]: horizon and
+    output grid; tol: CVODES tolerances; outputs: return the state and output series on the grid
+    (False: metrics only, reduced inside CasADi, so no series crosses into numpy).
+    """
+
+    observer: bool
+    reference: Reference
+    saturates: bool
+    rate_limited: bool
+    t_end: float
+    dt_out: float
+    tol: Tolerances
+    outputs: bool = True
+
+    @property
+    def nx(self) -> int:
+        return 3 + 3 * self.observer + self.rate_limited
+
+    def grid(self) -> np.ndarray:
+        return Horizon(t_end=self.t_end, dt_out=self.dt_out).grid()
+
+
+def structure_of(case, reference: Reference, horizon: Horizon, tol: Tolerances, actuator: Actuator = Actuator(),
+                 *, outputs: bool = True) -> LoopStructure:
+    """The structure of ``case`` (a ``loop.closed.Case``) run on this reference, horizon and actuator."""
+    return LoopStructure(observer=case.observer is not None, reference=reference, saturates=actuator.saturates,
+                         rate_limited=actuator.rate_limited, t_end=float(horizon.t_end),
+                         dt_out=float(horizon.dt_out), tol=tol, outputs=outputs)
+
+
+def param_vector(plant, case, actuator: Actuator = Actuator()) -> np.ndarray:
+    """The numeric parameter vector p of ``case`` on ``plant`` with ``actuator``, ordered as PARAM_NAMES."""
+    fr = plant.friction
+    obs = case.observer if case.observer is not None else _NO_OBSERVER
+    return np.array([plant.m, *(getattr(fr, n) for n in FRICTION_PARAMS), *obs.vector(),
+                     *case.controller.vector(), actuator.u_max, actuator.rate_max], dtype=float)
+
+
+@functools.lru_cache(maxsize=None)
+def loop_model(observer: bool, reference: Reference, saturates: bool, rate_limited: bool) -> dict:
+    """Symbolic loop: dict of SX t, X, p, xdot, quad (e², u²), outputs (OUTPUT_NAMES) and scale,
+    the typical magnitude of each state as an expression of p."""
+    t, p = ca.SX.sym("t"), ca.SX.sym("p", len(PARAM_NAMES))
+    P = dict(zip(PARAM_NAMES, ca.vertsplit(p)))
+    # The physics functions read attributes: give them namespaces of symbols in the dataclasses' shape.
+    friction = SimpleNamespace(**{n: P[f"friction.{n}"] for n in FRICTION_PARAMS})
+    plant = SimpleNamespace(m=P["plant.m"], friction=friction)
+    po = ca.vertcat(*(P[f"observer.{n}"] for n in ESO_PARAMS))
+    pc = ca.vertcat(*(P[f"controller.{n}"] for n in PD_PARAMS))
+
+    nx = 3 + 3 * observer + rate_limited
+    X = ca.SX.sym("X", nx)
+    xr, vr, ar = derivatives(reference, t)
+    xp = X[:3]
+    if observer:
+        xo = X[3:6]
+        est = xo
+        xh, vh, Fh = estimates(xo, po)
+    else:  # the controller reads the true position and velocity
+        est = ca.vertcat(xp[0], xp[1], 0)
+        xh, vh, Fh = xp[0], xp[1], ca.SX(0)
+    u_cmd = control_law(ca.vertcat(xr, vr, ar), est, pc)
+    if saturates:
+        u_cmd = saturate(u_cmd, P["actuator.u_max"])
+    # Plant and observer both receive the torque actually applied (after saturation and slew).
+    u = X[nx - 1] if rate_limited else u_cmd
+    xdot, force = plant_rhs(plant, xp, u)
+    z_scale = friction.Fs / friction.sigma0
+    scale = [1.0, 1.0, z_scale]
+    if observer:
+        xdot = ca.vertcat(xdot, eso_rhs(xo, xp[0], u, po))
+        scale += [1.0, 1.0, friction.Fs / plant.m]
+    if rate_limited:
+        xdot = ca.vertcat(xdot, rate_limited_rhs(u_cmd, u, P["actuator.rate_max"]))
+        scale += [friction.Fs]
+    return {"t": t, "X": X, "p": p, "xdot": xdot, "quad": ca.vertcat((xr - xp[0]) ** 2, u**2),
+            "outputs": ca.vertcat(xr, vr, u, force, xh, vh, Fh), "scale": ca.vertcat(*scale)}
+
+
+@dataclass(frozen=True)
+class _Built:
+    """One structure's functions: ``scale(p)`` of the integrated states, the CVODES
+    ``integrator``, ``post(xf, p)`` reducing its output to the loop's outputs, and ``function``,
+    the composition ``(x0, p) -> post(integrator(x0 / scale(p), p), p)``."""
+
+    scale: ca.Function
+    integrator: ca.Function
+    post: ca.Function
+    function: ca.Function
+
+
+@functools.lru_cache(maxsize=None)
+def _built(structure: LoopStructure) -> _Built:
+    """Build the functions of one structure, once per structure and process."""
+    s = structure
+    m = loop_model(s.observer, s.reference, s.saturates, s.rate_limited)
+    t, X, p, nx, nq = m["t"], m["X"], m["p"], s.nx, 2
+    # Integrate ξ = X/S(p) with the two quadratures appended (scale 1), so one scalar atol
+    # resolves every state (see integrate.py).
+    S = ca.vertcat(m["scale"], ca.DM.ones(nq))
+    xi = ca.SX.sym("xi", nx + nq)
+    ode = ca.substitute(ca.vertcat(m["xdot"], m["quad"]), X, (S * xi)[:nx]) / S
+    tgrid = s.grid()
+    ng = tgrid.size
+    integrator = cvodes("loop", {"t": t, "x": xi, "p": p, "ode": ode}, tgrid, s.tol)
+    scale = ca.Function("scale", [p], [S], ["p"], ["scale"])
+
+    xf, pm = ca.MX.sym("xf", nx + nq, ng), ca.MX.sym("p", p.numel())
+    Xg = xf[:nx, :] * ca.repmat(scale(pm)[:nx], 1, ng)
+    xr_grid = ca.DM(np.asarray(reference_function(s.reference).map(ng)(tgrid[None, :])[0]).reshape(1, -1))
+    outs = {"ise": xf[nx, -1], "effort": xf[nx + 1, -1], "max_abs_e": ca.mmax(ca.fabs(xr_grid - Xg[0, :])),
+            "xf": Xg[:, -1]}
+    if s.outputs:
+        outs["X"] = Xg
+        outs["Y"] = ca.Function("outputs", [t, X, p], [m["outputs"]]).map(ng)(ca.DM(tgrid).T, Xg, ca.repmat(pm, 1, ng))
+    post = ca.Function("post", [xf, pm], list(outs.values()), ["xi_f", "p"], list(outs))
+
+    x0, pm = ca.MX.sym("x0", nx), ca.MX.sym("p", p.numel())
+    xi_f = integrator(x0=ca.vertcat(x0 / scale(pm)[:nx], ca.DM.zeros(nq)), p=pm)["xf"]
+    function = ca.Function("loop_function", [x0, pm], post.call([xi_f, pm]), ["x0", "p"], list(outs))
+    return _Built(scale, integrator, post, function)
+
+
+def loop_function(structure: LoopStructure) -> ca.Function:
+    """``Function(x0, p) -> (ise, effort, max_abs_e, xf[, X, Y])`` of one loop structure, built
+    once per process.
+
+    x0: initial state [nx] in physical units; p: parameters ordered as PARAM_NAMES. ise = ∫e² dt
+    and effort = ∫u² dt over [0, t_end] (CVODES-integrated, so the RMS of eq. (8) is
+    sqrt(ise / t_end)); max_abs_e: max |x_r − x| on the output grid; xf: state at t_end; with
+    ``structure.outputs``: X (nx × grid) and Y (OUTPUT_NAMES × grid).
+    """
+    return _built(structure).function
+
+
+def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "") -> tuple[dict, float, dict]:
+    """Run the loop with parameters p: (outputs as numpy, wall time of the integration [s], CVODES stats).
+
+    Raises IntegrationError naming ``case`` and the time CVODES reached, never a partial result.
+    """
+    b = _built(structure)
+    p = np.asarray(p, dtype=float)
+    if p.shape != (len(PARAM_NAMES),):
+        raise ConfigError(f"case {case!r}: p must have {len(PARAM_NAMES)} entries (PARAM_NAMES), got shape {p.shape}")
+    x0 = np.zeros(structure.nx) if x0 is None else np.asarray(x0, dtype=float)
+    if x0.shape != (structure.nx,):
+        raise ConfigError(f"case {case!r}: x0 must have {structure.nx} entries, got {x0.shape}")
+    # The integrator is called directly (not through ``function``) so that its statistics and
+    # failure time are those of this call; DM stays DM between the two calls.
+    t0 = time.perf_counter()
+    try:
+        xi_f = b.integrator(x0=ca.vertcat(ca.DM(x0) / b.scale(p)[:structure.nx], ca.DM.zeros(2)), p=p)["xf"]
+    except RuntimeError as exc:
+        raise failure(b.integrator, exc, case) from None
+    wall = time.perf_counter() - t0  # the integration itself, as before the outputs are formed
+    out = b.post(xi_f=xi_f, p=p)
+    result = {k: np.asarray(v) for k, v in out.items()}
+    for k in ("ise", "effort", "max_abs_e"):
+        result[k] = float(result[k].squeeze())
+    result["xf"] = result["xf"].ravel()
+    if not all(math.isfinite(result[k]) for k in ("ise", "effort")):
+        raise failure(b.integrator, RuntimeError("non-finite quadrature"), case)
+    return result, wall, cvodes_stats(b.integrator)
