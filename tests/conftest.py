@@ -27,3 +27,23 @@ def paper():
     from frictionlab import scenario
 
     return scenario.load("paper")
+
+
+@pytest.fixture(autouse=True)
+def _fresh_caches_under_mutation_testing():
+    """Under mutmut (which sets MUTANT_UNDER_TEST) every test starts with empty frictionlab caches.
+
+    The parametric loop is built once per structure and process (functools caches). mutmut maps
+    tests to the functions they call in one process and forks mutants from it: with the caches
+    kept, only the first test of a structure would be seen calling the physics, and a mutant of
+    it would run against a loop built from the original code. Outside mutation testing the
+    caches are kept (they are what makes the suite fast)."""
+    if os.environ.get("MUTANT_UNDER_TEST"):
+        import sys
+
+        for name, module in list(sys.modules.items()):
+            if name.startswith("frictionlab") and module is not None:
+                for attr in list(vars(module).values()):
+                    if callable(getattr(attr, "cache_clear", None)):
+                        attr.cache_clear()
+    yield
