@@ -22,8 +22,8 @@ from frictionlab.controllers import NPD, PD
 from frictionlab.integrate import Horizon, Tolerances
 from frictionlab.loop import Case, closed_loop_model, simulate
 from frictionlab.model import Expression, LuGre, PaperReference, Plant, Sine
+from frictionlab.model.actuator import RATE_TRACKING, Actuator
 from frictionlab.observers import ESO
-from frictionlab.observers.fal import linear_zone_gain
 
 NO_FRICTION = LuGre(sigma0=1e-6, sigma1=0.0, sigma2=0.0, Fc=1e-12, Fs=1e-12, vs=1.0)
 M = 0.004                      # a non-default inertia [kg·m²] (the paper's is 0.0025)
@@ -86,7 +86,7 @@ V, FC, SIGMA0 = 5.0, 0.05, 1.0
 
 
 def error_matrix(ctrl: PD, eso: ESO) -> np.ndarray:
-    kp, kd, m = ctrl.kp * linear_zone_gain(ctrl.a, ctrl.eps), ctrl.kd, ctrl.m
+    kp, kd, m = ctrl.kp * ctrl.eps ** (ctrl.a - 1), ctrl.kd, ctrl.m     # fal's slope inside |e| < ε
     return np.array([[0, 1, 0, 0, 0],
                      [-kp / m, -kd / m, kp / m, kd / m, 1],
                      [0, 0, -eso.l1, 1, 0],
@@ -189,8 +189,10 @@ def fal_ref(e, a, eps):
     return np.where(np.abs(e) > eps, np.abs(e) ** a * np.sign(e), e / eps ** (1 - a))
 
 
-def hand_loop(t, X, *, m, fr, obs, ctl, A=0.5, f=0.3):
-    """(Ẋ, u, F, F̂) of the closed loop written out from eqs. (1)-(9) with the scenario's numbers."""
+def hand_loop(t, X, *, m, fr, obs, ctl, A=0.5, f=0.3, u_max=math.inf, rate_max=math.inf):
+    """(Ẋ, u, F, F̂) of the closed loop written out from eqs. (1)-(9) with the scenario's numbers;
+    u is the torque applied to plant and observer: clipped to ±u_max, and with a finite rate_max
+    the last state u_a, driven by du_a/dt = r·tanh(ω_a·(sat(u_c) − u_a)/r) (model/actuator.py)."""
     w = 2 * np.pi * f
     xr, vr, ar = A * np.sin(w * t), A * w * np.cos(w * t), -A * w**2 * np.sin(w * t)
     x, v, z = X[:3]
@@ -200,19 +202,24 @@ def hand_loop(t, X, *, m, fr, obs, ctl, A=0.5, f=0.3):
     if obs is None:
         xh, vh, dh = x, v, 0.0
     else:
-        xh, vh, dh = X[3:]
-    u = (ctl["m"] * ar + ctl["kp"] * fal_ref(xr - xh, ctl["a"], ctl["eps"]) + ctl["kd"] * (vr - vh)
-         - ctl["rej"] * ctl["m"] * dh)
+        xh, vh, dh = X[3:6]
+    u_c = (ctl["m"] * ar + ctl["kp"] * fal_ref(xr - xh, ctl["a"], ctl["eps"]) + ctl["kd"] * (vr - vh)
+           - ctl["rej"] * ctl["m"] * dh)
+    u_c = min(max(u_c, -u_max), u_max)
+    u = X[-1] if math.isfinite(rate_max) else u_c
     xdot = [v, (u - F) / m, zdot]
     if obs is not None:
         ge = fal_ref(xh - x, obs["a"], obs["eps"])
         xdot += [vh - obs["l1"] * ge, u / obs["m"] + dh - obs["l2"] * ge, -obs["l3"] * ge]
+    if math.isfinite(rate_max):
+        xdot += [rate_max * math.tanh(RATE_TRACKING * (u_c - u) / rate_max)]
     return np.array(xdot), u, F, (0.0 if obs is None else -obs["m"] * dh)
 
 
-def built_loop(plant, ref, case) -> ca.Function:
+def built_loop(plant, ref, case, actuator=None) -> ca.Function:
     """The loop frictionlab builds, as a function (t, X) -> (Ẋ, outputs)."""
-    t, X, xdot, _quad, outputs = closed_loop_model(plant, ref, case)[:5]
+    args = (plant, ref, case) if actuator is None else (plant, ref, case, actuator)
+    t, X, xdot, _quad, outputs = closed_loop_model(*args)[:5]
     return ca.Function("built", [t, X], [xdot, outputs])
 
 
@@ -253,6 +260,33 @@ def test_scenario_inertia_reaches_every_term_of_the_built_loop(name):
         assert u_ == pytest.approx(u, rel=1e-12, abs=1e-14)
         assert F_ == pytest.approx(F, rel=1e-12, abs=1e-14)
         assert Fh_ == pytest.approx(Fh, rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("name", ["pd_lin_rej", "npd_nl_rej", "pd_true"])
+@pytest.mark.parametrize("u_max, rate_max", [(0.05, math.inf), (0.05, 3.0), (math.inf, 3.0)])
+def test_built_loop_applies_the_actuator_limits(name, u_max, rate_max):
+    # The same hand-written loop with the torque clipped and, with a rate limit, applied through
+    # the slew state; the limits bind at most of these states (|u_c| ~ 0.1-1 N·m > 0.05).
+    sc = scenario.parse(SCENARIO_M)
+    obs, ctl = HAND[name]
+    f = built_loop(sc.plant, sc.reference, sc.case(name), Actuator(u_max=u_max, rate_max=rate_max))
+    rng = np.random.default_rng(2)
+    nx = (3 if obs is None else 6) + math.isfinite(rate_max)
+    clipped = 0
+    for _ in range(20):
+        X = np.array([rng.normal(0, 0.5), rng.normal(0, 1.0), rng.uniform(-1, 1) * 0.35 / 300])
+        if obs is not None:
+            X = np.r_[X, X[0] + rng.choice([1e-3, -0.05, 0.2]), rng.normal(0, 1.0), rng.normal(0, 80.0)]
+        if math.isfinite(rate_max):
+            X = np.r_[X, rng.uniform(-0.2, 0.2)]
+        t = rng.uniform(0, 5)
+        xdot, out = (np.asarray(a).ravel() for a in f(t, X))
+        want, u, F, Fh = hand_loop(t, X, m=0.004, fr=FRICTION, obs=obs, ctl=ctl, u_max=u_max, rate_max=rate_max)
+        assert xdot.size == nx
+        np.testing.assert_allclose(xdot, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
+        assert out[2] == pytest.approx(u, rel=1e-12, abs=1e-14)
+        clipped += abs(u) == u_max
+    assert math.isinf(u_max) or math.isfinite(rate_max) or clipped >= 10
 
 
 def test_scenario_masses_default_to_the_plant_and_an_own_value_is_kept():

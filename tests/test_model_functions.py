@@ -151,3 +151,16 @@ def test_summary_keeps_integer_counts_and_float_values():
 
     assert json.loads(res.to_json()) == s
     assert '"nsteps": 12,' in res.to_json()
+
+
+def test_known_parameter_lugre_observer_function():
+    from frictionlab.observers.lugre_known import LuGreObserver, lugre_observer_function
+
+    obs = LuGreObserver(friction=FR, k=7.0)
+    f = lugre_observer_function(obs)
+    for _ in range(20):
+        zh, v, e = RNG.uniform(-1, 1) * FR.z_max, RNG.normal(0, 0.3), RNG.normal(0, 0.01)
+        g = FR.Fc + (FR.Fs - FR.Fc) * math.exp(-(v / FR.vs) ** 2)
+        zdot = v - FR.sigma0 * abs(v) * zh / g - 7.0 * e
+        got = [float(a) for a in f(zh, v, e)]
+        assert got == pytest.approx([zdot, FR.sigma0 * zh + FR.sigma1 * zdot + FR.sigma2 * v], rel=1e-12, abs=1e-14)
