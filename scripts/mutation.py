@@ -27,21 +27,32 @@ DOC = ROOT / "docs" / "mutation.md"
 EQUIVALENT = re.compile(r"`(frictionlab\.[^`\s]+__mutmut_\d+)`")
 TARGET = 0.10
 
-#: The issue's table: (file, text, replacement, what), each applied alone to a scratch copy.
+#: The issue's table, each mutation (a list of (file, text, replacement)) applied alone to a
+#: scratch copy; then hand mutations of loop.parametric.loop_model, the composition itself, which
+#: mutmut leaves alone (it skips decorated functions, and loop_model is functools-cached).
 TABLE = [
-    ("src/frictionlab/observers/lugre_known.py", "/ stribeck(fr, v) * zhat - obs.k * e",
-     "/ stribeck(fr, v) * zhat + obs.k * e", "lugre_known: − k·e → + k·e"),
-    ("src/frictionlab/observers/eso.py", "u / m + xhat[2] - l2 * g", "u / m - xhat[2] - l2 * g",
-     "eso: + x̂₃ → − x̂₃ in dv̂/dt"),
-    ("src/frictionlab/observers/fal.py", "** (a - 1)", "** ((a - 1) / 2)", "fal: exponent (a−1) → (a−1)/2"),
-    ("src/frictionlab/loop/result.py", "T = t[-1] - t[0]", "T = t.size * (t[1] - t[0])",
-     "result: RMS over T → over (N+1)·dt"),
-    ("src/frictionlab/controllers/pd.py", "return ff * m * ar +", "return -ff * m * ar +",
-     "pd: sign of the feedforward m·ẍ_r"),
-    ("src/frictionlab/scenario.py", '                                defaults={"m": plant.m})\n',
-     "                                )\n", "scenario: observers no longer default m to the plant's"),
-    ("src/frictionlab/scenario.py", '                                  defaults={"m": plant.m}, skip=("rejection",))',
-     '                                  skip=("rejection",))', "scenario: controllers no longer default m to the plant's"),
+    ("lugre_known: − k·e → + k·e",
+     [("src/frictionlab/observers/lugre_known.py", "/ stribeck(fr, v) * zhat - obs.k * e", "/ stribeck(fr, v) * zhat + obs.k * e")]),
+    ("eso: + x̂₃ → − x̂₃ in dv̂/dt",
+     [("src/frictionlab/observers/eso.py", "u / m + xhat[2] - l2 * g", "u / m - xhat[2] - l2 * g")]),
+    ("fal: exponent (a−1) → (a−1)/2", [("src/frictionlab/observers/fal.py", "fmax(ca.fabs(e), eps) ** (a - 1)",
+                                        "fmax(ca.fabs(e), eps) ** ((a - 1) / 2)")]),
+    ("result: RMS over T → over (N+1)·dt",
+     [("src/frictionlab/loop/result.py", "T = t[-1] - t[0]", "T = t.size * (t[1] - t[0])")]),
+    ("pd: sign of the feedforward m·ẍ_r",
+     [("src/frictionlab/controllers/pd.py", "return ff * m * ar +", "return -ff * m * ar +")]),
+    ("scenario: observers and controllers no longer default m to the plant's",
+     [("src/frictionlab/scenario.py", '                                defaults={"m": plant.m})\n', "                                )\n"),
+      ("src/frictionlab/scenario.py", '                                  defaults={"m": plant.m}, skip=("rejection",))',
+       '                                  skip=("rejection",))')]),
+    ("parametric (hand): the torque limit dropped",
+     [("src/frictionlab/loop/parametric.py", "    if saturates:\n        u_cmd = saturate(", "    if False:\n        u_cmd = saturate(")]),
+    ("parametric (hand): observer fed the commanded, not the applied torque",
+     [("src/frictionlab/loop/parametric.py", "eso_rhs(xo, xp[0], u, po)", "eso_rhs(xo, xp[0], u_cmd, po)")]),
+    ("parametric (hand): controller reads the true velocity instead of v̂",
+     [("src/frictionlab/loop/parametric.py", "        est = xo\n", "        est = ca.vertcat(xo[0], xp[1], xo[2])\n")]),
+    ("parametric (hand): δ̂ scaled by Fs instead of Fs/m (accuracy only)",
+     [("src/frictionlab/loop/parametric.py", "scale += [1.0, 1.0, friction.Fs / plant.m]", "scale += [1.0, 1.0, friction.Fs]")]),
 ]
 
 
@@ -97,27 +108,32 @@ def print_score(sc: dict) -> float:
 def run_table(pytest_args: list[str]) -> int:
     """Apply each table mutation alone to a scratch copy of the tree; the default suite must fail."""
     failures = 0
-    for path, old, new, what in TABLE:
+    for what, edits in TABLE:
         with tempfile.TemporaryDirectory(prefix="mut_table_") as tmp:
             dst = Path(tmp) / "tree"
             shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns("mutants", ".git", "results", "__pycache__",
                                                                       ".hypothesis", "*.egg-info"))
-            f = dst / path
-            text = f.read_text()
-            if text.count(old) != 1:
-                print(f"{what}: pattern not found once in {path}; the table needs updating")
+            missing = []
+            for path, old, new in edits:
+                f = dst / path
+                text = f.read_text()
+                if text.count(old) != 1:
+                    missing.append(path)
+                    continue
+                f.write_text(text.replace(old, new))
+            if missing:
+                print(f"{what}: pattern not found once in {missing}; the table needs updating", flush=True)
                 failures += 1
                 continue
-            f.write_text(text.replace(old, new))
             env = {**os.environ, "PYTHONPATH": str(dst / "src")}
             r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *pytest_args],
                                cwd=dst, env=env, capture_output=True, text=True)
             failed = sorted(set(re.findall(r"^FAILED (\S+?)(?: - |$)", r.stdout, re.M)))
-            verdict = "caught" if r.returncode != 0 else "SURVIVES"
+            summary = (r.stdout.strip().splitlines() or ["?"])[-1]
             failures += r.returncode == 0
-            print(f"{what}: {verdict} (exit {r.returncode}, {len(failed)} failing tests)")
+            print(f"{what}: {'caught' if r.returncode != 0 else 'SURVIVES'} ({summary})", flush=True)
             for name in failed:
-                print(f"    {name}")
+                print(f"    {name}", flush=True)
     return 1 if failures else 0
 
 
