@@ -21,7 +21,14 @@ settings.register_profile("dev", deadline=None, max_examples=25,
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
-@pytest.fixture(scope="session")
+def shared_scope(default: str):
+    """A fixture scope: ``default``, or "function" under mutmut (MUTANT_UNDER_TEST set), which
+    credits a fixture's calls only to the first test that sets it up; per test, every test that
+    uses the fixture is run against the mutants of what it calls."""
+    return lambda fixture_name, config: "function" if os.environ.get("MUTANT_UNDER_TEST") else default
+
+
+@pytest.fixture(scope=shared_scope("session"))
 def paper():
     """The shipped ``paper`` preset, parsed once per session."""
     from frictionlab import scenario

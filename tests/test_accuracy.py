@@ -3,6 +3,7 @@ tolerance proportionality on the paper's nonlinear loop, and two independent int
 and a fixed-step RK4 with a convergence-order test) on the paper's NPD case."""
 
 import json
+import os
 import runpy
 from pathlib import Path
 
@@ -194,7 +195,7 @@ def test_bench_script_quick(capsys):
 TIGHT = Tolerances(rtol=1e-11, atol=1e-13, max_num_steps=1_000_000)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=lambda fixture_name, config: "function" if os.environ.get("MUTANT_UNDER_TEST") else "module")
 def tight_rms(paper):
     """RMS of every paper case at rtol 1e-11 (the reference for the two tests below)."""
     return {c.name: simulate(paper.plant, paper.reference, c, horizon=paper.horizon, tol=TIGHT,

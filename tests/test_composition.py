@@ -356,9 +356,10 @@ def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
     from frictionlab.observers.lugre_known import LuGreObserver
 
     kp, kd, m, x0 = 2.0, 0.015, paper.plant.m, 0.01
+    z0 = 0.5 * paper.plant.friction.z_max          # a deflected bristle, copied by the observer
     case = ModelBasedCase("mb_offset", LuGreObserver(paper.plant.friction, k=0.0), kp=kp, kd=kd, m=m)
     res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(2.0, 1e-4),
-                               tol=TIGHT, x0=[x0, 0.0, 0.0, 0.0])
+                               tol=TIGHT, x0=[x0, 0.0, z0, z0])
     A = np.array([[0.0, 1.0], [-kp / m, -kd / m]])
     E = np.column_stack([expm(A * t) @ np.array([-x0, 0.0]) for t in res.t[::100]])
     # measured 2e-12 rad against an error of 1e-2 rad; the injection sign, the feedforward or the
@@ -366,6 +367,8 @@ def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
     np.testing.assert_allclose(res.e[::100], E[0], rtol=0, atol=1e-9)
     np.testing.assert_allclose((res.vr - res.v)[::100], E[1], rtol=0, atol=1e-7)
     assert res.case == "mb_offset" and res.x[0] == x0 and res.t[-1] == 2.0 and res.t.size == 20001
+    assert res.z[0] == pytest.approx(z0, rel=1e-14) and res.F[0] == pytest.approx(paper.plant.friction.sigma0 * z0,
+                                                                                  rel=1e-12)
     np.testing.assert_array_equal(res.xhat, res.x)            # the controller measures x and v
     np.testing.assert_array_equal(res.vhat, res.v)
     np.testing.assert_allclose(res.Fhat, res.F, rtol=0, atol=1e-9)
@@ -382,3 +385,40 @@ def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
     assert res.metrics["rms_torque_Nm"] == pytest.approx(math.sqrt(simpson(res.u**2, x=res.t) / T), rel=1e-7)
     assert res.metrics["max_abs_error_rad"] == pytest.approx(x0, rel=1e-12)
     assert res.stats["nsteps"] > 0 and res.sim_wall_s > 0
+
+
+def test_model_based_errors_name_the_case(paper):
+    from frictionlab.errors import ConfigError, IntegrationError
+    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
+    from frictionlab.observers.lugre_known import LuGreObserver
+
+    case = ModelBasedCase("mb_err", LuGreObserver(paper.plant.friction, k=1.0), m=paper.plant.m)
+    with pytest.raises(ConfigError, match=r"case 'mb_err': x0 must have 4 entries, got \(3,\)"):
+        simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(0.1, 0.1), x0=[0.0, 0.0, 0.0])
+    with pytest.raises(IntegrationError) as info:
+        simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(2.0, 0.5),
+                             tol=Tolerances(rtol=1e-12, atol=1e-14, max_num_steps=5))
+    assert info.value.case == "mb_err" and "case 'mb_err': CVODES failed near t = " in str(info.value)
+
+
+# ---------------------------------------------------------------------------------------------
+# The parametric loop: one built function, new parameters without a rebuild, same numbers
+# ---------------------------------------------------------------------------------------------
+def test_loop_function_reuses_one_build_for_new_parameters(paper):
+    import dataclasses
+
+    from frictionlab.loop.parametric import loop_function, param_vector, structure_of
+
+    case = paper.case("npd_nl_rej")
+    hz, tol = Horizon(1.0, 1e-3), paper.tolerances
+    f = loop_function(structure_of(case, paper.reference, hz, tol, paper.actuator))
+    for kp in (2.0, 4.0):
+        c = dataclasses.replace(case, controller=dataclasses.replace(case.controller, kp=kp))
+        assert loop_function(structure_of(c, paper.reference, hz, tol, paper.actuator)) is f
+        out = f(x0=np.zeros(6), p=param_vector(paper.plant, c, paper.actuator))
+        res = simulate(paper.plant, paper.reference, c, horizon=hz, tol=tol, actuator=paper.actuator)
+        assert math.sqrt(float(out["ise"]) / hz.t_end) == pytest.approx(res.metrics["rms_rad"], rel=1e-12)
+        assert float(out["effort"]) == pytest.approx(res.metrics["effort_N2m2s"], rel=1e-12)
+        assert float(out["max_abs_e"]) == pytest.approx(res.metrics["max_abs_error_rad"], rel=1e-12)
+        np.testing.assert_allclose(np.asarray(out["xf"]).ravel()[:3], [res.x[-1], res.v[-1], res.z[-1]], rtol=1e-12,
+                                   atol=1e-15)

@@ -5,6 +5,7 @@ expression reference written in a scenario TOML has the derivatives worked out b
 
 import dataclasses
 import math
+import os
 
 import casadi as ca
 import numpy as np
@@ -86,7 +87,7 @@ def test_sensitivity_plan_covers_each_reported_case_once_per_variant(paper):
 T4 = 4.0
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=lambda fixture_name, config: "function" if os.environ.get("MUTANT_UNDER_TEST") else "module")
 def fig4(paper):
     obs = {paper.case(n).observer_label: paper.case(n).observer for n in ("pd_lin_rej", "pd_nl_rej")}
     torque = lambda t, x: report.SPRING_K * (report.SPRING_A * ca.sin(report.SPRING_W * t) - x[0])  # noqa: E731
@@ -162,6 +163,13 @@ def test_fig4_estimates_against_the_truth(fig4, paper):
         assert got == pytest.approx(value, rel=0.25), (name, what, got)
     # the paper's claim of Fig. 4: the nonlinear observer tracks the position far better
     assert rms(nl["xhat"], ol.x) < 0.1 * rms(lin["xhat"], ol.x)
+    # the friction output is the LuGre torque of the plant's own bristle state (σ2 = 0 here)
+    fr = paper.plant.friction
+    g = fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(ol.v / fr.vs) ** 2)
+    zdot = ol.v - fr.sigma0 * np.abs(ol.v) * ol.z / g
+    np.testing.assert_allclose(ol.F, fr.sigma0 * ol.z + fr.sigma1 * zdot, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(ol.z)) <= fr.z_max and np.max(np.abs(ol.z)) > 0.5 * fr.z_max
+    assert ol.stats["nsteps"] > 0 and ol.sim_wall_s > 0
     # and the open loop is the spring drive: u = K·(A sin(W t) − x) on the grid
     np.testing.assert_allclose(ol.u, report.SPRING_K * (report.SPRING_A * np.sin(report.SPRING_W * ol.t) - ol.x),
                                rtol=0, atol=1e-14)
