@@ -30,15 +30,11 @@ M = 0.004                      # a non-default inertia [kg·m²] (the paper's is
 TIGHT = Tolerances(rtol=1e-10, atol=1e-12)
 
 
-def paper_accel(t, A=4.0, w=0.5, c=0.01):
-    """ẍ_r of eq. (10) by hand (quotient and product rules), for the feedforward check."""
-    q = A * np.sin(w * t)
-    g = np.arctan(q)
-    g1 = A * w * np.cos(w * t) / (1 + q**2)
-    g2 = -A * w**2 * np.sin(w * t) / (1 + q**2) - 2 * q * (A * w * np.cos(w * t)) ** 2 / (1 + q**2) ** 2
-    ex = np.exp(-c * t**3)
-    h, h1, h2 = 1 - ex, 3 * c * t**2 * ex, (6 * c * t - 9 * c**2 * t**4) * ex
-    return g2 * h + 2 * g1 * h1 + g * h2
+def paper_accel(t):
+    """ẍ_r of eq. (10) from the hand-derived closed form of test_reference.py (not by AD)."""
+    from test_reference import paper_closed_form
+
+    return paper_closed_form(PaperReference(), t)[2]
 
 
 # ---------------------------------------------------------------------------------------------
