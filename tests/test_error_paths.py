@@ -61,3 +61,15 @@ def test_cli_oserror_returns_2_and_names_the_path(tmp_path, capsys):
     assert code == 2
     assert err.startswith("frictionlab simulate: error: Not a directory: "), err
     assert repr(str(target)) in err and "Traceback" not in err
+
+
+def test_open_loop_integration_failure_names_its_case(paper):
+    import casadi as ca
+
+    from frictionlab.loop.open_loop import simulate_open_loop
+
+    with pytest.raises(IntegrationError) as info:
+        simulate_open_loop(paper.plant, lambda t, x: ca.sin(3 * t) - x[0], {"lin": paper.case("pd_lin").observer},
+                           horizon=Horizon(1.0, 0.5), tol=Tolerances(rtol=1e-12, atol=1e-14, max_num_steps=5),
+                           name="fig4_test")
+    assert info.value.case == "fig4_test" and "case 'fig4_test': CVODES failed near t = " in str(info.value)

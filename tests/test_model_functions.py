@@ -164,3 +164,13 @@ def test_known_parameter_lugre_observer_function():
         zdot = v - FR.sigma0 * abs(v) * zh / g - 7.0 * e
         got = [float(a) for a in f(zh, v, e)]
         assert got == pytest.approx([zdot, FR.sigma0 * zh + FR.sigma1 * zdot + FR.sigma2 * v], rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("a, eps", [(1.0, 0.01), (1 / 3, 0.01), (0.5, 0.002)])
+def test_linear_zone_gain_is_the_slope_of_fal_at_zero(a, eps):
+    from frictionlab.observers.fal import fal, linear_zone_gain
+
+    e = ca.SX.sym("e")
+    slope = float(ca.Function("d", [e], [ca.jacobian(fal(e, a, eps), e)])(0.0))
+    assert linear_zone_gain(a, eps) == pytest.approx(slope, rel=1e-14)
+    assert linear_zone_gain(a, eps) == pytest.approx(fal_ref(0.5 * eps, a, eps) / (0.5 * eps), rel=1e-14)
