@@ -192,9 +192,7 @@ def hand_loop(t, X, *, m, fr, obs, ctl, A=0.5, f=0.3, u_max=math.inf, rate_max=m
     w = 2 * np.pi * f
     xr, vr, ar = A * np.sin(w * t), A * w * np.cos(w * t), -A * w**2 * np.sin(w * t)
     x, v, z = X[:3]
-    g = fr["Fc"] + (fr["Fs"] - fr["Fc"]) * np.exp(-(v / fr["vs"]) ** 2)
-    zdot = v - fr["sigma0"] * abs(v) * z / g
-    F = fr["sigma0"] * z + fr["sigma1"] * zdot + fr["sigma2"] * v
+    zdot, F = lugre_ref_np(LuGre(**fr), z, v)
     if obs is None:
         xh, vh, dh = x, v, 0.0
     else:
@@ -418,3 +416,36 @@ def test_loop_function_reuses_one_build_for_new_parameters(paper):
         assert float(out["max_abs_e"]) == pytest.approx(res.metrics["max_abs_error_rad"], rel=1e-12)
         np.testing.assert_allclose(np.asarray(out["xf"]).ravel()[:3], [res.x[-1], res.v[-1], res.z[-1]], rtol=1e-12,
                                    atol=1e-15)
+
+
+@pytest.mark.parametrize("feedforward", [True, False])
+def test_model_based_torque_law(feedforward):
+    # u = ff·m·ẍ_r + kp·(x_r − x) + kd·(ẋ_r − v) + F̂ at random states of the built model-based loop
+    from frictionlab.loop.model_based import ModelBasedCase, model_based_model
+    from frictionlab.observers.lugre_known import LuGreObserver
+
+    fr = LuGre(**FRICTION)
+    plant, ref = Plant(m=0.004, friction=fr), Sine(amplitude=0.5, frequency=0.3)
+    case = ModelBasedCase("mb", LuGreObserver(fr, k=3.0), kp=3.0, kd=0.02, m=0.005, feedforward=feedforward)
+    t, X, xdot, _, outputs, _ = model_based_model(plant, ref, case)
+    f = ca.Function("mb", [t, X], [xdot, outputs])
+    rng = np.random.default_rng(3)
+    w = 2 * np.pi * 0.3
+    for _ in range(10):
+        tk = rng.uniform(0, 5)
+        Xk = np.array([rng.normal(0, 0.5), rng.normal(0, 1.0), rng.uniform(-1, 1) * fr.z_max, rng.uniform(-1, 1) * fr.z_max])
+        d, out = (np.asarray(a).ravel() for a in f(tk, Xk))
+        xr, vr, ar = 0.5 * np.sin(w * tk), 0.5 * w * np.cos(w * tk), -0.5 * w**2 * np.sin(w * tk)
+        zh_dot, Fh = lugre_ref_np(fr, Xk[3], Xk[1])          # the bristle copy ...
+        zh_dot -= 3.0 * (Xk[0] - xr)                           # ... with the injection −k·e
+        Fh -= fr.sigma1 * 3.0 * (Xk[0] - xr)
+        u = feedforward * 0.005 * ar + 3.0 * (xr - Xk[0]) + 0.02 * (vr - Xk[1]) + Fh
+        zdot, F = lugre_ref_np(fr, Xk[2], Xk[1])
+        np.testing.assert_allclose(out[[2, 3, 4]], [u, F, Fh], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(d, [Xk[1], (u - F) / 0.004, zdot, zh_dot], rtol=1e-11, atol=1e-11)
+
+
+def lugre_ref_np(fr, z, v):
+    g = fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(v / fr.vs) ** 2)
+    zdot = v - fr.sigma0 * abs(v) * z / g
+    return zdot, fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
