@@ -95,10 +95,13 @@ def test_open_loop_observer_reproduces_closed_loop_estimates(paper, case_name):
     Fs = paper.plant.friction.Fs
     assert np.max(np.abs(est["xhat"] - res.xhat)) < 1e-4
     assert np.max(np.abs(est["Fhat"] - res.Fhat)) < 1e-3 * Fs
-    # and the estimate follows the true friction after the first breakaway (measured RMS 0.10·Fs
-    # for the linear, 0.17·Fs for the nonlinear observer on 1.5-2 s): within 0.3·Fs
+    # and the estimate follows the true friction after the first breakaway: measured RMS
+    # 0.1004·Fs for the linear, 0.1696·Fs for the nonlinear observer on 1.5-2 s. Bands of ±10 %
+    # (the integration error is ~1e-4·Fs): l2 or l3 doubled moves them by 30-35 % (measured; l1
+    # and the observer's m doubled move them by < 1 %, which the first two checks cover).
     late = res.t > 1.5
-    assert np.sqrt(np.mean((est["Fhat"][late] - res.F[late]) ** 2)) < 0.3 * Fs
+    measured = {"pd_lin": 0.1004, "pd_nl": 0.1696}[case_name]
+    assert np.sqrt(np.mean((est["Fhat"][late] - res.F[late]) ** 2)) == pytest.approx(measured * Fs, rel=0.1)
 
 
 def test_observer_mass_is_its_own_parameter():
