@@ -73,3 +73,13 @@ def test_open_loop_integration_failure_names_its_case(paper):
                            horizon=Horizon(1.0, 0.5), tol=Tolerances(rtol=1e-12, atol=1e-14, max_num_steps=5),
                            name="fig4_test")
     assert info.value.case == "fig4_test" and "case 'fig4_test': CVODES failed near t = " in str(info.value)
+
+
+def test_observe_accepts_two_samples_and_rejects_repeated_times():
+    from frictionlab.errors import ConfigError
+
+    est = observe(ESO(a=1.0), [0.0, 1e-3], [0.0, 1e-4], [0.0, 0.0])
+    # one interval from rest towards y(h) = 1e-4 rad: x̂ moves towards it without reaching it
+    assert est["xhat"].size == 2 and 0 < est["xhat"][1] < 1e-4
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        observe(ESO(), [0.0, 1e-3, 1e-3, 2e-3], [0.0] * 4, [0.0] * 4)

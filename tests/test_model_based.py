@@ -34,6 +34,11 @@ def test_injection_changes_the_estimate_but_stays_bounded(paper):
     assert np.max(np.abs(res.Fhat)) < 2 * paper.plant.friction.Fs
     assert np.max(np.abs(res.Fhat - res.F)) == pytest.approx(0.09099, rel=0.05)
     assert res.metrics["rms_rad"] == pytest.approx(2.5675e-3, rel=0.05)
+    # the result's z is the plant's bristle state (not the observer's ẑ): F is its LuGre torque
+    fr = paper.plant.friction
+    g = fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(res.v / fr.vs) ** 2)
+    zdot = res.v - fr.sigma0 * np.abs(res.v) * res.z / g
+    np.testing.assert_allclose(res.F, fr.sigma0 * res.z + fr.sigma1 * zdot + fr.sigma2 * res.v, rtol=1e-9, atol=1e-12)
 
 
 def test_saturation_is_applied(paper):
