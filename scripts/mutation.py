@@ -105,6 +105,23 @@ def print_score(sc: dict) -> float:
     return share
 
 
+def sample_names(status: dict[str, str], k: int, seed: int) -> list[str]:
+    """k unchecked mutants drawn per module in proportion to its unchecked count, plus every
+    survivor (to re-test it against the current tests)."""
+    import random
+
+    rng = random.Random(seed)
+    pool = defaultdict(list)
+    for name, st in sorted(status.items()):
+        if st == "not checked":
+            pool[module_of(name)].append(name)
+    total = sum(len(v) for v in pool.values())
+    chosen = []
+    for mod, names in sorted(pool.items()):
+        chosen += rng.sample(names, min(len(names), max(1, round(k * len(names) / total))))
+    return chosen + sorted(n for n, st in status.items() if st in ("survived", "no tests", "suspicious"))
+
+
 def run_table(pytest_args: list[str]) -> int:
     """Apply each table mutation alone to a scratch copy of the tree; the default suite must fail."""
     failures = 0
@@ -142,21 +159,29 @@ def main(argv=None) -> int:
     p.add_argument("--results-only", action="store_true", help="do not run mutmut; score the last run")
     p.add_argument("--only", nargs="*", default=[], help="mutant name globs passed to `mutmut run`")
     p.add_argument("--max-children", type=int, default=None, help="parallel mutmut workers (default: cores)")
+    p.add_argument("--sample", type=int, default=0, metavar="K",
+                   help="run K mutants drawn at random (stratified by module) from those not yet checked, "
+                        "plus every survivor of the last run; needs mutants/ from an earlier (partial) run")
+    p.add_argument("--seed", type=int, default=0, help="seed of --sample")
     p.add_argument("--table", action="store_true", help="check the issue's hand mutations against the default suite")
     p.add_argument("--pytest-args", nargs="*", default=[], help="extra pytest arguments for --table (e.g. -x)")
     args = p.parse_args(argv)
     if args.table:
         return run_table(args.pytest_args)
+    only = list(args.only)
+    if args.sample:
+        only = sample_names(results(), args.sample, args.seed)
+        print(f"running {len(only)} mutants: {args.sample} sampled (seed {args.seed}) + the last run's survivors")
     if not args.results_only:
-        cmd = ["nice", sys.executable, "-m", "mutmut", "run", *args.only]
+        cmd = ["nice", sys.executable, "-m", "mutmut", "run", *only]
         if args.max_children:
             cmd[4:4] = ["--max-children", str(args.max_children)]
         subprocess.run(cmd, cwd=ROOT, check=False)
     status = results()
-    if args.only:
+    if only:
         import fnmatch
 
-        status = {k: v for k, v in status.items() if any(fnmatch.fnmatch(k, g) for g in args.only)}
+        status = {k: v for k, v in status.items() if any(fnmatch.fnmatch(k, g) for g in only)}
     share = print_score(score(status, equivalent_names()))
     return 0 if share <= TARGET else 1
 
