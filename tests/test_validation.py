@@ -49,7 +49,7 @@ def _message_names(exc: ConfigError, owner: str, field: str, value) -> None:
 def _kwargs_for(cls, field, value):
     kw = {field: value}
     if cls is Horizon and field == "dt_out":
-        kw["t_end"] = 1e9                             # keep dt_out <= t_end out of the way
+        kw["t_end"] = 1e3                             # keep dt_out <= t_end out of the way
     if cls is Horizon and field == "t_end":
         kw["dt_out"] = 1e-9 if isinstance(value, float) and math.isfinite(value) and value > 0 else 1e-3
     if cls is LuGre and field == "Fs":

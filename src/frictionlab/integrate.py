@@ -40,9 +40,15 @@ class Tolerances:
             raise ConfigError(f"Tolerances.max_step = {v!r} is invalid: must be > 0 [s] (inf for no limit)")
 
 
+#: Most output points a horizon may have: every point costs one column per state and output
+#: (~150 bytes), so 1e7 points is ~1.5 GB; more is a typo (t_end = 1e9 s?), not a study.
+MAX_OUTPUT_POINTS = 10_000_000
+
+
 @dataclass(frozen=True)
 class Horizon:
-    """t_end: simulated time [s]; dt_out: output grid spacing [s] (must divide into t_end)."""
+    """t_end: simulated time [s]; dt_out: output grid spacing [s] (must divide into t_end); at
+    most MAX_OUTPUT_POINTS output points, checked before anything is allocated."""
 
     t_end: float = 20.0
     dt_out: float = 1e-3
@@ -51,6 +57,11 @@ class Horizon:
         check_fields(self, {"t_end": positive, "dt_out": positive})
         if self.dt_out > self.t_end:
             raise ConfigError(f"Horizon.dt_out = {self.dt_out!r} is invalid: must be <= t_end = {self.t_end!r}")
+        n = self.t_end / self.dt_out
+        if not n <= MAX_OUTPUT_POINTS:   # also catches an infinite t_end
+            raise ConfigError(f"Horizon.dt_out = {self.dt_out!r} is invalid with t_end = {self.t_end!r}: "
+                              f"{n:.3g} output points, the limit is {MAX_OUTPUT_POINTS:.0e} "
+                              f"(raise dt_out or shorten t_end)")
 
     def grid(self) -> np.ndarray:
         n = max(1, int(round(self.t_end / self.dt_out)))
@@ -69,8 +80,11 @@ def scaled_dae(t, x, ode, scale, quad=None) -> tuple[dict, ca.SX]:
     return dae, xi
 
 
-def cvodes(name: str, dae: dict, tgrid: np.ndarray, tol: Tolerances, **extra) -> ca.Function:
-    """A CVODES integrator returning the state at every point of ``tgrid`` (t0 = tgrid[0])."""
+def cvodes(name: str, dae: dict | ca.Function, tgrid: np.ndarray, tol: Tolerances, **extra) -> ca.Function:
+    """A CVODES integrator returning the state at every point of ``tgrid`` (t0 = tgrid[0]).
+
+    dae: a dict of SX expressions, or a Function (t, x, z, p, u) -> (ode, alg, quad, zero), e.g.
+    a compiled one (``frictionlab.compiled``)."""
     opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps,
             "show_eval_warnings": False, **extra}
     if math.isfinite(tol.max_step):

@@ -24,7 +24,7 @@ def run(args):
     if not args.json:
         print(f"scenario {sc.name}: {sc.horizon.t_end:g} s, output every {sc.horizon.dt_out:g} s"
               + (f", sampled loop at Ts = {sc.sampling.Ts:g} s" if sc.sampling is not None else ""))
-        print(f"{'case':<16}{'observer':<11}{'controller':<11}{'rejection':<10}{'rms_rad':>12}{'max|e|_rad':>12}{'sim_s':>8}")
+        print(f"{'case':<16}{'observer':<11}{'controller':<11}{'rejection':<10}{'rms_rad':>12}{'max|e|_rad':>12}{'sim_s':>8}{'build_s':>8}")
     for case in cases:
         if sc.sampling is not None:  # [sampling] section: the digital loop (frictionlab.sampled)
             from ..sampled.loop import simulate_scenario_case
@@ -38,7 +38,7 @@ def run(args):
         else:
             m = res.metrics
             print(f"{case.name:<16}{case.observer_label:<11}{case.controller.kind:<11}{str(case.controller.rejection):<10}"
-                  f"{m['rms_rad']:>12.5g}{m['max_abs_error_rad']:>12.4g}{res.sim_wall_s:>8.3f}", flush=True)
+                  f"{m['rms_rad']:>12.5g}{m['max_abs_error_rad']:>12.4g}{res.sim_wall_s:>8.3f}{res.build_wall_s:>8.3f}", flush=True)
         if args.out is not None:
             from ..plotting import plot_result
 

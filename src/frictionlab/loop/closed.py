@@ -20,7 +20,7 @@ from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference
 from ..observers.eso import ESO
-from .parametric import evaluate, loop_model, param_vector, structure_of
+from .parametric import build, evaluate, loop_model, param_vector, structure_of
 from .result import SimResult, tracking_metrics
 
 
@@ -75,19 +75,26 @@ def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarra
 
 
 def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Horizon(),
-             tol: Tolerances = Tolerances(), actuator: Actuator = Actuator(), x0=None) -> SimResult:
+             tol: Tolerances = Tolerances(), actuator: Actuator = Actuator(), x0=None,
+             compiled: bool = True) -> SimResult:
     """Integrate one closed loop over ``horizon`` with CVODES; all states start at rest at 0
     unless ``x0`` (physical units: (x, v, z), then (x̂, v̂, δ̂) with an observer, then the applied
     torque with a rate limit) is given.
 
     Runs on ``loop.parametric.loop_function``: the loop of this case's structure is built once per
-    process and every later call with other parameter values reuses it.
+    process and every later call with other parameter values reuses it. compiled (default): CVODES
+    on compiled C, cached on disk (``frictionlab.compiled``; CasADi's virtual machine when there is
+    no C compiler); False: on the virtual machine. Same numbers either way. The result's
+    ``sim_wall_s`` is the integration, ``build_wall_s`` building and compiling the loop (~0 when
+    built earlier in this process).
     """
     structure = structure_of(case, ref, horizon, tol, actuator)
-    out, wall, stats = evaluate(structure, param_vector(plant, case, actuator), x0, case=case.name)
+    build_wall = build(structure, compiled=compiled)
+    out, wall, stats = evaluate(structure, param_vector(plant, case, actuator), x0, case=case.name, compiled=compiled)
     tgrid = structure.grid()
     Xg = out["X"]
     xr, vr, u, force, xh, vh, Fh = out["Y"]
     metrics = tracking_metrics(tgrid, xr - Xg[0], u, np.array([out["ise"], out["effort"]]))
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=xh, vhat=vh, Fhat=Fh,
-                     u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)
+                     u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall,
+                     build_wall_s=build_wall)

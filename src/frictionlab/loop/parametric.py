@@ -24,6 +24,7 @@ import numpy as np
 
 from ..controllers.pd import PARAM_NAMES as PD_PARAMS
 from ..controllers.pd import control_law
+from ..compiled import compiled as compile_function
 from ..errors import ConfigError
 from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure
 from ..model.actuator import Actuator, rate_limited_rhs, saturate
@@ -137,9 +138,21 @@ class _Built:
     function: ca.Function
 
 
+def _dae_function(t, xi, p, ode) -> ca.Function:
+    """The scaled loop as the Function an integrator takes: (t, x, z, p, u) -> (ode, alg, quad, zero)."""
+    e = ca.SX(0, 1)
+    return ca.Function("frictionlab_loop", [t, xi, e, p, e], [ode, e, e, e], ["t", "x", "z", "p", "u"],
+                       ["ode", "alg", "quad", "zero"])
+
+
 @functools.lru_cache(maxsize=None)
-def _built(structure: LoopStructure) -> _Built:
-    """Build the functions of one structure, once per structure and process."""
+def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
+    """Build the functions of one structure, once per structure, path and process.
+
+    compiled: the right-hand side, its Jacobian and the output map as compiled C
+    (``frictionlab.compiled``, cached on disk), else CasADi's virtual machine. Both take the same
+    steps and return the same numbers, bit for bit; only the VM loop is differentiable in p.
+    """
     s = structure
     m = loop_model(s.observer, s.reference, s.saturates, s.rate_limited)
     t, X, p, nx, nq = m["t"], m["X"], m["p"], s.nx, 2
@@ -150,7 +163,14 @@ def _built(structure: LoopStructure) -> _Built:
     ode = ca.substitute(ca.vertcat(m["xdot"], m["quad"]), X, (S * xi)[:nx]) / S
     tgrid = s.grid()
     ng = tgrid.size
-    integrator = cvodes("loop", {"t": t, "x": xi, "p": p, "ode": ode}, tgrid, s.tol)
+    outputs = ca.Function("outputs", [t, X, p], [m["outputs"]])
+    if compiled:
+        dae = compile_function(_dae_function(t, xi, p, ode))
+        if s.outputs:
+            outputs = compile_function(outputs, derivatives=())
+    else:
+        dae = {"t": t, "x": xi, "p": p, "ode": ode}
+    integrator = cvodes("loop", dae, tgrid, s.tol)
     scale = ca.Function("scale", [p], [S], ["p"], ["scale"])
 
     xf, pm = ca.MX.sym("xf", nx + nq, ng), ca.MX.sym("p", p.numel())
@@ -160,7 +180,7 @@ def _built(structure: LoopStructure) -> _Built:
             "xf": Xg[:, -1]}
     if s.outputs:
         outs["X"] = Xg
-        outs["Y"] = ca.Function("outputs", [t, X, p], [m["outputs"]]).map(ng)(ca.DM(tgrid).T, Xg, ca.repmat(pm, 1, ng))
+        outs["Y"] = outputs.map(ng)(ca.DM(tgrid).T, Xg, ca.repmat(pm, 1, ng))
     post = ca.Function("post", [xf, pm], list(outs.values()), ["xi_f", "p"], list(outs))
 
     x0, pm = ca.MX.sym("x0", nx), ca.MX.sym("p", p.numel())
@@ -169,7 +189,15 @@ def _built(structure: LoopStructure) -> _Built:
     return _Built(scale, integrator, post, function)
 
 
-def loop_function(structure: LoopStructure) -> ca.Function:
+def build(structure: LoopStructure, *, compiled: bool = True) -> float:
+    """Build (and with ``compiled``, compile or load from the disk cache) the loop of
+    ``structure`` now; returns the time it took [s], ~0 when it is already built in this process."""
+    t0 = time.perf_counter()
+    _built(structure, compiled)
+    return time.perf_counter() - t0
+
+
+def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Function:
     """``Function(x0, p) -> (ise, effort, max_abs_e, xf[, X, Y])`` of one loop structure, built
     once per process.
 
@@ -177,16 +205,24 @@ def loop_function(structure: LoopStructure) -> ca.Function:
     and effort = ∫u² dt over [0, t_end] (CVODES-integrated, so the RMS of eq. (8) is
     sqrt(ise / t_end)); max_abs_e: max |x_r − x| on the output grid; xf: state at t_end; with
     ``structure.outputs``: X (nx × grid) and Y (OUTPUT_NAMES × grid).
+
+    compiled: False (default) is the differentiable loop on CasADi's virtual machine
+    (``ca.jacobian`` / ``ca.gradient`` w.r.t. p are CVODES sensitivities); True runs CVODES on
+    compiled C (``frictionlab.compiled``): the same numbers, faster to evaluate, without
+    sensitivities.
     """
-    return _built(structure).function
+    return _built(structure, compiled).function
 
 
-def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "") -> tuple[dict, float, dict]:
+def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: bool = True) -> tuple[dict, float, dict]:
     """Run the loop with parameters p: (outputs as numpy, wall time of the integration [s], CVODES stats).
+
+    compiled: CVODES on compiled C (default; falls back to the virtual machine without a C
+    compiler), else on CasADi's virtual machine; the results are the same bit for bit.
 
     Raises IntegrationError naming ``case`` and the time CVODES reached, never a partial result.
     """
-    b = _built(structure)
+    b = _built(structure, compiled)
     p = np.asarray(p, dtype=float)
     if p.shape != (len(PARAM_NAMES),):
         raise ConfigError(f"case {case!r}: p must have {len(PARAM_NAMES)} entries (PARAM_NAMES), got shape {p.shape}")

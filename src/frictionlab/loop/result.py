@@ -30,8 +30,9 @@ class SimResult:
     vr: np.ndarray
     metrics: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
-    sim_wall_s: float = float("nan")
+    sim_wall_s: float = float("nan")   # the integration itself [s]
     success: bool = True
+    build_wall_s: float = float("nan")  # building and compiling the loop [s]; ~0 when cached
 
     @property
     def e(self) -> np.ndarray:
@@ -41,8 +42,8 @@ class SimResult:
     SERIES = ("t", "xr", "vr", "x", "v", "z", "xhat", "vhat", "F", "Fhat", "u")
 
     def summary(self) -> dict:
-        """JSON-ready summary: case, metrics, integration wall time, solver statistics."""
-        return {"case": self.case, **self.metrics, "sim_wall_s": self.sim_wall_s,
+        """JSON-ready summary: case, metrics, integration and build wall times, solver statistics."""
+        return {"case": self.case, **self.metrics, "sim_wall_s": self.sim_wall_s, "build_wall_s": _finite_or_none(self.build_wall_s),
                 "stats": {k: (float(v) if isinstance(v, (float, np.floating)) else int(v)) for k, v in self.stats.items()}}
 
     def to_json(self) -> str:
@@ -55,6 +56,11 @@ class SimResult:
             w.writerow(list(self.SERIES) + ["e"])
             for row in zip(*cols, self.e):
                 w.writerow([f"{value:.12g}" for value in row])
+
+
+def _finite_or_none(v: float):
+    """JSON has no NaN: a time that was not measured is null."""
+    return None if v != v else float(v)
 
 
 def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, quad_final: np.ndarray) -> dict:
