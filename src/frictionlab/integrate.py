@@ -16,10 +16,19 @@ from ._validate import check_fields, positive
 from .errors import ConfigError, IntegrationError
 
 
+METHODS = ("cvodes", "fixed")
+
+
 @dataclass(frozen=True)
 class Tolerances:
     """CVODES tolerances on the scaled states: rtol, atol (dimensionless), max_num_steps per
     output interval, and max_step: the largest step CVODES may take [s] (inf: no limit).
+
+    method: "cvodes" (the integrator of record: error-controlled BDF) or "fixed": classical RK4
+    with a fixed step of at most ``fixed_step`` [s] (rounded down to divide dt_out), the whole
+    horizon one compiled loop (``rk4_grid``), for studies that run a loop thousands of times.
+    No error control: its error against a tight CVODES run is stated per case in the README
+    (scripts/bench_simulate.py); rtol, atol, max_num_steps and max_step do not apply to it.
 
     The step limit is an accuracy setting for loops that stick and slip: the BDF error estimate
     assumes a smooth right-hand side, and a long step across a breakaway (the kinks of |v| in
@@ -30,9 +39,13 @@ class Tolerances:
     atol: float = 1e-9
     max_num_steps: int = 100_000
     max_step: float = math.inf
+    method: str = "cvodes"
+    fixed_step: float = 1.25e-4
 
     def __post_init__(self):
-        check_fields(self, {"rtol": positive, "atol": positive})
+        check_fields(self, {"rtol": positive, "atol": positive, "fixed_step": positive})
+        if self.method not in METHODS:
+            raise ConfigError(f"Tolerances.method = {self.method!r} is invalid: must be one of {list(METHODS)}")
         if not isinstance(self.max_num_steps, int) or isinstance(self.max_num_steps, bool) or self.max_num_steps < 1:
             raise ConfigError(f"Tolerances.max_num_steps = {self.max_num_steps!r} is invalid: must be an integer >= 1")
         v = self.max_step
@@ -90,6 +103,50 @@ def cvodes(name: str, dae: dict | ca.Function, tgrid: np.ndarray, tol: Tolerance
     if math.isfinite(tol.max_step):
         opts["max_step_size"] = float(tol.max_step)
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
+
+
+def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Function:
+    """Classical RK4 on the uniform grid ``tgrid`` with n = ceil(Δt/h) equal steps per interval.
+
+    dae: (t, x, z, p, u) -> (ode, ...) with empty z and u (an SX Function: its expressions are
+    inlined into the step). Returns ``Function(x0, p) -> xf``, the state at every grid point
+    (column 0 is x0), the steps folded into two nested ``mapaccum`` loops (steps within an
+    interval, intervals over the grid), so the whole horizon is one call of one function that
+    ``frictionlab.compiled`` turns into a C loop.
+    """
+    dt = float(tgrid[1] - tgrid[0]) if tgrid.size > 1 else 0.0
+    n = max(1, math.ceil(dt / h - 1e-9))
+    hs = dt / n
+    t, x, p = ca.SX.sym("t"), dae.sx_in(1), dae.sx_in(3)
+    e = ca.SX(0, 1)
+
+    def f(tt, xx):
+        return dae(tt, xx, e, p, e)[0]
+
+    k1 = f(t, x)
+    k2 = f(t + hs / 2, x + hs / 2 * k1)
+    k3 = f(t + hs / 2, x + hs / 2 * k2)
+    k4 = f(t + hs, x + hs * k3)
+    step = ca.Function(f"{name}_step", [ca.vertcat(t, x), p], [ca.vertcat(t + hs, x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4))])
+    c, pm = ca.MX.sym("c", x.numel() + 1), ca.MX.sym("p", p.numel())
+    interval = ca.Function(f"{name}_interval", [c, pm], [step.mapaccum(f"{name}_steps", n)(c, pm)[:, -1]])
+    x0 = ca.MX.sym("x0", x.numel())
+    grid = interval.mapaccum(f"{name}_grid", tgrid.size - 1)(ca.vertcat(float(tgrid[0]), x0), pm)
+    return ca.Function(name, [x0, pm], [ca.horzcat(x0, grid[1:, :])], ["x0", "p"], ["xf"])
+
+
+def fixed_stats(tgrid: np.ndarray, h: float) -> dict:
+    """Step and right-hand-side counts of ``rk4_grid`` on this grid (4 evaluations a step)."""
+    n = max(1, math.ceil(float(tgrid[1] - tgrid[0]) / h - 1e-9)) * (tgrid.size - 1) if tgrid.size > 1 else 0
+    return {"nsteps": n, "nfevals": 4 * n}
+
+
+def fixed_failure(xf: np.ndarray, tgrid: np.ndarray, case: str) -> IntegrationError:
+    """The IntegrationError of a fixed-step run that left the finite numbers (it went unstable)."""
+    bad = ~np.all(np.isfinite(xf), axis=0)
+    t_fail = float(tgrid[int(np.argmax(bad))])
+    return IntegrationError(f"case {case!r}: fixed-step RK4 diverged near t = {t_fail:.6g} s (non-finite state); "
+                            f"reduce tolerances.fixed_step or use method = \"cvodes\"", case=case, time=t_fail)
 
 
 def failure(integrator: ca.Function, exc: RuntimeError, case: str) -> IntegrationError:

@@ -26,7 +26,7 @@ from ..controllers.pd import PARAM_NAMES as PD_PARAMS
 from ..controllers.pd import control_law
 from ..compiled import compiled as compile_function
 from ..errors import ConfigError
-from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure
+from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure, fixed_failure, fixed_stats, rk4_grid
 from ..model.actuator import Actuator, rate_limited_rhs, saturate
 from ..model.plant import plant_rhs
 from ..model.reference import Reference, derivatives, reference_function
@@ -164,13 +164,15 @@ def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
     tgrid = s.grid()
     ng = tgrid.size
     outputs = ca.Function("outputs", [t, X, p], [m["outputs"]])
-    if compiled:
-        dae = compile_function(_dae_function(t, xi, p, ode))
-        if s.outputs:
-            outputs = compile_function(outputs, derivatives=())
+    if compiled and s.outputs:
+        outputs = compile_function(outputs, derivatives=())
+    if s.tol.method == "fixed":   # RK4, the whole horizon one loop: compiled as a whole
+        integrator = rk4_grid("loop_rk4", _dae_function(t, xi, p, ode), tgrid, s.tol.fixed_step)
+        if compiled:
+            integrator = compile_function(integrator, derivatives=())
     else:
-        dae = {"t": t, "x": xi, "p": p, "ode": ode}
-    integrator = cvodes("loop", dae, tgrid, s.tol)
+        dae = compile_function(_dae_function(t, xi, p, ode)) if compiled else {"t": t, "x": xi, "p": p, "ode": ode}
+        integrator = cvodes("loop", dae, tgrid, s.tol)
     scale = ca.Function("scale", [p], [S], ["p"], ["scale"])
 
     xf, pm = ca.MX.sym("xf", nx + nq, ng), ca.MX.sym("p", p.numel())
@@ -231,12 +233,15 @@ def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: 
         raise ConfigError(f"case {case!r}: x0 must have {structure.nx} entries, got {x0.shape}")
     # The integrator is called directly (not through ``function``) so that its statistics and
     # failure time are those of this call; DM stays DM between the two calls.
+    fixed = structure.tol.method == "fixed"
     t0 = time.perf_counter()
     try:
         xi_f = b.integrator(x0=ca.vertcat(ca.DM(x0) / b.scale(p)[:structure.nx], ca.DM.zeros(2)), p=p)["xf"]
     except RuntimeError as exc:
         raise failure(b.integrator, exc, case) from None
     wall = time.perf_counter() - t0  # the integration itself, as before the outputs are formed
+    if fixed and not np.all(np.isfinite(np.asarray(xi_f[:, -1]))):
+        raise fixed_failure(np.asarray(xi_f), structure.grid(), case)
     out = b.post(xi_f=xi_f, p=p)
     result = {k: np.asarray(v) for k, v in out.items()}
     for k in ("ise", "effort", "max_abs_e"):
@@ -244,4 +249,5 @@ def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: 
     result["xf"] = result["xf"].ravel()
     if not all(math.isfinite(result[k]) for k in ("ise", "effort")):
         raise failure(b.integrator, RuntimeError("non-finite quadrature"), case)
-    return result, wall, cvodes_stats(b.integrator)
+    stats = fixed_stats(structure.grid(), structure.tol.fixed_step) if fixed else cvodes_stats(b.integrator)
+    return result, wall, stats
