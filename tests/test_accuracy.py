@@ -175,8 +175,9 @@ def test_fixed_step_rk4_order_and_agreement_on_paper_npd(paper):
 
 
 def test_bench_script_quick(capsys):
-    # The benchmark script runs (2 s horizon, one repeat) and reports both solvers at a common
-    # accuracy; its timings are printed, never asserted (a slow machine must not fail CI).
+    # The benchmark script runs (2 s horizon, one repeat) and reports every path (LSODA, CVODES on
+    # the VM and compiled, fixed-step RK4) at a common accuracy, with the per-step split; its
+    # timings are printed, never asserted (a slow machine must not fail CI).
     bench = runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "bench_simulate.py"),
                            run_name="bench_simulate")
     # an explicit, easily met target keeps the smoke run short and independent of platform
@@ -184,12 +185,21 @@ def test_bench_script_quick(capsys):
     assert bench["main"](["--quick", "--json", "--target-rms", "1e-4", "--target-final", "1e-3"]) == 0
     out = capsys.readouterr().out
     result = json.loads(out.strip().splitlines()[-1])
-    assert "ratio LSODA / frictionlab:" in out
+    assert "ratio LSODA / frictionlab:" in out and "us/step" in out
     target_rms, target_final = result["target"]
-    for solver in ("frictionlab", "lsoda"):
+    for solver in ("frictionlab", "vm", "fixed", "lsoda"):
         assert result[solver]["rms_rel_err"] <= target_rms and result[solver]["final_err"] <= target_final
         assert result[solver]["wall_s"] > 0
+    assert result["vm"]["same_numbers_as_compiled"] is True
     assert result["ratio"] == pytest.approx(result["lsoda"]["wall_s"] / result["frictionlab"]["wall_s"])
+    split = result["per_step"]
+    for path in ("compiled", "vm"):
+        d = split[path]
+        # the split adds up: evaluation + the rest = the whole step
+        assert d["eval_us_per_step"] + d["rest_us_per_step"] == pytest.approx(d["us_per_step"])
+        assert d["rhs_calls"] >= d["nsteps"] > 0
+    assert split["compiled"]["nsteps"] == split["vm"]["nsteps"]
+    assert split["rhs_ns"] > 0 and split["jac_ns"] > 0
 
 
 TIGHT = Tolerances(rtol=1e-11, atol=1e-13, max_num_steps=1_000_000)
