@@ -151,7 +151,8 @@ def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
 
     compiled: the right-hand side, its Jacobian and the output map as compiled C
     (``frictionlab.compiled``, cached on disk), else CasADi's virtual machine. Both take the same
-    steps and return the same numbers, bit for bit; only the VM loop is differentiable in p.
+    steps and return the same numbers, bit for bit. With ``tol.method == "fixed"`` the
+    integrator is the RK4 loop of ``rk4_grid``, compiled as a whole.
     """
     s = structure
     m = loop_model(s.observer, s.reference, s.saturates, s.rate_limited)
@@ -208,10 +209,12 @@ def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Fun
     sqrt(ise / t_end)); max_abs_e: max |x_r − x| on the output grid; xf: state at t_end; with
     ``structure.outputs``: X (nx × grid) and Y (OUTPUT_NAMES × grid).
 
-    compiled: False (default) is the differentiable loop on CasADi's virtual machine
-    (``ca.jacobian`` / ``ca.gradient`` w.r.t. p are CVODES sensitivities); True runs CVODES on
-    compiled C (``frictionlab.compiled``): the same numbers, faster to evaluate, without
-    sensitivities.
+    compiled: False (default) is the loop on CasADi's virtual machine, whose ``ca.jacobian`` /
+    ``ca.gradient`` w.r.t. p are CVODES sensitivities on the symbolic model; True runs CVODES on
+    compiled C (``frictionlab.compiled``): the same outputs bit for bit, and sensitivities through
+    the compiled Jacobian only (measured on npd_nl_rej over 2 s: adjoint gradients within 0.6 % of
+    the VM's, the backward problem taking its own steps), so gradients should use the default.
+    With ``tol.method == "fixed"`` the loop is RK4 (see ``integrate.rk4_grid``).
     """
     return _built(structure, compiled).function
 
