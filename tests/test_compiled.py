@@ -159,3 +159,18 @@ def test_failing_compiler_falls_back(cache, monkeypatch, caplog, tmp_path):
 def test_unknown_derivative_is_an_error():
     with pytest.raises(ValueError, match="hessian"):
         C.compiled(_function(), derivatives=("hessian",))
+
+
+def test_concurrent_processes_build_once(cache):
+    # Two processes asking for the same function at once: the per-key lock lets one build it; the
+    # other waits and loads the finished, checksummed entry (never a half-written library).
+    e = {**os.environ, "FRICTIONLAB_CACHE_DIR": str(cache)}
+    e["PYTHONPATH"] = os.pathsep.join([os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"),
+                                       e.get("PYTHONPATH", "")])
+    procs = [subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=e) for _ in range(2)]
+    outs = [json.loads(p.communicate(timeout=300)[0].strip().splitlines()[-1]) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum(o["counts"]["built"] for o in outs) == 1 and sum(o["counts"]["disk"] for o in outs) == 1
+    assert outs[0]["y"] == outs[1]["y"]
+    assert len(list(cache.glob("*.so"))) == 1
