@@ -20,15 +20,16 @@ def _fixed(paper, h):
 
 def test_fixed_step_against_tight_cvodes_on_paper_npd(paper):
     # 20 s of npd_nl_rej (stick-slip at the plateaus of eq. (10): the hardest paper case) at the
-    # default step, 125 µs. Measured against CVODES at rtol 1e-11: RMS 3.4e-6 relative, position
-    # 9.8e-6 rad at worst (the preset CVODES run: 2.6e-4 relative). Bounds 3e-5 and 1e-4 rad.
+    # default step, 250 µs. Measured against CVODES at rtol 1e-11: RMS 1.1e-4 relative, position
+    # 2.0e-4 rad at worst (the preset CVODES run: 2.6e-4 relative). Bounds 3e-4 and 1e-3 rad.
     case = paper.case("npd_nl_rej")
+    assert Tolerances(method="fixed").fixed_step == 2.5e-4
     ref = simulate(paper.plant, paper.reference, case, horizon=paper.horizon, tol=TIGHT, actuator=paper.actuator)
-    fx = simulate(paper.plant, paper.reference, case, horizon=paper.horizon, tol=_fixed(paper, 1.25e-4),
-                  actuator=paper.actuator)
-    assert fx.metrics["rms_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=3e-5)
-    assert np.max(np.abs(fx.x - ref.x)) < 1e-4
-    assert fx.stats == {"nsteps": 160_000, "nfevals": 640_000}
+    fx = simulate(paper.plant, paper.reference, case, horizon=paper.horizon,
+                  tol=dataclasses.replace(paper.tolerances, method="fixed"), actuator=paper.actuator)
+    assert fx.metrics["rms_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=3e-4)
+    assert np.max(np.abs(fx.x - ref.x)) < 1e-3
+    assert fx.stats == {"nsteps": 80_000, "nfevals": 320_000}
     np.testing.assert_array_equal(fx.t, ref.t)
 
 

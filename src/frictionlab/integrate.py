@@ -40,7 +40,7 @@ class Tolerances:
     max_num_steps: int = 100_000
     max_step: float = math.inf
     method: str = "cvodes"
-    fixed_step: float = 1.25e-4
+    fixed_step: float = 2.5e-4
 
     def __post_init__(self):
         check_fields(self, {"rtol": positive, "atol": positive, "fixed_step": positive})
