@@ -88,3 +88,18 @@ def test_huge_output_grid_is_a_config_error(t_end, dt_out):
         Horizon(t_end=t_end, dt_out=dt_out)
     assert repr(dt_out) in str(exc.value)
     Horizon(t_end=MAX_OUTPUT_POINTS * 1e-3, dt_out=1e-3)   # the limit itself is allowed
+
+
+def test_simulate_command_json_has_both_wall_times(capsys, tmp_path):
+    import json
+
+    from frictionlab import scenario
+    from frictionlab.cli import main
+
+    path = tmp_path / "short.toml"
+    path.write_text(scenario.preset_text("paper").replace("t_end = 20.0", "t_end = 1.0"))
+    assert main(["simulate", str(path), "--json", "--case", "pd_nl"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["sim_wall_s"] > 0 and row["build_wall_s"] >= 0
+    assert main(["simulate", str(path), "--case", "pd_nl"]) == 0
+    assert "build_s" in capsys.readouterr().out
