@@ -37,21 +37,32 @@ def plant_step_function(plant: Plant, ref: Reference, Ts: float, n: int) -> ca.F
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ConfigError(f"substeps = {n!r} is invalid: must be an integer >= 1")
     t, x, q, u = ca.SX.sym("t"), ca.SX.sym("x", 3), ca.SX.sym("q", 2), ca.SX.sym("u")
-    xs, xr_s = ca.SX.sym("xs", 3), ca.SX.sym("xr")
-    xdot, _ = plant_rhs(plant, xs, u)
-    rhs = ca.Function("rhs", [xs, xr_s, u], [xdot, ca.vertcat((xr_s - xs[0]) ** 2, u**2)])
     h = Ts / n
     # The reference at the substep ends and midpoints, each evaluated once: k2 and k3 share the
     # midpoint, and a substep's end is the next one's start.
-    ends = [ref.expr(t + i * h) for i in range(n + 1)]
-    mids = [ref.expr(t + (i + 0.5) * h) for i in range(n)]
-    xk, qk = x, q
-    for i in range(n):
-        k1, g1 = rhs(xk, ends[i], u)
-        k2, g2 = rhs(xk + h / 2 * k1, mids[i], u)
-        k3, g3 = rhs(xk + h / 2 * k2, mids[i], u)
-        k4, g4 = rhs(xk + h * k3, ends[i + 1], u)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        qk = qk + h / 6 * (g1 + 2 * g2 + 2 * g3 + g4)
+    nodes = [ref.expr(t + (j // 2) * h) if j % 2 == 0 else ref.expr(t + (j // 2 + 0.5) * h) for j in range(2 * n + 1)]
+    xk, qk = rk4_step(plant, x, q, u, nodes, h, n)
     return ca.Function("plant_step", [t, x, q, u], [xk, qk], ["t", "x", "q", "u"], ["x_next", "q_next"],
                        {"cse": True})
+
+
+def rk4_step(plant, x, q, u, nodes, h: float, n: int):
+    """(x_next, q_next) after n RK4 substeps of h with u held; nodes: x_r at the 2n + 1 points
+    t + j·h/2 (substep ends at even j, midpoints at odd j). ``plant`` has attributes m and
+    friction (numbers or CasADi symbols)."""
+    xk, qk = x, q
+    for i in range(n):
+        e0, mid, e1 = nodes[2 * i], nodes[2 * i + 1], nodes[2 * i + 2]
+        k1, g1 = _stage(plant, xk, e0, u)
+        k2, g2 = _stage(plant, xk + h / 2 * k1, mid, u)
+        k3, g3 = _stage(plant, xk + h / 2 * k2, mid, u)
+        k4, g4 = _stage(plant, xk + h * k3, e1, u)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        qk = qk + h / 6 * (g1 + 2 * g2 + 2 * g3 + g4)
+    return xk, qk
+
+
+def _stage(plant, x, xr, u):
+    """ẋ and the quadrature integrands (e², u²) at one RK4 stage."""
+    xdot, _ = plant_rhs(plant, x, u)
+    return xdot, ca.vertcat((xr - x[0]) ** 2, u**2)

@@ -1,0 +1,326 @@
+"""The sampled loop built once per structure, with every physical parameter a symbol.
+
+A sampled case's *structure* (an observer or not, its discretisation, which actuator limits are
+active, the computation delay, the sample time Ts and the RK4 substeps) fixes the symbolic graph;
+its *parameters* are one numeric vector p ordered as ``SAMPLED_PARAM_NAMES``: the continuous
+loop's ``loop.parametric.PARAM_NAMES`` (plant, friction, observer, controller, actuator) plus the
+ZOH observer's discrete gains Lc, which numpy derives from the observer gains and Ts (Ackermann's
+formula needs the roots of a polynomial: not a graph operation; zeros for the Euler step).
+
+The reference x_r(t) is not in the graph either: it is the same for every parameter set, so its
+values at every sample and RK4 node are computed once per (reference, Ts, samples) and process
+(``reference_rows``) and enter as data, like the noise row. That takes the reference's
+transcendental functions (per sample at 10 kHz: 5 sin, 5 atan, 5 exp of the paper's eq. (10))
+out of the per-run cost.
+
+``step_function(structure)`` is one sample ``(c, r, n, qstep, p) -> (c_next, out)``;
+``loop_function(structure, n_blocks, stride)`` folds it over a horizon and, by default, is
+compiled with the system C compiler and cached on disk (``frictionlab.compiled``). Both are
+cached per process: a new parameter set, seed, noise level or encoder resolution reuses them.
+"""
+
+import functools
+import time
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+
+from ..controllers.pd import PARAM_NAMES as PD_PARAMS
+from ..controllers.pd import control_law
+from ..errors import ConfigError
+from ..loop.parametric import FRICTION_PARAMS, PARAM_NAMES, param_vector
+from ..model.actuator import Actuator, rate_limit_step, saturate
+from ..model.friction import lugre
+from ..model.reference import Reference, derivatives
+from ..observers.eso import PARAM_NAMES as ESO_PARAMS
+from ..observers.eso import estimates
+from .discrete import DISCRETISATIONS, check_ts, euler_step, zoh_gains, zoh_step
+from .plant_step import H_MAX, rk4_step, substeps
+
+#: Order of the sampled loop's parameter vector: the loop's PARAM_NAMES and the ZOH gains Lc.
+SAMPLED_PARAM_NAMES = PARAM_NAMES + ("observer.lc1", "observer.lc2", "observer.lc3")
+CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending")
+OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort")
+#: Most samples one run may have: the rows it allocates (reference, noise, outputs) take ~80
+#: bytes per sample, so this is ~1.6 GB; 2,000 s at 10 kHz.
+MAX_SAMPLES = 20_000_000
+
+
+@dataclass(frozen=True)
+class SampledStructure:
+    """Everything that fixes the symbolic sampled loop: the cache key.
+
+    observer: the case has an ESO; discretisation: its discrete step ("euler" or "zoh"; "euler"
+    without an observer); saturates / rate_limited: a finite u_max / rate_max; delay: one-sample
+    computation delay; Ts: sample time [s]; nsub: RK4 substeps per sample.
+    """
+
+    observer: bool
+    discretisation: str
+    saturates: bool
+    rate_limited: bool
+    delay: bool
+    Ts: float
+    nsub: int
+
+    @property
+    def n_ref(self) -> int:
+        """Reference values per sample: x_r at the 2·nsub + 1 RK4 nodes of [t, t + Ts], ẋ_r(t), ẍ_r(t)."""
+        return 2 * self.nsub + 3
+
+
+def sampled_structure(case, *, Ts: float, discretisation: str = "euler", delay: bool = False,
+                      actuator: Actuator = Actuator(), h_max: float = H_MAX) -> SampledStructure:
+    """The structure of ``case`` (a ``loop.closed.Case``) sampled at Ts with these settings."""
+    Ts = check_ts(Ts)
+    if discretisation not in DISCRETISATIONS:
+        raise ConfigError(f"sampling.discretisation = {discretisation!r} is invalid: must be one of {list(DISCRETISATIONS)}")
+    if not isinstance(delay, bool):
+        raise ConfigError(f"sampling.delay = {delay!r} is invalid: must be true or false")
+    has_obs = case.observer is not None
+    return SampledStructure(observer=has_obs, discretisation=discretisation if has_obs else "euler",
+                            saturates=actuator.saturates, rate_limited=actuator.rate_limited, delay=delay,
+                            Ts=Ts, nsub=substeps(Ts, h_max))
+
+
+def sampled_param_vector(plant, case, actuator: Actuator, structure: SampledStructure) -> np.ndarray:
+    """p of ``case`` for ``structure``, ordered as SAMPLED_PARAM_NAMES (the ZOH gains from numpy)."""
+    lc = (zoh_gains(case.observer, structure.Ts) if structure.observer and structure.discretisation == "zoh"
+          else np.zeros(3))
+    return np.r_[param_vector(plant, case, actuator), lc]
+
+
+def quantise(x, qstep):
+    """Round x to the nearest multiple of qstep (identity where qstep = 0); both if_else branches
+    stay finite (the divisor is never 0), so neither poisons the other (casadi#1805)."""
+    safe = ca.if_else(qstep > 0, qstep, 1.0)
+    return ca.if_else(qstep > 0, safe * ca.floor(x / safe + 0.5), x)
+
+
+def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
+    """(c_next, out) of one sample as expressions of the carry c, the reference values r
+    (``n_ref``: x_r at t + j·h/2, j = 0..2·nsub, then ẋ_r(t), ẍ_r(t)), noise n, quantum qstep and
+    parameters p (SAMPLED_PARAM_NAMES; numbers or symbols). The order of one sample is documented
+    in ``sampled.loop``."""
+    P = dict(zip(SAMPLED_PARAM_NAMES, [p[i] for i in range(len(SAMPLED_PARAM_NAMES))]))
+    friction = SimpleNamespace(**{k: P[f"friction.{k}"] for k in FRICTION_PARAMS})
+    plant = SimpleNamespace(m=P["plant.m"], friction=friction)
+    po = ca.vertcat(*(P[f"observer.{k}"] for k in ESO_PARAMS))
+    pc = ca.vertcat(*(P[f"controller.{k}"] for k in PD_PARAMS))
+    Ts, h = s.Ts, s.Ts / s.nsub
+    xp, q, xo, u_prev, u_pend = c[0:3], c[3:5], c[5:8], c[8], c[9]
+    nodes = [r[j] for j in range(2 * s.nsub + 1)]
+    xr, vr, ar = nodes[0], r[2 * s.nsub + 1], r[2 * s.nsub + 2]
+    y = quantise(xp[0] + n, qstep)
+    if s.observer:
+        if s.discretisation == "euler":
+            xo_new = euler_step(xo, y, u_prev, ca.vertcat(po, Ts))
+        else:
+            xo_new = zoh_step(xo, y, u_prev, ca.vertcat(P["observer.lc1"], P["observer.lc2"], P["observer.lc3"],
+                                                        P["observer.m"], Ts))
+        est = xo_new
+        xh, vh, Fh = estimates(xo_new, po)
+    else:
+        # No observer: the idealised baseline reads the sampled true position and velocity.
+        xo_new = xo
+        est = ca.vertcat(xp[0], xp[1], 0)
+        xh, vh, Fh = xp[0], xp[1], 0
+    u_cmd = control_law(ca.vertcat(xr, vr, ar), est, pc)
+    if s.saturates:
+        u_cmd = saturate(u_cmd, P["actuator.u_max"])
+    target = u_pend if s.delay else u_cmd
+    # The drive's output stage slews the torque it applies by at most rate_max·Ts per sample.
+    u_apply = rate_limit_step(target, u_prev, P["actuator.rate_max"] * Ts) if s.rate_limited else target
+    xp_next, q_next = rk4_step(plant, xp, q, u_apply, nodes, h, s.nsub)
+    _, force = lugre(friction, xp[2], xp[1])
+    c_next = ca.vertcat(xp_next, q_next, xo_new, u_apply, u_cmd)
+    out = ca.vertcat(xr, vr, xp[0], xp[1], xp[2], y, xh, vh, Fh, u_apply, force, q[0], q[1])
+    return c_next, out
+
+
+@functools.lru_cache(maxsize=None)
+def step_function(s: SampledStructure) -> ca.Function:
+    """Named SX function ``sample_step(c, r, n, qstep, p) -> (c_next, out)``, once per structure."""
+    c, r = ca.SX.sym("c", len(CARRY_NAMES)), ca.SX.sym("r", s.n_ref)
+    n, qstep, p = ca.SX.sym("n"), ca.SX.sym("qstep"), ca.SX.sym("p", len(SAMPLED_PARAM_NAMES))
+    c_next, out = sample_expressions(s, c, r, n, qstep, p)
+    return ca.Function("sample_step", [c, r, n, qstep, p], [c_next, out], ["c", "r", "n", "qstep", "p"],
+                       ["c_next", "out"], {"cse": True})
+
+
+def level_sizes(n_blocks: int) -> tuple[int, int, int]:
+    """Sizes (a, b, c) of the two mapaccum levels and the unrolled top, a·b·c >= n_blocks."""
+    if isinstance(n_blocks, bool) or not isinstance(n_blocks, int) or n_blocks < 1:
+        raise ConfigError(f"n_blocks = {n_blocks!r} is invalid: must be an integer >= 1")
+    a = max(1, int(np.ceil(n_blocks ** (1 / 3) - 1e-9)))
+    b = max(1, int(np.ceil((n_blocks / a) ** 0.5 - 1e-9)))
+    return a, b, -(-n_blocks // (a * b))
+
+
+def padded_length(n_blocks: int, stride: int = 1) -> int:
+    """Samples the folded loop runs (>= n_blocks·stride; the extra ones are discarded)."""
+    return stride * int(np.prod(level_sizes(n_blocks)))
+
+
+def fold(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "sampled_loop",
+         block_opts: dict | None = None) -> ca.Function:
+    """``step`` (inputs c, then per-sample rows, then constants) folded over ``n_blocks`` blocks of
+    ``stride`` samples: ``(c0, rows..., constants...) -> out``.
+
+    The per-sample inputs are the ones between the carry and ``step``'s first scalar-per-run
+    input: every input after c whose name is not "qstep" or "p" is a per-sample column, passed
+    as a row block of ``padded_length(n_blocks, stride)`` columns. out[:, j] is step's out at
+    sample j·stride. A block of ``stride`` samples is inlined into one SX function (so only every
+    stride-th output leaves the loop), blocks are folded by two nested mapaccum levels and a
+    short unrolled top level of about equal sizes: one 200,000-call mapaccum takes seconds to build.
+    """
+    if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
+        raise ConfigError(f"stride = {stride!r} is invalid: must be an integer >= 1")
+    a, b, c_top = level_sizes(n_blocks)
+    names = step.name_in()
+    per_sample = [i for i in range(1, step.n_in()) if names[i] not in ("qstep", "p")]
+    const = [i for i in range(1, step.n_in()) if i not in per_sample]
+    nc = step.size1_in(0)
+    c = ca.SX.sym("c", nc)
+    rows = [ca.SX.sym(names[i], step.size1_in(i), stride) for i in per_sample]
+    consts = [ca.SX.sym(names[i], step.sparsity_in(i)) for i in const]
+    ck, first = c, None
+    for j in range(stride):
+        args = [None] * step.n_in()
+        args[0] = ck
+        for i, R in zip(per_sample, rows):
+            args[i] = R[:, j]
+        for i, K in zip(const, consts):
+            args[i] = K
+        ck, o = step(*args)
+        first = o if first is None else first
+    ins = ["c"] + [names[i] for i in per_sample] + [names[i] for i in const]
+    f = ca.Function(f"{name}_block", [c, *rows, *consts], [ck, first], ins, ["c_next", "out"],
+                    {"cse": True, **(block_opts or {})})
+    for level, size in enumerate((a, b)):
+        inner = f.mapaccum(f"{name}_level{level}", size)
+        cm = ca.MX.sym("c", nc)
+        Rm = [ca.MX.sym(names[i], step.size1_in(i), inner.size2_in(1 + k)) for k, i in enumerate(per_sample)]
+        Km = [ca.MX.sym(names[i], step.sparsity_in(i)) for i in const]
+        Ch, Oh = inner(cm, *Rm, *Km)
+        # mapaccum returns the carry after every call; pass only the last one up a level.
+        f = ca.Function(f"{name}_{level}", [cm, *Rm, *Km], [Ch[:, -1], Oh], ins, ["c_next", "out"])
+    w = f.size2_in(1)
+    cm = ca.MX.sym("c0", nc)
+    Rm = [ca.MX.sym(names[i], step.size1_in(i), w * c_top) for i in per_sample]
+    Km = [ca.MX.sym(names[i], step.sparsity_in(i)) for i in const]
+    ck, outs = cm, []
+    for k in range(c_top):
+        ck, o = f(ck, *(R[:, k * w:(k + 1) * w] for R in Rm), *Km)
+        outs.append(o)
+    return ca.Function(name, [cm, *Rm, *Km], [ca.horzcat(*outs)], ["c0"] + ins[1:], ["out"])
+
+
+@functools.lru_cache(maxsize=None)
+def loop_function(s: SampledStructure, n_blocks: int, stride: int) -> ca.Function:
+    """``Function(c0, r, n, qstep, p) -> out`` of the structure over ``n_blocks`` blocks of
+    ``stride`` samples (virtual machine), built once per process."""
+    return fold(step_function(s), n_blocks, stride=stride)
+
+
+def evaluate(f: ca.Function, *args) -> np.ndarray:
+    """Evaluate f's first output with numpy arguments through a CasADi FunctionBuffer: the
+    arrays are read and written in place (column-major: an (m × n) CasADi matrix is a numpy
+    (n, m) C-order array; the result is returned as the (m, n) transpose view), with no
+    numpy↔DM conversion, which costs ~50-80 ns per number: more than the loop itself for the
+    reference and noise rows."""
+    buf, trigger = f.buffer()
+    keep = []
+    for i, a in enumerate(args):
+        a = np.ascontiguousarray(a, dtype=float)
+        if a.size != f.nnz_in(i):
+            raise ValueError(f"{f.name()}: input {f.name_in(i)} needs {f.nnz_in(i)} numbers, got {a.size}")
+        keep.append(a)
+        buf.set_arg(i, memoryview(a.reshape(-1)))
+    out = np.empty((f.size2_out(0), f.size1_out(0)))
+    buf.set_res(0, memoryview(out.reshape(-1)))
+    trigger()
+    if buf.ret() != 0:
+        raise RuntimeError(f"{f.name()}: evaluation failed (return code {buf.ret()})")
+    return out.T
+
+
+@dataclass(frozen=True)
+class _Key:
+    structure: SampledStructure
+    n_blocks: int
+    stride: int
+    compiled: bool
+
+
+_RUNNERS: dict[_Key, ca.Function] = {}
+
+
+def runner(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = True) -> tuple[ca.Function, float]:
+    """The loop function to evaluate and the wall time [s] its building (and compiling, or
+    loading from the disk cache) took now: 0 when it was already built in this process.
+    ``compiled``: C, compiled once and cached on disk (``frictionlab.compiled``; the virtual
+    machine with a one-line warning if there is no C compiler)."""
+    key = _Key(s, n_blocks, stride, bool(compiled))
+    f = _RUNNERS.get(key)
+    if f is not None:
+        return f, 0.0
+    t0 = time.perf_counter()
+    f = loop_function(s, n_blocks, stride)
+    if compiled:
+        f = compile_function(f)
+    _RUNNERS[key] = f
+    return f, time.perf_counter() - t0
+
+
+def _offsets(s: SampledStructure) -> list[float]:
+    # The same numbers the RK4 nodes had as t + offset in the symbolic plant step.
+    h = s.Ts / s.nsub
+    return [(j // 2) * h if j % 2 == 0 else (j // 2 + 0.5) * h for j in range(2 * s.nsub + 1)]
+
+
+@functools.lru_cache(maxsize=8)
+def reference_rows(ref: Reference, Ts: float, nsub: int, n_pad: int, compiled: bool = True) -> np.ndarray:
+    """(n_pad, 2·nsub + 3) array, row k: x_r at t[k] + j·h/2 (j = 0..2·nsub), ẋ_r(t[k]), ẍ_r(t[k])
+    with t[k] = k·Ts and h = Ts/nsub; computed (compiled) once per process, the 8 latest kept.
+    Read-only: every run shares it."""
+    s = SampledStructure(False, "euler", False, False, False, Ts, nsub)
+    t = ca.SX.sym("t")
+    xr, vr, ar = derivatives(ref, t)
+    col = ca.vertcat(*(ref.expr(t + o) if o else xr for o in _offsets(s)), vr, ar)
+    f = ca.Function("reference_rows", [t], [col], {"cse": True}).map(n_pad, "serial")
+    if compiled:
+        f = compile_function(f)
+    rows = evaluate(f, np.arange(n_pad) * Ts).T.copy()
+    rows.flags.writeable = False
+    return rows
+
+
+def compile_function(f: ca.Function) -> ca.Function:
+    """f compiled (``frictionlab.compiled``: C, cached on disk; f itself if there is no compiler)."""
+    try:
+        from ..compiled import compiled
+    except ImportError:   # provisional until frictionlab.compiled lands: compile into a temporary folder
+        return _compile_tmp(f)
+    return compiled(f, derivatives=())
+
+
+def _compile_tmp(f):
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    d = Path(tempfile.mkdtemp(prefix="frictionlab_sampled_"))
+    try:
+        f.generate(f"{f.name()}.c", {"with_header": False})
+        src = Path(f"{f.name()}.c")
+        shutil.move(str(src), d / src.name)
+        so = d / f"{f.name()}.so"
+        subprocess.run(["cc", "-O3", "-fPIC", "-shared", "-ffp-contract=off", str(d / src.name), "-o", str(so), "-lm"],
+                       check=True)
+        return ca.external(f.name(), str(so))
+    finally:
+        pass
