@@ -247,11 +247,13 @@ def test_euler_stability_bound_is_the_spectral_radius_boundary(w, zeta, a):
         check_discrete_stability(eso, 1.01 * ts, "euler")
 
 
-@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="no C compiler for the JIT")
-def test_jit_loop_equals_virtual_machine_loop():
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler")
+def test_compiled_loop_equals_virtual_machine_loop():
     kw = dict(Ts=1e-4, horizon=Horizon(t_end=0.5), encoder_counts=2**16)
-    a = simulate_sampled(SC.plant, SC.reference, SC.case("npd_nl_rej"), jit=True, **kw)
-    b = simulate_sampled(SC.plant, SC.reference, SC.case("npd_nl_rej"), **kw)
-    # Same expression graph, compiled vs interpreted: round-off only.
+    a = simulate_sampled(SC.plant, SC.reference, SC.case("npd_nl_rej"), compiled=True, **kw)
+    b = simulate_sampled(SC.plant, SC.reference, SC.case("npd_nl_rej"), compiled=False, **kw)
+    assert a.stats["compiled"] == 1 and b.stats["compiled"] == 0
+    # Same expression graph, compiled without FMA contraction vs interpreted: the same libm
+    # calls in the same order, so the trajectories agree to round-off.
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
     assert a.metrics["rms_rad"] == pytest.approx(b.metrics["rms_rad"], rel=1e-10)

@@ -33,7 +33,8 @@ from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference, derivatives
 from .discrete import check_discrete_stability, check_ts
-from .parametric import (CARRY_NAMES, MAX_SAMPLES, OUTPUT_NAMES, evaluate, fold, padded_length, quantise, reference_rows,
+from .parametric import (CARRY_NAMES, MAX_SAMPLES, OUTPUT_NAMES, chunk_blocks, chunk_function, compile_function,
+                         fold, run_chunks, padded_length, quantise, reference_rows,
                          runner, sample_expressions, sampled_param_vector, sampled_structure)
 from .plant_step import H_MAX, substeps
 
@@ -85,14 +86,12 @@ def sampled_loop_function(step: ca.Function, n_blocks: int, *, stride: int = 1, 
                           name: str = "sampled_loop") -> ca.Function:
     """``step`` (from ``sample_step_function``) folded over ``n_blocks`` blocks of ``stride``
     samples: ``(c0, t, n, qstep) -> out``; t and n are rows of ``padded_length(n_blocks, stride)``
-    samples, out[:, j] is step's out at sample j·stride (see ``parametric.fold``). ``jit``
-    compiles it with the system C compiler, cached on disk (``frictionlab.compiled``)."""
-    f = fold(step, n_blocks, stride=stride, name=name)
+    samples, out[:, j] is step's out at sample j·stride (see ``parametric.chunk_function``).
+    ``jit`` compiles the chunk with the system C compiler, cached on disk (``frictionlab.compiled``)."""
+    chunk = chunk_function(step, n_blocks, stride=stride, name=name)
     if jit:
-        from ..compiled import compiled
-
-        f = compiled(f, derivatives=())
-    return f
+        chunk = compile_function(chunk)
+    return fold(chunk, -(-n_blocks // chunk_blocks(n_blocks, stride)), name=name)
 
 
 def check_samples(t_end: float, Ts: float) -> int:
@@ -152,15 +151,16 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
         noise[:N + 1] = np.random.default_rng(seed).standard_normal(N + 1) * noise_std
     t_build = time.perf_counter()
     if step is None:
-        loop, _ = runner(s, n_blocks, stride, compiled=compiled)
-        args = (reference_rows(ref, Ts, s.nsub, n_pad, compiled), noise, qstep,
-                sampled_param_vector(plant, case, actuator, s))
+        chunk, _ = runner(s, n_blocks, stride, compiled=compiled)
+        rows = (reference_rows(ref, Ts, s.nsub, n_pad, compiled), noise)
+        consts = (qstep, sampled_param_vector(plant, case, actuator, s))
     else:
-        loop = sampled_loop_function(step, n_blocks, stride=stride, jit=compiled)
-        args = (np.arange(n_pad) * Ts, noise, qstep)
+        chunk = chunk_function(step, n_blocks, stride=stride)
+        chunk = compile_function(chunk) if compiled else chunk
+        rows, consts = (np.arange(n_pad) * Ts, noise), (qstep,)
     build = time.perf_counter() - t_build
     t_wall = time.perf_counter()
-    OUT = evaluate(loop, c0, *args)
+    OUT = run_chunks(chunk, n_pad // (stride * chunk_blocks(n_blocks, stride)), c0, rows, consts)
     wall = time.perf_counter() - t_wall
     OUT = OUT[:, :n_blocks]
     if not np.all(np.isfinite(OUT)):
@@ -174,7 +174,7 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
         o["u"][-1] = o["u"][-2]
     metrics = tracking_metrics(tg, o["xr"] - o["x"], o["u"], np.array([o["ise"][-1], o["effort"][-1]]))
     stats = {"samples": N, "substeps": s.nsub, "stride": stride, "padded_samples": n_pad,
-             "us_per_sample": 1e6 * wall / n_pad, "compiled": int(_is_compiled(loop))}
+             "us_per_sample": 1e6 * wall / n_pad, "compiled": int(_is_compiled(chunk))}
     res = SimResult(case=case.name, t=tg, x=o["x"], v=o["v"], z=o["z"], xhat=o["xhat"], vhat=o["vhat"],
                     Fhat=o["Fhat"], u=o["u"], F=o["F"], xr=o["xr"], vr=o["vr"], metrics=metrics,
                     stats=stats, sim_wall_s=wall, build_wall_s=build)

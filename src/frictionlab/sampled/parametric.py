@@ -27,6 +27,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
+from ..compiled import compiled
 from ..controllers.pd import PARAM_NAMES as PD_PARAMS
 from ..controllers.pd import control_law
 from ..errors import ConfigError
@@ -150,38 +151,46 @@ def step_function(s: SampledStructure) -> ca.Function:
                        ["c_next", "out"], {"cse": True})
 
 
-def level_sizes(n_blocks: int) -> tuple[int, int, int]:
-    """Sizes (a, b, c) of the two mapaccum levels and the unrolled top, a·b·c >= n_blocks."""
-    if isinstance(n_blocks, bool) or not isinstance(n_blocks, int) or n_blocks < 1:
-        raise ConfigError(f"n_blocks = {n_blocks!r} is invalid: must be an integer >= 1")
-    a = max(1, int(np.ceil(n_blocks ** (1 / 3) - 1e-9)))
-    b = max(1, int(np.ceil((n_blocks / a) ** 0.5 - 1e-9)))
-    return a, b, -(-n_blocks // (a * b))
+#: Samples per compiled chunk (about): long enough that the outer loop's per-chunk overhead
+#: (~1 µs) vanishes, short enough that its rows stay small (the generated C holds a zero array
+#: as long as the largest input) and that padding a short run to whole chunks costs little.
+CHUNK_SAMPLES = 2048
+
+
+def chunk_blocks(n_blocks: int, stride: int) -> int:
+    """Blocks per chunk K: CHUNK_SAMPLES/stride, or for a shorter run the power of two >= n_blocks
+    (so short runs share a few compiled chunks instead of one per length)."""
+    for name, v in (("n_blocks", n_blocks), ("stride", stride)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"{name} = {v!r} is invalid: must be an integer >= 1")
+    k = max(1, CHUNK_SAMPLES // stride)
+    return k if n_blocks >= k else 1 << (n_blocks - 1).bit_length()
 
 
 def padded_length(n_blocks: int, stride: int = 1) -> int:
-    """Samples the folded loop runs (>= n_blocks·stride; the extra ones are discarded)."""
-    return stride * int(np.prod(level_sizes(n_blocks)))
+    """Samples the folded loop runs: whole chunks, >= n_blocks·stride (the extra ones are discarded)."""
+    k = chunk_blocks(n_blocks, stride)
+    return -(-n_blocks // k) * k * stride
 
 
-def fold(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "sampled_loop",
-         block_opts: dict | None = None) -> ca.Function:
-    """``step`` (inputs c, then per-sample rows, then constants) folded over ``n_blocks`` blocks of
-    ``stride`` samples: ``(c0, rows..., constants...) -> out``.
-
-    The per-sample inputs are the ones between the carry and ``step``'s first scalar-per-run
-    input: every input after c whose name is not "qstep" or "p" is a per-sample column, passed
-    as a row block of ``padded_length(n_blocks, stride)`` columns. out[:, j] is step's out at
-    sample j·stride. A block of ``stride`` samples is inlined into one SX function (so only every
-    stride-th output leaves the loop), blocks are folded by two nested mapaccum levels and a
-    short unrolled top level of about equal sizes: one 200,000-call mapaccum takes seconds to build.
-    """
-    if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
-        raise ConfigError(f"stride = {stride!r} is invalid: must be an integer >= 1")
-    a, b, c_top = level_sizes(n_blocks)
+def _split_inputs(step: ca.Function):
     names = step.name_in()
     per_sample = [i for i in range(1, step.n_in()) if names[i] not in ("qstep", "p")]
     const = [i for i in range(1, step.n_in()) if i not in per_sample]
+    return names, per_sample, const
+
+
+def chunk_function(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "sampled") -> ca.Function:
+    """K = ``chunk_blocks(n_blocks, stride)`` blocks of ``stride`` samples of ``step``:
+    ``(c, rows..., constants...) -> (c_next, out)``, the unit that is compiled.
+
+    ``step``'s inputs are c, then per-sample columns (every input not named "qstep" or "p",
+    passed as rows of K·stride columns), then the constants "qstep", "p". out[:, j] is step's
+    out at the chunk's sample j·stride. A block of ``stride`` samples is inlined into one SX
+    function, so only every stride-th output leaves it; K blocks are folded by mapaccum.
+    """
+    K = chunk_blocks(n_blocks, stride)
+    names, per_sample, const = _split_inputs(step)
     nc = step.size1_in(0)
     c = ca.SX.sym("c", nc)
     rows = [ca.SX.sym(names[i], step.size1_in(i), stride) for i in per_sample]
@@ -192,37 +201,49 @@ def fold(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "samp
         args[0] = ck
         for i, R in zip(per_sample, rows):
             args[i] = R[:, j]
-        for i, K in zip(const, consts):
-            args[i] = K
+        for i, P in zip(const, consts):
+            args[i] = P
         ck, o = step(*args)
         first = o if first is None else first
     ins = ["c"] + [names[i] for i in per_sample] + [names[i] for i in const]
-    f = ca.Function(f"{name}_block", [c, *rows, *consts], [ck, first], ins, ["c_next", "out"],
-                    {"cse": True, **(block_opts or {})})
-    for level, size in enumerate((a, b)):
-        inner = f.mapaccum(f"{name}_level{level}", size)
-        cm = ca.MX.sym("c", nc)
-        Rm = [ca.MX.sym(names[i], step.size1_in(i), inner.size2_in(1 + k)) for k, i in enumerate(per_sample)]
-        Km = [ca.MX.sym(names[i], step.sparsity_in(i)) for i in const]
-        Ch, Oh = inner(cm, *Rm, *Km)
-        # mapaccum returns the carry after every call; pass only the last one up a level.
-        f = ca.Function(f"{name}_{level}", [cm, *Rm, *Km], [Ch[:, -1], Oh], ins, ["c_next", "out"])
-    w = f.size2_in(1)
-    cm = ca.MX.sym("c0", nc)
-    Rm = [ca.MX.sym(names[i], step.size1_in(i), w * c_top) for i in per_sample]
-    Km = [ca.MX.sym(names[i], step.sparsity_in(i)) for i in const]
-    ck, outs = cm, []
-    for k in range(c_top):
-        ck, o = f(ck, *(R[:, k * w:(k + 1) * w] for R in Rm), *Km)
-        outs.append(o)
-    return ca.Function(name, [cm, *Rm, *Km], [ca.horzcat(*outs)], ["c0"] + ins[1:], ["out"])
+    block = ca.Function(f"{name}_block", [c, *rows, *consts], [ck, first], ins, ["c_next", "out"], {"cse": True})
+    acc = block.mapaccum(f"{name}_acc", K)
+    cm = ca.MX.sym("c", nc)
+    Rm = [ca.MX.sym(names[i], step.size1_in(i), K * stride) for i in per_sample]
+    Pm = [ca.MX.sym(names[i], step.sparsity_in(i)) for i in const]
+    Ch, Oh = acc(cm, *Rm, *Pm)
+    # mapaccum returns the carry after every call; keep the last one.
+    return ca.Function(f"{name}_chunk_{K}x{stride}", [cm, *Rm, *Pm], [Ch[:, -1], Oh], ins, ["c_next", "out"])
+
+
+def fold(chunk: ca.Function, n_chunks: int, *, name: str = "sampled_loop") -> ca.Function:
+    """``chunk`` folded ``n_chunks`` times (mapaccum, in CasADi's virtual machine, calling the
+    chunk, compiled or not, once per ~CHUNK_SAMPLES samples): ``(c0, rows..., constants...) -> out``
+    with rows of n_chunks·(chunk's columns)."""
+    acc = chunk.mapaccum(f"{name}_acc", n_chunks)
+    names = chunk.name_in()
+    args = [ca.MX.sym(names[0], chunk.sparsity_in(0))]
+    for i in range(1, chunk.n_in()):
+        wide = names[i] not in ("qstep", "p")
+        args.append(ca.MX.sym(names[i], chunk.size1_in(i), chunk.size2_in(i) * (n_chunks if wide else 1)))
+    _, out = acc(*args)
+    return ca.Function(name, args, [out], ["c0"] + names[1:], ["out"])
 
 
 @functools.lru_cache(maxsize=None)
-def loop_function(s: SampledStructure, n_blocks: int, stride: int) -> ca.Function:
+def loop_chunk(s: SampledStructure, n_blocks: int, stride: int) -> ca.Function:
+    """The chunk of the structure's loop (see ``chunk_function``), built once per process."""
+    return chunk_function(step_function(s), n_blocks, stride=stride)
+
+
+def loop_function(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = False) -> ca.Function:
     """``Function(c0, r, n, qstep, p) -> out`` of the structure over ``n_blocks`` blocks of
-    ``stride`` samples (virtual machine), built once per process."""
-    return fold(step_function(s), n_blocks, stride=stride)
+    ``stride`` samples as one CasADi function (r, n: rows of ``padded_length(n_blocks, stride)``
+    samples; out[:, j]: the outputs at sample j·stride), on a compiled chunk with ``compiled``.
+    For symbolic use (e.g. inside another function); ``simulate_sampled`` runs the chunks with
+    ``run_chunks`` instead, which skips the outer mapaccum's copies (~20 % of a compiled run)."""
+    chunk = runner(s, n_blocks, stride, compiled=compiled)[0]
+    return fold(chunk, -(-n_blocks // chunk_blocks(n_blocks, stride)))
 
 
 def evaluate(f: ca.Function, *args) -> np.ndarray:
@@ -247,6 +268,46 @@ def evaluate(f: ca.Function, *args) -> np.ndarray:
     return out.T
 
 
+def run_chunks(chunk: ca.Function, n_chunks: int, c0, rows, consts) -> np.ndarray:
+    """Evaluate ``chunk`` ``n_chunks`` times in a row, the carry passed on: out (m × n_chunks·K).
+
+    rows: the per-sample inputs as numpy arrays of n_chunks·(chunk columns) rows of the input's
+    height each (C order: CasADi's column-major layout of the wide row block); consts: the
+    constant inputs. Each call reads its slice of the rows and writes its slice of the output
+    in place through a FunctionBuffer: no numpy↔DM conversion (~50-80 ns per number, more than
+    the loop itself) and no copy; the Python loop runs once per ~CHUNK_SAMPLES samples.
+    """
+    buf, trigger = chunk.buffer()
+    c_in, c_out = np.array(c0, dtype=float), np.empty(chunk.nnz_out(0))
+    if c_in.size != chunk.nnz_in(0):
+        raise ValueError(f"{chunk.name()}: c0 needs {chunk.nnz_in(0)} numbers, got {c_in.size}")
+    rows = [np.ascontiguousarray(r, dtype=float) for r in rows]
+    consts = [np.ascontiguousarray(np.atleast_1d(k), dtype=float) for k in consts]
+    for i, r in enumerate(rows, start=1):
+        if r.size != n_chunks * chunk.nnz_in(i):
+            raise ValueError(f"{chunk.name()}: input {chunk.name_in(i)} needs {n_chunks * chunk.nnz_in(i)} numbers, "
+                             f"got {r.size}")
+    for i, k in enumerate(consts, start=1 + len(rows)):
+        if k.size != chunk.nnz_in(i):
+            raise ValueError(f"{chunk.name()}: input {chunk.name_in(i)} needs {chunk.nnz_in(i)} numbers, got {k.size}")
+        buf.set_arg(i, memoryview(k))
+    K, m = chunk.size2_out(1), chunk.size1_out(1)
+    out = np.empty((n_chunks * K, m))
+    flat = [r.reshape(-1) for r in rows]
+    per = [chunk.nnz_in(i) for i in range(1, 1 + len(rows))]
+    buf.set_arg(0, memoryview(c_in))
+    buf.set_res(0, memoryview(c_out))
+    for j in range(n_chunks):
+        for i, (r, n) in enumerate(zip(flat, per), start=1):
+            buf.set_arg(i, memoryview(r[j * n:(j + 1) * n]))
+        buf.set_res(1, memoryview(out[j * K:(j + 1) * K].reshape(-1)))
+        trigger()
+        if buf.ret() != 0:
+            raise RuntimeError(f"{chunk.name()}: evaluation failed (return code {buf.ret()})")
+        c_in[:] = c_out
+    return out.T
+
+
 @dataclass(frozen=True)
 class _Key:
     structure: SampledStructure
@@ -259,7 +320,7 @@ _RUNNERS: dict[_Key, ca.Function] = {}
 
 
 def runner(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = True) -> tuple[ca.Function, float]:
-    """The loop function to evaluate and the wall time [s] its building (and compiling, or
+    """The loop's chunk (``loop_chunk``) to run with ``run_chunks``, and the wall time [s] its building (and compiling, or
     loading from the disk cache) took now: 0 when it was already built in this process.
     ``compiled``: C, compiled once and cached on disk (``frictionlab.compiled``; the virtual
     machine with a one-line warning if there is no C compiler)."""
@@ -268,7 +329,7 @@ def runner(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = 
     if f is not None:
         return f, 0.0
     t0 = time.perf_counter()
-    f = loop_function(s, n_blocks, stride)
+    f = loop_chunk(s, n_blocks, stride)
     if compiled:
         f = compile_function(f)
     _RUNNERS[key] = f
@@ -290,37 +351,18 @@ def reference_rows(ref: Reference, Ts: float, nsub: int, n_pad: int, compiled: b
     t = ca.SX.sym("t")
     xr, vr, ar = derivatives(ref, t)
     col = ca.vertcat(*(ref.expr(t + o) if o else xr for o in _offsets(s)), vr, ar)
-    f = ca.Function("reference_rows", [t], [col], {"cse": True}).map(n_pad, "serial")
+    f = ca.Function("reference_rows", [t], [col], {"cse": True})
+    # Mapped in compiled chunks of CHUNK_SAMPLES (the key then does not depend on n_pad).
+    k = min(CHUNK_SAMPLES, n_pad)
+    chunk = f.map(k, "serial")
     if compiled:
-        f = compile_function(f)
-    rows = evaluate(f, np.arange(n_pad) * Ts).T.copy()
+        chunk = compile_function(chunk)
+    tk = np.arange(-(-n_pad // k) * k) * Ts
+    rows = evaluate(chunk.map(tk.size // k, "serial"), tk).T[:n_pad].copy()
     rows.flags.writeable = False
     return rows
 
 
 def compile_function(f: ca.Function) -> ca.Function:
-    """f compiled (``frictionlab.compiled``: C, cached on disk; f itself if there is no compiler)."""
-    try:
-        from ..compiled import compiled
-    except ImportError:   # provisional until frictionlab.compiled lands: compile into a temporary folder
-        return _compile_tmp(f)
+    """f compiled to C and cached on disk (``frictionlab.compiled``; f itself without a compiler)."""
     return compiled(f, derivatives=())
-
-
-def _compile_tmp(f):
-    import shutil
-    import subprocess
-    import tempfile
-    from pathlib import Path
-
-    d = Path(tempfile.mkdtemp(prefix="frictionlab_sampled_"))
-    try:
-        f.generate(f"{f.name()}.c", {"with_header": False})
-        src = Path(f"{f.name()}.c")
-        shutil.move(str(src), d / src.name)
-        so = d / f"{f.name()}.so"
-        subprocess.run(["cc", "-O3", "-fPIC", "-shared", "-ffp-contract=off", str(d / src.name), "-o", str(so), "-lm"],
-                       check=True)
-        return ca.external(f.name(), str(so))
-    finally:
-        pass

@@ -8,7 +8,8 @@ import numpy as np
 from ..errors import ConfigError, IntegrationError
 from ..integrate import Horizon
 from ..loop.closed import simulate
-from .loop import encoder_step, sample_step_function, simulate_sampled
+from .discrete import check_discrete_stability
+from .loop import encoder_step, simulate_sampled
 
 STUDY_CASES = ("pd_lin_rej", "pd_nl_rej", "npd_nl_rej", "npd_lin_rej")
 
@@ -16,7 +17,7 @@ STUDY_CASES = ("pd_lin_rej", "pd_nl_rej", "npd_nl_rej", "npd_lin_rej")
 def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(2**12, 2**16, 2**20),
                        cases=STUDY_CASES, discretisation: str = "euler", delay: bool | None = None,
                        noise_std: float | None = None, seed: int | None = None, t_end: float | None = None,
-                       continuous: bool = True) -> list[dict]:
+                       continuous: bool = True, compiled: bool = True) -> list[dict]:
     """One row per (case, rate, encoder counts): the sampled loop's tracking metrics.
 
     Parameters
@@ -29,6 +30,7 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
         Euler, and the row says which).
     t_end : horizon [s] (default: the scenario's).
     continuous : add each case's continuous-loop RMS (CVODES) as ``rms_continuous_rad``.
+    compiled : run the compiled loop (built once per rate: every case shares its structure).
 
     Returns
     -------
@@ -59,16 +61,17 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
             base = {"case": name, "observer": case.observer_label, "controller": case.controller.kind,
                     "discretisation": disc, "rate_hz": rate, "Ts_s": Ts, "rms_continuous_rad": rms_c}
             try:
-                step = sample_step_function(sc.plant, sc.reference, case, Ts=Ts, discretisation=disc, delay=delay,
-                                            actuator=sc.actuator)
+                check_discrete_stability(case.observer, Ts, disc)
             except ConfigError as exc:
                 rows += [_failed(base, n, f"unstable: {exc}") for n in counts]
                 continue
             for n in counts:
+                # Every case and encoder at one rate shares one structure: the loop is built and
+                # compiled (or loaded from the disk cache) once, then only evaluated.
                 try:
                     res = simulate_sampled(sc.plant, sc.reference, case, Ts=Ts, horizon=horizon, discretisation=disc,
                                            delay=delay, encoder_counts=n, noise_std=noise_std, seed=seed,
-                                           actuator=sc.actuator, step=step)
+                                           actuator=sc.actuator, compiled=compiled)
                 except IntegrationError as exc:
                     rows.append(_failed(base, n, f"diverged: {exc}"))
                     continue
@@ -76,14 +79,14 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
                 rows.append({**base, "encoder_counts": n, "encoder_step_rad": encoder_step(n), "rms_rad": m["rms_rad"],
                              "max_abs_error_rad": m["max_abs_error_rad"], "rms_torque_Nm": m["rms_torque_Nm"],
                              "max_abs_torque_Nm": m["max_abs_torque_Nm"], "status": "ok",
-                             "sim_wall_s": res.sim_wall_s})
+                             "sim_wall_s": res.sim_wall_s, "build_wall_s": res.build_wall_s})
     return rows
 
 
 def _failed(base, n, why):
     return {**base, "encoder_counts": n, "encoder_step_rad": encoder_step(n), "rms_rad": math.nan,
             "max_abs_error_rad": math.nan, "rms_torque_Nm": math.nan, "max_abs_torque_Nm": math.nan,
-            "status": why, "sim_wall_s": math.nan}
+            "status": why, "sim_wall_s": math.nan, "build_wall_s": math.nan}
 
 
 def format_table(rows) -> str:
