@@ -159,9 +159,9 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
         chunk = compile_function(chunk) if compiled else chunk
         rows, consts = (np.arange(n_pad) * Ts, noise), (qstep,)
     build = time.perf_counter() - t_build
-    t_wall = time.perf_counter()
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
     OUT = run_chunks(chunk, n_pad // (stride * chunk_blocks(n_blocks, stride)), c0, rows, consts)
-    wall = time.perf_counter() - t_wall
+    wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
     OUT = OUT[:, :n_blocks]
     if not np.all(np.isfinite(OUT)):
         k = int(np.argmax(~np.all(np.isfinite(OUT), axis=0)))
@@ -174,7 +174,7 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
         o["u"][-1] = o["u"][-2]
     metrics = tracking_metrics(tg, o["xr"] - o["x"], o["u"], np.array([o["ise"][-1], o["effort"][-1]]))
     stats = {"samples": N, "substeps": s.nsub, "stride": stride, "padded_samples": n_pad,
-             "us_per_sample": 1e6 * wall / n_pad, "compiled": int(_is_compiled(chunk))}
+             "us_per_sample": 1e6 * wall / n_pad, "sim_cpu_s": cpu, "compiled": int(_is_compiled(chunk))}
     res = SimResult(case=case.name, t=tg, x=o["x"], v=o["v"], z=o["z"], xhat=o["xhat"], vhat=o["vhat"],
                     Fhat=o["Fhat"], u=o["u"], F=o["F"], xr=o["xr"], vr=o["vr"], metrics=metrics,
                     stats=stats, sim_wall_s=wall, build_wall_s=build)
