@@ -120,7 +120,7 @@ def test_infinite_rate_is_the_unlimited_loop():
 def test_huge_sample_count_is_a_config_error_before_allocating(every_sample):
     hz = Horizon(t_end=1e9, dt_out=1e3)          # 1e6 output points: a valid horizon
     with pytest.raises(ConfigError, match=r"horizon.t_end = 1000000000.0 s at sampling.Ts = 0.0001 s is 1e\+13 "
-                                          r"samples.*limit is 20,000,000"):
+                                          r"samples: too many \(the limit is 9,523,809 samples at this Ts"):
         simulate_sampled(SC.plant, SC.reference, SC.case("pd_true"), Ts=1e-4, horizon=hz, every_sample=every_sample)
 
 
@@ -153,3 +153,14 @@ def test_second_process_loads_the_compiled_loop_from_disk(tmp_path):
     assert runs[0]["counts"]["built"] >= 1 and runs[0]["compiled"] == 1
     assert runs[1]["counts"]["built"] == 0 and runs[1]["counts"]["disk"] >= 1
     assert runs[0]["rms"] == runs[1]["rms"]
+
+
+def test_simulate_command_names_the_huge_sample_count(tmp_path, capsys):
+    from frictionlab.cli import main
+
+    path = tmp_path / "huge.toml"
+    path.write_text(SC.source.replace("t_end = 20.0", "t_end = 1e9").replace("dt_out = 0.001", "dt_out = 1000.0")
+                    + "\n[sampling]\nTs = 1e-4\n")
+    assert main(["simulate", str(path), "--case", "pd_true"]) == 2
+    err = capsys.readouterr().err
+    assert "horizon.t_end = 1000000000.0" in err and "limit is" in err

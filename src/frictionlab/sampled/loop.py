@@ -33,7 +33,7 @@ from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference, derivatives
 from .discrete import check_discrete_stability, check_ts
-from .parametric import (CARRY_NAMES, MAX_SAMPLES, OUTPUT_NAMES, chunk_blocks, chunk_function, compile_function,
+from .parametric import (CARRY_NAMES, MAX_ROW_NUMBERS, OUTPUT_NAMES, chunk_blocks, chunk_function, compile_function,
                          fold, run_chunks, padded_length, quantise, reference_rows,
                          runner, sample_expressions, sampled_param_vector, sampled_structure)
 from .plant_step import H_MAX, substeps
@@ -94,12 +94,16 @@ def sampled_loop_function(step: ca.Function, n_blocks: int, *, stride: int = 1, 
     return fold(chunk, -(-n_blocks // chunk_blocks(n_blocks, stride)), name=name)
 
 
-def check_samples(t_end: float, Ts: float) -> int:
-    """N = round(t_end / Ts), checked against MAX_SAMPLES before anything is allocated."""
+def check_samples(t_end: float, Ts: float, nsub: int) -> int:
+    """N = round(t_end / Ts), checked before anything is allocated: the run's rows (2·nsub + 3
+    reference values, the noise and at most 13 outputs per sample) must fit in MAX_ROW_NUMBERS."""
+    per_sample = 2 * nsub + 17
+    limit = MAX_ROW_NUMBERS // per_sample
     N = t_end / Ts
-    if not N < MAX_SAMPLES + 0.5:
+    if not N <= limit:
         raise ConfigError(f"horizon.t_end = {t_end!r} s at sampling.Ts = {Ts!r} s is {N:.4g} samples: too many "
-                          f"(the limit is {MAX_SAMPLES:,} samples per run, ~80 bytes each); shorten t_end or raise Ts")
+                          f"(the limit is {limit:,} samples at this Ts, {per_sample} numbers each in memory); "
+                          f"shorten t_end or raise Ts")
     N = int(round(N))
     if N < 1:
         raise ConfigError(f"sampling.Ts = {Ts!r} is invalid: must be <= horizon.t_end = {t_end!r}")
@@ -131,7 +135,7 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     Ts = check_ts(Ts)
     qstep = encoder_step(encoder_counts)
     noise_std = check_noise_std(noise_std)
-    N = check_samples(horizon.t_end, Ts)
+    N = check_samples(horizon.t_end, Ts, substeps(Ts, h_max))
     c0 = np.zeros(len(CARRY_NAMES))
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)

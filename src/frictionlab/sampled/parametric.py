@@ -44,10 +44,9 @@ from .plant_step import H_MAX, rk4_step, substeps
 SAMPLED_PARAM_NAMES = PARAM_NAMES + ("observer.lc1", "observer.lc2", "observer.lc3")
 CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending")
 OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort")
-#: Most samples one run may have: the rows it allocates (reference, noise, outputs) take ~80
-#: bytes per sample, so this is ~1.6 GB; 2,000 s at 10 kHz.
-MAX_SAMPLES = 20_000_000
-
+#: Most numbers the rows of one run may hold (reference, noise and outputs: 2·nsub + 17 per
+#: sample at most), 1.6 GB: e.g. 11.7 million samples at 10 kHz (~20 min), 3.7 million at 1 kHz.
+MAX_ROW_NUMBERS = 200_000_000
 
 @dataclass(frozen=True)
 class SampledStructure:
