@@ -15,6 +15,7 @@ of simulated time and its cost is scaled per sample.
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -84,8 +85,21 @@ def main(argv=None) -> int:
     ap.add_argument("--cache-dir", help="compiled-code cache (default: a fresh temporary one, so cold is cold)")
     ap.add_argument("--no-jit", action="store_true", help="skip the compiled variants")
     args = ap.parse_args(argv)
-    if not args.no_jit:
-        os.environ["FRICTIONLAB_CACHE_DIR"] = args.cache_dir or tempfile.mkdtemp(prefix="frictionlab_bench_cache_")
+    saved = os.environ.get("FRICTIONLAB_CACHE_DIR")
+    tmp = None if args.cache_dir else tempfile.mkdtemp(prefix="frictionlab_bench_cache_")
+    os.environ["FRICTIONLAB_CACHE_DIR"] = args.cache_dir or tmp
+    try:
+        return _bench(args)
+    finally:
+        if saved is None:
+            os.environ.pop("FRICTIONLAB_CACHE_DIR", None)
+        else:
+            os.environ["FRICTIONLAB_CACHE_DIR"] = saved
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _bench(args) -> int:
     sc = scenario.load(args.scenario)
     case, Ts = sc.case(args.case), 1.0 / args.rate
     hz = Horizon(t_end=args.t_end, dt_out=max(Ts, min(1e-3, args.t_end)))

@@ -72,6 +72,12 @@ def test_study_bad_input():
 
 
 def test_bench_sampled_script_runs(capsys):
-    assert _script("bench_sampled").main(["--t-end", "0.2", "--baseline-t-end", "0.02", "--no-jit"]) == 0
+    assert _script("bench_sampled").main(["--t-end", "0.05", "--baseline-t-end", "0.005", "--repeat", "1"]) == 0
     out = capsys.readouterr().out
-    assert "ratio Python loop / mapaccum, CasADi VM" in out
+    for label in ("CasADi VM, cached", "compiled, cold (compile)", "compiled, cached in process",
+                  "compiled, second process (disk)"):
+        assert f"ratio Python loop / {label}" in out
+    assert "compile time" in out
+    # Every variant runs the same loop: the same RMS to round-off.
+    rms = [float(line.rsplit("rms ", 1)[1]) for line in out.splitlines() if line.startswith("  ") and "rms " in line]
+    assert len(rms) == 5 and max(rms) - min(rms) <= 1e-12 * max(rms)
