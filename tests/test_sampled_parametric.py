@@ -164,3 +164,15 @@ def test_simulate_command_names_the_huge_sample_count(tmp_path, capsys):
     assert main(["simulate", str(path), "--case", "pd_true"]) == 2
     err = capsys.readouterr().err
     assert "horizon.t_end = 1000000000.0" in err and "limit is" in err
+
+
+def test_without_a_compiler_the_loop_runs_in_the_virtual_machine(monkeypatch, caplog):
+    monkeypatch.setenv("CC", "/nonexistent/frictionlab-cc")
+    monkeypatch.setattr(compiled, "_warned", False)
+    kw = dict(Ts=3e-4, horizon=Horizon(t_end=0.03, dt_out=3e-4), encoder_counts=2**14)
+    with caplog.at_level("WARNING", logger="frictionlab"):
+        a = simulate_sampled(SC.plant, SC.reference, SC.case("pd_nl_rej"), **kw)
+    b = simulate_sampled(SC.plant, SC.reference, SC.case("pd_nl_rej"), compiled=False, **kw)
+    assert a.stats["compiled"] == 0
+    assert sum("virtual machine" in r.getMessage() for r in caplog.records) == 1
+    np.testing.assert_array_equal(a.x, b.x)

@@ -126,8 +126,9 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     delay, Ts, substeps, horizon, stride) is built once per process with the parameters as an
     input, and with ``compiled`` (the default) compiled with the system C compiler and cached on
     disk; a new parameter set, seed or encoder reuses it. ``sim_wall_s`` is the evaluation,
-    ``build_wall_s`` the building, compiling (or loading) and the reference rows, 0 when all
-    were cached in this process. ``jit`` is the former name of ``compiled``. ``step`` runs a
+    ``build_wall_s`` the building, compiling (or loading) and the reference rows (also in
+    ``stats["build_reference_s"]``), ~0 when all were cached in this process; ``stats["sim_cpu_s"]``
+    is the evaluation's CPU time (on a shared machine the wall time also counts waiting). ``jit`` is the former name of ``compiled``. ``step`` runs a
     function from ``sample_step_function`` instead (the constant-parameter step, built here).
     """
     if jit is not None:
@@ -156,12 +157,14 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     t_build = time.perf_counter()
     if step is None:
         chunk, _ = runner(s, n_blocks, stride, compiled=compiled)
+        t_ref = time.perf_counter()
         rows = (reference_rows(ref, Ts, s.nsub, n_pad, compiled), noise)
+        t_ref = time.perf_counter() - t_ref
         consts = (qstep, sampled_param_vector(plant, case, actuator, s))
     else:
         chunk = chunk_function(step, n_blocks, stride=stride)
         chunk = compile_function(chunk) if compiled else chunk
-        rows, consts = (np.arange(n_pad) * Ts, noise), (qstep,)
+        rows, consts, t_ref = (np.arange(n_pad) * Ts, noise), (qstep,), 0.0
     build = time.perf_counter() - t_build
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     OUT = run_chunks(chunk, n_pad // (stride * chunk_blocks(n_blocks, stride)), c0, rows, consts)
@@ -178,7 +181,8 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
         o["u"][-1] = o["u"][-2]
     metrics = tracking_metrics(tg, o["xr"] - o["x"], o["u"], np.array([o["ise"][-1], o["effort"][-1]]))
     stats = {"samples": N, "substeps": s.nsub, "stride": stride, "padded_samples": n_pad,
-             "us_per_sample": 1e6 * wall / n_pad, "sim_cpu_s": cpu, "compiled": int(_is_compiled(chunk))}
+             "us_per_sample": 1e6 * wall / n_pad, "sim_cpu_s": cpu, "build_reference_s": t_ref,
+             "compiled": int(_is_compiled(chunk))}
     res = SimResult(case=case.name, t=tg, x=o["x"], v=o["v"], z=o["z"], xhat=o["xhat"], vhat=o["vhat"],
                     Fhat=o["Fhat"], u=o["u"], F=o["F"], xr=o["xr"], vr=o["vr"], metrics=metrics,
                     stats=stats, sim_wall_s=wall, build_wall_s=build)
