@@ -55,11 +55,12 @@ def test_new_parameters_reuse_the_built_loop_and_match_the_baked_step(compiled_)
         assert res.build_wall_s < first.build_wall_s or first.build_wall_s == 0
         step = sample_step_function(plant, SC.reference, c, Ts=kw["Ts"], actuator=kw["actuator"])
         ref = simulate_sampled(plant, SC.reference, c, step=step, **{**kw, "compiled": False})
-        # Same operations on the same numbers, except that the baked step folds some constant
-        # sub-expressions in Python: round-off, amplified over 2,000 samples of a stiff loop.
-        np.testing.assert_allclose(res.x, ref.x, rtol=0, atol=1e-11)
-        np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-9)
-        assert res.metrics["rms_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=1e-9)
+        # The same operations in the same order on the same numbers (the Euler step groups
+        # Ts·l3 as CasADi's constant folding does), compiled without contraction or not: equal
+        # bit for bit. With quantisation, any rounding difference would grow to ~1e-3 here.
+        for name in ("x", "v", "z", "xhat", "vhat", "Fhat", "u"):
+            np.testing.assert_array_equal(getattr(res, name), getattr(ref, name), err_msg=name)
+        assert res.metrics == ref.metrics
 
 
 # ---------------------------------------------------------------- rate limit
