@@ -169,7 +169,7 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     OUT = run_chunks(chunk, n_pad // (stride * chunk_blocks(n_blocks, stride)), c0, rows, consts)
     wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
-    OUT = OUT[:, :n_blocks]
+    OUT = np.ascontiguousarray(OUT[:, :n_blocks])
     if not np.all(np.isfinite(OUT)):
         k = int(np.argmax(~np.all(np.isfinite(OUT), axis=0)))
         raise IntegrationError(f"case {case.name!r}: sampled loop diverged near t = {k * stride * Ts:.6g} s "

@@ -14,9 +14,10 @@ transcendental functions (per sample at 10 kHz: 5 sin, 5 atan, 5 exp of the pape
 out of the per-run cost.
 
 ``step_function(structure)`` is one sample ``(c, r, n, qstep, p) -> (c_next, out)``;
-``loop_function(structure, n_blocks, stride)`` folds it over a horizon and, by default, is
-compiled with the system C compiler and cached on disk (``frictionlab.compiled``). Both are
-cached per process: a new parameter set, seed, noise level or encoder resolution reuses them.
+``runner`` gives the chunk of ~CHUNK_SAMPLES samples folded from it, compiled with the system C
+compiler and cached on disk (``frictionlab.compiled``), which ``run_chunks`` calls along the
+horizon; ``loop_function`` is the same loop as one CasADi function. All are cached per process: a
+new parameter set, seed, noise level, encoder resolution or horizon reuses them.
 """
 
 import functools
@@ -45,8 +46,9 @@ SAMPLED_PARAM_NAMES = PARAM_NAMES + ("observer.lc1", "observer.lc2", "observer.l
 CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending")
 OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort")
 #: Most numbers the rows of one run may hold (reference, noise and outputs: 2·nsub + 17 per
-#: sample at most), 1.6 GB: e.g. 11.7 million samples at 10 kHz (~20 min), 3.7 million at 1 kHz.
+#: sample at most), 1.6 GB: 9.5 million samples at 10 kHz (16 min), 3.5 million at 1 kHz (58 min).
 MAX_ROW_NUMBERS = 200_000_000
+
 
 @dataclass(frozen=True)
 class SampledStructure:
@@ -179,8 +181,9 @@ def _split_inputs(step: ca.Function):
     return names, per_sample, const
 
 
-def chunk_function(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "sampled") -> ca.Function:
-    """K = ``chunk_blocks(n_blocks, stride)`` blocks of ``stride`` samples of ``step``:
+def chunk_function(step: ca.Function, n_blocks: int, *, stride: int = 1, name: str = "sampled",
+                   blocks: int | None = None) -> ca.Function:
+    """K = ``chunk_blocks(n_blocks, stride)`` (or ``blocks``) blocks of ``stride`` samples of ``step``:
     ``(c, rows..., constants...) -> (c_next, out)``, the unit that is compiled.
 
     ``step``'s inputs are c, then per-sample columns (every input not named "qstep" or "p",
@@ -188,7 +191,7 @@ def chunk_function(step: ca.Function, n_blocks: int, *, stride: int = 1, name: s
     out at the chunk's sample j·stride. A block of ``stride`` samples is inlined into one SX
     function, so only every stride-th output leaves it; K blocks are folded by mapaccum.
     """
-    K = chunk_blocks(n_blocks, stride)
+    K = chunk_blocks(n_blocks, stride) if blocks is None else blocks
     names, per_sample, const = _split_inputs(step)
     nc = step.size1_in(0)
     c = ca.SX.sym("c", nc)
@@ -230,9 +233,10 @@ def fold(chunk: ca.Function, n_chunks: int, *, name: str = "sampled_loop") -> ca
 
 
 @functools.lru_cache(maxsize=None)
-def loop_chunk(s: SampledStructure, n_blocks: int, stride: int) -> ca.Function:
-    """The chunk of the structure's loop (see ``chunk_function``), built once per process."""
-    return chunk_function(step_function(s), n_blocks, stride=stride)
+def loop_chunk(s: SampledStructure, blocks: int, stride: int) -> ca.Function:
+    """The chunk of ``blocks`` blocks of ``stride`` samples of the structure's loop (see
+    ``chunk_function``), built once per process."""
+    return chunk_function(step_function(s), blocks, stride=stride, blocks=blocks)
 
 
 def loop_function(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = False) -> ca.Function:
@@ -310,7 +314,7 @@ def run_chunks(chunk: ca.Function, n_chunks: int, c0, rows, consts) -> np.ndarra
 @dataclass(frozen=True)
 class _Key:
     structure: SampledStructure
-    n_blocks: int
+    blocks: int
     stride: int
     compiled: bool
 
@@ -319,16 +323,19 @@ _RUNNERS: dict[_Key, ca.Function] = {}
 
 
 def runner(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = True) -> tuple[ca.Function, float]:
-    """The loop's chunk (``loop_chunk``) to run with ``run_chunks``, and the wall time [s] its building (and compiling, or
-    loading from the disk cache) took now: 0 when it was already built in this process.
-    ``compiled``: C, compiled once and cached on disk (``frictionlab.compiled``; the virtual
-    machine with a one-line warning if there is no C compiler)."""
-    key = _Key(s, n_blocks, stride, bool(compiled))
+    """The chunk of the loop over ``n_blocks`` blocks of ``stride`` samples (``loop_chunk``, to
+    run with ``run_chunks``) and the wall time [s] building it (and compiling, or loading from the
+    disk cache) took now: 0 when this process had it. Its size does not depend on the horizon
+    beyond CHUNK_SAMPLES, so one build serves every long t_end. ``compiled``: C, compiled once and
+    cached on disk (``frictionlab.compiled``; the virtual machine with a one-line warning if there
+    is no C compiler)."""
+    K = chunk_blocks(n_blocks, stride)
+    key = _Key(s, K, stride, bool(compiled))
     f = _RUNNERS.get(key)
     if f is not None:
         return f, 0.0
     t0 = time.perf_counter()
-    f = loop_chunk(s, n_blocks, stride)
+    f = loop_chunk(s, K, stride)
     if compiled:
         f = compile_function(f)
     _RUNNERS[key] = f
