@@ -161,9 +161,9 @@ def _bench(args) -> int:
         print(f"  {label:<34} {1e6 * ev / n:7.3f} / {1e6 * cpu / n:7.3f}   build {build:6.3f}   "
               f"VM/this (cpu) {vm[1] / cpu:5.1f}x   rms {rms:.10g}")
     if not args.no_jit:
-        cold, warm = rows["compiled, cold (compile)"], rows["compiled, cached in process"]
-        print(f"compile time (cold build - cached build): {cold[2] - warm[2]:.3f} s; "
-              f"second process build (disk load): {rows['compiled, second process (disk)'][2]:.3f} s")
+        cold, disk = rows["compiled, cold (compile)"][2], rows["compiled, second process (disk)"][2]
+        print(f"compile time: {cold - disk:.3f} s (cold build {cold:.3f} s - second process build {disk:.3f} s, "
+              f"which builds the graph and the reference rows and loads the library but compiles nothing)")
     for label, (ev, cpu, build, n, rms) in rows.items():
         print(f"ratio Python loop / {label}: {per_b * n / ev:6.1f}x (evaluate), {per_b * n / (ev + build):6.1f}x "
               f"(build+evaluate)")
