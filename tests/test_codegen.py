@@ -40,7 +40,8 @@ def built(gen):
     if not HAVE_CC:
         pytest.skip("no C compiler (gcc/make)")
     out, info = gen
-    r = subprocess.run(["make", "-C", str(out), "all", "shared"], capture_output=True, text=True)
+    r = subprocess.run(["make", "-C", str(out), "all", "shared", f"{info['prefix']}_kernels.o"], capture_output=True,
+                       text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "warning" not in (r.stdout + r.stderr).lower()
     return out, info

@@ -1,7 +1,6 @@
 """``generate``: write the C99 folder (kernels, API, client, benchmark, Makefile) and the
 serialised CasADi functions for a scenario."""
 
-import math
 import re
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from ..sampled.discrete import check_discrete_stability, check_ts, observer_step
 from ..sampled.loop import sample_step_function
 from ..scenario import Scenario
 from . import templates
+from .falc import check_fal, check_real, fal_header, gain_code, lit, specialised_exponents
 from .kernels import control_kernel, generate_kernels, observer_kernel
 
 API_VERSION = 1
@@ -27,15 +27,6 @@ def c_prefix(name: str) -> str:
     """A C identifier from a scenario name: lower case, [a-z0-9_], not starting with a digit."""
     p = re.sub(r"[^a-z0-9_]", "_", name.lower()).strip("_") or "frictionlab"
     return p if not p[0].isdigit() else f"fl_{p}"
-
-
-def _c(x: float) -> str:
-    """A double literal that round-trips exactly (HUGE_VAL for +inf)."""
-    if math.isinf(x) and x > 0:
-        return "HUGE_VAL"
-    if not math.isfinite(x):
-        raise ConfigError(f"codegen: parameter value {x!r} cannot be written to C")
-    return repr(float(x))
 
 
 def observer_cases(sc: Scenario) -> list:
@@ -54,11 +45,17 @@ def default_params(sc: Scenario, case, Ts: float) -> tuple[list[float], list[flo
 
 
 def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None = None,
-             default_case: str | None = None, Ts: float | None = None) -> dict:
-    """Write the generated folder ``out``; return {"prefix", "files", "casadi", "default_case", "Ts"}.
+             default_case: str | None = None, Ts: float | None = None, real: str = "double",
+             fal: str = "specialised") -> dict:
+    """Write the generated folder ``out``; return {"prefix", "files", "casadi", "default_case", "Ts",
+    "real", "fal", "specialised"}.
 
     Ts: the sample time baked into the defaults (scenario sampling.Ts, else 1e-4 s); it stays a
     run-time parameter of the C API. ``out`` must be empty or absent unless ``force``.
+    real: "double" or "float", the C type of the API (state, parameters, arithmetic).
+    fal: "specialised" (default): the exponents among the cases' a that are 1 or 1/3 get a pow-free
+    gain, chosen at run time when the parameter a equals them (codegen/falc.py); any other a runs
+    ``pow``. "generic": ``pow`` with the run-time a everywhere. "specialised" lists those exponents.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -69,6 +66,8 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
     P = prefix if prefix is not None else c_prefix(sc.name)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", P):
         raise ConfigError(f"codegen --prefix = {P!r} is invalid: must be a C identifier")
+    check_real(real)
+    check_fal(fal)
     cases = observer_cases(sc)
     names = [c.name for c in cases]
     if default_case is None:
@@ -79,24 +78,31 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
         check_discrete_stability(c.observer, Ts, "euler")
 
     out.mkdir(parents=True, exist_ok=True)
-    kc, kh, sizes = generate_kernels(P, out)
+    kc, kh, _ = generate_kernels(P, out)
     rows = []
     for c in cases:
-        po, pc = default_params(sc, c, Ts)
-        rows.append(f'  {{"{c.name}", {{{{{", ".join(map(_c, po))}}}, {{{", ".join(map(_c, pc))}}}}}}}')
+        po, pc = (", ".join(lit(v, real) for v in vals) for vals in default_params(sc, c, Ts))
+        rows.append(f'  {{"{c.name}", {{{{{po}}}, {{{pc}}}}}}}')
+    obs_a = specialised_exponents([c.observer.a for c in cases], fal)
+    ctl_a = specialised_exponents([c.controller.a for c in cases], fal)
+    spec = sorted(set(obs_a) | set(ctl_a), reverse=True)
+    note = ("generic pow" if not spec else
+            "pow-free fal for a = " + ", ".join("1" if a == 1 else "1/3" for a in spec) + ", pow otherwise")
     subs = {"P": P, "PU": P.upper(), "api_version": API_VERSION, "version": __version__, "scenario": sc.name,
-            "default_case": default_case, "cases": ",\n".join(rows), "name_len": max(map(len, names)) + 1, "case_list": ", ".join(names)}
-    for role in ("obs", "ctl"):
-        for k, v in sizes[role.upper()].items():
-            subs[f"{role}_{k}"] = v
+            "default_case": default_case, "cases": ",\n".join(rows), "name_len": max(map(len, names)) + 1,
+            "case_list": ", ".join(names), "real": real, "f": "f" if real == "float" else "", "fal": fal,
+            "huge": "HUGE_VALF" if real == "float" else "HUGE_VAL", "fal_note": note,
+            "obs_gain": gain_code(P, real, "g", "e", "o->a", "o->eps", obs_a),
+            "ctl_gain": gain_code(P, real, "g", "e", "c->a", "c->eps", ctl_a)}
     casadi_files = export_casadi(sc, out / "casadi", P, Ts)
     subs["casadi_list"] = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
+    (out / f"{P}_fal.h").write_text(fal_header(P, real))
     files = {f"{P}.h": templates.HEADER, f"{P}.c": templates.SOURCE, "example_client.c": templates.CLIENT,
              "bench.c": templates.BENCH, "Makefile": templates.MAKEFILE, "README.md": templates.README}
     for name, tpl in files.items():
         (out / name).write_text(tpl.substitute(subs))
-    return {"prefix": P, "files": sorted([kc, kh, *files]), "casadi": sorted(casadi_files), "default_case": default_case,
-            "Ts": Ts}
+    return {"prefix": P, "files": sorted([kc, kh, f"{P}_fal.h", *files]), "casadi": sorted(casadi_files),
+            "default_case": default_case, "Ts": Ts, "real": real, "fal": fal, "specialised": spec}
 
 
 def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float) -> dict:
