@@ -60,9 +60,9 @@ def lit(x: float, real: str) -> str:
         return "HUGE_VALF" if real == "float" else "HUGE_VAL"
     if not math.isfinite(x):
         raise ConfigError(f"codegen: parameter value {x!r} cannot be written to C")
-    v = to_real(x, real)
-    if real == "float" and not math.isfinite(v):
+    if real == "float" and abs(x) > float(np.finfo(np.float32).max):
         raise ConfigError(f"codegen --real float: parameter value {x!r} overflows float")
+    v = to_real(x, real)
     return repr(v) + ("f" if real == "float" else "")
 
 

@@ -13,6 +13,10 @@ def register(sub):
     p.add_argument("--case", help="case whose parameters are the C defaults (default: first with rejection)")
     p.add_argument("--prefix", help="C symbol prefix (default: from the scenario name)")
     p.add_argument("--Ts", type=float, help="default sample time [s] (default: sampling.Ts, else 1e-4)")
+    p.add_argument("--real", choices=("double", "float"), default="double",
+                   help="C type of the API and its arithmetic (float: single-precision drives; default double)")
+    p.add_argument("--fal", choices=("specialised", "generic"), default="specialised",
+                   help="fal's gain: pow-free for a = 1/3 and a = 1 (specialised, default) or pow with the run-time a")
     p.set_defaults(func=run)
 
 
@@ -20,8 +24,11 @@ def run(args):
     sc = scen.load(args.scenario)
     from ..codegen import generate
 
-    info = generate(sc, args.out, force=args.force, prefix=args.prefix, default_case=args.case, Ts=args.Ts)
-    print(f"wrote {args.out}: prefix {info['prefix']}, default case {info['default_case']}, Ts = {info['Ts']:g} s")
+    info = generate(sc, args.out, force=args.force, prefix=args.prefix, default_case=args.case, Ts=args.Ts,
+                    real=args.real, fal=args.fal)
+    spec = ", ".join("1" if a == 1 else "1/3" for a in info["specialised"]) or "none"
+    print(f"wrote {args.out}: prefix {info['prefix']}, default case {info['default_case']}, Ts = {info['Ts']:g} s, "
+          f"{info['real']}, fal {info['fal']} (pow-free for a = {spec})")
     for name in info["files"]:
         print(f"  {name}")
     for name in info["casadi"]:
