@@ -23,15 +23,18 @@ CASES = ("pd_lin_rej", "npd_nl_rej")   # linear and nonlinear observer
 HAVE_CC = shutil.which("gcc") is not None and shutil.which("make") is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (gcc/make)")
 # Same double-precision operations in C and in CasADi's virtual machine; only the order of a
-# few operations and libm's last bit may differ. The observer contracts errors, so they stay at
+# few operations, libm's last bit and, with the pow-free gain for a = 1/3, up to 6 ulp in
+# |e|^(a-1) (tests/test_codegen_fal.py) may differ. The observer contracts errors, so they stay at
 # round-off over the trajectory: 1e-12 relative to each series' magnitude, as the issue asks.
 RTOL = 1e-12
 
 
-@pytest.fixture(scope="module")
-def gen(tmp_path_factory):
+@pytest.fixture(scope="module", params=["specialised", "generic"])
+def gen(tmp_path_factory, request):
+    """The generated folder with fal's pow-free gains (the default) and with pow throughout."""
     out = tmp_path_factory.mktemp("gen") / "paper_c"
-    info = generate(SC, out, Ts=TS)
+    info = generate(SC, out, Ts=TS, fal=request.param)
+    assert info["specialised"] == ([1.0, 1 / 3] if request.param == "specialised" else [])
     return out, info
 
 
