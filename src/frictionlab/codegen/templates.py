@@ -275,7 +275,10 @@ int main(int argc, char **argv) {
 BENCH = Template(r'''/* bench.c -- nanoseconds per call of ${P}_step and ${P}_control.
  *
  * Each call feeds on the previous result (a dependency chain, as in an interrupt), so the
- * compiler can neither hoist nor drop it. usage: bench [case] [calls]
+ * compiler can neither hoist nor drop it. The calls run in BLOCKS blocks timed by the thread's CPU
+ * clock: *_ns is the fastest block (a shared machine deschedules or slows a process now and then;
+ * the fastest block is the cost of the code), *_mean_ns the mean over all blocks.
+ * usage: bench [case] [calls]
  */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -284,40 +287,53 @@ BENCH = Template(r'''/* bench.c -- nanoseconds per call of ${P}_step and ${P}_co
 
 #include "$P.h"
 
-static double now_s(void) {
+#define BLOCKS 20
+
+static double cpu_s(void) {
   struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
 int main(int argc, char **argv) {
   ${P}_params p;
   ${P}_state s;
-  long n = argc > 2 ? atol(argv[2]) : 10000000L, i;
-  double t0, t_obs, t_ctl, acc = 0.0;
+  long n = argc > 2 ? atol(argv[2]) : 10000000L, m, i, b;
+  double t0, t, obs_min = 1e300, ctl_min = 1e300, obs_sum = 0.0, ctl_sum = 0.0, acc = 0.0;
   ${real} u = 0;
   if (${P}_params_default(&p, argc > 1 ? argv[1] : 0) != 0 || n < 1) {
     fprintf(stderr, "usage: bench [case] [calls]\n");
     return 2;
   }
+  m = n / BLOCKS > 0 ? n / BLOCKS : 1;
   ${P}_init(&s, &p, 0);
-  t0 = now_s();
-  for (i = 0; i < n; ++i) {
-    ${real} y = (${real})(1e-3 * (double)(i & 1023));
-    ${P}_step(&s, &p, y, (${real})1e-3 * s.xhat, &s);
+  for (b = 0; b < BLOCKS; ++b) {
+    t0 = cpu_s();
+    for (i = b * m; i < (b + 1) * m; ++i) {
+      ${real} y = (${real})(1e-3 * (double)(i & 1023));
+      ${P}_step(&s, &p, y, (${real})1e-3 * s.xhat, &s);
+    }
+    t = cpu_s() - t0;
+    obs_sum += t;
+    if (t < obs_min) obs_min = t;
   }
-  t_obs = now_s() - t0;
-  t0 = now_s();
-  for (i = 0; i < n; ++i) {
-    s.xhat = (${real})(1e-3 * (double)(i & 1023)) + (${real})1e-9 * u;
-    u = ${P}_control(&s, &p, (${real})0.5, (${real})0.1, 0);
-    acc += (double)u;
+  for (b = 0; b < BLOCKS; ++b) {
+    t0 = cpu_s();
+    for (i = b * m; i < (b + 1) * m; ++i) {
+      s.xhat = (${real})(1e-3 * (double)(i & 1023)) + (${real})1e-9 * u;
+      u = ${P}_control(&s, &p, (${real})0.5, (${real})0.1, 0);
+      acc += (double)u;
+    }
+    t = cpu_s() - t0;
+    ctl_sum += t;
+    if (t < ctl_min) ctl_min = t;
   }
-  t_ctl = now_s() - t0;
   printf("case %s\n", argc > 1 ? argv[1] : "$default_case");
   printf("build ${real}_${fal}\n");
-  printf("observer_step_ns %.3f\n", 1e9 * t_obs / (double)n);
-  printf("control_ns %.3f\n", 1e9 * t_ctl / (double)n);
+  printf("observer_step_ns %.3f\n", 1e9 * obs_min / (double)m);
+  printf("control_ns %.3f\n", 1e9 * ctl_min / (double)m);
+  printf("observer_step_mean_ns %.3f\n", 1e9 * obs_sum / (double)(m * BLOCKS));
+  printf("control_mean_ns %.3f\n", 1e9 * ctl_sum / (double)(m * BLOCKS));
   printf("checksum %.6g\n", acc + (double)s.vhat);
   return 0;
 }
