@@ -42,6 +42,16 @@ void sweep(const REAL *x, REAL *third, REAL *generic, REAL *ref, double *err, lo
     err[i] = (double)((long double)third[i] - r);
   }
 }
+/* How many x (and y) give a t_fmax/t_fmin different, bit for bit, from libm's fmax/fmin. */
+long minmax_mismatches(const REAL *x, long n, const REAL *y, long m) {
+  long i, j, bad = 0;
+  for (i = 0; i < n; ++i)
+    for (j = 0; j < m; ++j) {
+      const REAL a = t_fmax(x[i], y[j]), b = FMAX(x[i], y[j]), c = t_fmin(x[i], y[j]), d = FMIN(x[i], y[j]);
+      bad += memcmp(&a, &b, sizeof a) != 0 || memcmp(&c, &d, sizeof c) != 0;
+    }
+  return bad;
+}
 /* fal(e) as the generated step computes it, a = 1/3. */
 void fal(const REAL *e, REAL eps, REAL *g, long n) {
   long i;
@@ -58,7 +68,9 @@ def _lib(tmp_path, real: str):
     """The generated t_fal.h and a harness around it, compiled with warnings as errors, via ctypes."""
     (tmp_path / f"{P}_fal.h").write_text(fal_header(P, real))
     src = tmp_path / f"harness_{real}.c"
-    src.write_text(HARNESS.replace("GAIN", gain_code(P, real, "gi", "ei", "a", "eps", [1 / 3])).replace("REAL", real))
+    f = "f" if real == "float" else ""
+    src.write_text(HARNESS.replace("GAIN", gain_code(P, real, "gi", "ei", "a", "eps", [1 / 3])).replace("REAL", real)
+                   .replace("FMAX", f"fmax{f}").replace("FMIN", f"fmin{f}"))
     so = tmp_path / f"harness_{real}.so"
     r = subprocess.run(["gcc", *CFLAGS, "-fPIC", "-shared", "-I", str(tmp_path), "-o", str(so), str(src), "-lm"],
                        capture_output=True, text=True)
@@ -68,6 +80,8 @@ def _lib(tmp_path, real: str):
     arr = np.ctypeslib.ndpointer(t, flags="C")
     lib.sweep.argtypes = [arr, arr, arr, arr, np.ctypeslib.ndpointer(np.float64, flags="C"), ctypes.c_long]
     lib.fal.argtypes = [arr, ctypes.c_float if real == "float" else ctypes.c_double, arr, ctypes.c_long]
+    lib.minmax_mismatches.argtypes = [arr, ctypes.c_long, arr, ctypes.c_long]
+    lib.minmax_mismatches.restype = ctypes.c_long
     if not lib.long_double_is_wider():
         pytest.skip("long double is no wider than double: no independent pow reference")
     return lib, t
@@ -131,6 +145,16 @@ def test_fal_dispatch_signs_and_linear_zone(tmp_path, real):
     np.testing.assert_array_equal(g[inside], e[inside] * k)
     ref = e.astype(float) * np.maximum(np.abs(e.astype(float)), EPS) ** (-2 / 3)
     assert np.max(np.abs(g - ref) / np.maximum(np.abs(ref), 1e-300)) <= 4 * np.finfo(t).eps
+    nan = np.array([np.nan], dtype=t)
+    lib.fal(nan, EPS, g[:1], 1)
+    assert np.isnan(g[0])
+    # The inlined fmax/fmin (no libm call) are libm's for every x, NaN, zeros and infinities included,
+    # and every bound the code passes (eps > 0, ±u_max with u_max > 0: not NaN, not zero; for a zero
+    # bound the sign of a zero result is unspecified in C99 and may differ).
+    special = np.array([np.nan, -np.nan, 0.0, -0.0, np.inf, -np.inf, EPS, -EPS, 1e-30, -1e30], dtype=t)
+    x = np.r_[special, e[::4001]].astype(t)
+    y = np.array([EPS, -EPS, 1e-30, 1.5, -1.5, np.inf, -np.inf], dtype=t)
+    assert lib.minmax_mismatches(x, x.size, y, y.size) == 0
 
 
 def test_seed_constant_is_the_minimax_one():
@@ -187,8 +211,8 @@ def test_float_build_computes_in_float_only(builds):
     d = builds["float"]
     assert "-Wdouble-promotion -Wfloat-conversion" in (d / "Makefile").read_text()
     undef = subprocess.run(["nm", "-u", str(d / "paper.o")], capture_output=True, text=True, check=True).stdout.split()
-    assert {"powf", "fmaxf", "fminf"} <= set(undef)
-    assert not {"pow", "fmax", "fmin", "fabs"} & set(undef)
+    assert "powf" in undef
+    assert not {"pow", "fmax", "fmin", "fabs", "exp", "log"} & set(undef)
     if platform.machine() == "x86_64" and shutil.which("objdump"):
         asm = subprocess.run(["objdump", "-d", str(d / "paper.o")], capture_output=True, text=True, check=True).stdout
         assert not re.findall(r"\b\w+sd\b", asm), "double-precision instructions in the float build"

@@ -109,6 +109,11 @@ def fal_header(P: str, real: str) -> str:
 /* Smallest x the pow-free gain takes (the bit-level seed needs a normal number). */
 #define {P.upper()}_X_MIN {minv}
 
+/* C99 fmax(x, y) and fmin(x, y) for y neither NaN nor zero (y is eps or +-u_max), also for x NaN
+ * (then y): a compare and select (maxsd/minsd on x86-64) instead of a libm call, same value. */
+static inline {real} {P}_fmax({real} x, {real} y) {{ return x > y ? x : y; }}
+static inline {real} {P}_fmin({real} x, {real} y) {{ return x < y ? x : y; }}
+
 /* x^(a - 1) for a run-time exponent: the generic path. */
 static inline {real} {P}_fal_gain_pow({real} x, {real} a) {{ return pow{f}(x, a - 1); }}
 
@@ -135,7 +140,7 @@ def gain_code(P: str, real: str, target: str, e: str, a: str, eps: str, exponent
     """C statements setting ``target`` = fal(e; a, eps) (as fal = e·gain), dispatching on the
     run-time ``a`` to the pow-free gains of ``exponents`` (from ``specialised_exponents``)."""
     f = "f" if real == "float" else ""
-    x = f"fmax{f}(fabs{f}({e}), {eps})"
+    x = f"{P}_fmax(fabs{f}({e}), {eps})"
     branches = []
     for ax in exponents:
         if ax == 1.0:

@@ -192,7 +192,7 @@ ${real} ${P}_control(const ${P}_state *s, const ${P}_params *p, ${real} xr, ${re
   const ${real} e = xr - s->xhat;
   ${real} g, u;
 $ctl_gain  u = c->feedforward * c->m * ar + c->kp * g + c->kd * (vr - s->vhat) - c->rejection * c->m * s->dhat;
-  return fmin${f}(fmax${f}(u, -c->u_max), c->u_max);
+  return ${P}_fmin(${P}_fmax(u, -c->u_max), c->u_max);
 }
 
 ${real} ${P}_friction_estimate(const ${P}_state *s, const ${P}_params *p) {
