@@ -215,3 +215,27 @@ def test_client_four_columns_gives_the_same_estimates(built, record):
     four, six = run(4), run(6)
     np.testing.assert_array_equal(four[:, :4], six[:, :4])
     assert np.all(np.isfinite(four[:, 4]))
+
+
+@needs_cc
+def test_generic_api_is_the_casadi_kernel_bit_for_bit(built, record):
+    """With --fal generic the API's step and control (plain C in CasADi's order of operations) give
+    the CasADi kernels' numbers exactly over the whole recorded run."""
+    out, info = built
+    if info["fal"] != "generic":
+        pytest.skip("the pow-free gain differs from pow by a few ulp (tests/test_codegen_fal.py)")
+    case, res, R = record
+    P, N = info["prefix"], res.t.size - 1
+    lib = str(out / f"lib{P}_kernels.so")
+    po, pc = _params(case)
+    X, U = _replay_symbolic(ca.external(f"{P}_observer_kernel", lib), ca.external(f"{P}_control_kernel", lib),
+                            res, R, po, pc)
+    rows = np.column_stack([res.t[:N], res.y[:N], res.u[:N], R[0, :N], R[1, :N], R[2, :N]])
+    csv = "\n".join(",".join(f"{v:.17g}" for v in row) for row in rows) + "\n"
+    r = subprocess.run([str(out / "example_client"), case.name], input=csv, capture_output=True, text=True,
+                       check=True)
+    C = np.array([[float(v) for v in line.split(",")] for line in r.stdout.strip().splitlines()[1:]])
+    np.testing.assert_array_equal(C[:, 1], X[0])
+    np.testing.assert_array_equal(C[:, 2], X[1])
+    np.testing.assert_array_equal(C[:, 3], -case.observer.m * X[2])
+    np.testing.assert_array_equal(C[:, 4], U)
