@@ -145,6 +145,14 @@ def test_fal_dispatch_signs_and_linear_zone(tmp_path, real):
     np.testing.assert_array_equal(g[inside], e[inside] * k)
     ref = e.astype(float) * np.maximum(np.abs(e.astype(float)), EPS) ** (-2 / 3)
     assert np.max(np.abs(g - ref) / np.maximum(np.abs(ref), 1e-300)) <= 4 * np.finfo(t).eps
+    # A subnormal eps (below the seed's range) takes the pow path: still fal.
+    tiny = float(np.finfo(t).tiny) / 64
+    e2 = np.array([tiny / 2, -tiny, 3 * tiny, 1e-3, -2.0], dtype=t)
+    g2 = np.empty_like(e2)
+    lib.fal(e2, tiny, g2, e2.size)
+    am1 = float(t(t(1 / 3) - t(1)))          # a - 1 as the C code rounds it
+    ref2 = e2.astype(float) * np.maximum(np.abs(e2.astype(float)), float(t(tiny))) ** am1
+    np.testing.assert_allclose(g2, ref2, rtol=8 * np.finfo(t).eps)
     nan = np.array([np.nan], dtype=t)
     lib.fal(nan, EPS, g[:1], 1)
     assert np.isnan(g[0])
