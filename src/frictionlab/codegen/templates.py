@@ -12,7 +12,8 @@ HEADER = Template(r'''/* $P.h -- friction observer and PD/NPD controller for a s
  * Plain C99, no heap allocation, no mutable global state: every function works only on the
  * structs it is given, so several axes can run side by side and calls are reentrant.
  *
- * Units: SI for a rotary axis (rad, rad/s, N m, kg m^2, s). Real type: ${real} ($fal_note).
+ * Units: SI for a rotary axis (rad, rad/s, N m, kg m^2, s).
+ * Real type: ${real} (defaults: the scenario's values rounded to it); fal: $fal_note.
  *
  * One sample k of the interrupt, in this order:
  *   1. read the position y[k];
