@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..observers.eso import ESO, eso_rhs
-from ..observers.fal import fal, linear_zone_gain
+from ..observers.fal import linear_zone_gain
 
 DISCRETISATIONS = ("euler", "zoh")
 #: Parameters of the Euler step, in order (the ESO's own PARAM_NAMES plus Ts).
@@ -37,15 +37,8 @@ ZOH_PARAM_NAMES = ("lc1", "lc2", "lc3", "m", "Ts")
 
 
 def euler_step(xhat, y, u, p):
-    """x̂[k] from x̂[k−1], y[k], u[k−1] and p ordered as EULER_PARAM_NAMES (CasADi expressions).
-
-    x̂ + Ts·eso_rhs, with δ̂'s increment grouped as (Ts·l3)·fal(e): the grouping CasADi's constant
-    folding gives when the parameters are numbers, so the step rounds the same whether p holds
-    numbers or symbols (the sampled loop with its parameters as an input reproduces the loop
-    with them baked in bit for bit)."""
-    d = p[6] * eso_rhs(xhat, y, u, p[:6])
-    g = fal(xhat[0] - y, p[3], p[4])
-    return ca.vertcat(xhat[0] + d[0], xhat[1] + d[1], xhat[2] - (p[6] * p[2]) * g)
+    """x̂[k] from x̂[k−1], y[k], u[k−1] and p ordered as EULER_PARAM_NAMES (CasADi expressions)."""
+    return xhat + p[6] * eso_rhs(xhat, y, u, p[:6])
 
 
 def zoh_matrices(Ts: float, m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -38,7 +38,9 @@ from ..model.friction import lugre
 from ..model.reference import Reference, derivatives
 from ..observers.eso import PARAM_NAMES as ESO_PARAMS
 from ..observers.eso import estimates
-from .discrete import DISCRETISATIONS, check_ts, euler_step, zoh_gains, zoh_step
+from ..observers.eso import eso_rhs
+from ..observers.fal import fal
+from .discrete import DISCRETISATIONS, check_ts, zoh_gains, zoh_step
 from .plant_step import H_MAX, rk4_step, substeps
 
 #: Order of the sampled loop's parameter vector: the loop's PARAM_NAMES and the ZOH gains Lc.
@@ -101,6 +103,16 @@ def quantise(x, qstep):
     return ca.if_else(qstep > 0, safe * ca.floor(x / safe + 0.5), x)
 
 
+def euler_step_folded(xhat, y, u, p):
+    """``discrete.euler_step`` (x̂ + Ts·eso_rhs) with δ̂'s increment grouped as (Ts·l3)·fal(e):
+    the grouping CasADi's constant folding gives when the parameters are numbers, so the step
+    rounds the same whether p holds numbers or symbols, and the parametric loop reproduces the
+    loop with its numbers baked in bit for bit (with an encoder, this loop amplifies a last-bit
+    difference to percent of the RMS). p ordered as EULER_PARAM_NAMES."""
+    d = p[6] * eso_rhs(xhat, y, u, p[:6])
+    return ca.vertcat(xhat[0] + d[0], xhat[1] + d[1], xhat[2] - (p[6] * p[2]) * fal(xhat[0] - y, p[3], p[4]))
+
+
 def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
     """(c_next, out) of one sample as expressions of the carry c, the reference values r
     (``n_ref``: x_r at t + j·h/2, j = 0..2·nsub, then ẋ_r(t), ẍ_r(t)), noise n, quantum qstep and
@@ -118,7 +130,7 @@ def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
     y = quantise(xp[0] + n, qstep)
     if s.observer:
         if s.discretisation == "euler":
-            xo_new = euler_step(xo, y, u_prev, ca.vertcat(po, Ts))
+            xo_new = euler_step_folded(xo, y, u_prev, ca.vertcat(po, Ts))
         else:
             xo_new = zoh_step(xo, y, u_prev, ca.vertcat(P["observer.lc1"], P["observer.lc2"], P["observer.lc3"],
                                                         P["observer.m"], Ts))
