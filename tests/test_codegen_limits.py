@@ -80,7 +80,8 @@ int main(void) {{
     r = subprocess.run(["make", "-C", str(out), "all"], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     cflags = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-    r = subprocess.run(["gcc", *cflags, "-o", "check_harness", "check_harness.c", f"{P}.o", f"{P}_kernels.o", "-lm"],
+    objs = sorted(o.name for o in out.glob("*.o") if o.stem not in ("example_client", "bench"))   # the API's
+    r = subprocess.run(["gcc", *cflags, "-o", "check_harness", "check_harness.c", *objs, "-lm"],
                        cwd=out, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return out, info
