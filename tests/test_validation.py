@@ -245,7 +245,8 @@ INVALID_VALUES = [
     ("Fc above Fs", ("Fc = 0.22", "Fc = 0.5"), ["[friction]", "LuGre.Fc = 0.5", "must be <= Fs"]),
     ("string mass", ("m = 0.0025 ", 'm = "heavy" '), ["[plant]", "Plant.m = 'heavy'", "real number"]),
     ("reference kind", ('kind = "paper"', 'kind = "square"'), ["[reference] kind = 'square'", "must be one of", "'sine'"]),
-    ("reference value", ('kind = "paper"', 'kind = "sine"\nfrequency = 0.0'), ["Sine.frequency = 0.0", "must be > 0"]),
+    ("reference value", ('kind = "paper"', 'kind = "sine"\nfrequency = 0.0'),
+     ["[reference] (kind = 'sine'): Sine.frequency = 0.0", "must be > 0"]),
     ("horizon", ("dt_out = 0.001", "dt_out = 30.0"), ["[horizon]", "Horizon.dt_out = 30.0", "must be <= t_end"]),
     ("tolerance", ("rtol = 1e-7", "rtol = 0.0"), ["[tolerances]", "Tolerances.rtol = 0.0", "must be > 0"]),
     ("max steps", ("max_num_steps = 100000", "max_num_steps = 1.5"), ["Tolerances.max_num_steps = 1.5", "integer >= 1"]),
@@ -280,7 +281,9 @@ def test_scenario_structure_errors():
         scenario.parse("name = ")
     with pytest.raises(ConfigError, match=r"cases: a scenario needs at least one \[\[cases\]\] entry"):
         scenario.parse('name = "x"\n')
-    with pytest.raises(ConfigError, match=r"horizon = 5 is invalid: must be a table"):
+    with pytest.raises(ConfigError, match=r"^controllers = 5 is invalid: must be a table$"):
+        scenario.parse('controllers = 5\n[[cases]]\nname = "c"\ncontroller = "pd"\n')
+    with pytest.raises(ConfigError, match=r"^horizon = 5 is invalid: must be a table$"):
         scenario.parse('horizon = 5\n[controllers.pd]\nkp = 1.0\n[[cases]]\nname = "c"\ncontroller = "pd"\n')
     with pytest.raises(ConfigError, match=r"\[\[cases\]\] #1 = 3 is invalid: must be a table"):
         scenario.parse('cases = [3]\n')
@@ -304,6 +307,8 @@ def test_scenario_load_errors(tmp_path: Path):
     copy = tmp_path / "copy.toml"
     copy.write_text(_paper_text())
     assert scenario.load(copy).cases == scenario.load("paper").cases
+    sc = scenario.load(copy)
+    assert sc.name == "paper" and sc.description.startswith("Section 5 of the NDOB/NPD paper") and sc.source == _paper_text()
 
 
 def test_scenario_sampling_section():
