@@ -1,0 +1,50 @@
+"""scripts/mutation.py without running mutmut (that takes an hour): its hand mutations still
+apply to the code, its list of equivalent mutants parses, and its score and sample are right."""
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+M = runpy.run_path(str(ROOT / "scripts" / "mutation.py"), run_name="mutation_script")
+
+
+@pytest.mark.parametrize("what, edits", M["TABLE"], ids=[w for w, _ in M["TABLE"]])
+def test_each_hand_mutation_applies_once(what, edits):
+    for path, old, new in edits:
+        text = (ROOT / path).read_text()
+        assert text.count(old) == 1, (what, path)          # else --table would say it needs updating
+        assert old != new
+
+
+def test_equivalent_list_parses():
+    names = M["equivalent_names"]()
+    assert len(names) >= 20
+    assert all(n.startswith("frictionlab.") and "__mutmut_" in n for n in names)
+    assert "frictionlab.model.reference.xǁExpressionǁexpr__mutmut_15" in names
+
+
+def test_score_counts_per_module():
+    status = {"frictionlab.observers.eso.x_eso_rhs__mutmut_1": "killed",
+              "frictionlab.observers.eso.x_eso_rhs__mutmut_2": "survived",
+              "frictionlab.observers.eso.xǁESOǁvector__mutmut_1": "timeout",
+              "frictionlab.scenario.x_parse__mutmut_3": "no tests",
+              "frictionlab.scenario.x_parse__mutmut_4": "not checked",
+              "frictionlab.scenario.x_parse__mutmut_5": "survived"}
+    sc = M["score"](status, {"frictionlab.scenario.x_parse__mutmut_5"})
+    eso, scen = sc["modules"]["frictionlab.observers.eso"], sc["modules"]["frictionlab.scenario"]
+    assert (eso["killed"], eso["surviving"], eso["equivalent"]) == (2, 1, 0)
+    assert (scen["killed"], scen["surviving"], scen["equivalent"], scen["unchecked"]) == (0, 1, 1, 1)
+    assert sc["total"]["surviving"] == 2 and sc["total"]["killed"] == 2
+
+
+def test_sample_is_seeded_and_stratified():
+    status = {f"frictionlab.scenario.x_parse__mutmut_{i}": "not checked" for i in range(300)}
+    status |= {f"frictionlab.observers.fal.x_fal__mutmut_{i}": "not checked" for i in range(100)}
+    status["frictionlab.observers.fal.x_fal__mutmut_0"] = "survived"
+    a, b = M["sample_names"](status, 40, 3), M["sample_names"](status, 40, 3)
+    assert a == b and "frictionlab.observers.fal.x_fal__mutmut_0" in a     # survivors are re-tested
+    drawn = [n for n in a if status[n] == "not checked"]
+    assert sum(n.startswith("frictionlab.scenario") for n in drawn) == 30   # 40 · 300/399, rounded
+    assert M["module_of"]("frictionlab.observers.eso.xǁESOǁvector__mutmut_1") == "frictionlab.observers.eso"
