@@ -151,6 +151,10 @@ def test_summary_keeps_integer_counts_and_float_values():
 
     assert json.loads(res.to_json()) == s
     assert '"nsteps": 12,' in res.to_json()
+    # a build time that was measured is kept; one that was not (NaN) is JSON null
+    assert s["build_wall_s"] is None
+    res.build_wall_s = 0.25
+    assert res.summary()["build_wall_s"] == 0.25 and json.loads(res.to_json())["build_wall_s"] == 0.25
 
 
 def test_known_parameter_lugre_observer_function():
