@@ -1,0 +1,169 @@
+"""The tuning objective and its gradient, per friction draw, from plain data.
+
+J(θ) = (∫e² dt + w_u·∫u² dt) / T over the scenario's horizon T: the mean square tracking error
+of eq. (8) (a CVODES quadrature, not a sum over samples), plus an optional effort weight w_u
+[rad²/(N·m)²]. With N friction draws the objective is the mean of J over them.
+
+The gradient dJ/dθ is the reverse-mode derivative of the CVODES call, i.e. an adjoint
+sensitivity run: one backward integration whatever the number of gains. Forward sensitivities
+cost one extra set of sensitivity equations per gain (and with three or more directions at once
+returned wrong Jacobians in CasADi 3.8.2, casadi#4383); for a scalar objective and 2-9 gains
+the adjoint is the right tool. scripts/bench_tune.py measures both against one forward run.
+
+Workers rebuild everything from the plain ``Problem`` (scenario text, case, parameter list,
+draws): built CasADi objects never travel between processes.
+"""
+
+import functools
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from .. import scenario as scen
+from ..errors import IntegrationError
+from ..model.friction import LuGre
+from . import space as sp
+from .loop import PARAM_NAMES, loop_function, param_vector, structure_of
+
+MAX_STEPS = 2_000_000
+_OBS = [PARAM_NAMES.index(f"observer.{k}") for k in sp.OBS_ORDER]
+_CTRL = [PARAM_NAMES.index(f"controller.{k}") for k in sp.CTRL_ORDER]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Plain data of one tuning problem: the scenario TOML text, the case, the tuned gains
+    (``params``: the --params text or None for the default; ``bandwidth``), the friction laws
+    to average over (empty: the scenario's own), and the effort weight w_u."""
+
+    scenario_text: str
+    case: str
+    params: str | None = None
+    bandwidth: bool = False
+    frictions: tuple = ()
+    effort_weight: float = 0.0
+
+    def draws(self, sc) -> tuple[LuGre, ...]:
+        return self.frictions or (sc.plant.friction,)
+
+
+@functools.lru_cache(maxsize=4)
+def built(problem: Problem):
+    """(scenario, case, space, [f_d], [fg_d]) with f_d(θ) -> J and fg_d(θ) -> (J, dJ/dθ) per draw."""
+    sc = scen.parse(problem.scenario_text)
+    case = sc.case(problem.case)
+    space = sp.make_space(raw_toml(problem.scenario_text), case, problem.case, problem.params,
+                          bandwidth=problem.bandwidth)
+    T = sc.horizon.t_end
+    # One output interval over the whole horizon: allow the steps simulate allows over its grid,
+    # up to a cap (~40x the nominal loop's steps) so that a hopeless trial point fails fast.
+    tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
+    structure = structure_of(sc.plant, case, sc.reference, T, tol, sc.actuator)
+    loop = loop_function(structure)
+    theta = ca.MX.sym("theta", len(space.names))
+    po, pc = sp.loop_gains(space, case, theta)
+    nx = 6 if case.observer is not None else 3
+    fs, fgs = [], []
+    for k, fr in enumerate(problem.draws(sc)):
+        p_num = param_vector(replace(sc.plant, friction=fr), case, sc.actuator)
+        entries = [ca.MX(v) for v in p_num]
+        for i, j in enumerate(_OBS):
+            entries[j] = po[i]
+        for i, j in enumerate(_CTRL):
+            entries[j] = pc[i]
+        out = loop(x0=ca.DM.zeros(nx), p=ca.vertcat(*entries))
+        J = (out["ise"] + problem.effort_weight * out["effort"]) / T
+        fs.append(ca.Function(f"J_{k}", [theta], [J], ["theta"], ["J"]))
+        fgs.append(ca.Function(f"JG_{k}", [theta], [J, ca.gradient(J, theta)], ["theta"], ["J", "grad"]))
+    return sc, case, space, fs, fgs
+
+
+def raw_toml(text: str) -> dict:
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+def evaluate_draw(problem: Problem, k: int, theta, gradient: bool) -> tuple[float, np.ndarray | None, float]:
+    """J (and dJ/dθ if ``gradient``) of draw k at θ; (value, gradient or None, wall s).
+
+    Raises IntegrationError naming the case, the draw and θ when CVODES fails."""
+    _, _, space, fs, fgs = built(problem)
+    t0 = time.perf_counter()
+    try:
+        if gradient:
+            J, G = fgs[k](np.asarray(theta, dtype=float))
+            return float(J), np.asarray(G).ravel(), time.perf_counter() - t0
+        return float(fs[k](np.asarray(theta, dtype=float))), None, time.perf_counter() - t0
+    except RuntimeError as exc:
+        gains = ", ".join(f"{n} = {v:.4g}" for n, v in zip(space.names, np.exp(theta)))
+        raise IntegrationError(f"case {problem.case!r}, friction draw {k}: CVODES failed at {gains}: "
+                               f"{str(exc).splitlines()[-1]}", case=problem.case) from None
+
+
+def _safe_task(args):
+    try:
+        return evaluate_draw(*args)
+    except IntegrationError:
+        n = len(args[2])
+        return np.nan, np.full(n, np.nan) if args[3] else None, np.nan
+
+
+class Evaluator:
+    """Mean of J (and its gradient) over the problem's draws, serially or in worker processes;
+    counts calls and keeps the last point so that a gradient request reuses nothing stale."""
+
+    def __init__(self, problem: Problem, *, workers: int = 1):
+        self.problem = problem
+        sc = scen.parse(problem.scenario_text)
+        self.n_draws = len(problem.draws(sc))
+        self.workers = max(1, min(workers, self.n_draws))
+        self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        self.n_value = self.n_gradient = self.failures = 0
+        self.wall_value = self.wall_gradient = 0.0
+        self.history = []        # (θ, J) of every evaluation, in order
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _map(self, theta, gradient):
+        """Every draw at θ; a failed integration gives NaN, which makes Ipopt cut its step."""
+        args = [(self.problem, k, np.asarray(theta, dtype=float), gradient) for k in range(self.n_draws)]
+        res = [_safe_task(a) for a in args] if self.pool is None else list(self.pool.map(_safe_task, args))
+        self.failures += sum(1 for r in res if not np.isfinite(r[0]))
+        return res
+
+    def value(self, theta) -> float:
+        t0 = time.perf_counter()
+        res = self._map(theta, False)
+        J = float(np.mean([r[0] for r in res]))
+        self.n_value += 1
+        self.wall_value += time.perf_counter() - t0
+        self.history.append((np.array(theta, dtype=float), J))
+        return J
+
+    def value_and_gradient(self, theta) -> tuple[float, np.ndarray]:
+        t0 = time.perf_counter()
+        res = self._map(theta, True)
+        J = float(np.mean([r[0] for r in res]))
+        G = np.mean([r[1] for r in res], axis=0)
+        self.n_gradient += 1
+        self.wall_gradient += time.perf_counter() - t0
+        self.history.append((np.array(theta, dtype=float), J))
+        return J, G
+
+
+def default_workers(n_draws: int) -> int:
+    return max(1, min(n_draws, os.cpu_count() or 1))

@@ -1,0 +1,150 @@
+"""One tuning run end to end: problem → gradient check → multi-start Ipopt → tuned scenario →
+held-out validation. Returns a plain ``TuneResult``; nothing here prints or writes files."""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import scenario as scen
+from ..loop.closed import simulate
+from . import constraints as cons
+from . import optimise as op
+from . import space as sp
+from .draws import check_count, friction_draws
+from .objective import Evaluator, Problem, built, default_workers, evaluate_draw
+from .toml_out import tuned_toml
+from .validate import overfitting, validate
+
+#: Central finite-difference step in θ = log(gain) for the gradient check.
+FD_STEP = 1e-4
+
+
+@dataclass
+class TuneResult:
+    case: str
+    names: tuple
+    before: dict                  # {path: value} at the scenario's gains
+    after: dict                   # {path: value} tuned
+    rms_before_rad: float         # the case as `frictionlab simulate` runs it, before / after
+    rms_after_rad: float
+    objective_before: float       # J (mean over draws) at the start and at the optimum [rad²]
+    objective_after: float
+    validation: dict
+    gradient_check: float
+    gradient_detail: dict
+    starts: list
+    status: str
+    iterations: int
+    wall_s: float
+    robust: int
+    bandwidth: bool
+    toml: str = field(repr=False, default="")
+    costs: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        params = {n: {"before": self.before[n], "after": self.after[n]} for n in self.after}
+        return {"status": self.status, "params": params, "rms_before_rad": self.rms_before_rad,
+                "rms_after_rad": self.rms_after_rad, "validation": self.validation,
+                "gradient_check": self.gradient_check, "iterations": self.iterations, "wall_s": self.wall_s,
+                "case": self.case, "robust_draws": self.robust, "bandwidth": self.bandwidth,
+                "objective_rms_before_rad": math.sqrt(self.objective_before),
+                "objective_rms_after_rad": math.sqrt(self.objective_after),
+                "overfitting": overfitting(self.validation), "gradient_detail": self.gradient_detail,
+                "starts": self.starts, "costs": self.costs}
+
+
+def cli_rms(sc, case) -> float:
+    """The RMS `frictionlab simulate` prints for this case (the sampled loop if [sampling])."""
+    if sc.sampling is not None:
+        from ..sampled.loop import simulate_scenario_case
+
+        return simulate_scenario_case(sc, case).metrics["rms_rad"]
+    return simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances,
+                    actuator=sc.actuator).metrics["rms_rad"]
+
+
+def gradient_check(problem: Problem, theta, *, h: float = FD_STEP, draw: int = 0) -> dict:
+    """Adjoint gradient against central finite differences in θ on every tuned gain.
+
+    Returns per-gain adjoint and FD values and the max relative difference, each component's
+    difference divided by max(|FD_i|, 1e-3·max|FD|) so that a near-zero component does not
+    dominate."""
+    J, G, _ = evaluate_draw(problem, draw, theta, True)
+    fd = np.empty_like(G)
+    for i in range(G.size):
+        e = np.zeros_like(G)
+        e[i] = h
+        fd[i] = (evaluate_draw(problem, draw, theta + e, False)[0] - evaluate_draw(problem, draw, theta - e, False)[0]) / (2 * h)
+    den = np.maximum(np.abs(fd), 1e-3 * np.max(np.abs(fd)))
+    rel = np.abs(G - fd) / den
+    return {"adjoint": G.tolist(), "finite_difference": fd.tolist(), "relative": rel.tolist(),
+            "max_relative": float(np.max(rel)), "step": h, "J": J}
+
+
+def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = False, robust: int | None = None,
+         seed: int = 0, effort_weight: float = 0.0, starts: int = 3, max_iter: int = 15,
+         workers: int | None = None, progress=None) -> TuneResult:
+    """Tune one case of a scenario (preset name, path or Scenario).
+
+    Parameters
+    ----------
+    params : comma-separated dotted paths of the gains to tune (default: the observer's l1, l2,
+        l3 and the controller's kp, kd); bandwidth: tune Gao's (ω_o, ω_c) instead.
+    robust : minimise the mean of J over this many seeded friction draws (None: nominal plant).
+    seed : seeds the friction draws and the extra Ipopt starts.
+    effort_weight : w_u on ∫u² dt [rad²/(N·m)²]; starts, max_iter: Ipopt multi-start settings.
+    """
+    t_start = time.perf_counter()
+    sc = spec if isinstance(spec, scen.Scenario) else scen.load(spec)
+    if robust is not None:
+        check_count(robust)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"--seed = {seed!r} is invalid: must be an integer >= 0")
+    case = sc.case(case_name)
+    frictions = tuple(friction_draws(sc.plant.friction, robust, seed)) if robust else ()
+    problem = Problem(sc.source, case_name, params, bandwidth, frictions, float(effort_weight))
+    _, case, space, _, _ = built(problem)
+    say = progress or (lambda s: None)
+
+    n_workers = workers or (default_workers(len(frictions)) if frictions else 1)
+    Ts = sc.sampling.Ts if sc.sampling is not None else cons.VALIDATION_TS
+    opts = op.Options(starts=starts, max_iter=max_iter, seed=seed, Ts=Ts)
+    with Evaluator(problem, workers=n_workers) as ev:
+        t0 = time.perf_counter()
+        J0 = ev.value(space.theta0)
+        t_fwd = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ev.value_and_gradient(space.theta0)
+        t_grad = time.perf_counter() - t0
+        say(f"tune {case_name}: {len(space.names)} gains, {ev.n_draws} draw(s), J0 rms {math.sqrt(J0):.5g} rad; "
+            f"forward {t_fwd:.2f} s, gradient {t_grad:.2f} s")
+        check = gradient_check(problem, space.theta0)
+        say(f"  gradient check at the start: max relative difference {check['max_relative']:.3g}")
+        runs = op.multistart(ev, space, case, opts, scale=J0, progress=say)
+        costs = {"forward_s": t_fwd, "gradient_s": t_grad, "gradient_over_forward": t_grad / t_fwd,
+                 "value_evaluations": ev.n_value, "gradient_evaluations": ev.n_gradient,
+                 "failed_evaluations": ev.failures, "workers": ev.workers}
+    top = op.best(runs)
+    tuned_case = sp.apply(case, space, top.theta)
+    before = {**dict(zip(space.names, map(float, space.start))), **sp.changed_entries(case, space, space.theta0)}
+    after = {**dict(zip(space.names, map(float, np.exp(top.theta)))), **sp.changed_entries(case, space, top.theta)}
+    header = (f"Tuned by `frictionlab tune` from scenario {sc.name!r}, case {case_name!r}"
+              f"{f', robust over {robust} friction draws (seed {seed})' if robust else ', nominal plant'}.\n"
+              + "\n".join(f"{k}: {before[k]:.6g} -> {after[k]:.6g}" for k in after))
+    entries = {k: v for k, v in after.items() if not k.startswith("bandwidth.")}
+    text = tuned_toml(sc.source, case_name, entries, header)
+    sc_after = scen.parse(text)
+    rms_before = cli_rms(sc, case)
+    rms_after = cli_rms(sc_after, sc_after.case(case_name))
+    say(f"  rms {rms_before:.5g} -> {rms_after:.5g} rad; validating on held-out runs")
+    val = validate(sc, case, sc_after.case(case_name), seed=seed)
+    return TuneResult(case=case_name, names=space.names, before=before, after=after, rms_before_rad=rms_before,
+                      rms_after_rad=rms_after, objective_before=J0, objective_after=top.objective, validation=val,
+                      gradient_check=check["max_relative"], gradient_detail=check,
+                      starts=[s.summary(space.names) for s in runs], status=top.status,
+                      iterations=sum(s.iterations for s in runs), wall_s=time.perf_counter() - t_start,
+                      robust=robust or 0, bandwidth=bandwidth, toml=text, costs=costs)
