@@ -1,0 +1,210 @@
+"""Tuning: constraints against polynomial roots, the parameter space, bad input, the tuned TOML,
+and the adjoint gradient against central finite differences."""
+
+import dataclasses
+import json
+import tomllib
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from frictionlab import scenario
+from frictionlab.cli import main
+from frictionlab.errors import ConfigError
+from frictionlab.loop.closed import simulate
+from frictionlab.tuning import constraints as cons
+from frictionlab.tuning import space as sp
+from frictionlab.tuning.draws import friction_draws
+from frictionlab.tuning.objective import Problem, built
+from frictionlab.tuning.toml_out import dumps, tuned_toml
+from frictionlab.tuning.tune import gradient_check
+
+
+def short(paper, t_end=2.5, rtol=None, atol=None):
+    """The paper preset over a shorter horizon (the reference is still accelerating: no reversal)."""
+    txt = paper.source.replace("t_end = 20.0", f"t_end = {t_end}")
+    if rtol:
+        txt = txt.replace("rtol = 1e-7", f"rtol = {rtol}").replace("atol = 1e-9", f"atol = {atol}")
+    return txt
+
+
+# --- constraints: the inequalities against numpy's roots -------------------------------------
+
+gains = st.tuples(st.floats(-1.0, 3.0), st.floats(0.0, 5.0), st.floats(0.0, 5.5), st.floats(0.2, 1.0),
+                  st.floats(-4.0, -1.0))
+
+
+@given(gains)
+def test_continuous_margin_matches_roots(g):
+    l1, l2, l3, a, eps = 10 ** g[0], 10 ** g[1], 10 ** g[2], g[3], 10 ** g[4]
+    po = np.array([l1, l2, l3, a, eps, 0.0025])
+    s = cons.poles(po)
+    ok = np.all(np.asarray(cons.continuous_margin(po)).ravel() > 0)
+    margin = -np.max(s.real)
+    if abs(margin - cons.DECAY_MARGIN) > 1e-6 * max(1.0, np.max(np.abs(s))):  # not on the boundary
+        assert ok == (margin > cons.DECAY_MARGIN)
+
+
+@given(gains, st.sampled_from([1e-4, 1e-3]))
+def test_euler_margin_matches_roots(g, Ts):
+    l1, l2, l3, a, eps = 10 ** g[0], 10 ** g[1], 10 ** g[2], g[3], 10 ** g[4]
+    po = np.array([l1, l2, l3, a, eps, 0.0025])
+    z = np.abs(1 + cons.TS_MARGIN * Ts * cons.poles(po))
+    ok = np.all(np.asarray(cons.euler_margin(po, Ts)).ravel() > 0)
+    if abs(np.max(z) - 1) > 1e-6:
+        assert ok == (np.max(z) < 1)
+
+
+def test_paper_gains_satisfy_the_constraints(paper):
+    po = paper.observers["nonlinear"].vector()
+    assert np.all(np.asarray(cons.observer_constraints(po, 1e-4)).ravel() > 0)
+    # l1·l2 < l3: stable in fal's linear zone (k ≈ 21.5) but not at slope 1, so rejected.
+    bad = np.array([1.2, 490.0, 11000.0, 1 / 3, 0.01, 0.0025])
+    assert np.all(np.asarray(cons.continuous_margin(bad)).ravel() > 0)
+    assert not np.all(np.asarray(cons.observer_constraints(bad, None)).ravel() > 0)
+
+
+# --- the parameter space ---------------------------------------------------------------------
+
+def test_bandwidth_map_places_the_poles(paper):
+    case = paper.case("npd_nl_rej")
+    space = sp.make_space(tomllib.loads(paper.source), case, "npd_nl_rej", None, bandwidth=True)
+    wo, wc = 40.0, 25.0
+    new = sp.apply(case, space, np.log([wo, wc]))
+    o, c = new.observer, new.controller
+    assert np.allclose(np.roots([1, o.l1, o.l2, o.l3]), -wo, rtol=1e-4)       # triple pole at −ω_o
+    k = c.eps ** (c.a - 1)                                                       # fal's linear-zone slope
+    assert np.allclose(np.roots([c.m, c.kd, c.kp * k]), -wc, rtol=1e-6)        # double pole at −ω_c
+
+
+def test_default_space_and_bounds(paper):
+    case = paper.case("npd_nl_rej")
+    space = sp.make_space(tomllib.loads(paper.source), case, "npd_nl_rej", None, bandwidth=False)
+    assert space.names == ("observers.nonlinear.l1", "observers.nonlinear.l2", "observers.nonlinear.l3",
+                           "controllers.npd.kp", "controllers.npd.kd")
+    assert np.allclose(np.exp(space.theta0), [5, 500, 1000, 2, 0.015])
+    assert np.allclose(np.array(space.upper) - space.theta0, np.log(sp.BOUND_FACTOR))
+    sa = sp.make_space(tomllib.loads(paper.source), case, "npd_nl_rej", "controllers.npd.a,observers.nonlinear.eps",
+                       bandwidth=False)
+    assert np.exp(sa.upper[0]) == pytest.approx(1.0)            # a <= 1
+
+
+@pytest.mark.parametrize("params, words", [
+    ("observers.nonlinear.l9", "unknown parameter path"),
+    ("observers.missing.l1", "unknown parameter path"),
+    ("controllers.npd.m", "cannot be tuned"),
+    ("controllers.npd.feedforward", "cannot be tuned"),
+    ("controllers.npd.rejection", "cannot be tuned"),
+    ("friction.Fc", "not a parameter path"),
+    ("plant.m.x", "cannot be tuned"),
+    ("controllers.pd.kp", "not used by case"),
+    ("observers.nonlinear.l1,observers.nonlinear.l1", "twice"),
+])
+def test_bad_params(paper, params, words):
+    case = paper.case("npd_nl_rej")
+    with pytest.raises(ConfigError, match=words):
+        sp.make_space(tomllib.loads(paper.source), case, "npd_nl_rej", params, bandwidth=False)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--case", "npd_nl_rej", "--params", "controllers.npd.feedforward"], "cannot be tuned"),
+    (["--case", "npd_nl_rej", "--params", "observers.nonlinear.zeta"], "unknown parameter path"),
+    (["--case", "npd_nl_rej", "--robust", "0"], "--robust = 0"),
+    (["--case", "npd_nl_rej", "--robust", "-3"], "--robust = -3"),
+    (["--case", "no_such_case"], "no_such_case"),
+    (["--case", "npd_nl_rej", "--bandwidth", "--params", "controllers.npd.kp"], "--bandwidth"),
+])
+def test_cli_bad_input(capsys, argv, words):
+    assert main(["tune", "paper", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "frictionlab tune: error" in err and words in err
+
+
+def test_friction_draws_are_seeded_and_valid(paper):
+    a = friction_draws(paper.plant.friction, 16, 3)
+    assert a == friction_draws(paper.plant.friction, 16, 3)
+    assert a != friction_draws(paper.plant.friction, 16, 4)
+    for fr in a:
+        assert fr.Fc <= fr.Fs
+        for k in ("Fc", "Fs", "sigma0", "sigma1", "vs"):
+            assert 0.7 <= getattr(fr, k) / getattr(paper.plant.friction, k) <= 1.3
+
+
+# --- the tuned TOML ---------------------------------------------------------------------------
+
+def test_toml_round_trip(paper):
+    again = scenario.parse(dumps(tomllib.loads(paper.source)))
+    for f in dataclasses.fields(paper):
+        if f.name != "source":
+            assert getattr(again, f.name) == getattr(paper, f.name), f.name
+
+
+def test_tuned_toml_sets_only_the_tuned_case(paper):
+    text = tuned_toml(paper.source, "npd_nl_rej", {"observers.nonlinear.l1": 7.5, "controllers.npd.kp": 3.25})
+    sc = scenario.parse(text)
+    tuned = sc.case("npd_nl_rej")
+    assert tuned.observer.l1 == 7.5 and tuned.controller.kp == 3.25 and tuned.observer.l2 == 500.0
+    # pd_nl_rej shares observers.nonlinear: it keeps the paper's gains (a copy was tuned).
+    assert sc.case("pd_nl_rej").observer == paper.case("pd_nl_rej").observer
+    assert [c.name for c in sc.cases] == [c.name for c in paper.cases]
+
+
+# --- gradients --------------------------------------------------------------------------------
+
+def test_parametric_loop_matches_simulate(paper):
+    """The tuner's loop and `simulate` integrate the same ODE: ISE agrees to the tolerance."""
+    txt = short(paper, 5.0)
+    sc = scenario.parse(txt)
+    _, case, space, fs, _ = built(Problem(txt, "npd_nl_rej"))
+    res = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances)
+    J = float(fs[0](space.theta0))
+    # rtol 1e-7 on the states; the ISE is a small difference of trajectories: 1e-4 relative.
+    assert np.sqrt(J) == pytest.approx(res.metrics["rms_rad"], rel=1e-4)
+
+
+def test_adjoint_gradient_matches_central_differences(paper):
+    """Five gains at a smooth point (2.5 s: the axis breaks away once and never reverses).
+
+    CVODES at rtol 1e-10: the integration error in J is ~1e-10 relative, divided by the FD step
+    1e-4 gives ~1e-6 relative noise; the O(h²) truncation is ~1e-8. 1e-2 leaves room for the
+    adjoint's own interpolation error (measured max 1.7e-3)."""
+    txt = short(paper, 2.5, rtol=1e-10, atol=1e-12)
+    problem = Problem(txt, "npd_nl_rej")
+    _, _, space, _, _ = built(problem)
+    check = gradient_check(problem, space.theta0, h=1e-4)
+    assert len(check["adjoint"]) == 5
+    assert check["max_relative"] < 1e-2, check
+
+
+def test_forward_and_adjoint_sensitivities_agree(paper):
+    """casadi#4383: forward sensitivities with >= 3 directions were wrong in 3.8.2. Here the
+    forward Jacobian (5 directions at once) is checked against the adjoint gradient."""
+    txt = short(paper, 2.5, rtol=1e-10, atol=1e-12)
+    _, _, space, fs, fgs = built(Problem(txt, "npd_nl_rej"))
+    th = ca.MX.sym("th", 5)
+    fwd = ca.Function("jf", [th], [ca.jacobian(fs[0](th), th)], {"ad_weight": 0})
+    _, G = fgs[0](space.theta0)
+    Jf = np.asarray(fwd(space.theta0)).ravel()
+    Ga = np.asarray(G).ravel()
+    assert np.max(np.abs(Jf - Ga)) / np.max(np.abs(Ga)) < 1e-2
+
+
+def test_cli_tune_writes_a_scenario_simulate_reproduces(tmp_path, capsys, paper):
+    src = tmp_path / "short.toml"
+    src.write_text(short(paper, 2.0))
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", str(src), "--case", "npd_nl_rej", "--starts", "1", "--max-iter", "2",
+                 "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for key in ("status", "params", "rms_before_rad", "rms_after_rad", "validation", "gradient_check",
+                "iterations", "wall_s"):
+        assert key in s
+    assert set(s["params"]) >= {"observers.nonlinear.l1", "controllers.npd.kd"}
+    assert all(set(v) == {"before", "after"} for v in s["validation"].values())
+    assert s["rms_after_rad"] <= s["rms_before_rad"] * (1 + 1e-9)   # the start is among the candidates
+    assert main(["simulate", str(out), "--case", "npd_nl_rej", "--json"]) == 0
+    rms = json.loads(capsys.readouterr().out.splitlines()[-1])["rms_rad"]
+    assert rms == pytest.approx(s["rms_after_rad"], rel=1e-12)
