@@ -208,3 +208,13 @@ def test_cli_tune_writes_a_scenario_simulate_reproduces(tmp_path, capsys, paper)
     assert main(["simulate", str(out), "--case", "npd_nl_rej", "--json"]) == 0
     rms = json.loads(capsys.readouterr().out.splitlines()[-1])["rms_rad"]
     assert rms == pytest.approx(s["rms_after_rad"], rel=1e-12)
+
+
+@given(st.floats(-2.0, 3.0), st.floats(-5.0, 0.0), st.floats(0.2, 1.0), st.sampled_from([1e-4, 1e-3]))
+def test_controller_margin_matches_roots(lkp, lkd, a, Ts):
+    kp, kd, eps, m = 10**lkp, 10**lkd, 0.01, 0.0025
+    s = np.roots([m, kd, kp * eps ** (a - 1)])
+    z = np.abs(1 + cons.TS_MARGIN * Ts * s)
+    ok = np.all(np.asarray(cons.controller_margin([kp, kd, a, eps, m], Ts)).ravel() > 0)
+    if abs(np.max(z) - 1) > 1e-6:
+        assert ok == (np.max(z) < 1)

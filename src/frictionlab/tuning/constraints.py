@@ -5,6 +5,7 @@ slope there, k = ε^(a−1) (``ESO.linear_poles(k)``): p(s) = s³ + k·l1·s² +
 
 * continuous margin: every root of p has Re s <= −σ, at k = ε^(a−1) and at k = 1. Shift s = w − σ and ask the shifted cubic
   w³ + c2 w² + c1 w + c0 to be Hurwitz: c2, c1, c0 > 0 and c2·c1 > c0 (Routh);
+* the controller's own loop in fal's linear zone under the same Euler step (``controller_margin``);
 * Euler step at Ts (the scenario's ``[sampling]`` Ts, else the 10 kHz validation loop), with a
   factor TS_MARGIN on the step: the roots z = 1 + h·s of the discrete error dynamics at
   h = TS_MARGIN·Ts lie inside the unit circle, so the observer would stay stable at twice the
@@ -67,6 +68,22 @@ def observer_constraints(po, Ts: float | None):
     on two held-out friction draws and on the sampled loop."""
     g = ca.vertcat(continuous_margin(po), continuous_margin(po, slope=1.0))
     return g if Ts is None else ca.vertcat(g, euler_margin(po, Ts))
+
+
+def controller_margin(pc, Ts: float, factor: float = TS_MARGIN):
+    """Three inequalities (>= 0): the PD/NPD loop m·ë + kd·ė + kp·ε^(a−1)·e = 0 (fal's linear zone,
+    pc ordered as CTRL_ORDER) stays stable under an Euler step h = factor·Ts.
+
+    z = 1 + h·s turns s² + c1 s + c0 into z² + b1 z + b0, b1 = h·c1 − 2, b0 = 1 − h·c1 + h²·c0;
+    Jury: 1 − b0 > 0 (i.e. c1 > h·c0: damping enough for the frequency; divided by h·c1), 1 + b0 > 0,
+    1 − b1 + b0 > 0 (1 + b1 + b0 = h²·c0 > 0 always). Measured: the nominal tune without it
+    reached kp = 181, kd = 0.002 (linear-zone poles −0.4 ± 1246j), 0.1 mrad in the continuous
+    loop, and the sampled loop at 10 kHz diverged within 35 ms."""
+    kp, kd, a, eps, m = pc[0], pc[1], pc[2], pc[3], pc[4]
+    c1, c0 = kd / m, kp * eps ** (a - 1) / m
+    h = factor * Ts
+    b1, b0 = h * c1 - 2, 1 - h * c1 + h**2 * c0
+    return ca.vertcat((1 - b0) / (h * c1), 1 + b0, (1 - b1 + b0) / 4)   # (1 − b0)/(h·c1) = 1 − h·c0/c1
 
 
 def poles(po) -> np.ndarray:

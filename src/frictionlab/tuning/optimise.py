@@ -110,10 +110,12 @@ class Options:
 
 
 def constraint_function(space: sp.Space, case, Ts) -> ca.Function:
-    """g(θ) >= 0: the observer's stability margins (empty without an observer)."""
+    """g(θ) >= 0: the observer's stability margins and, with a sample time, the controller's."""
     th = ca.SX.sym("theta", len(space.names))
-    po, _ = sp.loop_gains(space, case, th)
+    po, pc = sp.loop_gains(space, case, th)
     g = cons.observer_constraints(po, Ts) if case.observer is not None else ca.SX(0, 1)
+    if Ts is not None:
+        g = ca.vertcat(g, cons.controller_margin(pc, Ts))
     return ca.Function("g", [th], [g], ["theta"], ["g"])
 
 

@@ -96,7 +96,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     seed : seeds the friction draws and the extra Ipopt starts.
     effort_weight : w_u on ∫u² dt [rad²/(N·m)²]; starts, max_iter: Ipopt multi-start settings.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     sc = spec if isinstance(spec, scen.Scenario) else scen.load(spec)
     if robust is not None:
         check_count(robust)
@@ -127,7 +127,8 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         runs = op.multistart(ev, space, case, opts, scale=J0, progress=say)
         costs = {"forward_s": t_fwd, "gradient_s": t_grad, "gradient_over_forward": t_grad / t_fwd,
                  "value_evaluations": ev.n_value, "gradient_evaluations": ev.n_gradient,
-                 "failed_evaluations": ev.failures, "workers": ev.workers}
+                 "failed_evaluations": ev.failures, "workers": ev.workers,
+                 "optimiser_wall_s": sum(s.wall_s for s in runs)}
     top = op.best(runs)
     tuned_case = sp.apply(case, space, top.theta)
     before = {**dict(zip(space.names, map(float, space.start))), **sp.changed_entries(case, space, space.theta0)}
@@ -142,6 +143,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     rms_after = cli_rms(sc_after, sc_after.case(case_name))
     say(f"  rms {rms_before:.5g} -> {rms_after:.5g} rad; validating on held-out runs")
     val = validate(sc, case, sc_after.case(case_name), seed=seed)
+    costs["cpu_s_main_process"] = time.process_time() - cpu_start
     return TuneResult(case=case_name, names=space.names, before=before, after=after, rms_before_rad=rms_before,
                       rms_after_rad=rms_after, objective_before=J0, objective_after=top.objective, validation=val,
                       gradient_check=check["max_relative"], gradient_detail=check,

@@ -1,0 +1,131 @@
+"""Benchmark of `frictionlab tune`: the cost of one gradient relative to one forward run (adjoint
+and forward sensitivities, 5 and 7 gains), how smooth J is along one gain, and the wall time
+and iterations of a nominal and a robust tune. Everything is measured side by side in one run.
+
+    python scripts/bench_tune.py                      # paper preset, npd_nl_rej, 20 s
+    python scripts/bench_tune.py --robust 16 --fig docs/img
+"""
+
+import argparse
+import json
+import time
+
+import casadi as ca
+import numpy as np
+
+from frictionlab import scenario
+from frictionlab.tuning import tune
+from frictionlab.tuning.objective import Problem, built
+
+FIVE = "observers.nonlinear.l1,observers.nonlinear.l2,observers.nonlinear.l3,controllers.npd.kp,controllers.npd.kd"
+SEVEN = FIVE + ",observers.nonlinear.eps,controllers.npd.eps"
+
+
+def _best_of(f, repeat):
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def costs(text, case, params, repeat):
+    """Best-of-`repeat` wall times [s] of J, J + adjoint gradient, J + forward-sensitivity Jacobian."""
+    _, _, space, fs, fgs = built(Problem(text, case, params))
+    th0 = space.theta0
+    th = ca.MX.sym("th", th0.size)
+    jac_fwd = ca.Function("jf", [th], [fs[0](th), ca.jacobian(fs[0](th), th)], {"ad_weight": 0})
+    t_f, _ = _best_of(lambda: fs[0](th0), repeat)
+    t_a, (_, ga) = _best_of(lambda: fgs[0](th0), repeat)
+    t_s, (_, gs) = _best_of(lambda: jac_fwd(th0), repeat)
+    diff = float(np.max(np.abs(np.asarray(ga).ravel() - np.asarray(gs).ravel())) / np.max(np.abs(np.asarray(ga))))
+    return {"gains": th0.size, "forward_s": t_f, "adjoint_s": t_a, "fsens_s": t_s, "adjoint_ratio": t_a / t_f,
+            "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff}
+
+
+def scan(text, case, *, path="observers.nonlinear.l1", half_width=0.01, points=41):
+    """J and the adjoint dJ/dθ along θ = log(gain) ± half_width; compares each interval's
+    secant slope with the mean of the adjoint slopes at its ends."""
+    _, _, space, _, fgs = built(Problem(text, case, path))
+    d = np.linspace(-half_width, half_width, points)
+    J, G = zip(*[(float(a), float(b)) for a, b in (fgs[0](space.theta0 + di) for di in d)])
+    J, G = np.array(J), np.array(G)
+    secant = np.diff(J) / np.diff(d)
+    mid = 0.5 * (G[1:] + G[:-1])
+    rel = np.abs(secant - mid) / np.maximum(np.abs(mid), 1e-3 * np.max(np.abs(G)))
+    return {"path": path, "delta": d.tolist(), "J": J.tolist(), "grad": G.tolist(), "secant": secant.tolist(),
+            "smooth_fraction": float(np.mean(rel < 0.1)), "max_jump_rel": float(np.max(np.abs(np.diff(J))) / np.mean(J)),
+            "J_spread_rel": float((J.max() - J.min()) / np.mean(J))}
+
+
+def plot_scan(s, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = 100 * np.array(s["delta"])
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, constrained_layout=True)
+    axes[0].plot(d, 1e3 * np.sqrt(s["J"]), "o-", ms=3)
+    axes[0].set_ylabel("RMS [mrad]")
+    axes[0].set_title(f"J along {s['path']} (log step {100 * (s['delta'][1] - s['delta'][0]):.3g} %)")
+    axes[1].plot(d, s["grad"], "o", ms=3, label="adjoint dJ/dθ")
+    axes[1].plot(0.5 * (d[1:] + d[:-1]), s["secant"], "x", ms=4, label="secant of neighbours")
+    axes[1].set_yscale("symlog", linthresh=1e-5)
+    axes[1].set_xlabel(f"change of {s['path'].rsplit('.', 1)[1]} [%]")
+    axes[1].set_ylabel("dJ/dθ [rad²]")
+    axes[1].legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--case", default="npd_nl_rej")
+    ap.add_argument("--t-end", type=float, help="shorten the horizon [s] (default: the scenario's)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many calls per timing")
+    ap.add_argument("--scan-points", type=int, default=41)
+    ap.add_argument("--starts", type=int, default=3)
+    ap.add_argument("--max-iter", type=int, default=15)
+    ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
+    ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
+    ap.add_argument("--json", help="write all numbers to this JSON file")
+    a = ap.parse_args(argv)
+    sc = scenario.load(a.scenario)
+    text = sc.source if a.t_end is None else sc.source.replace(f"t_end = {sc.horizon.t_end}", f"t_end = {a.t_end}")
+    sc = scenario.parse(text)
+    out = {"t_end_s": sc.horizon.t_end}
+    print(f"{a.case}, {sc.horizon.t_end:g} s horizon")
+    print(f"{'gains':>6}{'forward s':>11}{'adjoint s':>11}{'ratio':>7}{'fsens s':>10}{'ratio':>7}{'fsens vs adj':>14}")
+    out["costs"] = []
+    for params in (FIVE, SEVEN):
+        c = costs(text, a.case, params, a.repeat)
+        out["costs"].append(c)
+        print(f"{c['gains']:>6}{c['forward_s']:>11.3f}{c['adjoint_s']:>11.3f}{c['adjoint_ratio']:>7.2f}"
+              f"{c['fsens_s']:>10.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>14.2e}")
+    s = scan(text, a.case, points=a.scan_points)
+    out["scan"] = s
+    print(f"scan of {s['path']} over ±1 % ({a.scan_points} points): J spread {100 * s['J_spread_rel']:.3g} %, "
+          f"largest step {100 * s['max_jump_rel']:.3g} %, intervals where secant and adjoint agree to 10 %: "
+          f"{100 * s['smooth_fraction']:.0f} %")
+    if a.fig:
+        plot_scan(s, f"{a.fig}/tune_scan.png")
+    runs = [("nominal", None)] + ([("robust", a.robust)] if a.robust else [])
+    print(f"{'tune':>8}{'draws':>7}{'wall s':>9}{'iterations':>12}{'rms before':>12}{'rms after':>12}{'obj after':>12}")
+    for label, n in runs:
+        r = tune(sc, a.case, robust=n, starts=a.starts, max_iter=a.max_iter)
+        s = r.summary()
+        out[label] = {k: s[k] for k in ("wall_s", "iterations", "rms_before_rad", "rms_after_rad",
+                                        "objective_rms_before_rad", "objective_rms_after_rad", "costs", "starts")}
+        print(f"{label:>8}{n or 1:>7}{s['wall_s']:>9.1f}{s['iterations']:>12}{s['rms_before_rad']:>12.4g}"
+              f"{s['rms_after_rad']:>12.4g}{s['objective_rms_after_rad']:>12.4g}")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1, default=str)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,19 @@
+"""scripts/bench_tune.py runs end to end on a tiny size (1 s horizon, one start, one iteration)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+
+def test_bench_tune_tiny(tmp_path, capsys):
+    path = Path(__file__).parents[1] / "scripts" / "bench_tune.py"
+    spec = importlib.util.spec_from_file_location("bench_tune", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "b.json"
+    assert mod.main(["--t-end", "1.0", "--repeat", "1", "--scan-points", "3", "--starts", "1", "--max-iter", "1",
+                     "--robust", "2", "--fig", str(tmp_path), "--json", str(out)]) == 0
+    s = json.loads(out.read_text())
+    assert [c["gains"] for c in s["costs"]] == [5, 7]
+    assert s["robust"]["rms_after_rad"] > 0 and (tmp_path / "tune_scan.png").exists()
+    assert "adjoint" in capsys.readouterr().out
