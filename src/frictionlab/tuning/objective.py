@@ -25,9 +25,10 @@ import numpy as np
 
 from .. import scenario as scen
 from ..errors import IntegrationError
+from ..integrate import Horizon
+from ..loop.parametric import PARAM_NAMES, loop_function, param_vector, structure_of
 from ..model.friction import LuGre
 from . import space as sp
-from .loop import PARAM_NAMES, loop_function, param_vector, structure_of
 
 MAX_STEPS = 2_000_000
 _OBS = [PARAM_NAMES.index(f"observer.{k}") for k in sp.OBS_ORDER]
@@ -59,10 +60,12 @@ def built(problem: Problem):
     space = sp.make_space(raw_toml(problem.scenario_text), case, problem.case, problem.params,
                           bandwidth=problem.bandwidth)
     T = sc.horizon.t_end
-    # One output interval over the whole horizon: allow the steps simulate allows over its grid,
-    # up to a cap (~40x the nominal loop's steps) so that a hopeless trial point fails fast.
+    # One output interval over the whole horizon (metrics only): with the scenario's 1 ms grid
+    # the adjoint restarts its backward run at every output time and costs 8-13 forward runs
+    # instead of ~5 (measured). One interval gets max_num_steps for the whole horizon, so allow
+    # up to a cap (~40x the nominal loop's steps) that lets a hopeless trial point fail fast.
     tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
-    structure = structure_of(sc.plant, case, sc.reference, T, tol, sc.actuator)
+    structure = structure_of(case, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False)
     loop = loop_function(structure)
     theta = ca.MX.sym("theta", len(space.names))
     po, pc = sp.loop_gains(space, case, theta)
