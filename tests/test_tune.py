@@ -218,3 +218,31 @@ def test_controller_margin_matches_roots(lkp, lkd, a, Ts):
     ok = np.all(np.asarray(cons.controller_margin([kp, kd, a, eps, m], Ts)).ravel() > 0)
     if abs(np.max(z) - 1) > 1e-6:
         assert ok == (np.max(z) < 1)
+
+
+def test_bandwidth_tune_reports_knobs_and_gains(paper):
+    from frictionlab.tuning import tune
+
+    r = tune(scenario.parse(short(paper, 1.5)), "npd_nl_rej", bandwidth=True, starts=1, max_iter=1)
+    s = r.summary()
+    assert {"bandwidth.w_o", "bandwidth.w_c", "observers.nonlinear.l3", "controllers.npd.kp"} <= set(s["params"])
+    wo = s["params"]["bandwidth.w_o"]["after"]
+    assert s["params"]["observers.nonlinear.l3"]["after"] == pytest.approx(wo**3, rel=1e-9)
+    assert s["params"]["observers.nonlinear.l3"]["before"] == 1000.0   # the scenario's value
+    tuned = scenario.parse(r.toml).case("npd_nl_rej")
+    assert tuned.observer.l1 == pytest.approx(3 * wo, rel=1e-9)
+
+
+def test_report_section(paper):
+    from frictionlab.tuning.report import report_section
+
+    sc = scenario.parse(short(paper, 1.5))
+    better = dataclasses.replace(sc.case("npd_nl_rej"), controller=dataclasses.replace(
+        sc.case("npd_nl_rej").controller, kp=4.0))
+    md, (fig, axes), rows = report_section(sc, "npd_nl_rej", {"kp x2": better}, draws=2, workers=1, bound_rms=1e-6)
+    assert md.startswith("## Tuned gains") and "| kp x2 |" in md and "best bandwidth" in md
+    assert [r["gains"] for r in rows] == ["paper", "kp x2", "best bandwidth"]
+    # The paper row is the scenario's own case, simulated independently here.
+    ref = simulate(sc.plant, sc.reference, sc.case("npd_nl_rej"), horizon=sc.horizon, tol=sc.tolerances)
+    assert rows[0]["rms_nominal_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=1e-12)
+    assert len(axes) == 2

@@ -131,8 +131,10 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                  "optimiser_wall_s": sum(s.wall_s for s in runs)}
     top = op.best(runs)
     tuned_case = sp.apply(case, space, top.theta)
-    before = {**dict(zip(space.names, map(float, space.start))), **sp.changed_entries(case, space, space.theta0)}
     after = {**dict(zip(space.names, map(float, np.exp(top.theta)))), **sp.changed_entries(case, space, top.theta)}
+    # Before: the scenario's own values (with --bandwidth, the start ω's map to other gains).
+    before = {k: (sp.current_value(case, k) if not k.startswith("bandwidth.") else float(v))
+              for k, v in zip(after, [*space.start, *[None] * (len(after) - len(space.start))])}
     header = (f"Tuned by `frictionlab tune` from scenario {sc.name!r}, case {case_name!r}"
               f"{f', robust over {robust} friction draws (seed {seed})' if robust else ', nominal plant'}.\n"
               + "\n".join(f"{k}: {before[k]:.6g} -> {after[k]:.6g}" for k in after))
