@@ -34,11 +34,12 @@ def costs(text, case, params, repeat):
     """Best-of-`repeat` wall times [s] of J, J + adjoint gradient, J + forward-sensitivity Jacobian."""
     _, _, space, fs, fgs = built(Problem(text, case, params))
     th0 = space.theta0
-    th = ca.MX.sym("th", th0.size)
-    jac_fwd = ca.Function("jf", [th], [fs[0](th), ca.jacobian(fs[0](th), th)], {"ad_weight": 0})
-    t_f, _ = _best_of(lambda: fs[0](th0), repeat)
+    # Forward sensitivities, all directions in one CVODES run (the function's forward mode; a
+    # ca.jacobian would let CasADi pick the adjoint for a scalar output).
+    fwd = fs[0].forward(th0.size)
+    t_f, J0 = _best_of(lambda: fs[0](th0), repeat)
     t_a, (_, ga) = _best_of(lambda: fgs[0](th0), repeat)
-    t_s, (_, gs) = _best_of(lambda: jac_fwd(th0), repeat)
+    t_s, gs = _best_of(lambda: (fs[0](th0), fwd(th0, J0, ca.DM.eye(th0.size))), repeat)
     diff = float(np.max(np.abs(np.asarray(ga).ravel() - np.asarray(gs).ravel())) / np.max(np.abs(np.asarray(ga))))
     return {"gains": th0.size, "forward_s": t_f, "adjoint_s": t_a, "fsens_s": t_s, "adjoint_ratio": t_a / t_f,
             "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff}
@@ -90,8 +91,10 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=3)
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
+    ap.add_argument("--no-tune", action="store_true", help="only the gradient costs and the scan")
     ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
     ap.add_argument("--json", help="write all numbers to this JSON file")
+    ap.add_argument("--out", help="folder for the tuned scenarios (tuned_nominal.toml, tuned_robust.toml)")
     a = ap.parse_args(argv)
     sc = scenario.load(a.scenario)
     text = sc.source if a.t_end is None else sc.source.replace(f"t_end = {sc.horizon.t_end}", f"t_end = {a.t_end}")
@@ -112,13 +115,17 @@ def main(argv=None):
           f"{100 * s['smooth_fraction']:.0f} %")
     if a.fig:
         plot_scan(s, f"{a.fig}/tune_scan.png")
-    runs = [("nominal", None)] + ([("robust", a.robust)] if a.robust else [])
+    runs = [] if a.no_tune else [("nominal", None)] + ([("robust", a.robust)] if a.robust else [])
     print(f"{'tune':>8}{'draws':>7}{'wall s':>9}{'iterations':>12}{'rms before':>12}{'rms after':>12}{'obj after':>12}")
     for label, n in runs:
         r = tune(sc, a.case, robust=n, starts=a.starts, max_iter=a.max_iter)
         s = r.summary()
+        if a.out:
+            with open(f"{a.out}/tuned_{label}.toml", "w") as fh:
+                fh.write(r.toml)
         out[label] = {k: s[k] for k in ("wall_s", "iterations", "rms_before_rad", "rms_after_rad",
-                                        "objective_rms_before_rad", "objective_rms_after_rad", "costs", "starts")}
+                                        "objective_rms_before_rad", "objective_rms_after_rad", "costs", "starts",
+                                        "validation", "params", "gradient_check")}
         print(f"{label:>8}{n or 1:>7}{s['wall_s']:>9.1f}{s['iterations']:>12}{s['rms_before_rad']:>12.4g}"
               f"{s['rms_after_rad']:>12.4g}{s['objective_rms_after_rad']:>12.4g}")
     if a.json:

@@ -180,16 +180,20 @@ def test_adjoint_gradient_matches_central_differences(paper):
 
 
 def test_forward_and_adjoint_sensitivities_agree(paper):
-    """casadi#4383: forward sensitivities with >= 3 directions were wrong in 3.8.2. Here the
-    forward Jacobian (5 directions at once) is checked against the adjoint gradient."""
+    """casadi#4383: forward sensitivities with >= 3 directions at once were wrong in 3.8.2. Here
+    five directions at once are checked against one direction at a time (same method: to
+    round-off of the sensitivity tolerances) and against the adjoint gradient (a different
+    method: to 1e-2 of the largest component, cf. the FD test's budget)."""
     txt = short(paper, 2.5, rtol=1e-10, atol=1e-12)
     _, _, space, fs, fgs = built(Problem(txt, "npd_nl_rej"))
-    th = ca.MX.sym("th", 5)
-    fwd = ca.Function("jf", [th], [ca.jacobian(fs[0](th), th)], {"ad_weight": 0})
-    _, G = fgs[0](space.theta0)
-    Jf = np.asarray(fwd(space.theta0)).ravel()
-    Ga = np.asarray(G).ravel()
-    assert np.max(np.abs(Jf - Ga)) / np.max(np.abs(Ga)) < 1e-2
+    th0, F = space.theta0, fs[0]
+    J0 = F(th0)
+    batch = np.asarray(F.forward(5)(th0, J0, ca.DM.eye(5))).ravel()
+    single = np.array([float(F.forward(1)(th0, J0, ca.DM.eye(5)[:, k])) for k in range(5)])
+    adjoint = np.asarray(fgs[0](th0)[1]).ravel()
+    scale = np.max(np.abs(adjoint))
+    assert np.max(np.abs(batch - single)) / scale < 1e-6
+    assert np.max(np.abs(batch - adjoint)) / scale < 1e-2
 
 
 def test_cli_tune_writes_a_scenario_simulate_reproduces(tmp_path, capsys, paper):

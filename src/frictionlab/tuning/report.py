@@ -147,3 +147,17 @@ def plot_comparison(rows, sweep):
     fig.colorbar(im, ax=ax, label="log10 RMS [mrad]")
     ax.set_title("bandwidth sweep, nominal plant")
     return fig, axes
+
+
+def tuned_gains_section(sc, case_name: str = "npd_nl_rej", *, robust: int = 16, seed: int = 0,
+                        bound_rms: float | None = None, starts: int = 3, max_iter: int = 15, progress=None):
+    """Run the nominal and the robust tune of ``case_name`` and return ``report_section``'s
+    (markdown, (fig, axes), rows) with both beside the paper's gains and the best bandwidth.
+    Costs one nominal and one robust tune (docs/tune.md gives the times)."""
+    from .tune import tune
+
+    tuned = {"nominal-tuned": tune(sc, case_name, seed=seed, starts=starts, max_iter=max_iter, progress=progress)}
+    if robust:
+        tuned["robust-tuned"] = tune(sc, case_name, robust=robust, seed=seed, starts=starts, max_iter=max_iter,
+                                     progress=progress)
+    return report_section(sc, case_name, tuned, bound_rms=bound_rms, seed=seed)
