@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from frictionlab import scenario
-from frictionlab.tuning import tune
+from frictionlab.tuning import report_section, tune
 from frictionlab.tuning.objective import Problem, built
 
 FIVE = "observers.nonlinear.l1,observers.nonlinear.l2,observers.nonlinear.l3,controllers.npd.kp,controllers.npd.kd"
@@ -39,7 +39,7 @@ def costs(text, case, params, repeat):
     fwd = fs[0].forward(th0.size)
     t_f, J0 = _best_of(lambda: fs[0](th0), repeat)
     t_a, (_, ga) = _best_of(lambda: fgs[0](th0), repeat)
-    t_s, gs = _best_of(lambda: (fs[0](th0), fwd(th0, J0, ca.DM.eye(th0.size))), repeat)
+    t_s, (_, gs) = _best_of(lambda: (fs[0](th0), fwd(th0, J0, ca.DM.eye(th0.size))), repeat)
     diff = float(np.max(np.abs(np.asarray(ga).ravel() - np.asarray(gs).ravel())) / np.max(np.abs(np.asarray(ga))))
     return {"gains": th0.size, "forward_s": t_f, "adjoint_s": t_a, "fsens_s": t_s, "adjoint_ratio": t_a / t_f,
             "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff}
@@ -91,7 +91,9 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=3)
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
-    ap.add_argument("--no-tune", action="store_true", help="only the gradient costs and the scan")
+    ap.add_argument("--parts", default="costs,scan,tune",
+                    help="comma-separated subset of costs,scan,tune,compare (compare: the paper's gains, the "
+                         "tuned scenarios of --out and the best bandwidth, nominal and over 16 held-out draws)")
     ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
     ap.add_argument("--json", help="write all numbers to this JSON file")
     ap.add_argument("--out", help="folder for the tuned scenarios (tuned_nominal.toml, tuned_robust.toml)")
@@ -100,7 +102,25 @@ def main(argv=None):
     text = sc.source if a.t_end is None else sc.source.replace(f"t_end = {sc.horizon.t_end}", f"t_end = {a.t_end}")
     sc = scenario.parse(text)
     out = {"t_end_s": sc.horizon.t_end}
+    parts = set(a.parts.split(","))
+    if not parts <= {"costs", "scan", "tune", "compare"}:
+        ap.error(f"--parts {a.parts!r}: allowed costs, scan, tune, compare")
     print(f"{a.case}, {sc.horizon.t_end:g} s horizon")
+    if "costs" in parts:
+        _costs(a, text, out)
+    if "scan" in parts:
+        _scan(a, text, out)
+    if "tune" in parts:
+        _tunes(a, sc, out)
+    if "compare" in parts:
+        _compare(a, sc, out)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(out, fh, indent=1, default=str)
+    return 0
+
+
+def _costs(a, text, out):
     print(f"{'gains':>6}{'forward s':>11}{'adjoint s':>11}{'ratio':>7}{'fsens s':>10}{'ratio':>7}{'fsens vs adj':>14}")
     out["costs"] = []
     for params in (FIVE, SEVEN):
@@ -108,6 +128,9 @@ def main(argv=None):
         out["costs"].append(c)
         print(f"{c['gains']:>6}{c['forward_s']:>11.3f}{c['adjoint_s']:>11.3f}{c['adjoint_ratio']:>7.2f}"
               f"{c['fsens_s']:>10.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>14.2e}")
+
+
+def _scan(a, text, out):
     s = scan(text, a.case, points=a.scan_points)
     out["scan"] = s
     print(f"scan of {s['path']} over ±1 % ({a.scan_points} points): J spread {100 * s['J_spread_rel']:.3g} %, "
@@ -115,7 +138,10 @@ def main(argv=None):
           f"{100 * s['smooth_fraction']:.0f} %")
     if a.fig:
         plot_scan(s, f"{a.fig}/tune_scan.png")
-    runs = [] if a.no_tune else [("nominal", None)] + ([("robust", a.robust)] if a.robust else [])
+
+
+def _tunes(a, sc, out):
+    runs = [("nominal", None)] + ([("robust", a.robust)] if a.robust else [])
     print(f"{'tune':>8}{'draws':>7}{'wall s':>9}{'iterations':>12}{'rms before':>12}{'rms after':>12}{'obj after':>12}")
     for label, n in runs:
         r = tune(sc, a.case, robust=n, starts=a.starts, max_iter=a.max_iter)
@@ -128,10 +154,21 @@ def main(argv=None):
                                         "validation", "params", "gradient_check")}
         print(f"{label:>8}{n or 1:>7}{s['wall_s']:>9.1f}{s['iterations']:>12}{s['rms_before_rad']:>12.4g}"
               f"{s['rms_after_rad']:>12.4g}{s['objective_rms_after_rad']:>12.4g}")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=1, default=str)
-    return 0
+
+
+def _compare(a, sc, out):
+    import os
+
+    tuned = {}
+    for label in ("nominal", "robust"):
+        path = f"{a.out}/tuned_{label}.toml" if a.out else None
+        if path and os.path.exists(path):
+            tuned[f"{label}-tuned"] = scenario.load(path).case(a.case)
+    md, (fig, _), rows = report_section(sc, a.case, tuned)
+    print(md)
+    out["compare"] = [{k: v for k, v in r.items() if k != "case"} for r in rows]
+    if a.fig:
+        fig.savefig(f"{a.fig}/tune_compare.png", dpi=120)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,11 @@ def test_bench_tune_tiny(tmp_path, capsys):
     spec.loader.exec_module(mod)
     out = tmp_path / "b.json"
     assert mod.main(["--t-end", "1.0", "--repeat", "1", "--scan-points", "3", "--starts", "1", "--max-iter", "1",
-                     "--robust", "2", "--fig", str(tmp_path), "--json", str(out)]) == 0
+                     "--robust", "2", "--fig", str(tmp_path), "--json", str(out), "--out", str(tmp_path),
+                     "--parts", "costs,scan,tune,compare"]) == 0
     s = json.loads(out.read_text())
     assert [c["gains"] for c in s["costs"]] == [5, 7]
     assert s["robust"]["rms_after_rad"] > 0 and (tmp_path / "tune_scan.png").exists()
+    assert [r["gains"] for r in s["compare"]] == ["paper", "nominal-tuned", "robust-tuned", "best bandwidth"]
+    assert (tmp_path / "tune_compare.png").exists()
     assert "adjoint" in capsys.readouterr().out
