@@ -17,7 +17,7 @@ from frictionlab.errors import ConfigError
 from frictionlab.loop.closed import simulate
 from frictionlab.tuning import constraints as cons
 from frictionlab.tuning import space as sp
-from frictionlab.tuning.draws import friction_draws
+from frictionlab.tuning.draws import plant_draws
 from frictionlab.tuning.objective import Problem, built
 from frictionlab.tuning.toml_out import dumps, tuned_toml
 from frictionlab.tuning.tune import gradient_check
@@ -124,10 +124,11 @@ def test_cli_bad_input(capsys, argv, words):
 
 
 def test_friction_draws_are_seeded_and_valid(paper):
-    a = friction_draws(paper.plant.friction, 16, 3)
-    assert a == friction_draws(paper.plant.friction, 16, 3)
-    assert a != friction_draws(paper.plant.friction, 16, 4)
-    for fr in a:
+    ranges = {f"friction.{k}": (-0.3, 0.3) for k in ("Fc", "Fs", "sigma0", "sigma1", "vs")}
+    a = plant_draws(paper.plant, 16, 3, ranges)
+    assert a == plant_draws(paper.plant, 16, 3, ranges)
+    assert a != plant_draws(paper.plant, 16, 4, ranges)
+    for fr in (p.friction for p in a):
         assert fr.Fc <= fr.Fs
         for k in ("Fc", "Fs", "sigma0", "sigma1", "vs"):
             assert 0.7 <= getattr(fr, k) / getattr(paper.plant.friction, k) <= 1.3
@@ -250,3 +251,12 @@ def test_report_section(paper):
     ref = simulate(sc.plant, sc.reference, sc.case("npd_nl_rej"), horizon=sc.horizon, tol=sc.tolerances)
     assert rows[0]["rms_nominal_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=1e-12)
     assert len(axes) == 2
+
+
+def test_draws_follow_a_robustness_preset_when_it_ships(paper):
+    """With the sweep preset's ranges (±50 % friction, ±20 % m) the plant's m moves too."""
+    ranges = {"friction.Fc": (-0.5, 0.5), "friction.Fs": (-0.5, 0.5), "plant.m": (-0.2, 0.2)}
+    ps = plant_draws(paper.plant, 32, 1, ranges)
+    ms = np.array([p.m for p in ps]) / paper.plant.m
+    assert 0.8 <= ms.min() < 0.95 and 1.05 < ms.max() <= 1.2
+    assert all(p.friction.sigma0 == paper.plant.friction.sigma0 for p in ps)

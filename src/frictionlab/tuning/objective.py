@@ -27,7 +27,7 @@ from .. import scenario as scen
 from ..errors import IntegrationError
 from ..integrate import Horizon
 from ..loop.parametric import PARAM_NAMES, loop_function, param_vector, structure_of
-from ..model.friction import LuGre
+from ..model.plant import Plant
 from . import space as sp
 
 MAX_STEPS = 2_000_000
@@ -38,18 +38,18 @@ _CTRL = [PARAM_NAMES.index(f"controller.{k}") for k in sp.CTRL_ORDER]
 @dataclass(frozen=True)
 class Problem:
     """Plain data of one tuning problem: the scenario TOML text, the case, the tuned gains
-    (``params``: the --params text or None for the default; ``bandwidth``), the friction laws
-    to average over (empty: the scenario's own), and the effort weight w_u."""
+    (``params``: the --params text or None for the default; ``bandwidth``), the plants to
+    average over (empty: the scenario's own), and the effort weight w_u."""
 
     scenario_text: str
     case: str
     params: str | None = None
     bandwidth: bool = False
-    frictions: tuple = ()
+    plants: tuple = ()
     effort_weight: float = 0.0
 
-    def draws(self, sc) -> tuple[LuGre, ...]:
-        return self.frictions or (sc.plant.friction,)
+    def draws(self, sc) -> tuple[Plant, ...]:
+        return self.plants or (sc.plant,)
 
 
 @functools.lru_cache(maxsize=4)
@@ -71,8 +71,8 @@ def built(problem: Problem):
     po, pc = sp.loop_gains(space, case, theta)
     nx = 6 if case.observer is not None else 3
     fs, fgs = [], []
-    for k, fr in enumerate(problem.draws(sc)):
-        p_num = param_vector(replace(sc.plant, friction=fr), case, sc.actuator)
+    for k, plant in enumerate(problem.draws(sc)):
+        p_num = param_vector(plant, case, sc.actuator)
         entries = [ca.MX(v) for v in p_num]
         for i, j in enumerate(_OBS):
             entries[j] = po[i]

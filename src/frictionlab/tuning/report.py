@@ -5,7 +5,6 @@
 case and the tuned gain sets (``TuneResult``s or cases), get markdown and a figure back.
 """
 
-import dataclasses
 import math
 from concurrent.futures import ProcessPoolExecutor
 
@@ -14,7 +13,7 @@ import numpy as np
 from .. import scenario as scen
 from ..loop.closed import simulate
 from . import space as sp
-from .draws import HELD_OUT_OFFSET, friction_draws
+from .draws import HELD_OUT_OFFSET, distribution, plant_draws
 
 #: The bandwidth sweep: factors on the (ω_o, ω_c) that match the scenario's gains.
 SWEEP_FACTORS = (0.5, 1.0, 2.0, 4.0, 8.0)
@@ -22,8 +21,8 @@ COMPARE_DRAWS = 16
 
 
 def _rms(args) -> float:
-    sc, case, friction = args
-    plant = sc.plant if friction is None else dataclasses.replace(sc.plant, friction=friction)
+    sc, case, plant = args
+    plant = sc.plant if plant is None else plant
     try:
         return simulate(plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances,
                         actuator=sc.actuator).metrics["rms_rad"]
@@ -59,7 +58,7 @@ def _raw(sc):
 
 def compare(sc, variants: dict, *, draws: int = COMPARE_DRAWS, seed: int = 0, workers: int = 2) -> list[dict]:
     """Per gain set: RMS on the nominal plant, mean and worst over held-out friction draws."""
-    frs = friction_draws(sc.plant.friction, draws, seed + HELD_OUT_OFFSET)
+    frs = plant_draws(sc.plant, draws, seed + HELD_OUT_OFFSET)
     tasks, index = [], []
     for label, case in variants.items():
         for fr in [None, *frs]:
@@ -99,7 +98,7 @@ def report_section(sc, case_name: str, tuned: dict, *, bound_rms: float | None =
     rows = compare(sc, variants, draws=draws, seed=seed, workers=workers)
     lines = ["## Tuned gains", "",
              f"Case `{case_name}`: RMS tracking error on the nominal plant and over {draws} held-out friction "
-             f"draws (±30 % on Fc, Fs, σ0, σ1, vs; seed {seed + HELD_OUT_OFFSET}). Best bandwidth: "
+             f"draws ({distribution()[1]}; seed {seed + HELD_OUT_OFFSET}). Best bandwidth: "
              f"ω_o = {best_bw['w_o']:.3g}, ω_c = {best_bw['w_c']:.3g} rad/s from a {len(sweep)}-point sweep.", "",
              "| gains | values | nominal [mrad] | draws mean [mrad] | draws worst [mrad] |", "|---|---|---|---|---|"]
     for r in rows:

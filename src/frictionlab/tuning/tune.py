@@ -12,7 +12,7 @@ from ..loop.closed import simulate
 from . import constraints as cons
 from . import optimise as op
 from . import space as sp
-from .draws import check_count, friction_draws
+from .draws import check_count, distribution, plant_draws
 from .objective import Evaluator, Problem, built, default_workers, evaluate_draw
 from .toml_out import tuned_toml
 from .validate import overfitting, validate
@@ -51,7 +51,7 @@ class TuneResult:
                 "case": self.case, "robust_draws": self.robust, "bandwidth": self.bandwidth,
                 "objective_rms_before_rad": math.sqrt(self.objective_before),
                 "objective_rms_after_rad": math.sqrt(self.objective_after),
-                "overfitting": overfitting(self.validation), "gradient_detail": self.gradient_detail,
+                "overfitting": overfitting(self.validation), "draw_distribution": distribution()[1], "gradient_detail": self.gradient_detail,
                 "starts": self.starts, "costs": self.costs}
 
 
@@ -105,12 +105,12 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
 
         raise ConfigError(f"--seed = {seed!r} is invalid: must be an integer >= 0")
     case = sc.case(case_name)
-    frictions = tuple(friction_draws(sc.plant.friction, robust, seed)) if robust else ()
-    problem = Problem(sc.source, case_name, params, bandwidth, frictions, float(effort_weight))
+    plants = tuple(plant_draws(sc.plant, robust, seed)) if robust else ()
+    problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight))
     _, case, space, _, _ = built(problem)
     say = progress or (lambda s: None)
 
-    n_workers = workers or (default_workers(len(frictions)) if frictions else 1)
+    n_workers = workers or (default_workers(len(plants)) if plants else 1)
     Ts = sc.sampling.Ts if sc.sampling is not None else cons.VALIDATION_TS
     opts = op.Options(starts=starts, max_iter=max_iter, seed=seed, Ts=Ts)
     with Evaluator(problem, workers=n_workers) as ev:

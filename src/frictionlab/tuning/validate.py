@@ -5,15 +5,14 @@ loop), not through the tuner's parametric loop, so a tuner bug cannot validate i
 
 * ``step``: a smoothed (quintic) 0.5 rad step, 3 s;
 * ``sine_0.5rad_0.2Hz`` and ``sine_0.05rad_1Hz``: two amplitudes and frequencies, 10 s and 5 s;
-* ``friction_draw_<i>``: the scenario's reference on friction laws drawn with a seed the robust
-  tuner never uses (seed + HELD_OUT_OFFSET);
+* ``friction_draw_<i>``: the scenario's reference on plants drawn (``draws``) with a seed the
+  robust tuner never uses (seed + HELD_OUT_OFFSET);
 * ``sampled_10kHz_2^16``: the scenario's reference through the sampled loop at 10 kHz with a
   2^16-count encoder (Euler observer).
 
 A run whose RMS rises after tuning is flagged as overfitting.
 """
 
-import dataclasses
 import math
 
 from ..errors import ConfigError, IntegrationError
@@ -21,7 +20,7 @@ from ..integrate import Horizon
 from ..loop.closed import simulate
 from ..model.reference import Sine, Step
 from ..sampled.loop import simulate_sampled
-from .draws import HELD_OUT_OFFSET, friction_draws
+from .draws import HELD_OUT_OFFSET, plant_draws
 
 HELD_OUT_DRAWS = 4
 SAMPLED_TS = 1e-4
@@ -36,15 +35,15 @@ def held_out_runs(sc, *, seed: int = 0, draws: int = HELD_OUT_DRAWS) -> list[dic
         {"name": "sine_0.5rad_0.2Hz", "reference": Sine(amplitude=0.5, frequency=0.2), "horizon": Horizon(10.0, dt)},
         {"name": "sine_0.05rad_1Hz", "reference": Sine(amplitude=0.05, frequency=1.0), "horizon": Horizon(5.0, dt)},
     ]
-    for i, fr in enumerate(friction_draws(sc.plant.friction, draws, seed + HELD_OUT_OFFSET)):
-        runs.append({"name": f"friction_draw_{i}", "reference": sc.reference, "horizon": sc.horizon, "friction": fr})
+    for i, plant in enumerate(plant_draws(sc.plant, draws, seed + HELD_OUT_OFFSET)):
+        runs.append({"name": f"friction_draw_{i}", "reference": sc.reference, "horizon": sc.horizon, "plant": plant})
     runs.append({"name": "sampled_10kHz_2^16", "reference": sc.reference, "horizon": sc.horizon, "sampled": True})
     return runs
 
 
 def run_rms(sc, case, run: dict) -> float:
     """RMS tracking error [rad] of one held-out run; NaN when the loop is unstable or diverges."""
-    plant = sc.plant if "friction" not in run else dataclasses.replace(sc.plant, friction=run["friction"])
+    plant = run.get("plant", sc.plant)
     try:
         if run.get("sampled"):
             res = simulate_sampled(plant, run["reference"], case, Ts=SAMPLED_TS, horizon=run["horizon"],
