@@ -17,6 +17,6 @@ def test_bench_tune_tiny(tmp_path, capsys):
     s = json.loads(out.read_text())
     assert [c["gains"] for c in s["costs"]] == [5, 7]
     assert s["robust"]["rms_after_rad"] > 0 and (tmp_path / "tune_scan.png").exists()
-    assert [r["gains"] for r in s["compare"]] == ["paper", "nominal-tuned", "robust-tuned", "best bandwidth"]
+    assert [r["gains"] for r in s["compare"]][:4] == ["paper", "nominal-tuned", "robust-tuned", "best bandwidth"]
     assert (tmp_path / "tune_compare.png").exists()
     assert "adjoint" in capsys.readouterr().out

@@ -12,18 +12,25 @@ import numpy as np
 
 from .. import scenario as scen
 from ..loop.closed import simulate
+from ..sampled.loop import simulate_sampled
 from . import space as sp
+from .constraints import VALIDATION_TS
 from .draws import HELD_OUT_OFFSET, distribution, plant_draws
+from .optimise import constraint_function
+from .validate import SAMPLED_COUNTS, SAMPLED_TS
 
 #: The bandwidth sweep: factors on the (ω_o, ω_c) that match the scenario's gains.
-SWEEP_FACTORS = (0.5, 1.0, 2.0, 4.0, 8.0)
+SWEEP_FACTORS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 COMPARE_DRAWS = 16
 
 
 def _rms(args) -> float:
     sc, case, plant = args
-    plant = sc.plant if plant is None else plant
     try:
+        if plant == "sampled":
+            return simulate_sampled(sc.plant, sc.reference, case, Ts=SAMPLED_TS, horizon=sc.horizon,
+                                    encoder_counts=SAMPLED_COUNTS, actuator=sc.actuator).metrics["rms_rad"]
+        plant = sc.plant if plant is None else plant
         return simulate(plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances,
                         actuator=sc.actuator).metrics["rms_rad"]
     except Exception:  # an unstable gain set is a result here (NaN), not a failure of the study
@@ -38,7 +45,9 @@ def _map(tasks, workers):
 
 
 def bandwidth_sweep(sc, case_name: str, *, factors=SWEEP_FACTORS, workers: int = 2) -> list[dict]:
-    """RMS [rad] on the nominal plant over a grid of (ω_o, ω_c) around the matching values."""
+    """RMS [rad] on the nominal plant over a grid of (ω_o, ω_c) from the matching values up, and
+    whether each point satisfies the tuner's constraints (``feasible``: the same stability
+    margins and Euler steps the tuner imposes, so the best bandwidth is chosen fairly)."""
     case = sc.case(case_name)
     space = sp.make_space(_raw(sc), case, case_name, None, bandwidth=True)
     w0 = np.array(space.start)
@@ -46,8 +55,10 @@ def bandwidth_sweep(sc, case_name: str, *, factors=SWEEP_FACTORS, workers: int =
     thetas = [np.log(w0 * (np.array([fo, fc]) if w0.size == 2 else np.array([fc]))) for fo, fc in grid]
     cases = [sp.apply(case, space, th) for th in thetas]
     rms = _map([(sc, c, None) for c in cases], workers)
+    g = constraint_function(space, case, sc.sampling.Ts if sc.sampling is not None else VALIDATION_TS)
+    feasible = [bool(np.all(np.asarray(g(th)).ravel() >= 0)) for th in thetas]
     return [{"w_o": float(np.exp(th[0])) if w0.size == 2 else math.nan, "w_c": float(np.exp(th[-1])), "rms_rad": r,
-             "case": c} for th, c, r in zip(thetas, cases, rms)]
+             "feasible": f, "case": c} for th, c, r, f in zip(thetas, cases, rms, feasible)]
 
 
 def _raw(sc):
@@ -57,20 +68,26 @@ def _raw(sc):
 
 
 def compare(sc, variants: dict, *, draws: int = COMPARE_DRAWS, seed: int = 0, workers: int = 2) -> list[dict]:
-    """Per gain set: RMS on the nominal plant, mean and worst over held-out friction draws."""
+    """Per gain set: RMS on the nominal plant, mean and worst over held-out plant draws, and the
+    sampled loop at 10 kHz with a 2^16 encoder (NaN: unstable or diverged)."""
     frs = plant_draws(sc.plant, draws, seed + HELD_OUT_OFFSET)
     tasks, index = [], []
     for label, case in variants.items():
-        for fr in [None, *frs]:
+        for fr in [None, "sampled", *frs]:
             tasks.append((sc, case, fr))
             index.append(label)
     rms = np.array(_map(tasks, workers))
     rows = []
     for label, case in variants.items():
         r = rms[[i for i, lab in enumerate(index) if lab == label]]
-        rows.append({"gains": label, "rms_nominal_rad": float(r[0]), "rms_draws_mean_rad": float(np.mean(r[1:])),
-                     "rms_draws_worst_rad": float(np.max(r[1:])), "rms_draws": r[1:].tolist(), "case": case})
+        rows.append({"gains": label, "rms_nominal_rad": float(r[0]), "rms_sampled_rad": float(r[1]),
+                     "rms_draws_mean_rad": float(np.mean(r[2:])), "rms_draws_worst_rad": float(np.max(r[2:])),
+                     "rms_draws": r[2:].tolist(), "case": case})
     return rows
+
+
+def _mrad(v: float) -> str:
+    return "diverged" if not np.isfinite(v) else f"{1e3 * v:.3f}"
 
 
 def _gains_text(case) -> str:
@@ -92,20 +109,27 @@ def report_section(sc, case_name: str, tuned: dict, *, bound_rms: float | None =
     for label, t in tuned.items():
         variants[label] = t if not hasattr(t, "toml") else scen.parse(t.toml).case(case_name)
     sweep = bandwidth_sweep(sc, case_name, workers=workers)
-    ok = [r for r in sweep if np.isfinite(r["rms_rad"])]
-    best_bw = min(ok, key=lambda r: r["rms_rad"])
+    best_bw = min((r for r in sweep if np.isfinite(r["rms_rad"]) and r["feasible"]), key=lambda r: r["rms_rad"])
+    best_any = min((r for r in sweep if np.isfinite(r["rms_rad"])), key=lambda r: r["rms_rad"])
     variants["best bandwidth"] = best_bw["case"]
+    if best_any is not best_bw:
+        variants["best bandwidth, unconstrained"] = best_any["case"]
     rows = compare(sc, variants, draws=draws, seed=seed, workers=workers)
     lines = ["## Tuned gains", "",
              f"Case `{case_name}`: RMS tracking error on the nominal plant and over {draws} held-out friction "
-             f"draws ({distribution()[1]}; seed {seed + HELD_OUT_OFFSET}). Best bandwidth: "
-             f"ω_o = {best_bw['w_o']:.3g}, ω_c = {best_bw['w_c']:.3g} rad/s from a {len(sweep)}-point sweep.", "",
-             "| gains | values | nominal [mrad] | draws mean [mrad] | draws worst [mrad] |", "|---|---|---|---|---|"]
+             f"draws ({distribution()[1]}; seed {seed + HELD_OUT_OFFSET}), and in the sampled loop at 10 kHz "
+             f"with a 2^16 encoder. Best bandwidth: ω_o = {best_bw['w_o']:.3g}, ω_c = {best_bw['w_c']:.3g} rad/s, "
+             f"the best of a {len(sweep)}-point sweep that satisfies the tuner's stability constraints"
+             + ("" if best_any is best_bw else f" (unconstrained best: ω_o = {best_any['w_o']:.3g}, "
+                f"ω_c = {best_any['w_c']:.3g} rad/s)") + ".", "",
+             "| gains | values | nominal [mrad] | draws mean [mrad] | draws worst [mrad] | sampled 10 kHz [mrad] |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['gains']} | {_gains_text(r['case'])} | {1e3 * r['rms_nominal_rad']:.3f} | "
-                     f"{1e3 * r['rms_draws_mean_rad']:.3f} | {1e3 * r['rms_draws_worst_rad']:.3f} |")
+                     f"{1e3 * r['rms_draws_mean_rad']:.3f} | {1e3 * r['rms_draws_worst_rad']:.3f} | "
+                     f"{_mrad(r['rms_sampled_rad'])} |")
     if bound_rms is not None:
-        lines.append(f"| optimal-control bound | (any controller, friction known) | {1e3 * bound_rms:.3g} | | |")
+        lines.append(f"| optimal-control bound | (any controller, friction known) | {1e3 * bound_rms:.3g} | | | |")
     fig, axes = plot_comparison(rows, sweep)
     return "\n".join(lines) + "\n", (fig, axes), rows
 
@@ -132,8 +156,10 @@ def plot_comparison(rows, sweep):
     wo = sorted({r["w_o"] for r in sweep})
     wc = sorted({r["w_c"] for r in sweep})
     Z = np.full((len(wo), len(wc)), np.nan)
+    F = np.zeros((len(wo), len(wc)), dtype=bool)
     for r in sweep:
         Z[wo.index(r["w_o"]), wc.index(r["w_c"])] = 1e3 * r["rms_rad"]
+        F[wo.index(r["w_o"]), wc.index(r["w_c"])] = r["feasible"]
     im = ax.imshow(np.log10(Z), origin="lower", aspect="auto", cmap="viridis")
     ax.set_xticks(range(len(wc)), [f"{w:.3g}" for w in wc])
     ax.set_yticks(range(len(wo)), [f"{w:.3g}" for w in wo])
@@ -141,10 +167,10 @@ def plot_comparison(rows, sweep):
     ax.set_ylabel("ω_o [rad/s]")
     for i in range(len(wo)):
         for j in range(len(wc)):
-            ax.text(j, i, "unstable" if np.isnan(Z[i, j]) else f"{Z[i, j]:.2g}", ha="center", va="center",
-                    fontsize=7, color="w")
+            ax.text(j, i, "unstable" if np.isnan(Z[i, j]) else f"{Z[i, j]:.2g}" + ("" if F[i, j] else "*"),
+                    ha="center", va="center", fontsize=7, color="w")
     fig.colorbar(im, ax=ax, label="log10 RMS [mrad]")
-    ax.set_title("bandwidth sweep, nominal plant")
+    ax.set_title("bandwidth sweep, nominal plant (*: violates the tuner's constraints)")
     return fig, axes
 
 
