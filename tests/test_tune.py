@@ -260,3 +260,20 @@ def test_draws_follow_a_robustness_preset_when_it_ships(paper):
     ms = np.array([p.m for p in ps]) / paper.plant.m
     assert 0.8 <= ms.min() < 0.95 and 1.05 < ms.max() <= 1.2
     assert all(p.friction.sigma0 == paper.plant.friction.sigma0 for p in ps)
+
+
+@pytest.mark.slow
+def test_stick_slip_events_make_J_piecewise_smooth(paper):
+    """Measured on the paper's 20 s run (docs/tune.md, scripts/bench_tune.py): along l1 below the
+    paper's value J is smooth and the adjoint matches secants; just above it a stick-slip event
+    moves J by more than 5 % within a 0.05 % change of l1, which no derivative at either end
+    predicts."""
+    problem = Problem(paper.source, "npd_nl_rej", "observers.nonlinear.l1")
+    _, _, space, _, fgs = built(problem)
+    th0 = space.theta0[0]
+    smooth = [(d, *map(float, fgs[0](th0 + d))) for d in (-0.0100, -0.0095, -0.0090)]
+    for (d1, J1, G1), (d2, J2, G2) in zip(smooth, smooth[1:]):
+        assert (J2 - J1) / (d2 - d1) == pytest.approx(0.5 * (G1 + G2), rel=0.1)
+    event = [(d, float(fgs[0](th0 + d)[0])) for d in np.arange(0.0, 0.0031, 0.0005)]
+    steps = [abs(J2 - J1) / J1 for (_, J1), (_, J2) in zip(event, event[1:])]
+    assert max(steps) > 0.05, event
