@@ -148,7 +148,7 @@ def plot_comparison(rows, sweep):
         ax.scatter(np.full(len(r["rms_draws"]), i) + 0.08, 1e3 * np.array(r["rms_draws"]), s=10, color="0.6")
     ax.bar(x - 0.15, [1e3 * r["rms_nominal_rad"] for r in rows], 0.3, label="nominal plant")
     ax.bar(x + 0.15, [1e3 * r["rms_draws_mean_rad"] for r in rows], 0.3, label="mean over draws (dots: each)")
-    ax.set_xticks(x, [r["gains"] for r in rows])
+    ax.set_xticks(x, [r["gains"].replace(", ", "\n") for r in rows], rotation=20, ha="right", fontsize=8)
     ax.set_yscale("log")
     ax.set_ylabel("RMS tracking error [mrad]")
     ax.legend(fontsize=8)
