@@ -98,8 +98,10 @@ def cvodes(name: str, dae: dict | ca.Function, tgrid: np.ndarray, tol: Tolerance
 
     dae: a dict of SX expressions, or a Function (t, x, z, p, u) -> (ode, alg, quad, zero), e.g.
     a compiled one (``frictionlab.compiled``)."""
+    # SUNDIALS' own stderr messages (e.g. mxstep at a tuner's trial point) are off: every
+    # failure raises IntegrationError with the case, the time and CVODES' flag instead.
     opts = {"abstol": tol.atol, "reltol": tol.rtol, "max_num_steps": tol.max_num_steps,
-            "show_eval_warnings": False, **extra}
+            "show_eval_warnings": False, "disable_internal_warnings": True, **extra}
     if math.isfinite(tol.max_step):
         opts["max_step_size"] = float(tol.max_step)
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
