@@ -54,3 +54,19 @@ def test_bad_case_parameters(kw, field):
 def test_bad_observer_gain():
     with pytest.raises(ConfigError, match="k"):
         LuGreObserver(k=-1.0)
+
+
+def test_rate_limit_is_applied(paper):
+    """Under |du/dt| <= 2 N·m/s the applied torque's slope on the 1 ms grid never exceeds the limit
+    and its peak never exceeds u_max (0.1 % slack, the limits' tolerance everywhere: the applied
+    torque is an integrated state, 1.6e-8 N·m over u_max measured), and the loop changes."""
+    case = ModelBasedCase("mb", LuGreObserver(paper.plant.friction, k=1.0), m=paper.plant.m)
+    hz = Horizon(3.0, 1e-3)
+    free = simulate_model_based(paper.plant, paper.reference, case, horizon=hz, actuator=Actuator(u_max=0.4))
+    lim = simulate_model_based(paper.plant, paper.reference, case, horizon=hz, actuator=Actuator(u_max=0.4, rate_max=2.0))
+    slope = np.abs(np.diff(lim.u) / np.diff(lim.t))
+    assert np.max(slope) <= 2.0 * (1 + 1e-3)
+    assert np.max(np.abs(lim.u)) <= 0.4 * (1 + 1e-3)
+    # The unlimited loop needs more than 2 N·m/s somewhere (else the test would not test the limit).
+    assert np.max(np.abs(np.diff(free.u) / np.diff(free.t))) > 4.0
+    assert lim.metrics["rms_rad"] != pytest.approx(free.metrics["rms_rad"], rel=1e-3)

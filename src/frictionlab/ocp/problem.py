@@ -48,7 +48,10 @@ class BoundOptions:
     intervals are this many times shorter where the reference is slow, |ẋ_r| < refine_speed
     [rad/s] (None: 3·vs of the plant), keeping N in all (1: uniform; a held torque always uses
     the uniform mesh); sequence: solve first on N/2^sequence intervals, then halve every interval
-    ``sequence`` times, each solve starting from the last (0: solve on N directly; not with hold).
+    ``sequence`` times, each solve starting from the last (0: solve on N directly; not with hold);
+    stop_after, stop_margin: a start is stopped once, after ``stop_after`` iterations at the target
+    ε_v, its RMS is above (1 + stop_margin) times the best RMS a finished start reached
+    (stop_after = 0: never stop a start; ``ipopt.StopRule``).
     """
 
     N: int = 2000
@@ -64,6 +67,8 @@ class BoundOptions:
     refine: float = 4.0
     refine_speed: float | None = None
     sequence: int = 1
+    stop_after: int = 50
+    stop_margin: float = 0.25
 
     def __post_init__(self):
         _positive_int("N", self.N)
@@ -84,6 +89,8 @@ class BoundOptions:
         if self.refine_speed is not None:
             _positive_float("refine_speed", self.refine_speed)
         _positive_int("sequence", self.sequence, 0)
+        _positive_int("stop_after", self.stop_after, 0)
+        _positive_float("stop_margin", self.stop_margin)
         if self.hold is None and self.N % 2**self.sequence:
             raise ConfigError(f"BoundOptions.sequence = {self.sequence!r} is invalid with N = {self.N!r}: N must be "
                               f"divisible by 2^sequence = {2**self.sequence}")
