@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from frictionlab.errors import ConfigError
-from frictionlab.integrate import Horizon
+from frictionlab.integrate import Horizon, Tolerances
 from frictionlab.loop import simulate
 from frictionlab.model import LuGre, Plant
 from frictionlab.model.actuator import Actuator
@@ -195,11 +195,83 @@ def test_replay_and_mesh_verification_where_the_rate_limit_binds(paper):
     at N = 200 / 400 / 800 (h = 10 / 5 / 2.5 ms), replay ratio 1.0000, mesh change 0.09 %."""
     ref = Expression("0.25*(1-cos(pi*t))")
     res = bound(paper.plant, ref, t_end=2.0, opts=BoundOptions(N=400, u_max=0.4, rate_max=5.0), starts=("homotopy",),
-                tol=paper.tolerances)
+                tol=paper.tolerances, mesh_check=True)
     assert res.binding == ["rate_max"]
     assert res.peak_rate <= 5.0 * (1 + 1e-6)
-    assert abs(res.replay_stabilised["ratio"] - 1) <= 0.1
     assert res.mesh["status"] == "Solve_Succeeded" and res.mesh["rel_change"] < 0.05
+    # The optimum rides the rate limit, so a stabiliser whose torque goes through the same
+    # rate-limited actuator has no slew left: its replay fails (measured 0.85 rad, ratio 4e3) and
+    # the number is not called verified; the back-off optimum (rate x 0.9, 2.75e-4 rad) replays
+    # within 0.1 % inside both limits, and that is the achievable value.
+    assert not res.verified
+    bo = res.replay_backoff
+    assert bo["limits_backed_off"] == ["rate_max"] and bo["rate_max_Nm_per_s"] == pytest.approx(4.5)
+    assert abs(bo["ratio"] - 1) <= 0.1
+    assert res.rms_achievable_rad == bo["rms_replay_rad"] and res.achievable_from == "backoff"
+    assert res.rms_achievable_rad >= res.rms_bound_rad
+
+
+def _replay_limits_ok(rec, u_max, rate_max):
+    """Independent check of a replay's reported peaks against the limits (0.1 %)."""
+    return rec["peak_torque_Nm"] <= u_max * 1.001 and rec["peak_rate_Nm_per_s"] <= rate_max * 1.001
+
+
+@pytest.mark.parametrize("u_max, rate_max", [(0.4, 5.0), (0.3, math.inf), (0.3, 4.0)])
+def test_every_replay_reported_achievable_stays_inside_both_limits(paper, u_max, rate_max):
+    """Whatever rms_achievable_rad reports must come from a replay that stayed inside |u| <= u_max
+    and |du/dt| <= rate_max; the replay's applied torque is re-derived here independently from
+    its states (the actuator's torque state, or the saturated command) on a 1 ms grid."""
+    from frictionlab.ocp.replay import replay
+    from frictionlab.ocp.verify import stabilised_gains
+
+    ref = Expression("0.25*(1-cos(pi*t))")
+    res = bound(paper.plant, ref, t_end=2.0, opts=BoundOptions(N=200, u_max=u_max, rate_max=rate_max),
+                starts=("inverse_dynamics",), tol=paper.tolerances)
+    s = res.summary()
+    reps = {"stabilised": res.replay_stabilised, "backoff": res.replay_backoff}
+    for name, rec in reps.items():
+        if rec and "peak_torque_Nm" in rec:
+            assert rec["within_limits"] == _replay_limits_ok(rec, u_max, rate_max)
+    if s["rms_achievable_rad"] is None:
+        assert s["achievable_reason"]
+    else:
+        rec = reps[s["achievable_from"]]
+        assert rec["within_limits"] and _replay_limits_ok(rec, u_max, rate_max)
+    # Independent re-derivation on the stabilised replay: its applied torque, differenced on the
+    # mesh, never slews faster than the limit nor exceeds u_max.
+    tr = res.transcription
+    X, U = tr.unpack(res.w)
+    kp, kd = stabilised_gains(paper.plant)
+    rp = replay(paper.plant, ref, tr.mesh, tr.nodes(X), tr.torque_ends(U), u_max=u_max, rate_max=rate_max, kp=kp,
+                kd=kd, tol=paper.tolerances)
+    assert rp["peak_torque_Nm"] <= u_max * 1.001
+    if math.isfinite(rate_max):
+        assert rp["peak_rate_Nm_per_s"] <= rate_max * 1.001
+
+
+def test_replay_rate_limited_actuator_against_an_explicit_slew():
+    """Frictionless plant, a torque that asks for a jump: the replayed applied torque must follow
+    the rate-limited ramp (slope rate_max) that an explicit slew computes, so the final position
+    matches the closed form of the ramped torque (double integral of min(rate t, U)/m)."""
+    from frictionlab.ocp.collocation import Mesh
+    from frictionlab.ocp.replay import replay
+
+    plant, T, N, U0, rate = Plant(m=M, friction=FRICTIONLESS), 0.2, 20, 0.01, 0.1
+    mesh = Mesh(t_end=T, N=N, d=3, per=1, linear=True)
+    # The optimiser's torque: 0 at t = 0, then U0 from the first node on (a jump over 10 ms).
+    u_nodes = np.r_[0.0, np.full(N, U0)]
+    X_nodes = np.zeros((3, N, 4))
+    rp = replay(plant, Expression("0*t"), mesh, X_nodes, (u_nodes[:-1], u_nodes[1:]), u_max=1.0, rate_max=rate,
+                tol=Tolerances(rtol=1e-10, atol=1e-12))
+    # The command ramps at U0/0.01 = 1 N·m/s > rate over the first interval, then holds U0: the
+    # applied torque ramps at `rate` (up to the limiter's 0.1 ms lag) and reaches U0 at t = 0.1 s.
+    assert rp["peak_rate_Nm_per_s"] <= rate * (1 + 1e-6)
+    assert rp["peak_rate_Nm_per_s"] == pytest.approx(rate, rel=1e-3)
+    t1 = U0 / rate
+    # x(T) for u = rate·t up to t1, U0 after: ∫∫ u/m.
+    xT = (rate * t1**3 / 6 + rate * t1**2 / 2 * (T - t1) + U0 * (T - t1) ** 2 / 2) / M
+    # Lag 1e-4 s of a ramp shifts the torque by rate·1e-4 over ~t1: relative effect ~1e-3.
+    assert rp["x"][-1] == pytest.approx(xT, rel=3e-3)
 
 
 def test_backoff_replay_where_the_torque_limit_binds(paper):
@@ -212,12 +284,27 @@ def test_backoff_replay_where_the_torque_limit_binds(paper):
     assert abs(tight.replay_backoff["ratio"] - 1) <= 0.1
 
 
+def test_below_fs_the_optimisers_value_is_refused_as_achievable(paper):
+    """u_max = 0.3 N·m < Fs: the optimum rocks the presliding mode, its stabilised replay cannot
+    follow (measured ratio ~1e2-1e3 on this 2 s problem), so the result must not call the
+    optimiser's number verified or achievable: rms_achievable_rad is the back-off replay's own
+    (different, larger) value, and the notes say so in words."""
+    res = bound(paper.plant, paper.reference, t_end=2.0, opts=BoundOptions(N=200, u_max=0.3),
+                starts=("inverse_dynamics",), tol=paper.tolerances)
+    s = res.summary()
+    assert not s["verified"] and s["certified"] is False
+    assert s["rms_best_found_rad"] == s["rms_bound_rad"]
+    assert s["rms_achievable_rad"] is not None and s["rms_achievable_rad"] != s["rms_bound_rad"]
+    assert s["achievable_from"] == "backoff" and s["rms_achievable_rad"] > s["rms_bound_rad"]
+    assert any("< Fs" in n and "NOT verified" in n and "not called achievable" in n for n in s["notes"])
+
+
 def test_bound_never_exceeds_the_closed_loops(paper):
     """A closed-loop trajectory is feasible, so the best found (from several starts, one of them
     the NPD loop's own trajectory) must not exceed any closed loop's RMS under the same limit."""
     T, u_max = 2.0, 0.3
     case = paper.case("npd_nl_rej")
-    res = bound(paper.plant, paper.reference, t_end=T, opts=BoundOptions(N=200, u_max=u_max),
+    res = bound(paper.plant, paper.reference, t_end=T, opts=BoundOptions(N=200, u_max=u_max, stop_after=0),
                 starts=("inverse_dynamics", "loop"), loop_case=case, mesh_check=False)
     assert [s["status"] for s in res.starts] == ["Solve_Succeeded"] * 2
     loops = [simulate(paper.plant, paper.reference, c, horizon=Horizon(T, 1e-3), tol=paper.tolerances,
@@ -260,14 +347,42 @@ def test_exact_tracking_feasibility_from_inverse_dynamics():
 
 @pytest.mark.slow
 def test_full_horizon_verification_under_a_binding_rate_limit(paper):
-    """The issue's targets on the paper's 20 s with N = 2000 (docs/ocp.md): under |du/dt| <= 3
-    N·m/s the stabilised replay agrees within 10 % and N = 4000 changes the bound by < 5 %.
-    Measured: 6.780e-5 rad, replay ratio 0.9996, mesh change 0.41 %; about 40 s here."""
+    """The paper's 20 s with N = 2000 (docs/ocp.md) under |du/dt| <= 3 N·m/s: N = 4000 changes the
+    bound by < 5 %, and the back-off optimum (rate x 0.9) replays within 10 % inside both limits.
+    Measured: 6.780e-5 rad, mesh change 0.41 %, back-off 1.229e-4 rad replayed at ratio 0.9993."""
     res = bound(paper.plant, paper.reference, t_end=20.0, opts=BoundOptions(N=2000, u_max=0.4, rate_max=3.0),
-                starts=("inverse_dynamics", "homotopy"), tol=paper.tolerances)
+                starts=("inverse_dynamics", "homotopy"), tol=paper.tolerances, mesh_check=True)
     assert res.binding == ["rate_max"]
-    assert abs(res.replay_stabilised["ratio"] - 1) <= 0.1
     assert res.mesh["status"] == "Solve_Succeeded" and res.mesh["rel_change"] < 0.05
+    bo = res.replay_backoff
+    assert bo["within_limits"] and abs(bo["ratio"] - 1) <= 0.1
+    assert res.rms_achievable_rad is not None and res.rms_achievable_rad >= res.rms_bound_rad
     # A closed-loop trajectory is feasible only if it obeys the rate limit, which the loops do
     # not; the NPD loop without it is still far above (7.1e-3 rad).
     assert res.rms_bound_rad < 1e-3
+
+
+def test_losing_start_is_stopped_and_parallel_starts_match_serial(paper):
+    """The NPD-loop start under a binding limit is a poor local optimum (3.7e-3 rad against 2e-4 on
+    this 2 s problem): with the stop rule it is stopped after ``stop_after`` iterations at an RMS
+    above (1 + margin) x the finished start's, and the winner is unchanged. Without the rule, two
+    spawned worker processes give exactly the serial result (same Ipopt path, same iterations)."""
+    T, case = 2.0, paper.case("npd_nl_rej")
+    opts = BoundOptions(N=200, u_max=0.3, stop_after=20)
+    res = bound(paper.plant, paper.reference, t_end=T, opts=opts, starts=("inverse_dynamics", "loop"), loop_case=case,
+                backoff=False)
+    ident, loop = res.starts
+    assert ident["status"] == "Solve_Succeeded" and loop["status"] == "User_Requested_Stop"
+    st = loop["stopped"]
+    assert st["iteration"] >= 20 and st["rms_rad"] > 1.25 * st["best_rms_rad"]
+    assert st["best_rms_rad"] == pytest.approx(ident["rms_rad"], rel=1e-12)
+    assert res.best_start == "inverse_dynamics"
+    assert res.total_iterations == sum(s["iterations"] for s in res.stages) >= ident["iterations"] + loop["iterations"]
+    free = BoundOptions(N=100, u_max=0.3, stop_after=0)
+    kw = dict(t_end=1.0, opts=free, starts=("inverse_dynamics", "homotopy"), backoff=False)
+    serial = bound(paper.plant, paper.reference, workers=1, **kw)
+    par = bound(paper.plant, paper.reference, workers=2, **kw)
+    for a, b in zip(serial.starts, par.starts):
+        assert a["name"] == b["name"] and a["iterations"] == b["iterations"]
+        assert a["rms_rad"] == pytest.approx(b["rms_rad"], rel=1e-10)
+    assert par.rms_bound_rad == pytest.approx(serial.rms_bound_rad, rel=1e-10) and par.workers == 2

@@ -1,5 +1,7 @@
-"""The ladder (closed loops of increasing knowledge and the bound, all under one torque limit) and
-the frontier (RMS against u_max), with their plots.
+"""The ladder (closed loops of increasing knowledge and the bound, all under the same actuator:
+one torque limit and, when set, one rate limit) and the frontier (RMS against u_max), with their
+plots. Every closed loop gets the same ``Actuator(u_max, rate_max)`` as the bound, so no rung is
+allowed a torque or a slew the optimiser is not.
 
 Rungs: PD with true states; PD + linear ESO + rejection; PD + nonlinear ESO + rejection;
 NPD + nonlinear ESO + rejection (the scenario's cases pd_true, pd_lin_rej, pd_nl_rej,
@@ -32,10 +34,15 @@ def _horizon(scenario, t_end):
     return scenario.horizon if t_end is None else Horizon(t_end, min(scenario.horizon.dt_out, t_end / 10))
 
 
-def closed_loop_rows(scenario, *, u_max: float, t_end: float | None = None, observer_k=OBSERVER_K) -> list[dict]:
-    """The causal rungs under |u| <= u_max: one row per rung {rung, case, rms_rad, max_abs_torque_Nm,
-    notes, result} (result: the SimResult)."""
-    hz, act = _horizon(scenario, t_end), Actuator(u_max=u_max)
+def _rate(scenario, rate_max):
+    return scenario.actuator.rate_max if rate_max is None else rate_max
+
+
+def closed_loop_rows(scenario, *, u_max: float, rate_max: float | None = None, t_end: float | None = None,
+                     observer_k=OBSERVER_K) -> list[dict]:
+    """The causal rungs under |u| <= u_max and |du/dt| <= rate_max (None: the scenario's): one row
+    per rung {rung, case, rms_rad, max_abs_torque_Nm, notes, result} (result: the SimResult)."""
+    hz, act = _horizon(scenario, t_end), Actuator(u_max=u_max, rate_max=_rate(scenario, rate_max))
     rows = []
     for case_name, label in LOOP_RUNGS:
         if case_name not in {c.name for c in scenario.cases}:
@@ -67,9 +74,12 @@ def _best_loop(rows):
 def _bound_row(res) -> dict:
     s = res.summary()
     mesh = s["mesh_check"]
-    note = (f"{s['status']}, {s['iterations']} it, {s['solve_wall_s']:.1f} s, N={s['N']}, best start "
-            f"{s['best_start']}, spread {s['starts_spread_rad']:.2g} rad, stabilised replay ratio "
-            f"{s['replay_ratio']:.3g}")
+    ach = s["rms_achievable_rad"]
+    note = (f"{s['status']}, {s['iterations']} it, {s['solve_wall_s']:.1f} s ({s['total_iterations']} it, "
+            f"{s['total_wall_s']:.1f} s in all), N={s['N']}, best start {s['best_start']}, spread "
+            f"{s['starts_spread_rad']:.2g} rad, stabilised replay ratio {s['replay_ratio']:.3g}, "
+            + ("verified" if s["verified"] else "not verified") + ", achievable "
+            + ("none" if ach is None else f"{ach:.3g} rad ({s['achievable_from']} replay)"))
     if mesh and "rel_change" in mesh:
         note += f", mesh N->2N change {100 * mesh['rel_change']:.2g}%"
     idyn = s.get("inverse_dynamics") or {}
@@ -80,18 +90,21 @@ def _bound_row(res) -> dict:
             "notes": note, "summary": s}
 
 
-def run_ladder(scenario, *, u_max: float, N: int = 1000, t_end: float | None = None, starts=("inverse_dynamics", "homotopy"),
-               mesh_check: bool = False, degree: int = 3, observer_k=OBSERVER_K, progress: bool = False) -> list[dict]:
-    """Ladder rows under |u| <= u_max [N·m] over t_end [s] (default the scenario's horizon).
+def run_ladder(scenario, *, u_max: float, rate_max: float | None = None, N: int = 1000, t_end: float | None = None,
+               starts=("inverse_dynamics", "homotopy"), mesh_check: bool = False, degree: int = 3,
+               observer_k=OBSERVER_K, progress: bool = False) -> list[dict]:
+    """Ladder rows under |u| <= u_max [N·m] and |du/dt| <= rate_max [N·m/s] (None: the scenario's
+    [actuator] rate_max) over t_end [s] (default the scenario's horizon), every rung under both.
 
     The bound uses N collocation intervals and the ``starts`` given plus "loop": the trajectory of
     the best closed-loop rung under the same limit, so the bound can never exceed that rung.
     """
-    rows = closed_loop_rows(scenario, u_max=u_max, t_end=t_end, observer_k=observer_k)
+    rate = _rate(scenario, rate_max)
+    rows = closed_loop_rows(scenario, u_max=u_max, rate_max=rate, t_end=t_end, observer_k=observer_k)
     T = scenario.horizon.t_end if t_end is None else t_end
     starts = tuple(starts) + (() if "loop" in starts else ("loop",))
     res = bound(scenario.plant, scenario.reference, t_end=T,
-                opts=BoundOptions(N=N, u_max=u_max, rate_max=scenario.actuator.rate_max, degree=degree, progress=progress),
+                opts=BoundOptions(N=N, u_max=u_max, rate_max=rate, degree=degree, progress=progress),
                 starts=starts, loop_result=_best_loop(rows), mesh_check=mesh_check, tol=scenario.tolerances)
     rows.append(_bound_row(res))
     for r in rows:
@@ -99,9 +112,10 @@ def run_ladder(scenario, *, u_max: float, N: int = 1000, t_end: float | None = N
     return rows
 
 
-def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None, degree: int = 3,
-                 observer_k=OBSERVER_K) -> list[dict]:
-    """RMS against u_max: rows {u_max_Nm, rung, rms_rad, notes} for every closed-loop rung and the bound.
+def run_frontier(scenario, u_maxes, *, rate_max: float | None = None, N: int = 500, t_end: float | None = None,
+                 degree: int = 3, observer_k=OBSERVER_K) -> list[dict]:
+    """RMS against u_max: rows {u_max_Nm, rung, rms_rad, notes} for every closed-loop rung and the
+    bound, all under the same rate limit (None: the scenario's).
 
     The bound is solved cold at the largest limit, then warm-started from its neighbour at each
     smaller one. Where that warm start fails, or ends above the best closed loop at that limit (a
@@ -111,13 +125,13 @@ def run_frontier(scenario, u_maxes, *, N: int = 500, t_end: float | None = None,
     """
     u_maxes = sorted({float(u) for u in u_maxes}, reverse=True)
     T = scenario.horizon.t_end if t_end is None else t_end
-    rows, prev = [], None
+    rows, prev, rate = [], None, _rate(scenario, rate_max)
     for um in u_maxes:
-        loops = closed_loop_rows(scenario, u_max=um, t_end=t_end, observer_k=observer_k)
+        loops = closed_loop_rows(scenario, u_max=um, rate_max=rate, t_end=t_end, observer_k=observer_k)
         for r in loops:
             rows.append({"u_max_Nm": um, "rung": r["rung"], "rms_rad": r["rms_rad"], "notes": r["notes"]})
         best_loop = _best_loop(loops)
-        opts = BoundOptions(N=N, u_max=um, rate_max=scenario.actuator.rate_max, degree=degree)
+        opts = BoundOptions(N=N, u_max=um, rate_max=rate, degree=degree)
         sol = warm_resolve(prev, opts) if prev is not None else None
         if sol is not None and sol["success"] and rms_of(sol) <= best_loop.metrics["rms_rad"]:
             note = f"{sol['status']}, warm start, {sol['iterations']} it, {sol['wall_s']:.1f} s"
