@@ -52,9 +52,12 @@ def test_cli_bound_bad_start(capsys):
 
 
 def test_bench_script_runs():
-    out = subprocess.run([sys.executable, "scripts/bench_ocp.py", "--N", "50", "100", "--t-end", "1"],
+    out = subprocess.run([sys.executable, "scripts/bench_ocp.py", "--N", "50", "--t-end", "1", "--rate", "5",
+                          "--starts", "inverse_dynamics", "--neighbour", "0.01"],
                          capture_output=True, text=True, timeout=300, check=True).stdout
-    assert "warm" in out and "iterations" in out
+    assert "cmd_s" in out and "solve_s" in out and "warm_it" in out
+    row = out.splitlines()[-2].split()
+    assert row[0] == "50" and float(row[1]) >= float(row[5]) > 0  # the command includes its solve
 
 
 def test_report_names_limits_where_the_optimum_is_no_bound():
@@ -83,3 +86,20 @@ def test_cli_bound_odd_N_with_sequence_is_a_config_error(capsys):
     assert main(["bound", "paper", "--N", "101"]) == 2
     err = capsys.readouterr().err
     assert "sequence" in err and "101" in err
+
+
+def test_every_closed_loop_rung_runs_under_the_same_rate_limit(paper):
+    """Under rate_max = 3 N·m/s every rung's applied torque (differenced on the 1 ms output grid)
+    stays within the limit (0.1 %, the limits' tolerance), and the unlimited NPD loop would exceed it
+    (so the limit is exercised, not vacuous)."""
+    from frictionlab.ocp.ladder import closed_loop_rows
+
+    rows = closed_loop_rows(paper, u_max=0.4, rate_max=3.0, t_end=2.0, observer_k=(1.0,))
+    assert len(rows) == 5
+    for r in rows:
+        res = r["result"]
+        assert np.max(np.abs(np.diff(res.u) / np.diff(res.t))) <= 3.0 * 1.001, r["rung"]
+        assert np.max(np.abs(res.u)) <= 0.4 * 1.001
+    free = {r["case"]: r["result"] for r in closed_loop_rows(paper, u_max=0.4, rate_max=float("inf"), t_end=2.0,
+                                                            observer_k=(1.0,))}
+    assert np.max(np.abs(np.diff(free["npd_nl_rej"].u) / np.diff(free["npd_nl_rej"].t))) > 3.0 * 1.5

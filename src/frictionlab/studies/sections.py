@@ -59,7 +59,9 @@ def _ladder_task(args):
     sc, which = args
     if which == "ladder":
         u_max = sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
-        return run_ladder(sc, u_max=u_max, N=_intervals(sc.horizon.t_end), starts=("inverse_dynamics",))
+        # The mesh check is on here (and off by default in ``frictionlab bound``): the report's ladder
+        # is where the bound's number is read against the loops.
+        return run_ladder(sc, u_max=u_max, N=_intervals(sc.horizon.t_end), starts=("inverse_dynamics",), mesh_check=True)
     t_end = min(FRONTIER_T_END, sc.horizon.t_end)
     return run_frontier(sc, FRONTIER_LIMITS, N=_intervals(t_end), t_end=t_end)
 
@@ -77,6 +79,7 @@ def ladder_section(sc, out, progress) -> str:
     ladder, frontier = _pool_map(_ladder_task, [(sc, "ladder"), (sc, "frontier")])
     f_t_end = min(FRONTIER_T_END, sc.horizon.t_end)
     u_max = sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
+    rate_txt = f" and the same rate limit |du/dt| <= {sc.actuator.rate_max:g} N·m/s" if sc.actuator.rate_limited else ""
     write_csv(out / "ladder.csv", ladder, ("rung", "rms_rad", "max_abs_torque_Nm", "notes"))
     write_csv(out / "frontier.csv", frontier, ("u_max_Nm", "rung", "rms_rad", "notes"))
     for rows, plot, name, title in ((ladder, plot_ladder, "ladder", f"Ladder under |u| <= {u_max:g} N·m, {sc.horizon.t_end:g} s"),
@@ -95,7 +98,7 @@ def ladder_section(sc, out, progress) -> str:
     return "\n".join([
         "## How far from the best possible? The optimal-control ladder", "",
         f"All rungs under the same torque limit |u| <= {u_max:g} N·m (just above Fs = {sc.plant.friction.Fs:g} N·m; the "
-        f"paper gives none), over the paper's {sc.horizon.t_end:g} s. The model-based rung compensates friction with the "
+        f"paper gives none){rate_txt}, over the paper's {sc.horizon.t_end:g} s. The model-based rung compensates friction with the "
         "LuGre observer of Canudas de Wit et al. (1995) and the true parameters (its gain k picked from a grid); the last "
         f"rung is the Ipopt optimum (Radau collocation, N = {_intervals(sc.horizon.t_end)}, degree 3, piecewise-linear torque, intervals 4x shorter at low speed) with full "
         "knowledge of friction and future reference: the best tracking found, a local optimum, not a certified bound "
@@ -103,7 +106,7 @@ def ladder_section(sc, out, progress) -> str:
         _md_table(ladder, ["rung", "rms_rad", "max_abs_torque_Nm", "notes"]), "", "![ladder](ladder.png)", "",
         _ladder_reading(ladder), "",
         f"### Frontier: RMS against u_max ({f_t_end:g} s horizon, mean interval {MESH_H * 1e3:g} ms)", "",
-        "The closed loops run with the same saturation; the bound is warm-started from limit to limit. "
+        "The closed loops run with the same actuator limits; the bound is warm-started from limit to limit. "
         "Table in `frontier.csv`.", "", "\n".join(ftab), "", "![frontier](frontier.png)", "",
         "Below Fs the PD and NPD loops cannot break the axis away and keep the reference's own RMS, while the "
         "known-model rung and the optimiser still move it by exploiting the bristle dynamics (a torque that rocks the "
