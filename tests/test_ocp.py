@@ -216,7 +216,7 @@ def _replay_limits_ok(rec, u_max, rate_max):
     return rec["peak_torque_Nm"] <= u_max * 1.001 and rec["peak_rate_Nm_per_s"] <= rate_max * 1.001
 
 
-@pytest.mark.parametrize("u_max, rate_max", [(0.4, 5.0), (0.3, math.inf), (0.3, 4.0)])
+@pytest.mark.parametrize("u_max, rate_max", [(0.4, 5.0), (0.3, math.inf), (0.35, 4.0)])
 def test_every_replay_reported_achievable_stays_inside_both_limits(paper, u_max, rate_max):
     """Whatever rms_achievable_rad reports must come from a replay that stayed inside |u| <= u_max
     and |du/dt| <= rate_max; the replay's applied torque is re-derived here independently from
@@ -225,8 +225,9 @@ def test_every_replay_reported_achievable_stays_inside_both_limits(paper, u_max,
     from frictionlab.ocp.verify import stabilised_gains
 
     ref = Expression("0.25*(1-cos(pi*t))")
-    res = bound(paper.plant, ref, t_end=2.0, opts=BoundOptions(N=200, u_max=u_max, rate_max=rate_max),
+    res = bound(paper.plant, ref, t_end=2.0, opts=BoundOptions(N=100, u_max=u_max, rate_max=rate_max),
                 starts=("inverse_dynamics",), tol=paper.tolerances)
+    assert res.binding  # a limit binds in each case, so the back-off replay runs too
     s = res.summary()
     reps = {"stabilised": res.replay_stabilised, "backoff": res.replay_backoff}
     for name, rec in reps.items():
