@@ -80,6 +80,25 @@ def test_cli_bound_json_reports_sequence_and_binding(capsys):
     assert [lv["N"] for lv in out["mesh_sequence"]] == [50, 100]
     assert out["iterations"] == sum(lv["iterations"] for lv in out["mesh_sequence"])
     assert out["max_abs_rate_Nm_per_s"] <= 5.0 * (1 + 1e-6)
+    # Honest naming and full accounting.
+    assert out["certified"] is False and out["rms_best_found_rad"] == out["rms_bound_rad"]
+    assert out["total_iterations"] == sum(st["iterations"] for st in out["stages"]) >= out["iterations"]
+    assert out["total_wall_s"] >= out["bound_wall_s"] > 0
+    assert [st["N"] for st in out["stages"] if st["stage"].startswith("start")] == [50]
+    assert {"sequence", "replay_open", "replay_stabilised"} <= {st["stage"] for st in out["stages"]}
+    assert out["mesh_check"] is None  # off unless --mesh-check
+    assert out["replay_peak_rate_Nm_per_s"] <= 5.0 * 1.001 and out["replay_peak_torque_Nm"] <= 0.4 * 1.001
+    if out["rms_achievable_rad"] is None:
+        assert out["achievable_reason"]
+
+
+def test_cli_bound_help_says_what_the_number_is(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit):
+        main(["bound", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "not a certified lower bound" in text and "rms_best_found_rad" in text and "--mesh-check" in text
 
 
 def test_cli_bound_odd_N_with_sequence_is_a_config_error(capsys):
