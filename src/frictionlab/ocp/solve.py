@@ -16,7 +16,7 @@ from .collocation import Transcription, mesh_sequence, sample_reference, transcr
 from .ipopt import SolveError
 from .problem import BoundOptions
 from .result import BoundResult
-from .starts import STARTS, _solve, rms_of, run_starts
+from .starts import STARTS, rms_of, run_starts, solve_limits
 from .verify import achievable, backoff_replay, check_mesh, replays
 
 __all__ = ["STARTS", "bound", "warm_resolve", "rms_of", "run_starts", "exact_tracking_check", "notes_for"]
@@ -62,10 +62,10 @@ def bound(plant: Plant, ref: Reference, *, t_end: float, opts: BoundOptions = Bo
         w2 = guess.refine(tr2, tr, best["w"])
         lam = guess.refine_multipliers(tr2, tr, best["lam_x"], best["lam_g"])
         kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-        sol = _solve(tr2, w2, opts, opts.eps_v, f"bound (mesh sequence, N = {mesh.N})", **kw)
+        sol = solve_limits(tr2, w2, opts, opts.eps_v, f"bound (mesh sequence, N = {mesh.N})", **kw)
         its = sol["iterations"]
         if not sol["success"] and lam is not None:  # a warm start that fails is retried cold
-            sol = _solve(tr2, w2, opts, opts.eps_v, f"bound (mesh sequence, N = {mesh.N}, cold)")
+            sol = solve_limits(tr2, w2, opts, opts.eps_v, f"bound (mesh sequence, N = {mesh.N}, cold)")
             its += sol["iterations"]
         sol = {**sol, "iterations": its}
         level = _level(tr2, sol, time.perf_counter() - t0)
@@ -225,5 +225,5 @@ def notes_for(res: BoundResult, plant: Plant) -> list[str]:
 
 def warm_resolve(res: BoundResult, opts: BoundOptions) -> dict:
     """Re-solve the same mesh at ``opts``' limits, warm-started from ``res`` (primal and multipliers)."""
-    return _solve(res.transcription, res.w, opts, opts.eps_v, f"bound (warm start, u_max = {opts.u_max:g})",
+    return solve_limits(res.transcription, res.w, opts, opts.eps_v, f"bound (warm start, u_max = {opts.u_max:g})",
                   lam_x0=res.lam_x, lam_g0=res.lam_g)

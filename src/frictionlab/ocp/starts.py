@@ -54,7 +54,7 @@ class _Best:
         self.value = math.inf
 
 
-def _solve(tr, w0, opts, eps_v, label, **kw):
+def solve_limits(tr, w0, opts, eps_v, label, **kw):
     return ipopt.solve(tr, w0, u_max=opts.u_max, rate_max=opts.rate_max, eps_v=eps_v, tol=opts.tol,
                        max_iter=opts.max_iter, progress=opts.progress, print_every=opts.print_every,
                        label=label, raise_on_failure=False, **kw)
@@ -67,7 +67,7 @@ def _homotopy(tr, w0, opts, label, stop=None):
     sol, its, wall, build, w, lam = None, 0, 0.0, 0.0, w0, None
     for eps in [e for e in HOMOTOPY_EPS if e > opts.eps_v] + [opts.eps_v]:
         kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-        sol = _solve(tr, w, opts, eps, f"{label}, eps_v = {eps:g})", stop=stop if eps == opts.eps_v else None, **kw)
+        sol = solve_limits(tr, w, opts, eps, f"{label}, eps_v = {eps:g})", stop=stop if eps == opts.eps_v else None, **kw)
         its, wall, build = its + sol["iterations"], wall + sol["wall_s"], build + sol["build_wall_s"]
         if not sol["success"]:
             break
@@ -86,7 +86,7 @@ def solve_start(task: dict, best=None) -> dict:
     X_id, u_id = guess.inverse_dynamics_torque(tr, plant, ref, tol)
     w_id = guess.clipped(tr, X_id, u_id, opts.u_max)
     if name == "inverse_dynamics":
-        sol = _solve(tr, w_id, opts, opts.eps_v, "bound (inverse-dynamics start)", stop=rule)
+        sol = solve_limits(tr, w_id, opts, opts.eps_v, "bound (inverse-dynamics start)", stop=rule)
     elif name == "loop":
         res = task.get("loop_result")
         if res is None and task.get("loop_case") is None:
@@ -95,7 +95,7 @@ def solve_start(task: dict, best=None) -> dict:
             dt = min(1e-3, float(np.min(mesh.widths())) / 4)
             res = simulate(plant, ref, task["loop_case"], horizon=Horizon(mesh.t_end, dt), tol=tol,
                            actuator=Actuator(u_max=opts.u_max, rate_max=opts.rate_max))
-        sol = _solve(tr, guess.from_trajectory(tr, res, opts.u_max), opts, opts.eps_v, f"bound ({res.case} start)",
+        sol = solve_limits(tr, guess.from_trajectory(tr, res, opts.u_max), opts, opts.eps_v, f"bound ({res.case} start)",
                      stop=rule)
         name = f"loop:{res.case}"
     elif name == "homotopy":

@@ -18,7 +18,7 @@ from . import guess
 from .collocation import Transcription, bisect, transcribe
 from .problem import BoundOptions
 from .replay import replay
-from .starts import _solve, rms_of
+from .starts import rms_of, solve_limits
 
 #: Margin left to the stabiliser in the back-off replay: the OCP is re-solved with every binding
 #: limit scaled by (1 − margin) and replayed under the full limits (10 %: on the paper at u_max =
@@ -68,10 +68,10 @@ def backoff_replay(tr: Transcription, best: dict, binding: list, plant: Plant, r
     scale = 1 - REPLAY_MARGIN
     o2 = dataclasses.replace(opts, u_max=opts.u_max * (scale if "u_max" in binding else 1),
                              rate_max=opts.rate_max * (scale if "rate_max" in binding else 1))
-    sol = _solve(tr, best["w"], o2, opts.eps_v, "bound (replay back-off)", lam_x0=best["lam_x"], lam_g0=best["lam_g"])
+    sol = solve_limits(tr, best["w"], o2, opts.eps_v, "bound (replay back-off)", lam_x0=best["lam_x"], lam_g0=best["lam_g"])
     its, wall = sol["iterations"], sol["wall_s"] + sol["build_wall_s"]
     if not sol["success"]:
-        sol = _solve(tr, best["w"], o2, opts.eps_v, "bound (replay back-off, cold)")
+        sol = solve_limits(tr, best["w"], o2, opts.eps_v, "bound (replay back-off, cold)")
         its, wall = its + sol["iterations"], wall + sol["wall_s"] + sol["build_wall_s"]
     out = {"margin": REPLAY_MARGIN, "limits_backed_off": list(binding), "u_max_Nm": o2.u_max,
            "rate_max_Nm_per_s": o2.rate_max if np.isfinite(o2.rate_max) else None,
@@ -98,7 +98,7 @@ def check_mesh(tr: Transcription, best: dict, plant: Plant, ref: Reference, opts
     tr2 = transcribe(plant, ref, opts2, t_end, mesh=bisect(tr.mesh))
     lam = guess.refine_multipliers(tr2, tr, best["lam_x"], best["lam_g"])
     kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-    sol = _solve(tr2, guess.refine(tr2, tr, best["w"]), opts2, opts.eps_v, "bound (mesh check, 2N)", **kw)
+    sol = solve_limits(tr2, guess.refine(tr2, tr, best["w"]), opts2, opts.eps_v, "bound (mesh check, 2N)", **kw)
     rms1 = rms_of(best)
     out = {"N2": tr2.mesh.N, "status": sol["status"], "iterations": sol["iterations"], "solve_wall_s": sol["wall_s"]}
     if sol["success"]:
