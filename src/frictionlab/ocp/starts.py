@@ -55,6 +55,7 @@ class _Best:
 
 
 def solve_limits(tr, w0, opts, eps_v, label, **kw):
+    """One Ipopt solve of ``tr`` at ``opts``' limits and settings; a failure is returned, not raised."""
     return ipopt.solve(tr, w0, u_max=opts.u_max, rate_max=opts.rate_max, eps_v=eps_v, tol=opts.tol,
                        max_iter=opts.max_iter, progress=opts.progress, print_every=opts.print_every,
                        label=label, raise_on_failure=False, **kw)
