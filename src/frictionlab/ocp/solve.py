@@ -168,9 +168,9 @@ def _widths(res: BoundResult) -> str:
 
 def notes_for(res: BoundResult, plant: Plant) -> list[str]:
     fr = plant.friction
-    notes = ["rms_bound_rad (= rms_best_found_rad) is the best local optimum found of a non-convex NLP: an "
-             "achievable-in-the-limit benchmark with full knowledge of plant and reference, tight where the starts "
-             "agree; not a certified lower bound (certified: false)"]
+    notes = ["rms_bound_rad (= rms_best_found_rad) is the best local optimum found of a non-convex NLP: a "
+             "benchmark of what full knowledge of plant and reference reaches, tight where the starts agree; not a "
+             "certified lower bound (certified: false), and achievable only as far as rms_achievable_rad says"]
     idyn = res.inverse_dynamics
     if idyn.get("exact_tracking_feasible"):
         notes.append(f"the reference's inverse-dynamics torque (peak {idyn['peak_torque_Nm']:.4g} N·m) satisfies the "
