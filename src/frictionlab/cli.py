@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound")
+COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,6 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")  # the command writes figures to files; a library import leaves the backend alone
     try:
         return int(args.func(args) or 0)
     except (ConfigError, IntegrationError) as exc:

@@ -1,9 +1,11 @@
-"""Plots of results; each function takes results and returns (fig, axes). Headless (Agg)."""
+"""Plots of results; each function takes results and returns (fig, axes).
 
-import matplotlib
+Importing this module leaves matplotlib's backend alone (a notebook keeps its inline figures);
+the ``frictionlab`` command chooses Agg for itself.
+"""
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 
 def plot_result(res, *, title: str | None = None):
@@ -25,3 +27,41 @@ def plot_result(res, *, title: str | None = None):
     axes[3].set_xlabel("time [s]")
     fig.suptitle(title or f"{res.case}: RMS error {res.metrics['rms_rad']:.4g} rad")
     return fig, axes
+
+
+def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, cases=None):
+    """A sweep's ``metric`` per case over its ok runs: empirical CDFs (kind="ecdf") or box plots
+    (kind="box"), on a log axis when the values span more than a decade."""
+    if kind not in ("ecdf", "box"):
+        raise ValueError(f"kind = {kind!r} is invalid: must be 'ecdf' or 'box'")
+    ok = table[table["status"] == "ok"]
+    cases = list(dict.fromkeys(table["case"])) if cases is None else list(cases)
+    data = [np.sort(ok.loc[ok["case"] == c, metric].to_numpy(dtype=float)) for c in cases]
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4.8) if kind == "ecdf" else (8, 0.5 * len(cases) + 1.5),
+                               constrained_layout=True)
+    else:
+        fig = ax.figure
+    values = np.concatenate([d for d in data if d.size]) if any(d.size for d in data) else np.array([1.0])
+    log = values.min() > 0 and values.max() / values.min() > 10
+    if kind == "ecdf":
+        for i, (c, d) in enumerate(zip(cases, data)):
+            if d.size:
+                ax.step(d, np.arange(1, d.size + 1) / d.size, where="post", color=f"C{i % 10}", lw=1.3,
+                        label=f"{c} (n={d.size})")
+        ax.set_xlabel(metric)
+        ax.set_ylabel("fraction of runs <= value")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+        if log:
+            ax.set_xscale("log")
+    else:
+        keep = [(c, d) for c, d in zip(cases, data) if d.size]
+        ax.boxplot([d for _, d in keep], vert=False, whis=(1, 99), showfliers=True,
+                   flierprops={"markersize": 2}, tick_labels=[c for c, _ in keep])
+        ax.set_xlabel(f"{metric} (whiskers: p1-p99)")
+        ax.invert_yaxis()
+        ax.grid(alpha=0.3, axis="x")
+        if log:
+            ax.set_xscale("log")
+    return fig, ax

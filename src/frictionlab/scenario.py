@@ -129,6 +129,11 @@ def parse(text: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario TOML is malformed: {exc}") from None
+    return parse_data(data, source=text)
+
+
+def parse_data(data: dict, *, source: str = "") -> Scenario:
+    """Validate scenario data (a parsed TOML table, e.g. with a sweep's draw applied to it)."""
     unknown = sorted(set(data) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(f"scenario: unknown key(s) {unknown}; allowed: {list(TOP_KEYS)}")
@@ -189,4 +194,4 @@ def parse(text: str) -> Scenario:
                           None if obs == "none" else observers[obs]))
     return Scenario(name=name, description=description, plant=plant, reference=reference, horizon=horizon,
                     tolerances=tolerances, actuator=actuator, observers=observers, controllers=controllers,
-                    cases=tuple(cases), sampling=sampling, source=text)
+                    cases=tuple(cases), sampling=sampling, source=source)

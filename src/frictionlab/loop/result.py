@@ -45,6 +45,18 @@ class SimResult:
         return {"case": self.case, **self.metrics, "sim_wall_s": self.sim_wall_s,
                 "stats": {k: (float(v) if isinstance(v, (float, np.floating)) else int(v)) for k, v in self.stats.items()}}
 
+    def to_frame(self):
+        """The time series as a pandas DataFrame (columns SERIES and e, one row per output time)."""
+        import pandas as pd
+
+        return pd.DataFrame({**{name: np.asarray(getattr(self, name)) for name in self.SERIES}, "e": self.e})
+
+    def plot(self, *, title: str | None = None):
+        """Reference vs position, error, true vs estimated friction, torque; returns (fig, axes)."""
+        from ..plotting import plot_result
+
+        return plot_result(self, title=title)
+
     def to_json(self) -> str:
         return json.dumps(self.summary())
 

@@ -1,0 +1,47 @@
+"""``frictionlab sweep SPEC --out DIR``: a sweep or Monte Carlo study, resumable; ``--print-spec``
+prints a preset's spec to copy and edit."""
+
+import json
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+from ..studies.sweep import spec as sweep_spec
+
+
+def register(sub):
+    p = sub.add_parser("sweep", help="run a sweep / Monte Carlo study into a Parquet table (resumable)")
+    p.add_argument("spec", help=f"sweep preset ({', '.join(sweep_spec.preset_names())}) or path to a sweep .toml")
+    p.add_argument("--out", type=Path, help="output directory (DIR/runs is the Parquet table); rerun to resume")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (1: run in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address, e.g. tcp://host:8786")
+    p.add_argument("--draws", type=int, help="number of draws (overrides the spec's design.draws)")
+    p.add_argument("--seed", type=int, help="design seed (overrides the spec's design.seed)")
+    p.add_argument("--cases", help="comma-separated case names (default: the spec's cases)")
+    p.add_argument("--json", action="store_true", help="print one JSON object when the sweep ends")
+    p.add_argument("--print-spec", action="store_true", help="print the spec (a preset's TOML) and exit")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    if args.print_spec:
+        path = Path(args.spec)
+        text = path.read_text() if path.is_file() else sweep_spec.preset_text(args.spec)
+        print(text, end="")
+        return 0
+    if args.out is None:
+        raise ConfigError("--out DIR is required (the directory the sweep writes and resumes from)")
+    from ..studies.sweep import summarise, sweep
+
+    cases = [c for c in args.cases.split(",") if c] if args.cases is not None else None
+    table = sweep(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, draws=args.draws,
+                  seed=args.seed, cases=cases, progress=not args.json and sys.stdout.isatty())
+    counts = table.attrs["sweep"]
+    summary = summarise(args.out)
+    if args.json:
+        print(json.dumps({k: counts[k] for k in ("runs", "done", "skipped", "failed", "wall_s", "out")}))
+        return 0
+    print(f"sweep: {counts['runs']} runs ({counts['done']} done now, {counts['skipped']} already in {args.out}), "
+          f"{counts['failed']} failed, {counts['wall_s']:.1f} s on {counts['executor']}")
+    print(f"table: {args.out / 'runs'} (pandas.read_parquet); summary: {summary}")
+    return 0

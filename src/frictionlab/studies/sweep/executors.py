@@ -1,0 +1,112 @@
+"""Executors: the only part of a sweep that differs between serial, process pool and Dask.
+
+Each has ``run(jobs)``, yielding ``(job index, result rows)`` as batches finish, in any order,
+and requeueing the batches of a worker that died. The writer consumes the iterator in the main
+thread, so persisting a batch never waits for the others (``as_completed`` everywhere; dask's
+console ``progress()`` would block that thread).
+"""
+
+import multiprocessing as mp
+import uuid
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+
+from .execute import run_batch
+
+# forkserver is Python 3.14's default on POSIX; set it explicitly so 3.11-3.13 behave the same
+# (fork would copy the parent's threads and CasADi state).
+DEFAULT_START_METHOD = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+
+
+class Serial:
+    label = "serial"
+
+    def run(self, jobs):
+        for i, job in enumerate(jobs):
+            yield i, run_batch(job)
+
+
+class Pool:
+    """A local process pool; a worker killed mid-batch breaks the pool, which is rebuilt with
+    every batch not yet returned (up to ``max_restarts`` times)."""
+
+    def __init__(self, workers: int, *, start_method: str | None = None, max_restarts: int = 3):
+        self.workers, self.max_restarts = workers, max_restarts
+        self.start_method = start_method or DEFAULT_START_METHOD
+        self.label = f"process pool ({workers} workers, {self.start_method})"
+        self.restarts = 0
+
+    def run(self, jobs):
+        pending = dict(enumerate(jobs))
+        while pending:
+            ex = ProcessPoolExecutor(self.workers, mp_context=mp.get_context(self.start_method))
+            futures = {ex.submit(run_batch, job): i for i, job in pending.items()}
+            try:
+                for fut in as_completed(futures):
+                    rows = fut.result()  # a worker's own exception (a bug) propagates
+                    yield futures[fut], rows
+                    del pending[futures[fut]]
+            except BrokenProcessPool:
+                for fut, i in futures.items():  # keep what finished before the break
+                    if i in pending and fut.done() and not fut.cancelled() and fut.exception() is None:
+                        yield i, fut.result()
+                        del pending[i]
+                self.restarts += 1
+                if self.restarts > self.max_restarts:
+                    raise RuntimeError(f"sweep: pool workers died {self.restarts} times; {len(pending)} batches "
+                                       f"not run (rerun the same command to resume, or --workers 1 to find the run "
+                                       f"that kills its process)") from None
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
+
+
+class Dask:
+    """A dask.distributed cluster at ``address``. Tasks carry plain data, explicit unique keys and
+    pure=False; the scheduler moves a dead worker's tasks elsewhere, and a batch that still ends
+    in KilledWorker is resubmitted under a new key (up to ``max_resubmits`` times)."""
+
+    def __init__(self, address: str, *, max_resubmits: int = 3):
+        self.address, self.max_resubmits = address, max_resubmits
+        self.label = f"dask ({address})"
+        self.resubmits = 0
+
+    def run(self, jobs):
+        from distributed import Client, as_completed as dask_completed
+
+        token = uuid.uuid4().hex[:12]
+        with Client(self.address, set_as_default=False, timeout="20s") as client:
+            tries = [0] * len(jobs)
+
+            def submit(i):
+                return client.submit(run_batch, jobs[i], key=f"frictionlab-sweep-{token}-{i}-try{tries[i]}",
+                                     pure=False)
+
+            futures = {submit(i): i for i in range(len(jobs))}
+            queue = dask_completed(list(futures), loop=client.loop)
+            for fut in queue:
+                i = futures.pop(fut)
+                if fut.status == "finished":
+                    yield i, fut.result()
+                else:
+                    exc = fut.exception()
+                    if not _worker_lost(exc) or tries[i] >= self.max_resubmits:
+                        raise exc
+                    tries[i] += 1
+                    self.resubmits += 1
+                    new = submit(i)
+                    futures[new] = i
+                    queue.add(new)
+                fut.release()
+
+
+def _worker_lost(exc) -> bool:
+    from distributed import KilledWorker
+    from distributed.comm.core import CommClosedError
+
+    return isinstance(exc, KilledWorker | CommClosedError | OSError)
+
+
+def make(workers: int = 1, scheduler: str | None = None, *, start_method: str | None = None):
+    if scheduler:
+        return Dask(scheduler)
+    return Serial() if workers == 1 else Pool(workers, start_method=start_method)

@@ -1,0 +1,352 @@
+"""Stage 1, the spec: a sweep TOML validated into plain, frozen data.
+
+A spec names a base scenario (preset or path), the cases to run, the axes (scenario fields by
+dotted path, each with explicit values or a relative/absolute range and a distribution), the
+design (grid, random, Latin hypercube, Sobol) and its seed. docs/sweep.md describes every key.
+Every error is a ConfigError that names the key, the value and what is allowed.
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from ... import scenario as scen
+from ...errors import ConfigError
+
+DESIGNS = ("grid", "random", "lhs", "sobol")
+DISTRIBUTIONS = ("uniform", "loguniform")
+ON_INVARIANT = ("clip", "fail")
+MB_PARAMETERS = ("nominal", "true")
+TOP_KEYS = ("name", "description", "scenario", "cases", "axes", "design", "model_based", "pin_nominal",
+            "on_invariant", "trajectories", "summary")
+AXIS_KEYS = ("path", "values", "relative", "absolute", "distribution", "levels")
+MB_KEYS = ("parameters", "controller", "k", "feedforward")
+# dotted-path roots: (number of segments, how to reach the dataclass in a Scenario)
+ROOTS = {"plant": 2, "friction": 2, "reference": 2, "horizon": 2, "tolerances": 2, "actuator": 2, "sampling": 2,
+         "observers": 3, "controllers": 3}
+NOT_AXES = {"plant.friction", "controllers.rejection"}
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One varied scenario field. values: explicit levels (grid) or categories (random designs);
+    otherwise [lo, hi] in the field's units (resolved from ``relative`` = nominal·(1 + r)),
+    drawn with ``distribution``; levels: grid points over [lo, hi]; integer: round draws."""
+
+    path: str
+    nominal: object
+    values: tuple | None = None
+    lo: float | None = None
+    hi: float | None = None
+    distribution: str = "uniform"
+    levels: int | None = None
+    integer: bool = False
+
+
+@dataclass(frozen=True)
+class ModelBased:
+    """A spec-level case: model-based LuGre compensation (loop.model_based). parameters "nominal":
+    the observer and the feedforward know the base scenario's friction and m (what an engineer
+    would deploy); "true": the run's own friction and m (the oracle). kp, kd: the run's
+    ``controller`` gains; k: the observer's error injection [1/s]."""
+
+    name: str
+    parameters: str = "nominal"
+    controller: str = "pd"
+    k: float = 1.0
+    feedforward: bool = True
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    description: str
+    scenario: str                 # as written: preset name or path
+    scenario_text: str            # the base scenario's TOML text (what the runs use)
+    cases: tuple                  # selected case names, in order
+    available: tuple              # every case the spec defines (scenario cases + model_based)
+    axes: tuple
+    design: str
+    draws: int | None
+    seed: int
+    model_based: tuple = ()
+    pin_nominal: bool = True
+    on_invariant: str = "clip"
+    trajectories: tuple = ()
+    summary: dict = dataclasses.field(default_factory=lambda: {"kind": "table"})
+    source: str = dataclasses.field(default="", repr=False)
+
+    def content(self) -> dict:
+        """What fixes the runs' numbers (the manifest hashes this): not the case selection, the
+        trajectories kept or the summary."""
+        return {"scenario_text": self.scenario_text, "design": self.design, "draws": self.draws, "seed": self.seed,
+                "axes": [_axis_dict(a) for a in self.axes], "model_based": [dataclasses.asdict(m) for m in self.model_based],
+                "pin_nominal": self.pin_nominal, "on_invariant": self.on_invariant}
+
+    @property
+    def hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.content(), sort_keys=True).encode()).hexdigest()
+
+    def to_dict(self) -> dict:
+        """Plain data for the manifest and the summarisers."""
+        return {**self.content(), "name": self.name, "description": self.description, "scenario": self.scenario,
+                "cases": list(self.cases), "available": list(self.available), "trajectories": list(self.trajectories),
+                "summary": dict(self.summary), "hash": self.hash}
+
+
+def _axis_dict(a: Axis) -> dict:
+    d = dataclasses.asdict(a)
+    d["values"] = list(a.values) if a.values is not None else None
+    return d
+
+
+def _presets_dir():
+    return resources.files("frictionlab.presets").joinpath("sweeps")
+
+
+def preset_names() -> list[str]:
+    return sorted(p.name[:-5] for p in _presets_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def preset_text(name: str) -> str:
+    if name not in preset_names():
+        raise ConfigError(f"sweep spec = {name!r} is not a preset; presets: {', '.join(preset_names())} "
+                          f"(or give the path of a .toml file)")
+    return _presets_dir().joinpath(f"{name}.toml").read_text()
+
+
+def load(source: str | Path, *, draws: int | None = None, seed: int | None = None, cases=None) -> SweepSpec:
+    """Load a sweep preset by name or a spec file by path; ``draws``, ``seed``, ``cases`` override
+    the spec's (as the CLI options do)."""
+    path = Path(source)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ConfigError(f"sweep spec = {str(source)!r}: no such file")
+        return parse(path.read_text(), base_dir=path.parent, draws=draws, seed=seed, cases=cases)
+    return parse(preset_text(str(source)), draws=draws, seed=seed, cases=cases)
+
+
+def _int(where: str, value, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+        raise ConfigError(f"{where} = {value!r} is invalid: must be an integer >= {lo}")
+    return value
+
+
+def _scenario_text(ref, base_dir: Path | None) -> str:
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError(f"scenario = {ref!r} is invalid: must be a preset name or the path of a scenario .toml")
+    path = Path(ref)
+    if path.suffix == ".toml":
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        if not path.is_file():
+            raise ConfigError(f"scenario = {ref!r}: no such file ({path})")
+        return path.read_text()
+    try:
+        return scen.preset_text(ref)
+    except ConfigError as exc:
+        raise ConfigError(f"scenario: {exc}") from None
+
+
+def resolve(sc, path: str, where: str):
+    """The dataclass a dotted path points into and the field name; ConfigError naming the path."""
+    parts = path.split(".") if isinstance(path, str) else []
+    if not parts or parts[0] not in ROOTS or len(parts) != ROOTS[parts[0]]:
+        raise ConfigError(f"{where} = {path!r} is invalid: must be a scenario field by dotted path, "
+                          f"<table>.<field> for {[r for r, n in ROOTS.items() if n == 2]} or "
+                          f"observers.<name>.<field> / controllers.<name>.<field>")
+    root = parts[0]
+    if root in ("observers", "controllers"):
+        table = getattr(sc, root)
+        if parts[1] not in table:
+            raise ConfigError(f"{where} = {path!r} is invalid: the base scenario has no {root}.{parts[1]}; "
+                              f"it has {sorted(table)}")
+        obj = table[parts[1]]
+    else:
+        obj = {"plant": sc.plant, "friction": sc.plant.friction}.get(root, getattr(sc, root, None))
+        if obj is None:
+            raise ConfigError(f"{where} = {path!r} is invalid: the base scenario has no [{root}] table")
+    field = parts[-1]
+    names = [f.name for f in dataclasses.fields(obj) if f"{root}.{f.name}" not in NOT_AXES]
+    if field not in names:
+        raise ConfigError(f"{where} = {path!r} is invalid: [{'.'.join(parts[:-1])}] has no field {field!r}; "
+                          f"fields: {names}")
+    return obj, field
+
+
+def _pair(where: str, value) -> tuple[float, float]:
+    if (not isinstance(value, list) or len(value) != 2
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in value)):
+        raise ConfigError(f"{where} = {value!r} is invalid: must be [low, high], two finite numbers")
+    lo, hi = float(value[0]), float(value[1])
+    if not lo < hi:
+        raise ConfigError(f"{where} = {value!r} is invalid: empty range, low must be < high")
+    return lo, hi
+
+
+def _axis(sc, i: int, tab, design: str) -> Axis:
+    where = f"axes[{i}]"
+    if not isinstance(tab, dict):
+        raise ConfigError(f"{where} = {tab!r} is invalid: must be a table with path = \"table.field\"")
+    unknown = sorted(set(tab) - set(AXIS_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(AXIS_KEYS)}")
+    path = tab.get("path")
+    obj, field = resolve(sc, path, f"{where}.path")
+    nominal = getattr(obj, field)
+    where = f"axes[{i}] ({path})"
+    given = [k for k in ("values", "relative", "absolute") if k in tab]
+    if len(given) != 1:
+        raise ConfigError(f"{where}: give exactly one of values, relative, absolute (got {given or 'none'})")
+    dist = tab.get("distribution", "uniform")
+    if dist not in DISTRIBUTIONS:
+        raise ConfigError(f"{where}.distribution = {dist!r} is invalid: must be one of {list(DISTRIBUTIONS)}")
+    integer = isinstance(nominal, int) and not isinstance(nominal, bool)
+    if "values" in tab:
+        values = tab["values"]
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{where}.values = {values!r} is invalid: must be a non-empty list")
+        for k in ("distribution", "levels"):
+            if k in tab:
+                raise ConfigError(f"{where}.{k}: applies to a range (relative or absolute), not to values")
+        return Axis(path, nominal, values=tuple(values))
+    if "relative" in tab:
+        r_lo, r_hi = _pair(f"{where}.relative", tab["relative"])
+        if isinstance(nominal, bool) or not isinstance(nominal, (int, float)) or not math.isfinite(nominal):
+            raise ConfigError(f"{where}.relative: the nominal value {nominal!r} is not a finite number; "
+                              f"give absolute = [low, high] or values")
+        if r_lo <= -1:
+            raise ConfigError(f"{where}.relative = {tab['relative']!r} is invalid: low must be > -1 (a factor 1 + r > 0)")
+        lo, hi = sorted((nominal * (1 + r_lo), nominal * (1 + r_hi)))
+        if not lo < hi:
+            raise ConfigError(f"{where}.relative: empty range, the nominal value is {nominal!r}")
+    else:
+        lo, hi = _pair(f"{where}.absolute", tab["absolute"])
+    if dist == "loguniform" and lo <= 0:
+        raise ConfigError(f"{where}.distribution = 'loguniform' needs low > 0 (got {lo!r})")
+    levels = tab.get("levels")
+    if design == "grid":
+        if levels is None:
+            raise ConfigError(f"{where}.levels: a grid design needs levels = N (>= 2) for a range, or values")
+        levels = _int(f"{where}.levels", levels, 2)
+    elif levels is not None:
+        raise ConfigError(f"{where}.levels: applies to design.kind = \"grid\" only (this design is {design!r})")
+    return Axis(path, nominal, lo=lo, hi=hi, distribution=dist, levels=levels, integer=integer)
+
+
+def _model_based(sc, name: str, tab) -> ModelBased:
+    where = f"model_based.{name}"
+    if not isinstance(tab, dict):
+        raise ConfigError(f"{where} = {tab!r} is invalid: must be a table")
+    unknown = sorted(set(tab) - set(MB_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(MB_KEYS)}")
+    mb = ModelBased(name, **tab)
+    if mb.parameters not in MB_PARAMETERS:
+        raise ConfigError(f"{where}.parameters = {mb.parameters!r} is invalid: must be one of {list(MB_PARAMETERS)}")
+    if mb.controller not in sc.controllers:
+        raise ConfigError(f"{where}.controller = {mb.controller!r} is invalid: must be one of {sorted(sc.controllers)}")
+    if isinstance(mb.k, bool) or not isinstance(mb.k, (int, float)) or not mb.k >= 0:
+        raise ConfigError(f"{where}.k = {mb.k!r} is invalid: must be a number >= 0 [1/s]")
+    if not isinstance(mb.feedforward, bool):
+        raise ConfigError(f"{where}.feedforward = {mb.feedforward!r} is invalid: must be true or false")
+    if sc.sampling is not None:
+        raise ConfigError(f"{where}: model-based cases run the continuous loop; the base scenario has [sampling]")
+    return mb
+
+
+def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cases=None) -> SweepSpec:
+    """Validate sweep TOML text (paths in it are relative to ``base_dir``)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"sweep spec TOML is malformed: {exc}") from None
+    unknown = sorted(set(data) - set(TOP_KEYS))
+    if unknown:
+        raise ConfigError(f"sweep spec: unknown key(s) {unknown}; allowed: {list(TOP_KEYS)}")
+    scenario_ref = data.get("scenario", "paper")
+    scenario_text = _scenario_text(scenario_ref, base_dir)
+    try:
+        sc = scen.parse(scenario_text)
+    except ConfigError as exc:
+        raise ConfigError(f"scenario = {scenario_ref!r}: {exc}") from None
+
+    design_tab = data.get("design", {})
+    if not isinstance(design_tab, dict):
+        raise ConfigError(f"design = {design_tab!r} is invalid: must be a table (kind, draws, seed)")
+    unknown = sorted(set(design_tab) - {"kind", "draws", "seed"})
+    if unknown:
+        raise ConfigError(f"design: unknown key(s) {unknown}; allowed: ['kind', 'draws', 'seed']")
+    kind = design_tab.get("kind", "lhs")
+    if kind not in DESIGNS:
+        raise ConfigError(f"design.kind = {kind!r} is invalid: must be one of {list(DESIGNS)}")
+    n = draws if draws is not None else design_tab.get("draws")
+    if kind == "grid":
+        if n is not None:
+            raise ConfigError(f"design.draws = {n!r}: a grid design takes its size from the axes' levels/values, "
+                              f"not draws")
+    else:
+        if n is None:
+            raise ConfigError(f"design.draws: design.kind = {kind!r} needs draws = N (an integer >= 1)")
+        n = _int("design.draws", n, 1)
+        if kind == "sobol" and n & (n - 1):
+            raise ConfigError(f"design.draws = {n} is invalid for kind = \"sobol\": must be a power of 2 "
+                              f"(Sobol points are balanced only then), e.g. {1 << n.bit_length()}")
+    s = _int("design.seed", seed if seed is not None else design_tab.get("seed", 0), 0)
+
+    raw_axes = data.get("axes", [])
+    if not isinstance(raw_axes, list) or not raw_axes:
+        raise ConfigError("axes: a sweep needs at least one [[axes]] entry (path = \"table.field\", values or a range)")
+    axes = tuple(_axis(sc, i, tab, kind) for i, tab in enumerate(raw_axes))
+    paths = [a.path for a in axes]
+    if len(set(paths)) != len(paths):
+        raise ConfigError(f"axes: each path may appear once; got {paths}")
+
+    mb_tab = data.get("model_based", {})
+    if not isinstance(mb_tab, dict):
+        raise ConfigError(f"model_based = {mb_tab!r} is invalid: must be a table of [model_based.<name>] tables")
+    scenario_cases = [c.name for c in sc.cases]
+    for name in mb_tab:
+        if name in scenario_cases:
+            raise ConfigError(f"model_based.{name}: the name is already a case of the base scenario")
+    model_based = tuple(_model_based(sc, name, tab) for name, tab in mb_tab.items())
+    available = tuple(scenario_cases + [m.name for m in model_based])
+    chosen = cases if cases is not None else data.get("cases", list(available))
+    if isinstance(chosen, str):
+        chosen = [c for c in chosen.split(",") if c]
+    if not isinstance(chosen, list | tuple) or not chosen or not all(isinstance(c, str) for c in chosen):
+        raise ConfigError(f"cases = {chosen!r} is invalid: must be a non-empty list of case names from {list(available)}")
+    bad = [c for c in chosen if c not in available]
+    if bad:
+        raise ConfigError(f"cases: {bad} not defined; available: {list(available)}")
+
+    pin = data.get("pin_nominal", True)
+    if not isinstance(pin, bool):
+        raise ConfigError(f"pin_nominal = {pin!r} is invalid: must be true or false")
+    rule = data.get("on_invariant", "clip")
+    if rule not in ON_INVARIANT:
+        raise ConfigError(f"on_invariant = {rule!r} is invalid: must be one of {list(ON_INVARIANT)}")
+    traj = data.get("trajectories", [])
+    if not isinstance(traj, list) or any(isinstance(t, bool) or not isinstance(t, int) or t < 0 for t in traj):
+        raise ConfigError(f"trajectories = {traj!r} is invalid: must be a list of sample ids (integers >= 0)")
+    summary = data.get("summary", {"kind": "table"})
+    if isinstance(summary, str):
+        summary = {"kind": summary}
+    if not isinstance(summary, dict) or not isinstance(summary.get("kind", "table"), str):
+        raise ConfigError(f"summary = {summary!r} is invalid: must be a table with kind = \"<summariser>\"")
+    summary = {"kind": "table", **summary}
+    from .summarise import check_summary  # the summarisers validate their own options
+
+    check_summary(summary, available)
+    name = data.get("name", "sweep")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"name = {name!r} is invalid: must be a non-empty string")
+    return SweepSpec(name=name, description=str(data.get("description", "")), scenario=scenario_ref,
+                     scenario_text=scenario_text, cases=tuple(dict.fromkeys(chosen)), available=available, axes=axes,
+                     design=kind, draws=n, seed=s, model_based=model_based, pin_nominal=pin, on_invariant=rule,
+                     trajectories=tuple(traj), summary=summary, source=text)

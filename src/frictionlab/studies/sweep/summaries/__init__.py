@@ -1,0 +1,1 @@
+"""Summarisers of stored sweeps, one module per kind (see ``..summarise.SUMMARIES``)."""

@@ -1,0 +1,79 @@
+"""The default summary: per case, how many runs, how many failed, the RMS distribution."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+OPTIONS = {"metric": "rms_rad"}
+
+
+def case_stats(table: pd.DataFrame, cases, metric: str = "rms_rad") -> pd.DataFrame:
+    """Per case: runs, ok, failed, median, p90, p99, worst of ``metric`` over the ok runs."""
+    rows = []
+    for case in cases:
+        sub = table[table["case"] == case]
+        ok = sub.loc[sub["status"] == "ok", metric].to_numpy(dtype=float)
+        q = np.quantile(ok, [0.5, 0.9, 0.99]) if ok.size else [np.nan] * 3
+        rows.append({"case": case, "runs": len(sub), "ok": int(ok.size), "failed": int(len(sub) - ok.size),
+                     "median": q[0], "p90": q[1], "p99": q[2], "worst": ok.max() if ok.size else np.nan})
+    return pd.DataFrame(rows)
+
+
+def markdown_table(df: pd.DataFrame, formats: dict) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(formats.get(c, "{}").format(r[c]) if not (isinstance(r[c], float) and np.isnan(r[c]))
+                                       else "-" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def failures(table: pd.DataFrame, limit: int = 10) -> list[str]:
+    bad = table[table["status"] == "failed"]
+    lines = [f"- sample {r.sample_id}, `{r.case}` (`{r.run_id}`): {r.error}" for r in bad.head(limit).itertuples()]
+    if len(bad) > limit:
+        lines.append(f"- ... and {len(bad) - limit} more (`status == 'failed'` in the table)")
+    return lines
+
+
+def header(table: pd.DataFrame, spec: dict) -> list[str]:
+    adjusted = table.drop_duplicates("sample_id")["adjusted"].astype(bool).sum() if len(table) else 0
+    axes = ", ".join(f"`{a['path']}`" for a in spec["axes"])
+    lines = [f"# Sweep `{spec['name']}`", "", spec.get("description", ""), "",
+             f"Base scenario `{spec['scenario']}`; design {spec['design']}"
+             + (f", {spec['draws']} draws" if spec.get("draws") else "") + f", seed {spec['seed']}; axes {axes}; "
+             f"{len(table)} runs stored, {int((table['status'] == 'failed').sum()) if len(table) else 0} failed. "
+             f"Spec hash `{spec['hash'][:12]}`."]
+    if adjusted:
+        lines += ["", f"{adjusted} samples drew Fc > Fs; rule `on_invariant = \"{spec['on_invariant']}\"`"
+                  + (" set Fc = Fs for them (column `adjusted`)." if spec["on_invariant"] == "clip" else ".")]
+    return lines
+
+
+def stats_section(table, cases, metric) -> list[str]:
+    st = case_stats(table, cases, metric)
+    for c in ("median", "p90", "p99", "worst"):
+        st[c] = st[c] * 1e3
+    st = st.rename(columns={c: f"{c} [m{metric.split('_')[-1]}]" for c in ("median", "p90", "p99", "worst")})
+    fmt = {c: "{:.4g}" for c in st.columns if "[" in c}
+    fmt["case"] = "`{}`"
+    return [markdown_table(st, fmt)]
+
+
+def summarise(table, spec: dict, out: Path, options: dict) -> Path:
+    from ....plotting import plot_sweep, plt
+
+    metric, cases = options["metric"], spec["cases"]
+    lines = header(table, spec) + ["", f"## `{metric}` per case", ""] + stats_section(table, cases, metric)
+    if len(table):
+        fig, _ = plot_sweep(table, metric=metric, kind="ecdf")
+        fig.savefig(out / "ecdf.png", dpi=110)
+        plt.close(fig)
+        lines += ["", "![ECDF](ecdf.png)"]
+    fails = failures(table)
+    if fails:
+        lines += ["", "## Failed runs", ""] + fails
+    path = out / "summary.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
