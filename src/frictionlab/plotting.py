@@ -4,6 +4,8 @@ Importing this module leaves matplotlib's backend alone (a notebook keeps its in
 the ``frictionlab`` command chooses Agg for itself.
 """
 
+import inspect
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -57,8 +59,11 @@ def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, c
             ax.set_xscale("log")
     else:
         keep = [(c, d) for c, d in zip(cases, data) if d.size]
-        ax.boxplot([d for _, d in keep], vert=False, whis=(1, 99), showfliers=True,
-                   flierprops={"markersize": 2}, tick_labels=[c for c, _ in keep])
+        params = inspect.signature(ax.boxplot).parameters  # matplotlib 3.10 renamed vert and labels
+        names = [c for c, _ in keep]
+        ax.boxplot([d for _, d in keep], whis=(1, 99), showfliers=True, flierprops={"markersize": 2},
+                   **({"orientation": "horizontal"} if "orientation" in params else {"vert": False}),
+                   **({"tick_labels": names} if "tick_labels" in params else {"labels": names}))
         ax.set_xlabel(f"{metric} (whiskers: p1-p99)")
         ax.invert_yaxis()
         ax.grid(alpha=0.3, axis="x")

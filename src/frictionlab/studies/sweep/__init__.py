@@ -10,8 +10,8 @@ lazily, so the ``frictionlab`` command starts without pandas, pyarrow or dask.
 
 import importlib
 
-_WHERE = {"sweep": "engine", "plan": "plan", "SweepSpec": "spec", "load": "spec", "parse": "spec",
-          "preset_names": "spec", "preset_text": "spec", "summarise": "summarise", "SweepTable": "table",
+_WHERE = {"sweep": "engine", "plan": "planning", "SweepSpec": "spec", "load": "spec", "parse": "spec",
+          "preset_names": "spec", "preset_text": "spec", "summarise": "summaries", "SweepTable": "table",
           "read": "table"}
 __all__ = list(_WHERE)
 

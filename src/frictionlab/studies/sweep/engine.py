@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ...errors import ConfigError
 from . import executors
-from .plan import context, plan
+from .planning import context, plan
 from .spec import SweepSpec, load
 from .store import Store, schema
 from .table import read
@@ -67,7 +67,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
 
         with tqdm(total=len(todo), unit="run", disable=not show or not todo, file=sys.stderr,
                   desc=f"sweep {spec.name}") as bar:
-            for _, rows in executor.run(jobs):
+            for _, rows in (executor.run(jobs) if jobs else ()):
                 written = store.write(rows)
                 done += len(written)
                 failed_now += sum(r["status"] == "failed" for r in written)
@@ -76,5 +76,6 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
     table = read(out, cases=spec.cases)
     table.attrs["sweep"] = {"runs": len(planned), "done": done, "skipped": len(planned) - len(todo),
                             "failed": int((table["status"] == "failed").sum()) if len(table) else 0,
-                            "wall_s": time.perf_counter() - t0, "out": str(out), "executor": executor.label}
+                            "wall_s": time.perf_counter() - t0, "out": str(out), "executor": executor.label,
+                            "requeued": executor.requeued}
     return table

@@ -20,6 +20,7 @@ DEFAULT_START_METHOD = "forkserver" if "forkserver" in mp.get_all_start_methods(
 
 class Serial:
     label = "serial"
+    requeued = 0
 
     def run(self, jobs):
         for i, job in enumerate(jobs):
@@ -34,7 +35,7 @@ class Pool:
         self.workers, self.max_restarts = workers, max_restarts
         self.start_method = start_method or DEFAULT_START_METHOD
         self.label = f"process pool ({workers} workers, {self.start_method})"
-        self.restarts = 0
+        self.restarts = self.requeued = 0
 
     def run(self, jobs):
         pending = dict(enumerate(jobs))
@@ -52,6 +53,7 @@ class Pool:
                         yield i, fut.result()
                         del pending[i]
                 self.restarts += 1
+                self.requeued += len(pending)
                 if self.restarts > self.max_restarts:
                     raise RuntimeError(f"sweep: pool workers died {self.restarts} times; {len(pending)} batches "
                                        f"not run (rerun the same command to resume, or --workers 1 to find the run "
@@ -68,7 +70,7 @@ class Dask:
     def __init__(self, address: str, *, max_resubmits: int = 3):
         self.address, self.max_resubmits = address, max_resubmits
         self.label = f"dask ({address})"
-        self.resubmits = 0
+        self.requeued = 0
 
     def run(self, jobs):
         from distributed import Client, as_completed as dask_completed
@@ -92,7 +94,7 @@ class Dask:
                     if not _worker_lost(exc) or tries[i] >= self.max_resubmits:
                         raise exc
                     tries[i] += 1
-                    self.resubmits += 1
+                    self.requeued += 1
                     new = submit(i)
                     futures[new] = i
                     queue.add(new)

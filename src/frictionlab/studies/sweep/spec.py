@@ -340,7 +340,7 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
     if not isinstance(summary, dict) or not isinstance(summary.get("kind", "table"), str):
         raise ConfigError(f"summary = {summary!r} is invalid: must be a table with kind = \"<summariser>\"")
     summary = {"kind": "table", **summary}
-    from .summarise import check_summary  # the summarisers validate their own options
+    from .summaries import check_summary  # the summarisers validate their own options
 
     check_summary(summary, available)
     name = data.get("name", "sweep")

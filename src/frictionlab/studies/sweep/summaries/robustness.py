@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ....errors import ConfigError
-from .table import failures, header, markdown_table, stats_section
+from .generic import failures, header, markdown_table, stats_section
 
 OPTIONS = {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true"}
 
@@ -74,7 +74,7 @@ def findings(stats: pd.DataFrame, beat: pd.DataFrame, baseline: str, metric: str
 
 def summarise(table, spec: dict, out: Path, options: dict) -> Path:
     from ....plotting import plot_sweep, plt
-    from .table import case_stats
+    from .generic import case_stats
 
     metric, cases = options["metric"], spec["cases"]
     baseline, oracle = options["baseline"], options["oracle"]

@@ -1,0 +1,268 @@
+"""The sweep engine in one process: spec validation, the plan and its seeds, the draws applied to
+the scenario, failed runs, the store (manifest, resume, refusal) and the summaries."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+from sweep_support import cli, env, short_scenario, write_spec
+
+from frictionlab import scenario
+from frictionlab.cli import main
+from frictionlab.errors import ConfigError
+from frictionlab.loop.closed import simulate
+from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
+from frictionlab.observers.lugre_known import LuGreObserver
+from frictionlab.studies.sweep import load, parse, plan, preset_names, preset_text, read, summarise, sweep
+
+METRICS = ["rms_rad", "max_abs_error_rad", "rms_torque_Nm"]
+
+
+def _spec_text(tmp_path, axes='[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', design="kind = \"lhs\"\ndraws = 4"):
+    short_scenario(tmp_path)
+    return f'scenario = "short.toml"\ncases = ["pd_true"]\n[design]\n{design}\n{axes}'
+
+
+@pytest.mark.parametrize("axes, design, field", [
+    ('[[axes]]\npath = "friction.Fx"\nrelative = [-0.5, 0.5]\n', 'kind = "lhs"\ndraws = 4', "friction.Fx"),
+    ('[[axes]]\npath = "observers.nosuch.l1"\nvalues = [1.0]\n', 'kind = "lhs"\ndraws = 4', "observers.nosuch"),
+    ('[[axes]]\npath = "friction.Fc"\nabsolute = [0.3, 0.3]\n', 'kind = "lhs"\ndraws = 4', "absolute"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [0.2, -0.2]\n', 'kind = "lhs"\ndraws = 4', "relative"),
+    ('[[axes]]\npath = "friction.Fc"\nvalues = []\n', 'kind = "lhs"\ndraws = 4', "values"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', 'kind = "lhs"\ndraws = -3', "design.draws"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', 'kind = "lhs"\ndraws = 0', "design.draws"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\ndistribution = "gaussian"\n', 'kind = "lhs"\ndraws = 4',
+     "distribution"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', 'kind = "montecarlo"\ndraws = 4', "design.kind"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', 'kind = "sobol"\ndraws = 100', "power of 2"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\n', 'kind = "grid"', "levels"),
+    ('[[axes]]\npath = "friction.Fc"\nabsolute = [-1.0, 1.0]\ndistribution = "loguniform"\n', 'kind = "lhs"\ndraws = 4',
+     "loguniform"),
+    ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\nspread = 2\n', 'kind = "lhs"\ndraws = 4', "spread"),
+])
+def test_bad_spec_names_the_field(tmp_path, axes, design, field):
+    with pytest.raises(ConfigError, match=field.replace("(", r"\(").replace(".", r"\.")):
+        parse(_spec_text(tmp_path, axes, design), base_dir=tmp_path)
+
+
+def test_bad_spec_top_level_and_cases(tmp_path):
+    ok = _spec_text(tmp_path)
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['axis'\]"):
+        parse(ok + "\n[[axis]]\npath = 'plant.m'\n", base_dir=tmp_path)
+    with pytest.raises(ConfigError, match=r"cases: \['nope'\] not defined"):
+        parse(ok, base_dir=tmp_path, cases=["nope"])
+    with pytest.raises(ConfigError, match="design.draws = -1"):
+        parse(ok, base_dir=tmp_path, draws=-1)
+    with pytest.raises(ConfigError, match="scenario = 'missing.toml': no such file"):
+        parse(ok.replace("short.toml", "missing.toml"), base_dir=tmp_path)
+
+
+def test_plan_is_reproducible_and_seeds_come_from_sample_ids(tmp_path):
+    spec = load(write_spec(tmp_path, draws=8, seed=11))
+    a, b = plan(spec), plan(load(write_spec(tmp_path, draws=8, seed=11)))
+    assert a == b
+    assert len({r["run_id"] for r in a}) == len(a) == 8 * 3
+    # the seed of a run depends on the sweep seed and its sample id only: equal across cases
+    by_sample = {}
+    for r in a:
+        by_sample.setdefault(r["sample_id"], set()).add(r["seed"])
+    assert all(len(s) == 1 for s in by_sample.values()) and len({s.pop() for s in by_sample.values()}) == 8
+    c = plan(load(write_spec(tmp_path, draws=8, seed=12)))
+    assert {r["run_id"] for r in a}.isdisjoint(r["run_id"] for r in c)
+    # a subset of the cases plans the same run ids for those cases
+    sub = plan(load(write_spec(tmp_path, draws=8, seed=11)), ["npd_nl_rej"])
+    assert [r["run_id"] for r in sub] == [r["run_id"] for r in a if r["case"] == "npd_nl_rej"]
+
+
+def test_lhs_draws_are_stratified_within_the_ranges(tmp_path):
+    """Latin hypercube: on each axis, every one of the n equal strata holds exactly one draw."""
+    spec = load(write_spec(tmp_path, draws=50, cases=("pd_true",), extra='on_invariant = "fail"'))
+    rows = plan(spec)
+    for axis in spec.axes:
+        x = np.array([r[axis.path] for r in rows])
+        assert axis.lo <= x.min() and x.max() <= axis.hi
+        strata = np.floor((x - axis.lo) / (axis.hi - axis.lo) * 50).astype(int)
+        assert sorted(strata) == list(range(50))
+    nominal = scenario.load("paper").plant.friction.Fc
+    fc = spec.axes[0]
+    assert (fc.lo, fc.hi) == pytest.approx((0.5 * nominal, 1.5 * nominal), rel=1e-12)
+
+
+def test_grid_design_is_the_full_factorial(tmp_path):
+    axes = ('[[axes]]\npath = "controllers.npd.kp"\nvalues = [1.0, 2.0, 4.0]\n'
+            '[[axes]]\npath = "observers.nonlinear.eps"\nabsolute = [0.001, 0.1]\ndistribution = "loguniform"\nlevels = 3\n')
+    spec = parse(_spec_text(tmp_path, axes, 'kind = "grid"'), base_dir=tmp_path)
+    points = {(r["controllers.npd.kp"], r["observers.nonlinear.eps"]) for r in plan(spec)}
+    assert len(points) == 9 and {p[0] for p in points} == {1.0, 2.0, 4.0}
+    eps = sorted({p[1] for p in points})
+    assert eps == pytest.approx([1e-3, 1e-2, 1e-1], rel=1e-12)
+
+
+def test_invariant_rule_clips_and_records(tmp_path):
+    spec = load(write_spec(tmp_path, draws=40, cases=("pd_true",)))
+    rows = plan(spec)
+    clipped = [r for r in rows if r["adjusted"]]
+    assert clipped, "40 draws of Fc, Fs +-50 % should include some with Fc > Fs"
+    for r in rows:
+        assert r["friction.Fc"] <= r["friction.Fs"]
+    for r in clipped:
+        assert "Fc <= Fs" in r["adjusted"] and r["friction.Fc"] == r["friction.Fs"]
+
+
+def test_draw_is_applied_like_a_hand_built_scenario(tmp_path):
+    """A run equals a simulate() call on the scenario built by hand with the drawn parameters;
+    the observers and controllers keep the nominal m (pin_nominal), and the model-based cases
+    know the nominal (mb_nominal) or the drawn (mb_true) friction."""
+    spec = load(write_spec(tmp_path, draws=2, cases=("npd_nl_rej", "mb_nominal", "mb_true")))
+    table = sweep(spec, tmp_path / "out")
+    base = scenario.load(tmp_path / "short.toml")
+    row = table[(table["sample_id"] == 1)].set_index("case")
+    fr = dataclasses.replace(base.plant.friction, Fc=row.loc["npd_nl_rej", "friction.Fc"],
+                             Fs=row.loc["npd_nl_rej", "friction.Fs"])
+    plant = dataclasses.replace(base.plant, m=row.loc["npd_nl_rej", "plant.m"], friction=fr)
+    assert plant.m != base.plant.m
+    kw = {"horizon": base.horizon, "tol": base.tolerances, "actuator": base.actuator}
+    ref = simulate(plant, base.reference, base.case("npd_nl_rej"), **kw)  # case carries the nominal m
+    assert base.case("npd_nl_rej").observer.m == base.plant.m
+    for k in METRICS:
+        assert row.loc["npd_nl_rej", k] == ref.metrics[k]
+    pd_ = base.controllers["pd"]
+    for name, known, m in (("mb_nominal", base.plant.friction, base.plant.m), ("mb_true", fr, plant.m)):
+        case = ModelBasedCase(name, LuGreObserver(known, k=1.0), kp=pd_.kp, kd=pd_.kd, m=m)
+        res = simulate_model_based(plant, base.reference, case, **kw)
+        assert row.loc[name, "rms_rad"] == res.metrics["rms_rad"]
+
+
+def test_failed_runs_are_rows_with_the_error(tmp_path):
+    """An integration that fails and a draw that breaks Fc <= Fs (rule "fail") are failed rows with
+    the error text, counted, kept, and not run again."""
+    axes = ('[[axes]]\npath = "tolerances.max_num_steps"\nvalues = [1, 100000]\n'
+            '[[axes]]\npath = "friction.Fc"\nvalues = [0.2, 0.5]\n')
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(_spec_text(tmp_path, axes, 'kind = "grid"').replace('cases = ["pd_true"]',
+                                                                              'cases = ["pd_true"]\non_invariant = "fail"'))
+    table = sweep(spec_path, tmp_path / "out")
+    assert table.attrs["sweep"]["runs"] == 4 and table.attrs["sweep"]["failed"] == 3
+    ok = table[table["status"] == "ok"]
+    assert len(ok) == 1 and ok["tolerances.max_num_steps"].item() == 100000 and ok["friction.Fc"].item() == 0.2
+    bad = table[table["status"] == "failed"].set_index(["tolerances.max_num_steps", "friction.Fc"])
+    assert "CVODES failed near t" in bad.loc[(1, 0.2), "error"]
+    assert bad.loc[(100000, 0.5), "error"].startswith("invalid draw: [friction]: LuGre.Fc = 0.5 is invalid")
+    assert bad["rms_rad"].isna().all()
+    again = sweep(spec_path, tmp_path / "out")
+    assert again.attrs["sweep"]["done"] == 0 and again.attrs["sweep"]["skipped"] == 4
+
+
+def test_same_dir_other_spec_is_refused_and_leftovers_cleaned(tmp_path):
+    out = tmp_path / "out"
+    sweep(write_spec(tmp_path, draws=3, cases=("pd_true",)), out)
+    with pytest.raises(ConfigError, match=r"holds a sweep of another spec .* differ in \['draws'\]"):
+        sweep(write_spec(tmp_path, draws=4, cases=("pd_true",)), out)
+    with pytest.raises(ConfigError, match=r"differ in \['seed'\]"):
+        sweep(write_spec(tmp_path, draws=3, seed=4, cases=("pd_true",)), out)
+    (out / ".tmp" / "deadbeef.parquet").write_bytes(b"half a file")
+    # another case selection is the same spec: its runs join the table
+    t = sweep(write_spec(tmp_path, draws=3, cases=("pd_true", "mb_true")), out)
+    assert t.attrs["sweep"]["skipped"] == 3 and t.attrs["sweep"]["done"] == 3
+    assert not any((out / ".tmp").iterdir())
+    assert len(pd.read_parquet(out / "runs")) == 6
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="not empty and holds no sweep manifest"):
+        sweep(write_spec(tmp_path, draws=3, cases=("pd_true",)), tmp_path / "junk")
+
+
+def test_resume_after_sigkill_of_a_real_sweep(tmp_path):
+    """SIGKILL a running ``frictionlab sweep`` once some batches are stored: the table reads
+    cleanly, and the same command then runs exactly the missing runs."""
+    spec = write_spec(tmp_path, draws=20, cases=("npd_nl_rej", "pd_nl_rej"), t_end=1.0)
+    out = tmp_path / "out"
+    cmd = cli("sweep", str(spec), "--out", str(out), "--json")
+    proc = subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not list((out / "runs").glob("part-*.parquet")) if (out / "runs").is_dir() else True:
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = pd.read_parquet(out / "runs")
+    assert 0 < len(before) < 40, "the kill should land mid-sweep"
+    assert before["run_id"].is_unique and (before["status"] == "ok").all()
+    r = subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    counts = json.loads(r.stdout)
+    assert counts["runs"] == 40 and counts["skipped"] == len(before) and counts["done"] == 40 - len(before)
+    after = pd.read_parquet(out / "runs")
+    assert len(after) == 40 and after["run_id"].is_unique and (after["status"] == "ok").all()
+    assert set(after["run_id"]) == {row["run_id"] for row in plan(load(spec))}
+    r = subprocess.run(cmd, env=env(), capture_output=True, text=True, timeout=300)
+    assert json.loads(r.stdout)["done"] == 0 and json.loads(r.stdout)["skipped"] == 40
+
+
+def test_cli_print_spec_errors_and_presets(tmp_path, capsys):
+    assert "robustness" in preset_names()
+    r = subprocess.run(cli("sweep", "robustness", "--print-spec"), env=env(), capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout == preset_text("robustness")
+    (tmp_path / "rob.toml").write_text(r.stdout)
+    spec = load(tmp_path / "rob.toml")
+    assert spec.draws == 1000 and spec.design == "lhs" and len(spec.cases) == 9
+    assert len(plan(spec, ["mb_nominal"])) == 1000
+    assert main(["sweep", "robustness"]) == 2
+    assert "--out DIR is required" in capsys.readouterr().err
+    assert main(["sweep", "robustness", "--out", str(tmp_path / "o"), "--draws", "-5"]) == 2
+    assert "design.draws = -5 is invalid" in capsys.readouterr().err
+    # the scenario command's preset listing is unaffected by the sweeps folder
+    assert "paper" in scenario.preset_names() and "sweeps" not in scenario.preset_names()
+
+
+def test_summary_and_table_views(tmp_path):
+    spec = write_spec(tmp_path, draws=5, cases=("pd_true", "npd_nl_rej", "mb_nominal", "mb_true"),
+                      extra='trajectories = [2]\n[summary]\nkind = "robustness"')
+    table = sweep(spec, tmp_path / "out")
+    path = summarise(tmp_path / "out")
+    text = path.read_text()
+    wide = table.pivot(index="sample_id", columns="case", values="rms_rad")
+    share = float((wide["npd_nl_rej"] < wide["mb_nominal"]).mean())
+    assert f"| `npd_nl_rej` | {share:.1%} |" in text
+    assert (tmp_path / "out" / "robustness_ecdf.png").stat().st_size > 0
+    median = np.median(table.loc[table["case"] == "pd_true", "rms_rad"]) * 1e3
+    assert f"| `pd_true` | 5 | 5 | 0 | {median:.4g} |" in text
+    fig, ax = table.plot()
+    assert len(ax.get_lines()) == 4
+    assert type(table.to_frame()) is pd.DataFrame and table.to_frame().equals(pd.DataFrame(table))
+    run = table[(table["sample_id"] == 2) & (table["case"] == "npd_nl_rej")]["run_id"].item()
+    traj = pd.read_parquet(tmp_path / "out" / "trajectories" / f"{run}.parquet")
+    assert np.sqrt(np.trapezoid(traj["e"] ** 2, traj["t"]) / traj["t"].iloc[-1]) == pytest.approx(
+        table.set_index("run_id").loc[run, "rms_rad"], rel=1e-2)
+    assert len(list((tmp_path / "out" / "trajectories").iterdir())) == 4
+    assert read(tmp_path / "out").shape == table.shape
+
+
+def test_importing_frictionlab_leaves_the_backend_alone():
+    code = ("import matplotlib; matplotlib.use('svg'); import frictionlab, frictionlab.plotting, "
+            "frictionlab.studies.report, frictionlab.studies.sweep.table; import matplotlib.pyplot as plt; "
+            "print(matplotlib.get_backend())")
+    e = env()
+    e.pop("MPLBACKEND")
+    r = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "svg"
+
+
+def test_simresult_frame_and_plot(paper):
+    from frictionlab.integrate import Horizon
+
+    res = simulate(paper.plant, paper.reference, paper.case("pd_true"), horizon=Horizon(0.5, 0.01))
+    df = res.to_frame()
+    assert list(df.columns) == [*res.SERIES, "e"] and len(df) == 51
+    assert np.array_equal(df["e"].to_numpy(), res.xr - res.x)
+    fig, axes = res.plot()
+    assert len(axes) == 4
