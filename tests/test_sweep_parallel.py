@@ -1,0 +1,133 @@
+"""The sweep on real worker processes: a local pool and a Dask cluster (a real `dask scheduler`
+and `dask worker` on 127.0.0.1, random free ports, no dashboard). Same numbers as in-process
+runs, per run id, and a worker killed mid-sweep loses nothing."""
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pandas as pd
+import pytest
+from sweep_support import env, write_spec
+
+from frictionlab.studies.sweep import sweep
+
+METRICS = ["rms_rad", "max_abs_error_rad", "rms_torque_Nm"]
+
+
+def _metrics(table) -> pd.DataFrame:
+    return table.set_index("run_id").sort_index()[["status", *METRICS]]
+
+
+@pytest.fixture(scope="module")
+def serial_reference(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("ref")
+    spec = write_spec(folder, draws=12, cases=("npd_nl_rej", "pd_lin_rej", "mb_nominal"), t_end=1.0)
+    return spec, _metrics(sweep(spec, folder / "out"))
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A scheduler and two single-threaded worker processes (under a nanny, which restarts a
+    killed worker), stopped after the module."""
+    folder = tmp_path_factory.mktemp("dask")
+    sched_file = folder / "scheduler.json"
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.is_file():
+            assert time.monotonic() < deadline and procs[0].poll() is None, "dask scheduler did not start"
+            time.sleep(0.1)
+        time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "2",
+                                       "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"],
+                                      env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):  # workers first; SIGINT is dask's clean stop (~2 s)
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _kill_when_stored(out, kill, timeout=120):
+    """Call ``kill()`` as soon as the first batch file is in out/runs (from a watcher thread)."""
+    def watch():
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if (out / "runs").is_dir() and any((out / "runs").glob("part-*.parquet")):
+                kill()
+                return
+            time.sleep(0.005)
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t
+
+
+def test_pool_equals_serial(serial_reference, tmp_path):
+    spec, ref = serial_reference
+    table = sweep(spec, tmp_path / "out", workers=2)
+    assert table.attrs["sweep"]["executor"].startswith("process pool (2 workers")
+    pd.testing.assert_frame_equal(_metrics(table), ref)  # bit-identical: same code, same inputs
+
+
+def test_pool_requeues_the_batches_of_a_killed_worker(serial_reference, tmp_path):
+    spec, ref = serial_reference
+    out, killed = tmp_path / "out", []
+
+    def kill():
+        workers = mp.active_children()
+        if workers:
+            os.kill(workers[0].pid, signal.SIGKILL)
+            killed.append(workers[0].pid)
+
+    watcher = _kill_when_stored(out, kill)
+    table = sweep(spec, out, workers=2, batch=1)
+    watcher.join()
+    assert killed, "no pool worker to kill"
+    assert table.attrs["sweep"]["requeued"] > 0 and table.attrs["sweep"]["done"] == len(ref)
+    pd.testing.assert_frame_equal(_metrics(table), ref)
+    assert pd.read_parquet(out / "runs")["run_id"].is_unique
+
+
+def test_dask_equals_serial(serial_reference, cluster, tmp_path):
+    spec, ref = serial_reference
+    table = sweep(spec, tmp_path / "out", scheduler=cluster)
+    assert table.attrs["sweep"]["executor"] == f"dask ({cluster})"
+    pd.testing.assert_frame_equal(_metrics(table), ref)
+
+
+def test_dask_survives_a_killed_worker(serial_reference, cluster, tmp_path):
+    from distributed import Client
+
+    spec, ref = serial_reference
+    with Client(cluster, timeout="30s") as client:
+        pids = sorted(client.run(os.getpid).values())
+    out, killed = tmp_path / "out", []
+
+    def kill():
+        os.kill(pids[0], signal.SIGKILL)
+        killed.append(pids[0])
+
+    watcher = _kill_when_stored(out, kill)
+    table = sweep(spec, out, scheduler=cluster, batch=1)
+    watcher.join()
+    assert killed
+    assert table.attrs["sweep"]["done"] == len(ref)
+    pd.testing.assert_frame_equal(_metrics(table), ref)
+    assert pd.read_parquet(out / "runs")["run_id"].is_unique
