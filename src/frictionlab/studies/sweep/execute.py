@@ -2,8 +2,9 @@
 
 ``run_batch`` is what every executor (serial, process pool, Dask) calls; it receives only plain
 data (the base scenario's TOML text and the rows) and rebuilds the scenario, the case and its
-loop in the worker. CasADi objects never travel (SX does not pickle); ``loop.closed.simulate``
-reuses a loop already built in this process for the same case structure.
+loop in the worker. CasADi objects never travel (SX does not pickle): a continuous closed loop
+runs on ``loop.parametric``'s integrator of its structure, built once per worker process and
+reused by every later run of that structure with new parameter values.
 
 A draw is applied to the scenario's TOML data before the scenario's own validation
 (``scenario.parse_data``), so a bad draw fails with the same message as a bad file. A draw that
@@ -13,6 +14,7 @@ fails validation or an integration that fails becomes a ``failed`` row with the 
 import copy
 import functools
 import json
+import math
 import tomllib
 
 import numpy as np
@@ -21,6 +23,7 @@ from ... import scenario as scen
 from ...errors import ConfigError, IntegrationError
 from ...loop.closed import simulate
 from ...loop.model_based import ModelBasedCase, simulate_model_based
+from ...loop.parametric import evaluate, param_vector, structure_of
 from ...model.plant import Plant
 from ...observers.lugre_known import LuGreObserver
 
@@ -65,33 +68,44 @@ def _model_based_case(ctx: dict, name: str, sc):
                           m=known.plant.m, feedforward=mb["feedforward"])
 
 
-def simulate_row(ctx: dict, row: dict):
-    """Build and integrate one run; returns its SimResult (raises ConfigError / IntegrationError)."""
+def simulate_row(ctx: dict, row: dict, *, series: bool = False):
+    """Build and integrate one run: (metrics dict with METRICS, SimResult or None). Continuous
+    closed loops run metrics-only on the process's cached ``loop_function`` of their structure
+    unless ``series`` asks for the time series. Raises ConfigError / IntegrationError."""
     sc = scen.parse_data(scenario_data(ctx, json.loads(row["overrides"]), row["seed"]))
     name = row["case"]
+    kw = {"horizon": sc.horizon, "tol": sc.tolerances, "actuator": sc.actuator}
     if name in ctx["model_based"]:
-        return simulate_model_based(sc.plant, sc.reference, _model_based_case(ctx, name, sc), horizon=sc.horizon,
-                                    tol=sc.tolerances, actuator=sc.actuator)
-    case = sc.case(name)
-    if sc.sampling is not None:
+        res = simulate_model_based(sc.plant, sc.reference, _model_based_case(ctx, name, sc), **kw)
+    elif sc.sampling is not None:
         from ...sampled.loop import simulate_scenario_case
 
-        return simulate_scenario_case(sc, case)
-    return simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances, actuator=sc.actuator)
+        res = simulate_scenario_case(sc, sc.case(name))
+    elif series:
+        res = simulate(sc.plant, sc.reference, sc.case(name), **kw)
+    else:
+        case = sc.case(name)
+        structure = structure_of(case, sc.reference, sc.horizon, sc.tolerances, sc.actuator, outputs=False)
+        out, wall, _ = evaluate(structure, param_vector(sc.plant, case, sc.actuator), case=name)
+        T = sc.horizon.grid()[-1]  # as tracking_metrics: RMS over the output grid's span
+        return {"rms_rad": math.sqrt(max(out["ise"], 0.0) / T), "max_abs_error_rad": out["max_abs_e"],
+                "rms_torque_Nm": math.sqrt(max(out["effort"], 0.0) / T), "sim_wall_s": wall}, None
+    return {**{k: res.metrics[k] for k in METRICS[:-1]}, "sim_wall_s": res.sim_wall_s}, res
 
 
 def run_row(ctx: dict, row: dict) -> dict:
     out = {**row, "status": "ok", "error": "", **{k: float("nan") for k in METRICS}}
+    keep = row["sample_id"] in ctx["trajectories"]
     try:
-        res = simulate_row(ctx, row)
+        metrics, res = simulate_row(ctx, row, series=keep)
     except ConfigError as exc:
         out.update(status="failed", error=f"invalid draw: {exc}")
         return out
     except (IntegrationError, RuntimeError) as exc:
         out.update(status="failed", error=str(exc))
         return out
-    out.update({k: float(res.metrics[k]) for k in METRICS[:-1]}, sim_wall_s=float(res.sim_wall_s))
-    if row["sample_id"] in ctx["trajectories"]:
+    out.update({k: float(v) for k, v in metrics.items()})
+    if keep:
         out["_trajectory"] = {k: np.asarray(v) for k, v in res.to_frame().items()}
     return out
 
