@@ -21,7 +21,7 @@ def batch_size(n_runs: int, n_workers: int, target: int = 20) -> int:
 
 def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, scheduler: str | None = None,
           draws: int | None = None, seed: int | None = None, cases=None, progress: bool | None = None,
-          start_method: str | None = None, batch: int | None = None):
+          start_method: str | None = None, batch: int | None = None, pool: bool | None = None):
     """Run a sweep into ``out`` (resuming what is there) and return its table.
 
     Parameters
@@ -34,6 +34,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
     progress : show a progress bar (default: when stdout is a terminal).
     start_method : multiprocessing start method of the pool (default forkserver on POSIX).
     batch : runs per task (default ~20, see ``batch_size``).
+    pool : force (True) or avoid (False) a process pool; default: a pool when workers > 1.
 
     Returns
     -------
@@ -58,7 +59,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
         chosen = set(spec.cases)
         planned = [r for r in full if r["case"] in chosen]
         todo = [r for r in planned if not store.is_done(r["run_id"])]
-        executor = executors.make(workers, scheduler, start_method=start_method)
+        executor = executors.make(workers, scheduler, start_method=start_method, pool=pool)
         size = batch or batch_size(len(todo), workers if not scheduler else 2)
         jobs = [{"context": ctx, "rows": todo[i:i + size]} for i in range(0, len(todo), size)]
         show = sys.stdout.isatty() if progress is None else progress

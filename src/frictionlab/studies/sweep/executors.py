@@ -108,7 +108,9 @@ def _worker_lost(exc) -> bool:
     return isinstance(exc, KilledWorker | CommClosedError | OSError)
 
 
-def make(workers: int = 1, scheduler: str | None = None, *, start_method: str | None = None):
+def make(workers: int = 1, scheduler: str | None = None, *, start_method: str | None = None, pool: bool | None = None):
+    """Dask with a scheduler; else a process pool for workers > 1 (or ``pool=True``); else serial."""
     if scheduler:
         return Dask(scheduler)
-    return Serial() if workers == 1 else Pool(workers, start_method=start_method)
+    use_pool = workers > 1 if pool is None else pool
+    return Pool(workers, start_method=start_method) if use_pool else Serial()
