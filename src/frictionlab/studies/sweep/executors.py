@@ -11,6 +11,7 @@ import uuid
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
+from ...errors import ConfigError
 from .execute import run_batch
 
 # forkserver is Python 3.14's default on POSIX; set it explicitly so 3.11-3.13 behave the same
@@ -76,7 +77,11 @@ class Dask:
         from distributed import Client, as_completed as dask_completed
 
         token = uuid.uuid4().hex[:12]
-        with Client(self.address, set_as_default=False, timeout="20s") as client:
+        try:
+            client = Client(self.address, set_as_default=False, timeout="20s")
+        except (OSError, ValueError, TypeError) as exc:
+            raise ConfigError(f"--scheduler {self.address!r}: cannot connect to a dask scheduler there ({exc})") from None
+        with client:
             tries = [0] * len(jobs)
 
             def submit(i):
