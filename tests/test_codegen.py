@@ -23,15 +23,18 @@ CASES = ("pd_lin_rej", "npd_nl_rej")   # linear and nonlinear observer
 HAVE_CC = shutil.which("gcc") is not None and shutil.which("make") is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (gcc/make)")
 # Same double-precision operations in C and in CasADi's virtual machine; only the order of a
-# few operations and libm's last bit may differ. The observer contracts errors, so they stay at
+# few operations, libm's last bit and, with the pow-free gain for a = 1/3, up to 6 ulp in
+# |e|^(a-1) (tests/test_codegen_fal.py) may differ. The observer contracts errors, so they stay at
 # round-off over the trajectory: 1e-12 relative to each series' magnitude, as the issue asks.
 RTOL = 1e-12
 
 
-@pytest.fixture(scope="module")
-def gen(tmp_path_factory):
+@pytest.fixture(scope="module", params=["specialised", "generic"])
+def gen(tmp_path_factory, request):
+    """The generated folder with fal's pow-free gains (the default) and with pow throughout."""
     out = tmp_path_factory.mktemp("gen") / "paper_c"
-    info = generate(SC, out, Ts=TS)
+    info = generate(SC, out, Ts=TS, fal=request.param)
+    assert info["specialised"] == ([1.0, 1 / 3] if request.param == "specialised" else [])
     return out, info
 
 
@@ -40,7 +43,8 @@ def built(gen):
     if not HAVE_CC:
         pytest.skip("no C compiler (gcc/make)")
     out, info = gen
-    r = subprocess.run(["make", "-C", str(out), "all", "shared"], capture_output=True, text=True)
+    r = subprocess.run(["make", "-C", str(out), "all", "shared", f"{info['prefix']}_kernels.o"], capture_output=True,
+                       text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "warning" not in (r.stdout + r.stderr).lower()
     return out, info
@@ -211,3 +215,27 @@ def test_client_four_columns_gives_the_same_estimates(built, record):
     four, six = run(4), run(6)
     np.testing.assert_array_equal(four[:, :4], six[:, :4])
     assert np.all(np.isfinite(four[:, 4]))
+
+
+@needs_cc
+def test_generic_api_is_the_casadi_kernel_bit_for_bit(built, record):
+    """With --fal generic the API's step and control (plain C in CasADi's order of operations) give
+    the CasADi kernels' numbers exactly over the whole recorded run."""
+    out, info = built
+    if info["fal"] != "generic":
+        pytest.skip("the pow-free gain differs from pow by a few ulp (tests/test_codegen_fal.py)")
+    case, res, R = record
+    P, N = info["prefix"], res.t.size - 1
+    lib = str(out / f"lib{P}_kernels.so")
+    po, pc = _params(case)
+    X, U = _replay_symbolic(ca.external(f"{P}_observer_kernel", lib), ca.external(f"{P}_control_kernel", lib),
+                            res, R, po, pc)
+    rows = np.column_stack([res.t[:N], res.y[:N], res.u[:N], R[0, :N], R[1, :N], R[2, :N]])
+    csv = "\n".join(",".join(f"{v:.17g}" for v in row) for row in rows) + "\n"
+    r = subprocess.run([str(out / "example_client"), case.name], input=csv, capture_output=True, text=True,
+                       check=True)
+    C = np.array([[float(v) for v in line.split(",")] for line in r.stdout.strip().splitlines()[1:]])
+    np.testing.assert_array_equal(C[:, 1], X[0])
+    np.testing.assert_array_equal(C[:, 2], X[1])
+    np.testing.assert_array_equal(C[:, 3], -case.observer.m * X[2])
+    np.testing.assert_array_equal(C[:, 4], U)
