@@ -26,7 +26,14 @@ from .spec import SweepSpec
 
 
 def unit_samples(kind: str, n: int, d: int, seed: int) -> np.ndarray:
-    """n points in [0, 1)^d from the seeded design (random, lhs or sobol)."""
+    """n points in [0, 1)^d from the seeded design (random, lhs or sobol); for "saltelli", SALib's
+    Saltelli matrix of n base points without second order: n·(d + 2) rows, in the order
+    ``SALib.analyze.sobol.analyze`` expects (studies/sweep/sobol.py)."""
+    if kind == "saltelli":
+        from SALib.sample import sobol as saltelli
+
+        problem = {"num_vars": d, "names": [f"u{j}" for j in range(d)], "bounds": [[0.0, 1.0]] * d}
+        return saltelli.sample(problem, n, calc_second_order=False, scramble=True, seed=seed)
     rng = np.random.default_rng(seed)
     if kind == "random":
         return rng.random((n, d))
@@ -63,7 +70,18 @@ def samples(spec: SweepSpec) -> list[dict]:
                 for point in itertools.product(*[_levels(a) for a in spec.axes])]
     u = unit_samples(spec.design, spec.draws, len(spec.axes), spec.seed)
     cols = [_from_unit(a, u[:, j]) for j, a in enumerate(spec.axes)]
-    return [{a.path: cols[j][i] for j, a in enumerate(spec.axes)} for i in range(spec.draws)]
+    return [{a.path: cols[j][i] for j, a in enumerate(spec.axes)} for i in range(len(u))]
+
+
+def expand_derived(spec: SweepSpec, overrides: dict) -> dict:
+    """Replace each derived axis ``scale.<name>`` = k by the fields it writes (nominal·k^power)."""
+    out = dict(overrides)
+    for a in spec.axes:
+        if a.scales and a.path in out:
+            k = out.pop(a.path)
+            for target, power, nominal in a.scales:
+                out[target] = nominal * k ** power
+    return out
 
 
 def run_seed(sweep_seed: int, sample_id: int) -> int:
@@ -99,10 +117,11 @@ def plan(spec: SweepSpec, cases=None) -> list[dict]:
     for sample_id, point in enumerate(samples(spec)):
         overrides, adjusted = _invariants(spec, friction, point)
         seed = run_seed(spec.seed, sample_id)
+        applied = expand_derived(spec, overrides)
         for case in (cases or spec.cases):
-            rows.append({"run_id": run_id(scenario_sha, _case_def(spec, case), overrides, seed, spec.pin_nominal),
+            rows.append({"run_id": run_id(scenario_sha, _case_def(spec, case), applied, seed, spec.pin_nominal),
                          "sample_id": sample_id, "case": case, "seed": seed, **{p: overrides[p] for p in point}, "adjusted": adjusted,
-                         "overrides": json.dumps(overrides, sort_keys=True)})
+                         "overrides": json.dumps(applied, sort_keys=True)})
     return rows
 
 

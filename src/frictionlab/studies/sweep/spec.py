@@ -18,13 +18,13 @@ from pathlib import Path
 from ... import scenario as scen
 from ...errors import ConfigError
 
-DESIGNS = ("grid", "random", "lhs", "sobol")
+DESIGNS = ("grid", "random", "lhs", "sobol", "saltelli")
 DISTRIBUTIONS = ("uniform", "loguniform")
 ON_INVARIANT = ("clip", "fail")
 MB_PARAMETERS = ("nominal", "true")
 TOP_KEYS = ("name", "description", "scenario", "cases", "axes", "design", "model_based", "pin_nominal",
             "on_invariant", "trajectories", "summary")
-AXIS_KEYS = ("path", "values", "relative", "absolute", "distribution", "levels")
+AXIS_KEYS = ("path", "values", "relative", "absolute", "distribution", "levels", "scales")
 MB_KEYS = ("parameters", "controller", "k", "feedforward")
 # dotted-path roots: (number of segments, how to reach the dataclass in a Scenario)
 ROOTS = {"plant": 2, "friction": 2, "reference": 2, "horizon": 2, "tolerances": 2, "actuator": 2, "sampling": 2,
@@ -46,6 +46,7 @@ class Axis:
     distribution: str = "uniform"
     levels: int | None = None
     integer: bool = False
+    scales: tuple = ()            # derived axis "scale.<name>": ((field path, power, nominal), ...)
 
 
 @dataclass(frozen=True)
@@ -197,16 +198,24 @@ def _axis(sc, i: int, tab, design: str) -> Axis:
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(AXIS_KEYS)}")
     path = tab.get("path")
+    if isinstance(path, str) and path.startswith("scale."):
+        return _scale_axis(sc, i, tab, design)
+    if "scales" in tab:
+        raise ConfigError(f"{where}.scales: applies to a derived axis path = \"scale.<name>\" only (got {path!r})")
     obj, field = resolve(sc, path, f"{where}.path")
     nominal = getattr(obj, field)
     where = f"axes[{i}] ({path})"
+    integer = isinstance(nominal, int) and not isinstance(nominal, bool)
+    return _range_axis(path, nominal, tab, where, design, integer=integer)
+
+
+def _range_axis(path: str, nominal, tab: dict, where: str, design: str, *, integer: bool) -> Axis:
     given = [k for k in ("values", "relative", "absolute") if k in tab]
     if len(given) != 1:
         raise ConfigError(f"{where}: give exactly one of values, relative, absolute (got {given or 'none'})")
     dist = tab.get("distribution", "uniform")
     if dist not in DISTRIBUTIONS:
         raise ConfigError(f"{where}.distribution = {dist!r} is invalid: must be one of {list(DISTRIBUTIONS)}")
-    integer = isinstance(nominal, int) and not isinstance(nominal, bool)
     if "values" in tab:
         values = tab["values"]
         if not isinstance(values, list) or not values:
@@ -237,6 +246,39 @@ def _axis(sc, i: int, tab, design: str) -> Axis:
     elif levels is not None:
         raise ConfigError(f"{where}.levels: applies to design.kind = \"grid\" only (this design is {design!r})")
     return Axis(path, nominal, lo=lo, hi=hi, distribution=dist, levels=levels, integer=integer)
+
+
+def _scale_axis(sc, i: int, tab, design: str) -> Axis:
+    """A derived axis ``scale.<name>``: one factor k (nominal 1) that writes nominal·k^power into
+    each field of ``scales = {"<dotted path>" = power, ...}``; e.g. the observer bandwidth
+    l1·k, l2·k², l3·k³ of several observers at once. Its range is the factor's."""
+    path = tab["path"]
+    where = f"axes[{i}] ({path})"
+    if path.count(".") != 1 or not path.split(".")[1]:
+        raise ConfigError(f"axes[{i}].path = {path!r} is invalid: a derived axis is named scale.<name>")
+    scales = tab.get("scales")
+    if not isinstance(scales, dict) or not scales:
+        raise ConfigError(f"{where}.scales = {scales!r} is invalid: must be a table {{\"<dotted path>\" = power, ...}}")
+    targets = []
+    for target, power in scales.items():
+        obj, field = resolve(sc, target, f"{where}.scales key")
+        nominal = getattr(obj, field)
+        if isinstance(power, bool) or not isinstance(power, (int, float)) or not math.isfinite(power):
+            raise ConfigError(f"{where}.scales[{target!r}] = {power!r} is invalid: must be a finite number (the power of k)")
+        if isinstance(nominal, bool) or not isinstance(nominal, (int, float)):
+            raise ConfigError(f"{where}.scales[{target!r}]: the nominal value {nominal!r} is not a number")
+        targets.append((target, float(power), float(nominal)))
+    rng = {k: v for k, v in tab.items() if k not in ("path", "scales")}
+    if "relative" in rng:  # k = 1 + r
+        r_lo, r_hi = _pair(f"{where}.relative", rng.pop("relative"))
+        if r_lo <= -1:
+            raise ConfigError(f"{where}.relative = {tab['relative']!r} is invalid: low must be > -1 (a factor 1 + r > 0)")
+        rng["absolute"] = [1.0 + r_lo, 1.0 + r_hi]
+    base = _range_axis(path, 1.0, rng, where, design, integer=False)
+    factors = base.values if base.values is not None else (base.lo,)
+    if not all(isinstance(k, (int, float)) and not isinstance(k, bool) and k > 0 for k in factors):
+        raise ConfigError(f"{where}: the factor k must be a number > 0 (got {list(factors)!r})")
+    return dataclasses.replace(base, scales=tuple(targets))
 
 
 def _model_based(sc, name: str, tab) -> ModelBased:
@@ -294,7 +336,7 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
         if n is None:
             raise ConfigError(f"design.draws: design.kind = {kind!r} needs draws = N (an integer >= 1)")
         n = _int("design.draws", n, 1)
-        if kind == "sobol" and n & (n - 1):
+        if kind in ("sobol", "saltelli") and n & (n - 1):
             raise ConfigError(f"design.draws = {n} is invalid for kind = \"sobol\": must be a power of 2 "
                               f"(Sobol points are balanced only then), e.g. {1 << n.bit_length()}")
     s = _int("design.seed", seed if seed is not None else design_tab.get("seed", 0), 0)

@@ -14,7 +14,8 @@ from ..store import read_manifest
 from ..table import read
 
 SUMMARIES = {"table": "frictionlab.studies.sweep.summaries.generic",
-             "robustness": "frictionlab.studies.sweep.summaries.robustness"}
+             "robustness": "frictionlab.studies.sweep.summaries.robustness",
+             "sensitivity": "frictionlab.studies.sweep.summaries.sensitivity"}
 
 
 def _module(kind: str):

@@ -1,0 +1,151 @@
+"""The sensitivity preset: Saltelli designs through the engine's plan, derived (scale) axes, the
+Sobol analysis against analytic indices, and the refusal of an incomplete matrix."""
+
+import json
+import math
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from sweep_support import short_scenario
+
+from frictionlab.cli import main
+from frictionlab.errors import ConfigError
+from frictionlab.studies.sweep import load, parse, plan, preset_text, summarise, sweep
+from frictionlab.studies.sweep.planning import unit_samples
+from frictionlab.studies.sweep.sobol import SobolError, analyse, analyse_matrix
+
+
+def _ishigami(x, a=7.0, b=0.1):
+    return np.sin(x[:, 0]) + a * np.sin(x[:, 1]) ** 2 + b * x[:, 2] ** 4 * np.sin(x[:, 0])
+
+
+def test_ishigami_indices_match_the_analytic_values():
+    # Ishigami (a = 7, b = 0.1) on [-pi, pi]^3: closed-form variance decomposition
+    # (Ishigami & Homma 1990; Saltelli et al. 2010 Table): V = a^2/8 + b pi^4/5 + b^2 pi^8/18 + 1/2.
+    a, b = 7.0, 0.1
+    V = a**2 / 8 + b * math.pi**4 / 5 + b**2 * math.pi**8 / 18 + 0.5
+    V1 = 0.5 * (1 + b * math.pi**4 / 5) ** 2
+    V2 = a**2 / 8
+    V13 = b**2 * math.pi**8 * (1 / 18 - 1 / 50)
+    S1 = [V1 / V, V2 / V, 0.0]
+    ST = [(V1 + V13) / V, V2 / V, V13 / V]
+    u = unit_samples("saltelli", 4096, 3, seed=1)   # the engine's design, the matrix SALib analyses
+    assert u.shape == (4096 * 5, 3)
+    rows = analyse_matrix(["x1", "x2", "x3"], _ishigami(-math.pi + 2 * math.pi * u), num_resamples=200, seed=2)
+    for j, r in enumerate(rows):
+        # Saltelli/Jansen estimators at N = 4096 have a standard error ~0.01-0.02 on these
+        # indices; 0.04 is ~3 of them, and the 95 % interval must cover the true value at 3x its width.
+        assert r["S1"] == pytest.approx(S1[j], abs=0.04), r
+        assert r["ST"] == pytest.approx(ST[j], abs=0.04), r
+        assert abs(r["S1"] - S1[j]) < 3 * r["S1_conf"] + 0.01
+        assert abs(r["ST"] - ST[j]) < 3 * r["ST_conf"] + 0.01
+
+
+def _linear_spec(tmp_path, draws=256):
+    short_scenario(tmp_path)
+    text = f"""name = "lin"
+scenario = "short.toml"
+cases = ["pd_true"]
+[design]
+kind = "saltelli"
+draws = {draws}
+seed = 5
+[[axes]]
+path = "plant.m"
+absolute = [1.0, 2.0]
+[[axes]]
+path = "scale.kp"
+absolute = [1.0, 2.0]
+scales = {{ "controllers.pd.kp" = 1, "controllers.npd.kp" = 2 }}
+[[axes]]
+path = "controllers.pd.kd"
+absolute = [1.0, 2.0]
+[summary]
+kind = "sensitivity"
+num_resamples = 100
+"""
+    return parse(text, base_dir=tmp_path)
+
+
+def _table(spec, metric):
+    rows = plan(spec)
+    for r in rows:
+        r.update(status="ok", error="", rms_rad=metric(r))
+    return pd.DataFrame(rows)
+
+
+def test_saltelli_plan_scale_axis_and_additive_indices(tmp_path):
+    spec = _linear_spec(tmp_path)
+    rows = plan(spec)
+    assert len(rows) == 256 * (3 + 2) and [r["sample_id"] for r in rows] == list(range(len(rows)))
+    # the derived axis writes nominal * k^power into its fields; its column holds k
+    over = json.loads(rows[7]["overrides"])
+    k = rows[7]["scale.kp"]
+    assert "scale.kp" not in over and over["controllers.pd.kp"] == pytest.approx(2.0 * k)
+    assert over["controllers.npd.kp"] == pytest.approx(2.0 * k**2)
+    # Y = 4 m + 2 k + 0 kd with uniform inputs of equal variance: S1 = ST = 16/20, 4/20, 0
+    d = spec.to_dict()
+    ind = analyse(_table(spec, lambda r: 4 * r["plant.m"] + 2 * r["scale.kp"]), d, "pd_true", num_resamples=100)
+    for r, want in zip(ind, (0.8, 0.2, 0.0)):
+        assert r["S1"] == pytest.approx(want, abs=0.03) and r["ST"] == pytest.approx(want, abs=0.03), r
+
+
+def test_failed_or_missing_runs_stop_the_analysis(tmp_path):
+    spec = _linear_spec(tmp_path, draws=4)
+    d = spec.to_dict()
+    table = _table(spec, lambda r: r["plant.m"])
+    bad = table.copy()
+    bad.loc[bad["sample_id"].isin([3, 11]), ["status", "error", "rms_rad"]] = ["failed", "CVODES flag -4 at t = 1", np.nan]
+    with pytest.raises(SobolError, match=r"sample ids \[3, 11\].*CVODES flag -4.*No indices"):
+        analyse(bad, d, "pd_true")
+    with pytest.raises(SobolError, match=r"missing run\(s\), sample ids \[0-1, 5\]"):
+        analyse(table[~table["sample_id"].isin([0, 1, 5])], d, "pd_true")
+    lhs = dict(d, design="lhs")
+    with pytest.raises(SobolError, match="saltelli"):
+        analyse(table, lhs, "pd_true")
+
+
+@pytest.mark.parametrize("axis, field", [
+    ('path = "scale.bw"\nabsolute = [0.5, 2.0]\n', "scales"),
+    ('path = "scale.bw"\nabsolute = [0.5, 2.0]\nscales = { "observers.nosuch.l1" = 1 }\n', "observers.nosuch"),
+    ('path = "scale.bw"\nabsolute = [-1.0, 2.0]\nscales = { "observers.linear.l1" = 1 }\n', "k must be a number > 0"),
+    ('path = "scale.bw"\nabsolute = [0.5, 2.0]\nscales = { "observers.linear.l1" = "two" }\n', "power"),
+    ('path = "friction.Fc"\nabsolute = [0.1, 0.2]\nscales = { "observers.linear.l1" = 1 }\n', "scale.<name>"),
+])
+def test_bad_scale_axes_name_the_field(tmp_path, axis, field):
+    short_scenario(tmp_path)
+    text = f'scenario = "short.toml"\ncases = ["pd_true"]\n[design]\nkind = "saltelli"\ndraws = 4\n[[axes]]\n{axis}'
+    with pytest.raises(ConfigError, match=re.escape(field)):
+        parse(text, base_dir=tmp_path)
+
+
+def test_saltelli_draws_must_be_a_power_of_two(tmp_path):
+    with pytest.raises(ConfigError, match="power of 2"):
+        load("sensitivity", draws=6)
+
+
+@pytest.mark.slow
+def test_sensitivity_preset_end_to_end_and_refusal(tmp_path):
+    """The preset on a 1-2 s horizon, N = 2: the engine runs the Saltelli matrix, the summary writes
+    the indices table and the figure; a failed run makes the summary refuse."""
+    short_scenario(tmp_path)
+    text = preset_text("sensitivity").replace('scenario = "paper"', 'scenario = "short.toml"')
+    text = text.replace("values = [10.0, 20.0, 30.0, 40.0]", "values = [1.0, 1.5]")
+    (tmp_path / "s.toml").write_text(text)
+    out = tmp_path / "out"
+    assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--draws", "2", "--json"]) == 0
+    sobol = pd.read_csv(out / "sobol.csv")
+    assert len(sobol) == 3 * 5 and sobol[["S1", "ST"]].notna().all().all()
+    # eps does not enter pd_lin_rej (linear observer, PD): its indices are exactly 0
+    lin = sobol[(sobol["case"] == "pd_lin_rej") & (sobol["input"] == "scale.eps")].iloc[0]
+    assert lin["S1"] == 0 and lin["ST"] == 0
+    assert (out / "sobol.png").stat().st_size > 0 and "## Sobol indices" in (out / "summary.md").read_text()
+    # a failed run: rewrite one stored row as failed, the summary stops with its sample id
+    part = sorted((out / "runs").glob("*.parquet"))[0]
+    df = pd.read_parquet(part)
+    df.loc[df.index[0], "status"] = "failed"
+    df.to_parquet(part)
+    with pytest.raises(SobolError, match=rf"sample ids \[{int(df['sample_id'].iloc[0])}\]"):
+        summarise(out)
