@@ -14,11 +14,14 @@ def register(sub):
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study")
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-loop study")
     p.add_argument("--no-bound", action="store_true", help="skip the optimal-control ladder and frontier")
+    p.add_argument("--no-robustness", action="store_true", help="skip the robustness preview")
+    p.add_argument("--robustness-draws", type=int, help="draws of the robustness preview (default 16)")
+    p.add_argument("--workers", type=int, help="processes of the one pool (default: all cores; 1: serial)")
     p.set_defaults(func=run)
 
 
 def run(args):
-    from ..studies import sections
+    from ..errors import ConfigError
     from ..studies.report import write_reproduction
 
     sc = scen.load(args.scenario)
@@ -26,6 +29,11 @@ def run(args):
         import dataclasses
 
         sc = dataclasses.replace(sc, horizon=Horizon(t_end=args.t_end, dt_out=sc.horizon.dt_out))
-    extra = ([] if args.no_sampled else [sections.sampling_section]) + ([] if args.no_bound else [sections.ladder_section])
-    write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity, extra_sections=extra)
+    for name in ("workers", "robustness_draws"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} = {v} is invalid: must be an integer >= 1")
+    write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity, sampled=not args.no_sampled,
+                       bound=not args.no_bound, robustness=not args.no_robustness, workers=args.workers,
+                       robustness_draws=args.robustness_draws)
     return 0

@@ -64,19 +64,45 @@ def _open_loop_rows(ol) -> list[dict]:
             for name, est in ol.estimates.items()]
 
 
-def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: bool = True,
-                       extra_sections=()) -> dict:
+def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: bool = True, sampled: bool = True,
+                       bound: bool = True, robustness: bool = True, workers: int | None = None,
+                       robustness_draws: int | None = None, extra_sections=()) -> dict:
     """Run every case, write figures, tables and report.md to ``out``; return the table rows.
 
-    ``extra_sections`` are callables ``(sc, out, progress) -> markdown`` appended to the report.
+    The independent runs (sensitivity variants, sampled-loop study and its explanation sweep, a
+    small draw of the robustness preset, the ladder and the frontier) are sweep-engine plans on
+    one executor (``studies.tasks``; ``workers`` processes, default all cores, 1: serial), running
+    while this process integrates the cases and draws the figures. ``extra_sections`` are
+    callables ``(sc, out, progress) -> markdown`` appended to the report.
     """
+    from . import sections, tasks
+    from ..sampled.study import STUDY_CASES
+
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     progress(f"reproduce: scenario {sc.name}, {sc.horizon.t_end:g} s, {len(sc.cases)} cases")
+    jobs, rob = [], None
+    if bound:  # the longest tasks first: the pool starts them at once
+        jobs += [{"call": "frictionlab.studies.sections:_ladder_task", "args": [(sc, w)], "tag": w}
+                 for w in ("frontier", "ladder")]
+    if sampled:
+        ctx = tasks.context(tasks.sampled_text(sc))
+        jobs += tasks.jobs_of(ctx, tasks.sampling_plan(sc, tasks.study_points(STUDY_CASES)), "sampling")
+        jobs += tasks.jobs_of(ctx, tasks.sampling_plan(sc, sections.explanation_points()), "explain")
+    if robustness:
+        rob = tasks.robustness_plan(sc, robustness_draws or tasks.ROBUSTNESS_DRAWS)
+        jobs += tasks.jobs_of(rob[1], rob[2], "robustness")
+    if sensitivity:
+        jobs += tasks.jobs_of(tasks.context(sc.source), tasks.sensitivity_plan(sc), "sensitivity")
+    running = tasks.Running(jobs, workers)
+    stages = {}
+
+    t = time.perf_counter()
     results = reproduce.run_cases(sc, progress=progress)
     table = [reproduce.table_row(sc.case(n), r.metrics["rms_rad"]) for n, r in results.items()]
     write_csv(out / "rms_table.csv", table, reproduce.TABLE_COLUMNS)
-
+    stages["cases"] = time.perf_counter() - t
+    t = time.perf_counter()
     nl_eps = sc.case("pd_nl_rej").observer.eps
     _save(figures.fig2_fal(nl_eps)[0], out / "fig2.png")
     ol = _fig4(sc, out)
@@ -90,27 +116,84 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     _save(figures.fig8_tracking(results["npd_nl_rej"])[0], out / "fig8.png")
     _save(figures.fig9_friction(results["npd_nl_rej"])[0], out / "fig9.png")
     _save(figures.fig_errors(results, list(results), title="All cases: tracking error")[0], out / "all_errors.png")
+    stages["fig4 and figures"] = time.perf_counter() - t
 
-    sens = []
+    t = time.perf_counter()
+    done = running.wait()
+    stages["waiting for the pool"] = time.perf_counter() - t
+    sens, extras = [], []
     if sensitivity:
-        sens = reproduce.run_sensitivity(sc, progress=progress)
+        sens = tasks.sensitivity_rows(tasks.collect(jobs, done, "sensitivity"))
+        progress(f"  sensitivity: {len(sens)} runs")
         write_csv(out / "sensitivity.csv", sens, ("parameter", "value", "case", "rms_rad", "paper_rms_rad", "ratio"))
         _save(figures.fig_sensitivity(sens)[0], out / "sensitivity.png")
-
-    extras = [section(sc, out, progress) for section in extra_sections]
+    if sampled:
+        cont = {n: r.metrics["rms_rad"] for n, r in results.items()}
+        study = tasks.study_rows(sc, tasks.collect(jobs, done, "sampling"), cont)
+        explain = tasks.study_rows(sc, tasks.collect(jobs, done, "explain"), cont)
+        extras.append(sections.sampling_section(sc, out, progress, study, explain))
+    if robustness:
+        extras.append(_robustness_md(rob[0], tasks.collect(jobs, done, "robustness"), out, progress))
+    if bound:
+        ladder, frontier = (next(done[i] for i, j in enumerate(jobs) if j["tag"] == w) for w in ("ladder", "frontier"))
+        extras.append(sections.ladder_section(sc, out, progress, (ladder, frontier)))
+    extras += [section(sc, out, progress) for section in extra_sections]
     elapsed = time.perf_counter() - t_start
-    (out / "report.md").write_text(_report_md(sc, results, table, ol, sens, extras, elapsed))
+    timing = {"stages_s": stages, "pool_done_at_s": dict(running.done_at), "executor": running.label,
+              "pool_jobs": len(jobs), "elapsed_s": elapsed}
+    (out / "report.md").write_text(_report_md(sc, results, table, ol, sens, extras, elapsed, timing))
+    progress("  " + "; ".join(f"{k} {v:.1f} s" for k, v in stages.items()) + f"; on {running.label}, last job of "
+             + ", ".join(f"{k} at {v:.1f} s" for k, v in sorted(running.done_at.items(), key=lambda kv: kv[1])))
     progress(f"reproduce: wrote {out}/report.md in {elapsed:.1f} s")
-    return {"table": table, "sensitivity": sens, "elapsed_s": elapsed}
+    return {"table": table, "sensitivity": sens, "elapsed_s": elapsed, "timing": timing}
 
 
-def _report_md(sc, results, table, ol, sens, extras, elapsed) -> str:
+def _robustness_md(spec, rows, out, progress) -> str:
+    from . import tasks
+    from .sweep.summaries.generic import markdown_table, stats_section
+
+    s = tasks.robustness_summary(spec, rows, out / "robustness")
+    progress(f"  robustness: {s['runs']} runs, {s['failed']} failed")
+    base, oracle = s["options"]["baseline"], s["options"]["oracle"]
+    table = pd_rows(rows)
+    beat = s["beats"]
+    fmt = {c: "{:.0%}" for c in beat.columns if c.startswith("beats")}
+    fmt.update({c: "{:.0f}" for c in beat.columns if c.startswith("n (")})
+    fmt.update({"case": "`{}`", f"median ratio to {base}": "{:.3g}"})
+    n = spec.draws
+    return "\n".join([
+        "## Robustness to friction and inertia drift (a small draw of the `robustness` preset)", "",
+        f"{n} Latin-hypercube draws of the plant (Fc, Fs, σ0, σ1, vs ±50 %, m ±20 %; observers and controllers keep "
+        f"the nominal values), every case and model-based LuGre compensation with the nominal (`{base}`) and the true "
+        f"(`{oracle}`) parameters. This is a preview: the full preset (1000 draws) is "
+        "`frictionlab sweep robustness --out out/rob --workers 2` (docs/sweep.md). Summary and figures of these "
+        "draws: [robustness/summary.md](robustness/summary.md).", "",
+        "RMS over the draws [mrad]:", ""] + stats_section(table, list(spec.cases), "rms_rad") + [
+        "", f"Paired by draw: the share of draws in which each loop has a lower RMS than `{base}` and `{oracle}`:", "",
+        markdown_table(beat, fmt), "", "![robustness](robustness/robustness_box.png)", ""])
+
+
+def pd_rows(rows):
+    import pandas as pd
+
+    return pd.DataFrame([{k: v for k, v in r.items() if not k.startswith("_")} for r in rows])
+
+
+def _timing_md(timing) -> list[str]:
+    st = "; ".join(f"{k} {v:.1f} s" for k, v in timing["stages_s"].items())
+    pool = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(timing["pool_done_at_s"].items(), key=lambda kv: kv[1]))
+    return [f"Time: {timing['elapsed_s']:.1f} s wall. In this process: {st}. {timing['pool_jobs']} jobs on one "
+            f"{timing['executor']}, started with the cases; each study's last job returned after: {pool or '-'}.", ""]
+
+
+def _report_md(sc, results, table, ol, sens, extras, elapsed, timing=None) -> str:
     ratio_fmt = {"ratio": lambda v: f"{v:.3g}", "rms_rad": lambda v: f"{v:.4g}"}
     md = [f"# Reproduction of the NDOB/NPD friction-compensation paper (scenario `{sc.name}`)", "",
           f"Generated by `frictionlab reproduce`. Horizon {sc.horizon.t_end:g} s, output grid {sc.horizon.dt_out:g} s, "
           f"CVODES rtol {sc.tolerances.rtol:g}, atol {sc.tolerances.atol:g} on states scaled to order one. "
           "RMS per eq. (8) from a CVODES quadrature of e² over the whole horizon. "
           f"Whole run: {elapsed:.1f} s wall.", "",
+          ] + (_timing_md(timing) if timing else []) + [
           "## RMS tracking error", "", _md_table(table, reproduce.TABLE_COLUMNS, ratio_fmt), ""]
     md += _discussion(results, sens)
     md += ["## Figures", ""]

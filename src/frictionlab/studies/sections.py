@@ -18,31 +18,137 @@ def _pool_map(fn, items):
         return list(pool.map(fn, items))
 
 
-def _sampling_rows(args):
-    from ..sampled.study import run_sampling_study
+# The explanation sweep of the sampling study's two odd rows (issue 10): the observer's
+# discretisation (forward Euler, the study's, against the exact zero-order-hold one) at every rate,
+# more encoder resolutions at 1 kHz, and white position noise of the power of a 2^12 encoder's
+# quantisation (q/sqrt(12)) on a near-ideal encoder, over several noise seeds.
+ODD_CASES = ("npd_lin_rej", "pd_lin_rej")
+EXPLAIN_COUNTS_1KHZ = (2**10, 2**14)
+NOISE_SEEDS = (1, 2, 3, 4, 5)
 
-    sc, case = args
-    return run_sampling_study(sc, cases=(case,))
+
+def explanation_points() -> list[tuple]:
+    from ..sampled.loop import encoder_step
+    from .tasks import SAMPLING_COUNTS, SAMPLING_RATES_HZ
+
+    fine = max(SAMPLING_COUNTS)
+    q12 = encoder_step(2**12) / 12**0.5
+    pts = [(c, rate, fine, "zoh", None, None) for c in ODD_CASES for rate in SAMPLING_RATES_HZ]
+    pts += [(c, 1000, n, "euler", None, None) for c in ODD_CASES for n in EXPLAIN_COUNTS_1KHZ]
+    pts += [(c, 1000, fine, "euler", q12, s) for c in ODD_CASES for s in NOISE_SEEDS]
+    return pts
 
 
-def sampling_section(sc, out, progress) -> str:
+def sampling_section(sc, out, progress, rows=None, explain=None) -> str:
+    """The sampled-loop study (rows: ``tasks.study_rows``; computed here, serially, when None) and
+    the explanation of its two odd rows (``explain``: rows of ``explanation_points``)."""
     from ..sampled.study import STUDY_CASES, format_table, plot_sampling_study
     from .report import write_csv
 
-    rows = [r for part in _pool_map(_sampling_rows, [(sc, c) for c in STUDY_CASES]) for r in part]
+    if rows is None:
+        from ..sampled.study import run_sampling_study
+
+        rows = run_sampling_study(sc, cases=STUDY_CASES)
     write_csv(out / "sampling.csv", rows, list(rows[0]))
     fig, _ = plot_sampling_study(rows)
     fig.savefig(out / "sampling.png", dpi=110)
     plt.close(fig)
     progress(f"  sampled loop: {len(rows)} runs")
-    return "\n".join([
-        "## The digital servo loop: sample rate and encoder resolution", "",
-        "The paper simulates continuous time. Here the observer (forward Euler) and the controller run at "
-        "1-10 kHz, the position is read from an encoder with 2^12-2^20 counts per revolution, the torque is "
-        "held over each sample and the plant is integrated inside each sample (RK4, steps <= 50 µs). "
-        "Order per sample: sample position → observer update with the torque applied over the last sample → "
-        "control → apply (docs/sampled.md). Table in `sampling.csv`; the last column is the continuous loop.", "",
-        format_table(rows), "", "![sampling study](sampling.png)", ""])
+    md = ["## The digital servo loop: sample rate and encoder resolution", "",
+          "The paper simulates continuous time. Here the observer (forward Euler) and the controller run at "
+          "1-10 kHz, the position is read from an encoder with 2^12-2^20 counts per revolution, the torque is "
+          "held over each sample and the plant is integrated inside each sample (RK4, steps <= 50 µs). "
+          "Order per sample: sample position → observer update with the torque applied over the last sample → "
+          "control → apply (docs/sampled.md). Table in `sampling.csv`; the last column is the continuous loop.", "",
+          format_table(rows), "", "![sampling study](sampling.png)", ""]
+    if explain:
+        write_csv(out / "sampling_explained.csv", explain, list(explain[0]))
+        md += odd_rows_md(sc, rows, explain)
+    return "\n".join(md)
+
+
+def _eso_damping(obs, Ts):
+    """Damping ratio of the linear ESO's oscillatory error mode, continuous and forward Euler at Ts."""
+    import numpy as np
+
+    A = np.array([[-obs.l1, 1.0, 0.0], [-obs.l2, 0.0, 1.0], [-obs.l3, 0.0, 0.0]])
+    s_c = np.linalg.eigvals(A)
+    s_d = np.log(np.linalg.eigvals(np.eye(3) + Ts * A).astype(complex)) / Ts
+    zeta = lambda s: float(min(-v.real / abs(v) for v in s if abs(v.imag) > 1e-9))
+    return zeta(s_c), zeta(s_d)
+
+
+def odd_rows_md(sc, rows, explain) -> list[str]:
+    """The two odd rows of the study explained from the explanation sweep's numbers."""
+    import math
+
+    from .tasks import SAMPLING_COUNTS
+
+    fine = max(SAMPLING_COUNTS)
+    allr = [r for r in rows + explain if r["status"] == "ok"]
+
+    def get(case, rate, n, disc="euler", noisy=False):
+        return [r for r in allr if r["case"] == case and r["rate_hz"] == rate and r["encoder_counts"] == n
+                and r["discretisation"] == disc and (r["noise_std_rad"] > 0) == noisy]
+
+    def one(*a, key="rms_rad"):
+        got = get(*a)
+        return 1e3 * got[0][key] if got else math.nan
+
+    rates = sorted({r["rate_hz"] for r in rows})
+    cont = {c: 1e3 * next(r["rms_continuous_rad"] for r in rows if r["case"] == c) for c in ODD_CASES}
+    head = ("| case | observer discretisation | " + " | ".join(f"{r / 1e3:g} kHz" for r in rates)
+            + " | continuous |")
+    tab = [head, "|" + "---|" * (len(rates) + 3)]
+    for c in ODD_CASES:
+        for disc in ("euler", "zoh"):
+            tab.append(f"| {c} | {disc} | " + " | ".join(
+                f"{one(c, r, fine, disc):.1f} (τ {one(c, r, fine, disc, key='rms_torque_Nm'):.0f})" for r in rates)
+                + f" | {cont[c]:.1f} |")
+    counts = sorted({r["encoder_counts"] for r in allr if r["case"] == "pd_lin_rej" and r["rate_hz"] == 1000
+                     and r["discretisation"] == "euler" and r["noise_std_rad"] == 0})
+    noisy = {c: sorted(1e3 * r["rms_rad"] for r in get(c, 1000, fine, "euler", True)) for c in ODD_CASES}
+    ctab = ["| case | " + " | ".join(f"2^{int(round(math.log2(n)))}" for n in counts)
+            + f" | 2^{int(round(math.log2(fine)))} + noise q₁₂/√12, {len(NOISE_SEEDS)} seeds |",
+            "|" + "---|" * (len(counts) + 2)]
+    for c in ODD_CASES:
+        ctab.append(f"| {c} | " + " | ".join(f"{one(c, 1000, n):.1f}" for n in counts) + " | "
+                    + ", ".join(f"{v:.1f}" for v in noisy[c]) + " |")
+    lin = sc.observers.get("linear") if hasattr(sc, "observers") else None
+    z_c, z_1k = _eso_damping(lin, 1e-3) if lin is not None else (math.nan, math.nan)
+    n_e, n_z = one("npd_lin_rej", 1000, fine), one("npd_lin_rej", 1000, fine, "zoh")
+    tq_e, tq_z = (one("npd_lin_rej", 1000, fine, key="rms_torque_Nm"), one("npd_lin_rej", 10000, fine, key="rms_torque_Nm"))
+    mx_e, mx_10 = (one("npd_lin_rej", 1000, fine, key="max_abs_error_rad"),
+                   one("npd_lin_rej", 10000, fine, key="max_abs_error_rad"))
+    p_e, p_z = one("pd_lin_rej", 1000, fine), one("pd_lin_rej", 1000, fine, "zoh")
+    p12, lo, hi = one("pd_lin_rej", 1000, 2**12), min(noisy["pd_lin_rej"] or [math.nan]), max(noisy["pd_lin_rej"] or [math.nan])
+    low_branch = sum(v < 0.5 * (lo + hi) for v in noisy["pd_lin_rej"])
+    return [
+        "### The two odd rows, explained", "",
+        "A sweep over the sample rate, the observer's discretisation and the encoder (table "
+        "`sampling_explained.csv`). RMS [mrad] with a 2^20 encoder, the torque RMS τ [mN·m] in brackets; "
+        "`zoh` is the exact discretisation of the linear observer, `euler` the study's:", "", "\n".join(tab), "",
+        "At 1 kHz with Euler, more encoder resolutions, and a near-ideal encoder plus white position noise with the "
+        "power of a 2^12 encoder's quantisation (q₁₂/√12), one run per noise seed [mrad]:", "", "\n".join(ctab), "",
+        f"- **`npd_lin_rej` better at low rates ({n_e:.1f} mrad at 1 kHz against {cont['npd_lin_rej']:.1f} "
+        f"continuous).** Not the encoder: every resolution and the noisy runs give the same RMS at 1 kHz. It is the "
+        f"sampled loop itself: at 1 kHz the torque RMS rises to {tq_e:.0f} mN·m against {tq_z:.0f} at 10 kHz, a "
+        f"torque oscillation at the sampling scale that keeps the axis moving through the reversals (dither of the "
+        f"friction), so the stick phases that dominate this case's error shrink: the worst error falls from "
+        f"{mx_10:.0f} to {mx_e:.0f} mrad. With the exact (zoh) observer the gain is smaller ({n_z:.1f} mrad at "
+        f"1 kHz): part of it comes from the forward-Euler observer, part from the hold of the high-gain NPD "
+        f"(fal's slope ε^(a−1) = {sc.controllers['npd'].eps ** (sc.controllers['npd'].a - 1):.3g}× inside |e| < ε). "
+        "A better number here is not a better design: it is bought with a chattering torque.",
+        f"- **`pd_lin_rej` at 1 kHz better with 2^12 ({p12:.1f} mrad) than 2^20 ({p_e:.1f}).** Two effects. "
+        f"(1) Forward Euler lowers the damping of the linear observer's lightly damped error mode (ζ {z_c:.3f} "
+        f"continuous, {z_1k:.3f} at 1 kHz, from the eigenvalues of I + Ts·A): its friction estimate rings longer "
+        f"after each breakaway, and with a fine encoder the 1 kHz loop is {p_e - cont['pd_lin_rej']:+.1f} mrad off "
+        f"the continuous one, while the exact discretisation stays at {p_z:.1f}. (2) That 1 kHz loop is bistable: "
+        f"a perturbation of the size of a coarse encoder's quantisation flips some stick-slip events, and the RMS "
+        f"lands on one of two branches: the noise runs give {lo:.1f} to {hi:.1f} mrad ({low_branch} of "
+        f"{len(noisy['pd_lin_rej'])} seeds on the low branch), and the resolutions at 1 kHz jump between them "
+        "without order. The 2^12 row fell on the low branch by chance: quantisation is a perturbation here, not a "
+        "systematic improvement, and a fine encoder simply stays on the unperturbed branch.", ""]
 
 
 # The ladder and the frontier (issue 5). The ladder runs on the paper's horizon under the bound's
@@ -69,12 +175,12 @@ def _intervals(t_end: float) -> int:
     return 2 * max(5, round(t_end / MESH_H / 2))
 
 
-def ladder_section(sc, out, progress) -> str:
+def ladder_section(sc, out, progress, results=None) -> str:
     from ..ocp.ladder import plot_frontier, plot_ladder
     from ..ocp.problem import DEFAULT_U_MAX
     from .report import _md_table, write_csv
 
-    ladder, frontier = _pool_map(_ladder_task, [(sc, "ladder"), (sc, "frontier")])
+    ladder, frontier = results or _pool_map(_ladder_task, [(sc, "ladder"), (sc, "frontier")])
     f_t_end = min(FRONTIER_T_END, sc.horizon.t_end)
     u_max = sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
     write_csv(out / "ladder.csv", ladder, ("rung", "rms_rad", "max_abs_torque_Nm", "notes"))

@@ -23,17 +23,20 @@ class Serial:
     label = "serial"
     requeued = 0
 
+    def __init__(self, *, fn=run_batch):
+        self.fn = fn  # the job function: run_batch, or a module-level function over plain jobs
+
     def run(self, jobs):
         for i, job in enumerate(jobs):
-            yield i, run_batch(job)
+            yield i, self.fn(job)
 
 
 class Pool:
     """A local process pool; a worker killed mid-batch breaks the pool, which is rebuilt with
     every batch not yet returned (up to ``max_restarts`` times)."""
 
-    def __init__(self, workers: int, *, start_method: str | None = None, max_restarts: int = 3):
-        self.workers, self.max_restarts = workers, max_restarts
+    def __init__(self, workers: int, *, start_method: str | None = None, max_restarts: int = 3, fn=run_batch):
+        self.workers, self.max_restarts, self.fn = workers, max_restarts, fn
         self.start_method = start_method or DEFAULT_START_METHOD
         self.label = f"process pool ({workers} workers, {self.start_method})"
         self.restarts = self.requeued = 0
@@ -42,7 +45,7 @@ class Pool:
         pending = dict(enumerate(jobs))
         while pending:
             ex = ProcessPoolExecutor(self.workers, mp_context=mp.get_context(self.start_method))
-            futures = {ex.submit(run_batch, job): i for i, job in pending.items()}
+            futures = {ex.submit(self.fn, job): i for i, job in pending.items()}
             try:
                 for fut in as_completed(futures):
                     rows = fut.result()  # a worker's own exception (a bug) propagates
