@@ -266,3 +266,15 @@ def test_simresult_frame_and_plot(paper):
     assert np.array_equal(df["e"].to_numpy(), res.xr - res.x)
     fig, axes = res.plot()
     assert len(axes) == 4
+
+
+@pytest.mark.parametrize("pin, expected_m", [(True, 0.0025), (False, 0.003)])
+def test_pin_nominal_keeps_the_models_m(tmp_path, pin, expected_m):
+    from frictionlab.studies.sweep.execute import scenario_data
+    from frictionlab.studies.sweep.planning import context
+
+    extra = "" if pin else "pin_nominal = false"
+    ctx = context(load(write_spec(tmp_path, extra=extra)))
+    sc = scenario.parse_data(scenario_data(ctx, {"plant.m": 0.003}, seed=0))
+    assert sc.plant.m == 0.003
+    assert {o.m for o in sc.observers.values()} == {c.m for c in sc.controllers.values()} == {expected_m}
