@@ -11,7 +11,8 @@ from frictionlab.studies import reproduce
 
 FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
          "rms_table.csv", "sensitivity.csv", "report.md", "sampling.csv", "sampling.png",
-         "ladder.csv", "ladder.png", "frontier.csv", "frontier.png"]
+         "ladder.csv", "ladder.png", "frontier.csv", "frontier.png", "sampling_explained.csv",
+         "robustness/summary.md", "robustness/robustness_box.png"]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,8 @@ def test_reduced_reproduce_writes_report(tmp_path, capsys):
     assert len({float(r["value"]) for r in sens if r["parameter"] == "horizon"}) >= 3
     report = (tmp_path / "report.md").read_text()
     for section in ("What the paper does not say", "## Sensitivity", "## The digital servo loop",
-                    "optimal-control ladder", "### Frontier"):
+                    "optimal-control ladder", "### Frontier", "### The two odd rows", "## Robustness",
+                    "frictionlab sweep robustness", "Time: "):
         assert section in report, section
     ladder = list(csv.DictReader(open(tmp_path / "ladder.csv")))
     assert len(ladder) == 6 and "bound" in ladder[-1]["rung"].lower()
@@ -82,3 +84,55 @@ def test_readme_table_matches_a_fresh_run(paper_results):
             assert float(cells[4]) == pytest.approx(paper_results[cells[0].strip("`")], rel=1e-3), cells[0]
             seen += 1
     assert seen == len(paper_results)
+
+
+def _short(t_end):
+    sc = scenario.load("paper")
+    return dataclasses.replace(sc, horizon=dataclasses.replace(sc.horizon, t_end=t_end))
+
+
+def test_pool_gives_the_serial_numbers():
+    """The report's plans on a 2-process pool give exactly the numbers of the serial executor
+    (every run's inputs are in its row; nothing depends on the worker or the order)."""
+    from frictionlab.studies import sections, tasks
+
+    sc = _short(1.0)
+    ctx_s = tasks.context(tasks.sampled_text(sc))
+    sens = tasks.sensitivity_plan(sc)
+    jobs = (tasks.jobs_of(tasks.context(sc.source), sens[::5], "sensitivity")
+            + tasks.jobs_of(ctx_s, tasks.sampling_plan(sc, sections.explanation_points()[::3]), "explain"))
+    spec, ctx_r, rows_r = tasks.robustness_plan(sc, 2)
+    jobs += tasks.jobs_of(ctx_r, [r for r in rows_r if r["case"] in ("pd_true", "mb_nominal")], "robustness")
+    serial, pool = tasks.Running(jobs, 1).wait(), tasks.Running(jobs, 2).wait()
+    keys = ("run_id", "status", "rms_rad", "max_abs_error_rad", "rms_torque_Nm")
+    for tag in ("sensitivity", "explain", "robustness"):
+        a, b = tasks.collect(jobs, serial, tag), tasks.collect(jobs, pool, tag)
+        assert a and [{k: r[k] for k in keys} for r in a] == [{k: r[k] for k in keys} for r in b], tag
+        assert all(r["status"] == "ok" for r in a), tag
+
+
+def test_engine_variants_equal_the_direct_simulation():
+    """A sensitivity variant run as an engine row (overrides on the scenario text) is the same run as
+    the case changed in Python (reproduce._variant + simulate): same RMS to the integrator's
+    tolerance (rtol 1e-7 on the states; the metrics-only path reduces the same quadrature)."""
+    from frictionlab.studies import tasks
+    from frictionlab.studies.sweep.execute import run_batch
+
+    sc = _short(1.0)
+    rows = tasks.sensitivity_plan(sc)
+    picked = [r for r in rows if (r["parameter"], r["case"]) in
+              {("eps", "npd_nl_rej"), ("bandwidth", "pd_lin_rej"), ("feedforward", "pd_nl_rej"), ("horizon", "pd_nl_rej")}]
+    got = run_batch({"context": tasks.context(sc.source), "rows": picked})
+    for r in got:
+        ref = reproduce._run_variant((sc, r["parameter"], r["value"], sc.case(r["case"])))
+        assert r["rms_rad"] == pytest.approx(ref["rms_rad"], rel=1e-5), (r["parameter"], r["value"], r["case"])
+
+
+def test_a_failed_run_stops_the_report():
+    from frictionlab.errors import IntegrationError
+    from frictionlab.studies import tasks
+
+    bad = {"case": "pd_nl_rej", "status": "failed", "error": "CVODES flag -3 at t = 0.4", "overrides": "{}",
+           "parameter": "eps", "value": 1e-4, "rms_rad": float("nan")}
+    with pytest.raises(IntegrationError, match="pd_nl_rej.*CVODES flag -3"):
+        tasks.sensitivity_rows([bad])

@@ -25,6 +25,7 @@ def _pool_map(fn, items):
 ODD_CASES = ("npd_lin_rej", "pd_lin_rej")
 EXPLAIN_COUNTS_1KHZ = (2**10, 2**14)
 NOISE_SEEDS = (1, 2, 3, 4, 5)
+DELAY_RATES_HZ = (1000, 2000, 5000, 10000)   # npd_lin_rej, exact observer, one-sample computation delay
 
 
 def explanation_points() -> list[tuple]:
@@ -36,6 +37,7 @@ def explanation_points() -> list[tuple]:
     pts = [(c, rate, fine, "zoh", None, None) for c in ODD_CASES for rate in SAMPLING_RATES_HZ]
     pts += [(c, 1000, n, "euler", None, None) for c in ODD_CASES for n in EXPLAIN_COUNTS_1KHZ]
     pts += [(c, 1000, fine, "euler", q12, s) for c in ODD_CASES for s in NOISE_SEEDS]
+    pts += [("npd_lin_rej", rate, fine, "zoh", None, None, True) for rate in DELAY_RATES_HZ]
     return pts
 
 
@@ -87,11 +89,11 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
     fine = max(SAMPLING_COUNTS)
     allr = [r for r in rows + explain if r["status"] == "ok"]
 
-    def get(case, rate, n, disc="euler", noisy=False):
+    def get(case, rate, n, disc="euler", noisy=False, delay=False):
         return [r for r in allr if r["case"] == case and r["rate_hz"] == rate and r["encoder_counts"] == n
-                and r["discretisation"] == disc and (r["noise_std_rad"] > 0) == noisy]
+                and r["discretisation"] == disc and (r["noise_std_rad"] > 0) == noisy and r["delay"] == delay]
 
-    def one(*a, key="rms_rad"):
+    def one(*a, key="rms_rad"):  # [m-unit]
         got = get(*a)
         return 1e3 * got[0][key] if got else math.nan
 
@@ -101,10 +103,12 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
             + " | continuous |")
     tab = [head, "|" + "---|" * (len(rates) + 3)]
     for c in ODD_CASES:
-        for disc in ("euler", "zoh"):
-            tab.append(f"| {c} | {disc} | " + " | ".join(
-                f"{one(c, r, fine, disc):.1f} (τ {one(c, r, fine, disc, key='rms_torque_Nm'):.0f})" for r in rates)
-                + f" | {cont[c]:.1f} |")
+        for disc, delay in (("euler", False), ("zoh", False), ("zoh", True)):
+            if not get(c, rates[0], fine, disc, False, delay):
+                continue
+            tab.append(f"| {c} | {disc}{' + one-sample delay' if delay else ''} | " + " | ".join(
+                f"{one(c, r, fine, disc, False, delay):.1f} (τ {one(c, r, fine, disc, False, delay, key='rms_torque_Nm'):.0f})"
+                for r in rates) + f" | {cont[c]:.1f} |")
     counts = sorted({r["encoder_counts"] for r in allr if r["case"] == "pd_lin_rej" and r["rate_hz"] == 1000
                      and r["discretisation"] == "euler" and r["noise_std_rad"] == 0})
     noisy = {c: sorted(1e3 * r["rms_rad"] for r in get(c, 1000, fine, "euler", True)) for c in ODD_CASES}
@@ -123,32 +127,57 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
     p_e, p_z = one("pd_lin_rej", 1000, fine), one("pd_lin_rej", 1000, fine, "zoh")
     p12, lo, hi = one("pd_lin_rej", 1000, 2**12), min(noisy["pd_lin_rej"] or [math.nan]), max(noisy["pd_lin_rej"] or [math.nan])
     low_branch = sum(v < 0.5 * (lo + hi) for v in noisy["pd_lin_rej"])
-    return [
+    intro = [
         "### The two odd rows, explained", "",
         "A sweep over the sample rate, the observer's discretisation and the encoder (table "
         "`sampling_explained.csv`). RMS [mrad] with a 2^20 encoder, the torque RMS τ [mN·m] in brackets; "
         "`zoh` is the exact discretisation of the linear observer, `euler` the study's:", "", "\n".join(tab), "",
         "At 1 kHz with Euler, more encoder resolutions, and a near-ideal encoder plus white position noise with the "
-        "power of a 2^12 encoder's quantisation (q₁₂/√12), one run per noise seed [mrad]:", "", "\n".join(ctab), "",
-        f"- **`npd_lin_rej` better at low rates ({n_e:.1f} mrad at 1 kHz against {cont['npd_lin_rej']:.1f} "
-        f"continuous).** Not the encoder: every resolution and the noisy runs give the same RMS at 1 kHz. It is the "
-        f"sampled loop itself: at 1 kHz the torque RMS rises to {tq_e:.0f} mN·m against {tq_z:.0f} at 10 kHz, a "
-        f"torque oscillation at the sampling scale that keeps the axis moving through the reversals (dither of the "
-        f"friction), so the stick phases that dominate this case's error shrink: the worst error falls from "
-        f"{mx_10:.0f} to {mx_e:.0f} mrad. With the exact (zoh) observer the gain is smaller ({n_z:.1f} mrad at "
-        f"1 kHz): part of it comes from the forward-Euler observer, part from the hold of the high-gain NPD "
-        f"(fal's slope ε^(a−1) = {sc.controllers['npd'].eps ** (sc.controllers['npd'].a - 1):.3g}× inside |e| < ε). "
-        "A better number here is not a better design: it is bought with a chattering torque.",
-        f"- **`pd_lin_rej` at 1 kHz better with 2^12 ({p12:.1f} mrad) than 2^20 ({p_e:.1f}).** Two effects. "
-        f"(1) Forward Euler lowers the damping of the linear observer's lightly damped error mode (ζ {z_c:.3f} "
-        f"continuous, {z_1k:.3f} at 1 kHz, from the eigenvalues of I + Ts·A): its friction estimate rings longer "
-        f"after each breakaway, and with a fine encoder the 1 kHz loop is {p_e - cont['pd_lin_rej']:+.1f} mrad off "
-        f"the continuous one, while the exact discretisation stays at {p_z:.1f}. (2) That 1 kHz loop is bistable: "
-        f"a perturbation of the size of a coarse encoder's quantisation flips some stick-slip events, and the RMS "
-        f"lands on one of two branches: the noise runs give {lo:.1f} to {hi:.1f} mrad ({low_branch} of "
-        f"{len(noisy['pd_lin_rej'])} seeds on the low branch), and the resolutions at 1 kHz jump between them "
-        "without order. The 2^12 row fell on the low branch by chance: quantisation is a perturbation here, not a "
-        "systematic improvement, and a fine encoder simply stays on the unperturbed branch.", ""]
+        "power of a 2^12 encoder's quantisation (q₁₂/√12), one run per noise seed [mrad]:", "", "\n".join(ctab), ""]
+    c_n = cont["npd_lin_rej"]
+    npd_c = sc.controllers["npd"]
+    kp_eff = npd_c.kp * npd_c.eps ** (npd_c.a - 1)
+    zeta_npd = npd_c.kd / (2 * math.sqrt(kp_eff * npd_c.m))
+    dl = {r: (one("npd_lin_rej", r, fine, "zoh", False, True), one("npd_lin_rej", r, fine, "zoh", False, True,
+                                                                   key="rms_torque_Nm")) for r in DELAY_RATES_HZ}
+    best_r = min(dl, key=lambda r: dl[r][0])
+    if n_e < 0.95 * c_n:
+        npd = (f"- **`npd_lin_rej` better at low rates ({n_e:.1f} mrad at 1 kHz against {c_n:.1f} continuous).** Not "
+               f"the encoder: at 1 kHz every resolution gives {min(one('npd_lin_rej', 1000, n) for n in counts):.1f}-"
+               f"{max(one('npd_lin_rej', 1000, n) for n in counts):.1f} mrad, and the noisy runs "
+               f"{min(noisy['npd_lin_rej']):.1f}-{max(noisy['npd_lin_rej']):.1f}. The forward-Euler observer is a "
+               f"part of it (the exact one gives {n_z:.1f} at 1 kHz), not most. What grows as the rate falls is the "
+               "loop's delay (the held torque acts Ts/2 late on average; the Euler observer adds its lag), and the "
+               "loop it acts on is NPD near e = 0: fal's slope ε^(a−1) makes the position gain "
+               f"{kp_eff:.3g} N·m/rad inside |e| < ε with damping ζ = kd/(2√(kp·m)) = {zeta_npd:.3f}. Adding a "
+               f"one-sample computation delay to the exact observer's loop shows it: at {best_r / 1e3:g} kHz the RMS "
+               f"falls to {dl[best_r][0]:.1f} mrad with the torque RMS at {dl[best_r][1]:.0f} mN·m (against "
+               f"{tq_z:.0f} at 10 kHz without delay), and with more delay (1 kHz + delay) the oscillation becomes a "
+               f"limit cycle: {dl[1000][0]:.1f} mrad, τ {dl[1000][1]:.0f} mN·m. The delay drives this lightly damped "
+               "high-gain loop into a torque oscillation that dithers the friction at the reversals, where the case "
+               f"loses its accuracy (the worst error falls from {mx_10:.0f} at 10 kHz to {mx_e:.0f} mrad at 1 kHz with "
+               f"Euler, τ {tq_e:.0f} mN·m). A lower RMS bought with a chattering torque and a shrinking margin is not "
+               "a better design.")
+    else:
+        npd = (f"- `npd_lin_rej`: {n_e:.1f} mrad at 1 kHz, {c_n:.1f} continuous, torque RMS {tq_e:.0f} against "
+               f"{tq_z:.0f} mN·m at 10 kHz: on this horizon the low-rate row is not odd (the 20 s preset shows it).")
+    if p12 < p_e - 1.0 and hi - lo > 5.0:
+        pd = (f"- **`pd_lin_rej` at 1 kHz better with 2^12 ({p12:.1f} mrad) than 2^20 ({p_e:.1f}).** Two effects. "
+              f"(1) Forward Euler lowers the damping of the linear observer's lightly damped error mode (ζ {z_c:.3f} "
+              f"continuous, {z_1k:.3f} at 1 kHz, from the eigenvalues of I + Ts·A): its friction estimate rings longer "
+              f"after each breakaway, and with a fine encoder the 1 kHz loop is {p_e - cont['pd_lin_rej']:+.1f} mrad off "
+              f"the continuous one, while the exact discretisation stays at {p_z:.1f}. (2) This 1 kHz loop is "
+              f"bistable: a perturbation of the size of a coarse encoder's quantisation flips stick-slip events and "
+              f"the RMS lands on one of two branches: white noise of the 2^12 quantisation's power gives {lo:.1f} to "
+              f"{hi:.1f} mrad over {len(noisy['pd_lin_rej'])} seeds ({low_branch} on the low branch), and the "
+              "resolutions at 1 kHz jump between the branches without order. The 2^12 row is on the low branch by "
+              "chance: quantisation is a perturbation here, not a systematic improvement (a dither that helped "
+              "would help every seed), and a fine encoder stays on the unperturbed, Euler-degraded branch.")
+    else:
+        pd = (f"- `pd_lin_rej` at 1 kHz: {p12:.1f} mrad with 2^12, {p_e:.1f} with 2^20, {p_z:.1f} with the exact "
+              f"observer; noise runs {lo:.1f}-{hi:.1f} mrad: on this horizon the row is not odd (the 20 s preset "
+              "shows it).")
+    return intro + [npd, pd, ""]
 
 
 # The ladder and the frontier (issue 5). The ladder runs on the paper's horizon under the bound's

@@ -180,18 +180,22 @@ def sampled_text(sc) -> str:
 
 
 def sampling_plan(sc, points, *, tag_extra=None) -> list[dict]:
-    """Rows of the sampled loop for points (case, rate_hz, counts, discretisation, noise_std, seed);
-    noise_std / seed None: the scenario's (the study's default: no noise, seed 0)."""
+    """Rows of the sampled loop for points (case, rate_hz, counts, discretisation, noise_std, seed[,
+    delay]); noise_std / seed None: the scenario's (the study's default: no noise, seed 0); delay
+    (one-sample computation delay) default: the scenario's."""
     smp = sc.sampling
     base_seed = smp.seed if smp is not None else 0
     hz, runs = horizon_overrides(sc), []
-    for case, rate, counts, disc, noise, seed in points:
+    for case, rate, counts, disc, noise, seed, *delay in points:
         seed = base_seed if seed is None else seed
         over = {**hz, "sampling.Ts": 1.0 / rate, "sampling.encoder_counts": counts, "sampling.discretisation": disc,
                 "sampling.seed": seed}
+        if delay:
+            over["sampling.delay"] = delay[0]
         if noise is not None:
             over["sampling.noise_std"] = noise
         runs.append((case, over, {"rate_hz": rate, "encoder_counts": counts, "discretisation": disc, "noise_seed": seed,
+                                  "delay": bool(delay[0]) if delay else bool(smp and smp.delay),
                                   "noise_std": noise if noise is not None else (smp.noise_std if smp else 0.0)}))
     return plan_rows(sampled_text(sc), runs, seed=base_seed)
 
@@ -213,7 +217,7 @@ def study_rows(sc, rows: list[dict], continuous: dict) -> list[dict]:
         out.append({"case": r["case"], "observer": case.observer_label, "controller": case.controller.kind,
                     "discretisation": r["discretisation"], "rate_hz": r["rate_hz"], "Ts_s": 1.0 / r["rate_hz"],
                     "encoder_counts": r["encoder_counts"], "encoder_step_rad": encoder_step(r["encoder_counts"]),
-                    "noise_std_rad": r["noise_std"], "noise_seed": r["noise_seed"], "rms_rad": r["rms_rad"], "max_abs_error_rad": r["max_abs_error_rad"],
+                    "delay": r["delay"], "noise_std_rad": r["noise_std"], "noise_seed": r["noise_seed"], "rms_rad": r["rms_rad"], "max_abs_error_rad": r["max_abs_error_rad"],
                     "rms_torque_Nm": r["rms_torque_Nm"], "rms_continuous_rad": continuous.get(r["case"], math.nan),
                     "status": status, "sim_wall_s": r["sim_wall_s"]})
     return out
