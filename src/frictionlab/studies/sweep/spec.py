@@ -103,6 +103,9 @@ class SweepSpec:
 def _axis_dict(a: Axis) -> dict:
     d = dataclasses.asdict(a)
     d["values"] = list(a.values) if a.values is not None else None
+    d.pop("scales")  # only derived axes carry it: a plain axis hashes as before
+    if a.scales:
+        d["scales"] = [list(t) for t in a.scales]
     return d
 
 
