@@ -136,3 +136,9 @@ def test_a_failed_run_stops_the_report():
            "parameter": "eps", "value": 1e-4, "rms_rad": float("nan")}
     with pytest.raises(IntegrationError, match="pd_nl_rej.*CVODES flag -3"):
         tasks.sensitivity_rows([bad])
+
+
+@pytest.mark.parametrize("opt", ["--workers", "--robustness-draws"])
+def test_bad_counts_are_clear_errors(tmp_path, capsys, opt):
+    assert main(["reproduce", "--out", str(tmp_path), opt, "0"]) == 2
+    assert f"{opt} = 0 is invalid" in capsys.readouterr().err

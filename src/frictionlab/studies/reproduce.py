@@ -2,8 +2,6 @@
 sensitivity of the reported cases to the choices the paper leaves unstated."""
 
 import dataclasses
-import os
-from concurrent.futures import ProcessPoolExecutor
 
 from ..integrate import Horizon
 from ..loop.closed import Case, simulate
@@ -74,6 +72,7 @@ def sensitivity_plan(sc: Scenario) -> list[tuple]:
 
 
 def _run_variant(args) -> dict:
+    """One variant run directly (the reference the engine's rows are tested against)."""
     sc, parameter, value, base = args
     case = _variant(base, parameter, value)
     horizon = Horizon(t_end=value, dt_out=sc.horizon.dt_out) if parameter == "horizon" else sc.horizon
@@ -81,21 +80,6 @@ def _run_variant(args) -> dict:
     paper = PAPER_RMS[base.name]
     return {"parameter": parameter, "value": value, "case": base.name, "rms_rad": res.metrics["rms_rad"],
             "paper_rms_rad": paper, "ratio": res.metrics["rms_rad"] / paper}
-
-
-def run_sensitivity(sc: Scenario, *, workers: int | None = None, progress=None) -> list[dict]:
-    """RMS of the paper's three reported cases over ε, horizon, observer gains (×0.5, ×1.5) and
-    the PD feedforward, in worker processes (results are deterministic and ordered)."""
-    plan = [(sc, *item) for item in sensitivity_plan(sc)]
-    workers = workers or min(2, os.cpu_count() or 1)
-    if workers == 1:
-        rows = [_run_variant(item) for item in plan]
-    else:
-        with ProcessPoolExecutor(workers) as pool:
-            rows = list(pool.map(_run_variant, plan))
-    if progress:
-        progress(f"  sensitivity: {len(rows)} runs")
-    return rows
 
 
 def best_joint_reading(rows: list[dict]) -> list[dict]:
