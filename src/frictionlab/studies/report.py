@@ -175,7 +175,8 @@ def _robustness_md(spec, rows, out, progress) -> str:
         "draws: [robustness/summary.md](robustness/summary.md).", "",
         "RMS over the draws [mrad]:", ""] + stats_section(table, list(spec.cases), "rms_rad") + [
         "", f"Paired by draw: the share of draws in which each loop has a lower RMS than `{base}` and `{oracle}`:", "",
-        markdown_table(beat, fmt), "", "![robustness](robustness/robustness_box.png)", ""])
+        markdown_table(beat, fmt), "", f"What these {n} draws show (a preview; the full preset's 1000 draws decide):",
+        ""] + s["findings"] + ["", "![robustness](robustness/robustness_box.png)", ""])
 
 
 def pd_rows(rows):

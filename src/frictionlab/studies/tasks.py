@@ -257,6 +257,7 @@ def robustness_summary(spec, rows: list[dict], out) -> dict:
     opts = options(d["summary"])
     summ.summarise(table, d, out, opts)
     wide = summ.paired(table, opts["metric"])
-    return {"stats": case_stats(table, d["cases"], opts["metric"]),
-            "beats": summ.beats(wide, d["cases"], opts["baseline"], opts["oracle"]),
+    stats = case_stats(table, d["cases"], opts["metric"])
+    beats = summ.beats(wide, d["cases"], opts["baseline"], opts["oracle"])
+    return {"stats": stats, "beats": beats, "findings": summ.findings(stats, beats, opts["baseline"], opts["metric"]),
             "failed": int((table["status"] != "ok").sum()), "runs": len(table), "options": opts}
