@@ -136,8 +136,9 @@ def test_sensitivity_preset_end_to_end_and_refusal(tmp_path):
     (tmp_path / "s.toml").write_text(text)
     out = tmp_path / "out"
     assert main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--draws", "2", "--json"]) == 0
-    sobol = pd.read_csv(out / "sobol.csv")
-    assert len(sobol) == 3 * 5 and sobol[["S1", "ST"]].notna().all().all()
+    both = pd.read_csv(out / "sobol.csv")
+    assert len(both) == 2 * 3 * 5 and both[["S1", "ST"]].notna().all().all()
+    sobol = both[both["metric"] == "rms_rad"]
     # eps does not enter pd_lin_rej (linear observer, PD): its indices are exactly 0
     lin = sobol[(sobol["case"] == "pd_lin_rej") & (sobol["input"] == "scale.eps")].iloc[0]
     assert lin["S1"] == 0 and lin["ST"] == 0

@@ -43,9 +43,10 @@ def analyse_matrix(names: list[str], Y: np.ndarray, *, num_resamples: int = 1000
              "ST": float(res["ST"][j]), "ST_conf": float(res["ST_conf"][j])} for j, n in enumerate(names)]
 
 
-def analyse(table, spec: dict, case: str, *, metric: str = "rms_rad", **kw) -> list[dict]:
-    """Sobol indices of ``metric`` of ``case`` from a stored saltelli sweep (``spec``: the
-    manifest's spec dict). Raises SobolError listing the failed and the missing sample ids."""
+def analyse(table, spec: dict, case: str, *, metric: str = "rms_rad", log: bool = False, **kw) -> list[dict]:
+    """Sobol indices of ``metric`` (of its natural log with ``log``) of ``case`` from a stored
+    saltelli sweep (``spec``: the manifest's spec dict). Raises SobolError listing the failed and
+    the missing sample ids."""
     if spec.get("design") != "saltelli":
         raise SobolError(f"Sobol indices need design.kind = \"saltelli\" (this sweep's design is {spec.get('design')!r})")
     d = len(spec["axes"])
@@ -63,6 +64,10 @@ def analyse(table, spec: dict, case: str, *, metric: str = "rms_rad", **kw) -> l
         raise SobolError(case=case, message=f"case {case!r}: SALib needs the complete Saltelli matrix of {n_rows} runs; "
                          + "; ".join(parts) + ". No indices computed.")
     Y = sub.sort_values("sample_id")[metric].to_numpy(dtype=float)
+    if log:
+        if np.any(Y <= 0):
+            raise SobolError(case=case, message=f"case {case!r}: log of {metric} needs positive values")
+        Y = np.log(Y)
     return analyse_matrix([a["path"] for a in spec["axes"]], Y, **kw)
 
 

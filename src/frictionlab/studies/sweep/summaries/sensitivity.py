@@ -16,13 +16,14 @@ from .generic import header, markdown_table, stats_section
 OPTIONS = {"metric": "rms_rad", "num_resamples": 1000, "conf_level": 0.95}
 
 
-def indices(table, spec: dict, options: dict) -> list[dict]:
-    """One row per case × input: case, input, S1, S1_conf, ST, ST_conf (raises SobolError)."""
+def indices(table, spec: dict, options: dict, *, log: bool = False) -> list[dict]:
+    """One row per case × input: case, metric, input, S1, S1_conf, ST, ST_conf (raises SobolError)."""
     rows = []
+    name = f"log {options['metric']}" if log else options["metric"]
     for case in spec["cases"]:
-        rows += [{"case": case, **r} for r in analyse(table, spec, case, metric=options["metric"],
-                                                      num_resamples=options["num_resamples"],
-                                                      conf_level=options["conf_level"], seed=spec["seed"])]
+        rows += [{"case": case, "metric": name, **r} for r in analyse(
+            table, spec, case, metric=options["metric"], log=log, num_resamples=options["num_resamples"],
+            conf_level=options["conf_level"], seed=spec["seed"])]
     return rows
 
 
@@ -52,10 +53,13 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
 
     metric = options["metric"]
     rows = indices(table, spec, options)  # refuses an incomplete matrix before anything is written
-    write_csv(out / "sobol.csv", rows, ("case", "input", "S1", "S1_conf", "ST", "ST_conf"))
-    fig, _ = plot_indices(rows, conf_level=options["conf_level"])
-    fig.savefig(out / "sobol.png", dpi=110)
-    plt.close(fig)
+    logs = indices(table, spec, options, log=True)
+    write_csv(out / "sobol.csv", rows + logs, ("case", "metric", "input", "S1", "S1_conf", "ST", "ST_conf"))
+    for rs, name in ((rows, "sobol.png"), (logs, "sobol_log.png")):
+        fig, _ = plot_indices(rs, conf_level=options["conf_level"])
+        fig.suptitle(f"Sobol indices of {rs[0]['metric']}")
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
     d = len(spec["axes"])
     lines = header(table, spec)
     lines += ["", f"Saltelli design: N = {spec['draws']} base points, {d} inputs, N·(D + 2) = "
@@ -71,6 +75,12 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
     lines += ["", "## Sobol indices", "", markdown_table(_frame(rows), {
         "case": "`{}`", "input": "`{}`", "S1": "{:.3f}", "S1_conf": "± {:.3f}", "ST": "{:.3f}", "ST_conf": "± {:.3f}"}),
         "", "![Sobol indices](sobol.png)", "", "## What the indices say", ""] + findings(rows)
+    lines += ["", f"## Sobol indices of log {metric}", "",
+              f"The RMS spans orders of magnitude over these ranges, so its variance is dominated by the worst "
+              f"samples; the indices of log {metric} weigh a factor change the same everywhere:", "",
+              markdown_table(_frame(logs), {"case": "`{}`", "input": "`{}`", "S1": "{:.3f}", "S1_conf": "± {:.3f}",
+                                            "ST": "{:.3f}", "ST_conf": "± {:.3f}"}),
+              "", "![Sobol indices of the log](sobol_log.png)", ""] + findings(logs)
     lines += ["", f"## `{metric}` per case over the samples", ""] + stats_section(table, spec["cases"], metric)
     path = out / "summary.md"
     path.write_text("\n".join(lines) + "\n")
