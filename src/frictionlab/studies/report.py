@@ -102,7 +102,7 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     running = tasks.Running(jobs, workers)
     stages = {}
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     results = reproduce.run_cases(sc, progress=progress)
     table = [reproduce.table_row(sc.case(n), r.metrics["rms_rad"]) for n, r in results.items()]
     write_csv(out / "rms_table.csv", table, reproduce.TABLE_COLUMNS)
@@ -122,6 +122,7 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     _save(figures.fig9_friction(results["npd_nl_rej"])[0], out / "fig9.png")
     _save(figures.fig_errors(results, list(results), title="All cases: tracking error")[0], out / "all_errors.png")
     stages["fig4 and figures"] = time.perf_counter() - t
+    main_cpu = time.process_time() - c
 
     t = time.perf_counter()
     done = running.wait()
@@ -144,11 +145,13 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
         extras.append(sections.ladder_section(sc, out, progress, (ladder, frontier)))
     extras += [section(sc, out, progress) for section in extra_sections]
     elapsed = time.perf_counter() - t_start
-    timing = {"stages_s": stages, "pool_done_at_s": dict(running.done_at), "executor": running.label,
-              "pool_jobs": len(jobs), "elapsed_s": elapsed}
+    timing = {"stages_s": stages, "pool_done_at_s": dict(running.done_at), "pool_cpu_s": dict(running.cpu_s),
+              "main_cpu_s": main_cpu, "executor": running.label, "pool_jobs": len(jobs), "elapsed_s": elapsed}
     (out / "report.md").write_text(_report_md(sc, results, table, ol, sens, extras, elapsed, timing))
     progress("  " + "; ".join(f"{k} {v:.1f} s" for k, v in stages.items()) + f"; on {running.label}, last job of "
              + ", ".join(f"{k} at {v:.1f} s" for k, v in sorted(running.done_at.items(), key=lambda kv: kv[1])))
+    progress("  CPU: cases and figures " + f"{main_cpu:.1f} s; pool " + ", ".join(
+        f"{k} {v:.1f} s" for k, v in sorted(running.cpu_s.items(), key=lambda kv: -kv[1])))
     progress(f"reproduce: wrote {out}/report.md in {elapsed:.1f} s")
     return {"table": table, "sensitivity": sens, "elapsed_s": elapsed, "timing": timing}
 
@@ -174,6 +177,9 @@ def _robustness_md(spec, rows, out, progress) -> str:
         "`frictionlab sweep robustness --out out/rob --workers 2` (docs/sweep.md). Summary and figures of these "
         "draws: [robustness/summary.md](robustness/summary.md).", "",
         "RMS over the draws [mrad]:", ""] + stats_section(table, list(spec.cases), "rms_rad") + [
+        *([f"", f"{sum(r['status'] != 'ok' for r in rows)} runs failed (CVODES; listed with their errors in "
+            "robustness/summary.md): failed rows are results of the preset, kept and counted, not dropped."]
+          if any(r["status"] != "ok" for r in rows) else []),
         "", f"Paired by draw: the share of draws in which each loop has a lower RMS than `{base}` and `{oracle}`:", "",
         markdown_table(beat, fmt), "", f"What these {n} draws show (a preview; the full preset's 1000 draws decide):",
         ""] + s["findings"] + ["", "![robustness](robustness/robustness_box.png)", ""])
@@ -188,8 +194,10 @@ def pd_rows(rows):
 def _timing_md(timing) -> list[str]:
     st = "; ".join(f"{k} {v:.1f} s" for k, v in timing["stages_s"].items())
     pool = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(timing["pool_done_at_s"].items(), key=lambda kv: kv[1]))
+    cpu = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(timing["pool_cpu_s"].items(), key=lambda kv: -kv[1]))
     return [f"Time: {timing['elapsed_s']:.1f} s wall. In this process: {st}. {timing['pool_jobs']} jobs on one "
-            f"{timing['executor']}, started with the cases; each study's last job returned after: {pool or '-'}.", ""]
+            f"{timing['executor']}, started with the cases; each study's last job returned after: {pool or '-'}. "
+            f"CPU time: cases and figures {timing['main_cpu_s']:.1f} s; pool jobs {cpu or '-'}.", ""]
 
 
 def _report_md(sc, results, table, ol, sens, extras, elapsed, timing=None) -> str:

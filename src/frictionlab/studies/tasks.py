@@ -19,6 +19,7 @@ import json
 import math
 import os
 import threading
+import time
 import tomllib
 
 from .sweep import executors
@@ -28,12 +29,17 @@ from .sweep.planning import run_id
 ROWS_PER_JOB = 4   # small batches: the pool balances ~150 runs of 0.05-1 s each; a task costs ~0.25 ms
 
 
-def run_job(job: dict):
-    """A pool job: a batch of plan rows (``run_batch``) or a call job (``{"call", "args"}``)."""
+def run_job(job: dict) -> dict:
+    """A pool job: a batch of plan rows (``run_batch``) or a call job (``{"call", "args"}``).
+    Returns {"result", "cpu_s"}: the worker's CPU time for the job, so a report can tell its cost
+    from the wall time a loaded machine gives it."""
+    t = time.process_time()
     if "call" in job:
         module, name = job["call"].split(":")
-        return getattr(importlib.import_module(module), name)(*job["args"])
-    return run_batch(job)
+        result = getattr(importlib.import_module(module), name)(*job["args"])
+    else:
+        result = run_batch(job)
+    return {"result": result, "cpu_s": time.process_time() - t}
 
 
 def executor(workers: int | None = None):
@@ -47,9 +53,7 @@ class Running:
     the cases and draws the figures); ``result(i)`` waits for job i."""
 
     def __init__(self, jobs: list, workers: int | None = None):
-        import time
-
-        self.jobs, self.results, self.error, self.done_at = jobs, {}, None, {}
+        self.jobs, self.results, self.error, self.done_at, self.cpu_s = jobs, {}, None, {}, {}
         self._t0, self._clock = time.perf_counter(), time.perf_counter
         self._ex = executor(workers)
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -57,9 +61,11 @@ class Running:
 
     def _run(self):
         try:
-            for i, rows in self._ex.run(self.jobs):
-                self.results[i] = rows
-                self.done_at[self.jobs[i].get("tag", "")] = self._clock() - self._t0
+            for i, out in self._ex.run(self.jobs):
+                tag = self.jobs[i].get("tag", "")
+                self.results[i] = out["result"]
+                self.done_at[tag] = self._clock() - self._t0
+                self.cpu_s[tag] = self.cpu_s.get(tag, 0.0) + out["cpu_s"]
         except BaseException as exc:  # re-raised in the main thread by wait()
             self.error = exc
 
