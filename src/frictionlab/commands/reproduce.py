@@ -15,7 +15,7 @@ def register(sub):
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-loop study")
     p.add_argument("--no-bound", action="store_true", help="skip the optimal-control ladder and frontier")
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness preview")
-    p.add_argument("--robustness-draws", type=int, help="draws of the robustness preview (default 16)")
+    p.add_argument("--robustness-draws", type=int, help="draws of the robustness preview (default 8)")
     p.add_argument("--workers", type=int, help="processes of the one pool (default: all cores; 1: serial)")
     p.set_defaults(func=run)
 

@@ -230,7 +230,7 @@ def study_rows(sc, rows: list[dict], continuous: dict) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- robustness
-ROBUSTNESS_DRAWS = 16
+ROBUSTNESS_DRAWS = 8   # the preview: ~7 CPU-s of the report (16 draws cost 14 CPU-s on the compiled loops)
 
 
 def robustness_plan(sc, draws: int = ROBUSTNESS_DRAWS):
