@@ -31,9 +31,10 @@ def plot_result(res, *, title: str | None = None):
     return fig, axes
 
 
-def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, cases=None):
+def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, cases=None, limits=None):
     """A sweep's ``metric`` per case over its ok runs: empirical CDFs (kind="ecdf") or box plots
-    (kind="box"), on a log axis when the values span more than a decade."""
+    (kind="box"), on a log axis when the values span more than a decade; ``limits`` (low, high)
+    of the metric axis."""
     if kind not in ("ecdf", "box"):
         raise ValueError(f"kind = {kind!r} is invalid: must be 'ecdf' or 'box'")
     ok = table[table["status"] == "ok"]
@@ -54,9 +55,11 @@ def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, c
         ax.set_xlabel(metric)
         ax.set_ylabel("fraction of runs <= value")
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
         if log:
             ax.set_xscale("log")
+        if limits is not None:
+            ax.set_xlim(*limits)
     else:
         keep = [(c, d) for c, d in zip(cases, data) if d.size]
         params = inspect.signature(ax.boxplot).parameters  # matplotlib 3.10 renamed vert and labels
@@ -69,4 +72,6 @@ def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, c
         ax.grid(alpha=0.3, axis="x")
         if log:
             ax.set_xscale("log")
+        if limits is not None:
+            ax.set_xlim(*limits)
     return fig, ax

@@ -9,7 +9,7 @@ import pandas as pd
 from ....errors import ConfigError
 from .generic import failures, header, markdown_table, stats_section
 
-OPTIONS = {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true"}
+OPTIONS = {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 1.0}
 
 
 def check(options: dict, cases: list) -> None:
@@ -66,10 +66,23 @@ def findings(stats: pd.DataFrame, beat: pd.DataFrame, baseline: str, metric: str
     for _, r in beat.iterrows():
         share, ratio = r[f"beats {baseline}"], r[f"median ratio to {baseline}"]
         if np.isfinite(share):
-            word = "beats" if share > 0.5 else "loses to"
-            out.append(f"- `{r['case']}` {word} `{baseline}` in {100 * share:.1f} % of the draws "
-                       f"(median ratio {ratio:.3g}).")
+            verdict = "wins in most draws" if share > 0.5 else "loses in most draws"
+            out.append(f"- `{r['case']}` has a lower {metric} than `{baseline}` in {100 * share:.1f} % of the draws: "
+                       f"it {verdict} (median ratio {ratio:.3g}).")
     return out
+
+
+def _limits(stats: pd.DataFrame, oracle: str, runaway: float):
+    """Axis limits that show the loops' spread: the oracle (near zero) and runaway runs are in the
+    table, not squeezing the figure."""
+    loops = stats[(stats["case"] != oracle) & stats["median"].notna()]
+    if not len(loops):
+        return None, ""
+    lo, hi = 0.5 * float(loops["median"].min()) / 4, min(2 * float(loops["p99"].max()), runaway)
+    hidden = stats.loc[(stats["case"] == oracle) & (stats["worst"] < lo), "case"].tolist()
+    note = (f"The figures show {lo:.2g} to {hi:.2g}" + (f"; `{oracle}` lies below" if hidden else "")
+            + "; the tables cover every run.")
+    return (lo, hi), note
 
 
 def summarise(table, spec: dict, out: Path, options: dict) -> Path:
@@ -82,11 +95,13 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
     lines = header(table, spec)
     lines += ["", f"## `{metric}` per case over the draws", ""] + stats_section(table, cases, metric)
     if len(table):
+        stats = case_stats(table, cases, metric)
+        limits, note = _limits(stats, oracle, options["runaway"])
         for kind in ("ecdf", "box"):
-            fig, _ = plot_sweep(table, metric=metric, kind=kind, cases=cases)
+            fig, _ = plot_sweep(table, metric=metric, kind=kind, cases=cases, limits=limits)
             fig.savefig(out / f"robustness_{kind}.png", dpi=110)
             plt.close(fig)
-        lines += ["", "![ECDF](robustness_ecdf.png)", "", "![box](robustness_box.png)"]
+        lines += ["", "![ECDF](robustness_ecdf.png)", "", "![box](robustness_box.png)"] + (["", note] if note else [])
         wide = paired(table, metric)
         beat = beats(wide, cases, baseline, oracle)
         if len(beat):
@@ -99,6 +114,12 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
                       markdown_table(beat, fmt)]
             lines += ["", "## What the numbers say", ""] + findings(case_stats(table, cases, metric), beat, baseline,
                                                                     metric)
+            ok = table[table["status"] == "ok"]
+            runaway = ok[ok[metric] > options["runaway"]]
+            for case, n in runaway.groupby("case").size().items():
+                ids = ", ".join(str(i) for i in runaway.loc[runaway["case"] == case, "sample_id"].head(5))
+                lines.append(f"- `{case}`: {n} run(s) finished with {metric} > {options['runaway']:g} (the loop ran "
+                             f"away; samples {ids}).")
         drv = drivers(table, axes, cases, metric)
         if len(drv):
             lines += ["", f"## Which drift moves `{metric}` (Spearman rank correlation)", "",
