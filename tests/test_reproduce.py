@@ -21,6 +21,7 @@ def paper_results():
     return {n: r.metrics["rms_rad"] for n, r in reproduce.run_cases(sc).items()}
 
 
+@pytest.mark.slow
 def test_reduced_reproduce_writes_report(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "--t-end", "4"]) == 0
     for name in FILES:
