@@ -143,3 +143,23 @@ def test_a_failed_run_stops_the_report():
 def test_bad_counts_are_clear_errors(tmp_path, capsys, opt):
     assert main(["reproduce", "--out", str(tmp_path), opt, "0"]) == 2
     assert f"{opt} = 0 is invalid" in capsys.readouterr().err
+
+
+def test_tuned_gains_section_is_wired_in(tmp_path, monkeypatch):
+    """--tuned-gains calls the tuning package's section with the ladder's bound and puts its text
+    and figure in the report (the tune itself is tested in tests/test_tune*.py)."""
+    import frictionlab.tuning as tuning
+    from frictionlab.plotting import plt
+
+    seen = {}
+
+    def fake(sc, case_name, **kw):
+        seen.update(case=case_name, **kw)
+        return "## Tuned gains\n\nfrom the tuner\n", plt.subplots(), []
+
+    monkeypatch.setattr(tuning, "tuned_gains_section", fake)
+    assert main(["reproduce", "--out", str(tmp_path), "--t-end", "1", "--no-sensitivity", "--no-sampled",
+                 "--no-bound", "--no-robustness", "--tuned-gains", "--workers", "1"]) == 0
+    assert seen == {"case": "npd_nl_rej", "robust": 0, "bound_rms": None}
+    report = (tmp_path / "report.md").read_text()
+    assert "## Tuned gains" in report and "from the tuner" in report and (tmp_path / "tuned_gains.png").exists()

@@ -16,6 +16,8 @@ def register(sub):
     p.add_argument("--no-bound", action="store_true", help="skip the optimal-control ladder and frontier")
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness preview")
     p.add_argument("--robustness-draws", type=int, help="draws of the robustness preview (default 8)")
+    p.add_argument("--tuned-gains", action="store_true",
+                   help="add the tuned-gains section (a nominal tune of npd_nl_rej; ~40 CPU-s more)")
     p.add_argument("--workers", type=int, help="processes of the one pool (default: all cores; 1: serial)")
     p.set_defaults(func=run)
 
@@ -35,5 +37,5 @@ def run(args):
             raise ConfigError(f"--{name.replace('_', '-')} = {v} is invalid: must be an integer >= 1")
     write_reproduction(sc, args.out, sensitivity=not args.no_sensitivity, sampled=not args.no_sampled,
                        bound=not args.no_bound, robustness=not args.no_robustness, workers=args.workers,
-                       robustness_draws=args.robustness_draws)
+                       robustness_draws=args.robustness_draws, tuned_gains=args.tuned_gains)
     return 0

@@ -66,14 +66,16 @@ def _open_loop_rows(ol) -> list[dict]:
 
 def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: bool = True, sampled: bool = True,
                        bound: bool = True, robustness: bool = True, workers: int | None = None,
-                       robustness_draws: int | None = None, extra_sections=()) -> dict:
+                       robustness_draws: int | None = None, tuned_gains: bool = False, extra_sections=()) -> dict:
     """Run every case, write figures, tables and report.md to ``out``; return the table rows.
 
     The independent runs (sensitivity variants, sampled-loop study and its explanation sweep, a
     small draw of the robustness preset, the ladder and the frontier) are sweep-engine plans on
     one executor (``studies.tasks``; ``workers`` processes, default all cores, 1: serial), running
     while this process integrates the cases and draws the figures. ``extra_sections`` are
-    callables ``(sc, out, progress) -> markdown`` appended to the report.
+    callables ``(sc, out, progress) -> markdown`` appended to the report. ``tuned_gains`` adds the
+    "tuned gains" section of issue 11 (``frictionlab.tuning.tuned_gains_section``: a nominal tune
+    of npd_nl_rej, ~40 CPU-s, so off by default: it does not fit the report's 20 s).
     """
     from . import sections, tasks
     from ..sampled.study import STUDY_CASES
@@ -143,6 +145,8 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     if bound:
         ladder, frontier = (next(done[i] for i, j in enumerate(jobs) if j["tag"] == w) for w in ("ladder", "frontier"))
         extras.append(sections.ladder_section(sc, out, progress, (ladder, frontier)))
+    if tuned_gains:
+        extras.append(_tuned_md(sc, out, progress, ladder[-1]["rms_rad"] if bound else None))
     extras += [section(sc, out, progress) for section in extra_sections]
     elapsed = time.perf_counter() - t_start
     timing = {"stages_s": stages, "pool_done_at_s": dict(running.done_at), "pool_cpu_s": dict(running.cpu_s),
@@ -183,6 +187,16 @@ def _robustness_md(spec, rows, out, progress) -> str:
         "", f"Paired by draw: the share of draws in which each loop has a lower RMS than `{base}` and `{oracle}`:", "",
         markdown_table(beat, fmt), "", f"What these {n} draws show (a preview; the full preset's 1000 draws decide):",
         ""] + s["findings"] + ["", "![robustness](robustness/robustness_box.png)", ""])
+
+
+def _tuned_md(sc, out, progress, bound_rms) -> str:
+    from ..tuning import tuned_gains_section
+
+    t = time.perf_counter()
+    md, (fig, _), _ = tuned_gains_section(sc, "npd_nl_rej", robust=0, bound_rms=bound_rms)
+    _save(fig, out / "tuned_gains.png")
+    progress(f"  tuned gains: {time.perf_counter() - t:.1f} s")
+    return md + "\n![tuned gains](tuned_gains.png)\n"
 
 
 def pd_rows(rows):
