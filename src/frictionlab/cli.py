@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound", "sweep")
+COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound", "tune", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
