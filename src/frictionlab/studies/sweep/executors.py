@@ -92,18 +92,27 @@ class Dask:
             queue = dask_completed(list(futures), loop=client.loop)
             for fut in queue:
                 i = futures.pop(fut)
+                rows, exc = None, None
                 if fut.status == "finished":
-                    yield i, fut.result()
-                else:
+                    try:  # the result lives on a worker: it can die before we fetch it
+                        rows = fut.result()
+                    except Exception as e:  # noqa: BLE001 - sorted below
+                        exc = e
+                elif fut.status == "error":
                     exc = fut.exception()
-                    if not _worker_lost(exc) or tries[i] >= self.max_resubmits:
-                        raise exc
-                    tries[i] += 1
-                    self.requeued += 1
-                    new = submit(i)
-                    futures[new] = i
-                    queue.add(new)
                 fut.release()
+                if rows is not None:
+                    yield i, rows
+                    continue
+                # "lost" / "cancelled" futures carry no exception: the cluster dropped the batch
+                if exc is not None and not _worker_lost(exc) or tries[i] >= self.max_resubmits:
+                    raise exc if exc is not None else RuntimeError(
+                        f"sweep: batch {i} ended {fut.status!r} on the cluster {tries[i] + 1} times")
+                tries[i] += 1
+                self.requeued += 1
+                new = submit(i)
+                futures[new] = i
+                queue.add(new)
 
 
 def _worker_lost(exc) -> bool:
