@@ -219,6 +219,17 @@ def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Fun
     return _built(structure, compiled).function
 
 
+def loop_integrator(structure: LoopStructure) -> ca.Function:
+    """The VM CVODES integrator of ``structure`` (``loop_function``'s core), built once per process.
+
+    Its state is ξ = (X / scale(p), ∫e² dt, ∫u² dt) on the structure's grid (x0 = 0 needs no
+    scaling). A caller that needs only the quadratures and their gradient should differentiate
+    this, not ``loop_function``: the reverse derivative of the composed function re-runs the
+    forward integration inside it (measured: J + adjoint gradient 5.1 → 4.1 forward runs,
+    the gradient alone 3.1, scripts/bench_tune.py)."""
+    return _built(structure, False).integrator
+
+
 def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: bool = True) -> tuple[dict, float, dict]:
     """Run the loop with parameters p: (outputs as numpy, wall time of the integration [s], CVODES stats).
 

@@ -26,7 +26,7 @@ import numpy as np
 from .. import scenario as scen
 from ..errors import IntegrationError
 from ..integrate import Horizon
-from ..loop.parametric import PARAM_NAMES, loop_function, param_vector, structure_of
+from ..loop.parametric import PARAM_NAMES, loop_integrator, param_vector, structure_of
 from ..model.plant import Plant
 from . import space as sp
 
@@ -52,9 +52,21 @@ class Problem:
         return self.plants or (sc.plant,)
 
 
+class Built(tuple):
+    """(scenario, case, space, [f_d], [fg_d]) and ``.gs``: [g_d], g_d(θ) -> dJ/dθ alone."""
+
+    gs: list
+
+
 @functools.lru_cache(maxsize=4)
-def built(problem: Problem):
-    """(scenario, case, space, [f_d], [fg_d]) with f_d(θ) -> J and fg_d(θ) -> (J, dJ/dθ) per draw."""
+def built(problem: Problem) -> Built:
+    """(scenario, case, space, [f_d], [fg_d]) with f_d(θ) -> J and fg_d(θ) -> (J, dJ/dθ) per
+    draw; ``.gs`` holds g_d(θ) -> dJ/dθ (one CVODES adjoint run, no separate forward run).
+
+    J is read off the integrator's final quadratures directly, not through ``loop_function``:
+    the reverse derivative of that composition re-ran the forward integration, so J + gradient
+    cost 5.1 forward runs where this costs 4.1 and the gradient alone 3.1 (5 s run, CPU time,
+    the same gradient to the last bit; scripts/bench_tune.py --parts costs)."""
     sc = scen.parse(problem.scenario_text)
     case = sc.case(problem.case)
     space = sp.make_space(raw_toml(problem.scenario_text), case, problem.case, problem.params,
@@ -66,11 +78,11 @@ def built(problem: Problem):
     # up to a cap (~40x the nominal loop's steps) that lets a hopeless trial point fail fast.
     tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
     structure = structure_of(case, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False)
-    loop = loop_function(structure)
+    integrator = loop_integrator(structure)
+    nx = structure.nx
     theta = ca.MX.sym("theta", len(space.names))
     po, pc = sp.loop_gains(space, case, theta)
-    nx = 6 if case.observer is not None else 3
-    fs, fgs = [], []
+    fs, fgs, gs = [], [], []
     for k, plant in enumerate(problem.draws(sc)):
         p_num = param_vector(plant, case, sc.actuator)
         entries = [ca.MX(v) for v in p_num]
@@ -78,11 +90,15 @@ def built(problem: Problem):
             entries[j] = po[i]
         for i, j in enumerate(_CTRL):
             entries[j] = pc[i]
-        out = loop(x0=ca.DM.zeros(nx), p=ca.vertcat(*entries))
-        J = (out["ise"] + problem.effort_weight * out["effort"]) / T
+        xf = integrator(x0=ca.DM.zeros(nx + 2), p=ca.vertcat(*entries))["xf"]
+        J = (xf[nx, -1] + problem.effort_weight * xf[nx + 1, -1]) / T
+        G = ca.gradient(J, theta)
         fs.append(ca.Function(f"J_{k}", [theta], [J], ["theta"], ["J"]))
-        fgs.append(ca.Function(f"JG_{k}", [theta], [J, ca.gradient(J, theta)], ["theta"], ["J", "grad"]))
-    return sc, case, space, fs, fgs
+        fgs.append(ca.Function(f"JG_{k}", [theta], [J, G], ["theta"], ["J", "grad"]))
+        gs.append(ca.Function(f"G_{k}", [theta], [G], ["theta"], ["grad"]))
+    out = Built((sc, case, space, fs, fgs))
+    out.gs = gs
+    return out
 
 
 def raw_toml(text: str) -> dict:
@@ -91,13 +107,20 @@ def raw_toml(text: str) -> dict:
     return tomllib.loads(text)
 
 
-def evaluate_draw(problem: Problem, k: int, theta, gradient: bool) -> tuple[float, np.ndarray | None, float]:
+def evaluate_draw(problem: Problem, k: int, theta, gradient: bool | str) -> tuple[float, np.ndarray | None, float]:
     """J (and dJ/dθ if ``gradient``) of draw k at θ; (value, gradient or None, wall s).
+    ``gradient="only"``: dJ/dθ alone (value 0, not computed), one adjoint run without the forward run for J.
 
     Raises IntegrationError naming the case, the draw and θ when CVODES fails."""
-    _, _, space, fs, fgs = built(problem)
+    b = built(problem)
+    _, _, space, fs, fgs = b
     t0 = time.perf_counter()
     try:
+        if gradient == "only":
+            G = np.asarray(b.gs[k](np.asarray(theta, dtype=float))).ravel()
+            if not np.all(np.isfinite(G)):
+                raise RuntimeError("non-finite adjoint gradient")
+            return 0.0, G, time.perf_counter() - t0
         if gradient:
             J, G = fgs[k](np.asarray(theta, dtype=float))
             return float(J), np.asarray(G).ravel(), time.perf_counter() - t0
@@ -126,7 +149,7 @@ class Evaluator:
         self.n_draws = len(problem.draws(sc))
         self.workers = max(1, min(workers, self.n_draws))
         self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
-        self.n_value = self.n_gradient = self.failures = 0
+        self.n_value = self.n_gradient = self.failures = self.n_cached = 0
         self.wall_value = self.wall_gradient = 0.0
         self.history = []        # (θ, J) of every evaluation, in order
 
@@ -149,6 +172,11 @@ class Evaluator:
         return res
 
     def value(self, theta) -> float:
+        # Ipopt asks for f and then for (f, ∇f) at the same θ (CasADi's gradient function
+        # evaluates f again for the Jacobian callback's input): the repeat costs nothing.
+        if self.history and np.array_equal(self.history[-1][0], np.asarray(theta, dtype=float)):
+            self.n_cached += 1
+            return self.history[-1][1]
         t0 = time.perf_counter()
         res = self._map(theta, False)
         J = float(np.mean([r[0] for r in res]))
@@ -156,6 +184,16 @@ class Evaluator:
         self.wall_value += time.perf_counter() - t0
         self.history.append((np.array(theta, dtype=float), J))
         return J
+
+    def gradient(self, theta) -> np.ndarray:
+        """dJ/dθ alone (mean over draws): the adjoint runs without a separate forward run, for
+        a caller that already has J at θ (Ipopt's gradient callback receives it)."""
+        t0 = time.perf_counter()
+        res = self._map(theta, "only")
+        G = np.mean([r[1] for r in res], axis=0)
+        self.n_gradient += 1
+        self.wall_gradient += time.perf_counter() - t0
+        return G
 
     def value_and_gradient(self, theta) -> tuple[float, np.ndarray]:
         t0 = time.perf_counter()

@@ -69,7 +69,8 @@ class _Gradient(ca.Callback):
         return ca.Sparsity.dense(1, self.n)
 
     def eval(self, arg):
-        _, G = self.ev.value_and_gradient(np.asarray(arg[0]).ravel())
+        # arg[1] is J at θ, already evaluated: only the adjoint run is needed.
+        G = self.ev.gradient(np.asarray(arg[0]).ravel())
         return [ca.DM(G / self.scale).T]
 
 

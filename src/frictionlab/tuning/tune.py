@@ -118,7 +118,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         J0 = ev.value(space.theta0)
         t_fwd = time.perf_counter() - t0
         t0 = time.perf_counter()
-        ev.value_and_gradient(space.theta0)
+        ev.gradient(space.theta0)      # what the optimiser pays per gradient (J it already has)
         t_grad = time.perf_counter() - t0
         say(f"tune {case_name}: {len(space.names)} gains, {ev.n_draws} draw(s), J0 rms {math.sqrt(J0):.5g} rad; "
             f"forward {t_fwd:.2f} s, gradient {t_grad:.2f} s")
@@ -126,7 +126,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         say(f"  gradient check at the start: max relative difference {check['max_relative']:.3g}")
         runs = op.multistart(ev, space, case, opts, scale=J0, progress=say)
         costs = {"forward_s": t_fwd, "gradient_s": t_grad, "gradient_over_forward": t_grad / t_fwd,
-                 "value_evaluations": ev.n_value, "gradient_evaluations": ev.n_gradient,
+                 "value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached, "gradient_evaluations": ev.n_gradient,
                  "failed_evaluations": ev.failures, "workers": ev.workers,
                  "optimiser_wall_s": sum(s.wall_s for s in runs)}
     top = op.best(runs)
