@@ -22,27 +22,65 @@ SEVEN = FIVE + ",observers.nonlinear.eps,controllers.npd.eps"
 
 
 def _best_of(f, repeat):
+    """Best-of-`repeat` CPU time [s] of f() (process time: the machine is shared, wall time is not
+    the cost) and its result."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best, out
 
 
+def _through_loop_function(text, case, params):
+    """The tuner's first objective, J through ``loop_function``'s composed Function (the
+    before of the gradient-cost comparison): (J, dJ/dθ) of draw 0."""
+    from dataclasses import replace
+
+    from frictionlab.integrate import Horizon
+    from frictionlab.loop.parametric import loop_function, param_vector, structure_of
+    from frictionlab.tuning import space as sp
+    from frictionlab.tuning.objective import _CTRL, _OBS, MAX_STEPS
+
+    sc, cs, space, _, _ = built(Problem(text, case, params))
+    T = sc.horizon.t_end
+    tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
+    loop = loop_function(structure_of(cs, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False))
+    theta = ca.MX.sym("theta", len(space.names))
+    po, pc = sp.loop_gains(space, cs, theta)
+    entries = [ca.MX(v) for v in param_vector(sc.plant, cs, sc.actuator)]
+    for i, j in enumerate(_OBS):
+        entries[j] = po[i]
+    for i, j in enumerate(_CTRL):
+        entries[j] = pc[i]
+    J = loop(x0=ca.DM.zeros(6 if cs.observer is not None else 3), p=ca.vertcat(*entries))["ise"] / T
+    return ca.Function("JG_old", [theta], [J, ca.gradient(J, theta)])
+
+
 def costs(text, case, params, repeat):
-    """Best-of-`repeat` wall times [s] of J, J + adjoint gradient, J + forward-sensitivity Jacobian."""
-    _, _, space, fs, fgs = built(Problem(text, case, params))
+    """Best-of-`repeat` CPU times [s] of J, of J + adjoint gradient before (through
+    loop_function) and now, of the gradient alone (what the optimiser pays: it has J), and of
+    J + the forward-sensitivity Jacobian; all side by side in one run."""
+    b = built(Problem(text, case, params))
+    _, _, space, fs, fgs = b
     th0 = space.theta0
+    old = _through_loop_function(text, case, params)
     # Forward sensitivities, all directions in one CVODES run (the function's forward mode; a
     # ca.jacobian would let CasADi pick the adjoint for a scalar output).
     fwd = fs[0].forward(th0.size)
     t_f, J0 = _best_of(lambda: fs[0](th0), repeat)
+    t_o, (_, go) = _best_of(lambda: old(th0), repeat)
     t_a, (_, ga) = _best_of(lambda: fgs[0](th0), repeat)
+    t_g, gg = _best_of(lambda: b.gs[0](th0), repeat)
     t_s, (_, gs) = _best_of(lambda: (fs[0](th0), fwd(th0, J0, ca.DM.eye(th0.size))), repeat)
-    diff = float(np.max(np.abs(np.asarray(ga).ravel() - np.asarray(gs).ravel())) / np.max(np.abs(np.asarray(ga))))
-    return {"gains": th0.size, "forward_s": t_f, "adjoint_s": t_a, "fsens_s": t_s, "adjoint_ratio": t_a / t_f,
-            "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff}
+    ga = np.asarray(ga).ravel()
+    scale = np.max(np.abs(ga))
+    diff = float(np.max(np.abs(ga - np.asarray(gs).ravel())) / scale)
+    same = float(max(np.max(np.abs(ga - np.asarray(go).ravel())), np.max(np.abs(ga - np.asarray(gg).ravel()))) / scale)
+    return {"gains": th0.size, "forward_s": t_f, "adjoint_before_s": t_o, "adjoint_s": t_a, "gradient_only_s": t_g,
+            "fsens_s": t_s, "adjoint_before_ratio": t_o / t_f, "adjoint_ratio": t_a / t_f,
+            "gradient_only_ratio": t_g / t_f, "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff,
+            "before_vs_now_rel": same}
 
 
 def scan(text, case, *, path="observers.nonlinear.l1", half_width=0.01, points=41):
@@ -121,13 +159,17 @@ def main(argv=None):
 
 
 def _costs(a, text, out):
-    print(f"{'gains':>6}{'forward s':>11}{'adjoint s':>11}{'ratio':>7}{'fsens s':>10}{'ratio':>7}{'fsens vs adj':>14}")
+    print("CPU seconds, best of --repeat; ratios to one forward run. before: J + adjoint gradient through "
+          "loop_function; now: J + gradient on the integrator; grad: the gradient alone (the optimiser's cost)")
+    print(f"{'gains':>6}{'forward':>9}{'before':>8}{'ratio':>7}{'now':>8}{'ratio':>7}{'grad':>8}{'ratio':>7}"
+          f"{'fsens':>8}{'ratio':>7}{'fsens vs adj':>13}{'before vs now':>14}")
     out["costs"] = []
     for params in (FIVE, SEVEN):
         c = costs(text, a.case, params, a.repeat)
         out["costs"].append(c)
-        print(f"{c['gains']:>6}{c['forward_s']:>11.3f}{c['adjoint_s']:>11.3f}{c['adjoint_ratio']:>7.2f}"
-              f"{c['fsens_s']:>10.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>14.2e}")
+        print(f"{c['gains']:>6}{c['forward_s']:>9.3f}{c['adjoint_before_s']:>8.3f}{c['adjoint_before_ratio']:>7.2f}"
+              f"{c['adjoint_s']:>8.3f}{c['adjoint_ratio']:>7.2f}{c['gradient_only_s']:>8.3f}{c['gradient_only_ratio']:>7.2f}"
+              f"{c['fsens_s']:>8.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>13.2e}{c['before_vs_now_rel']:>14.1e}")
 
 
 def _scan(a, text, out):

@@ -16,6 +16,8 @@ def test_bench_tune_tiny(tmp_path, capsys):
                      "--parts", "costs,scan,tune,compare"]) == 0
     s = json.loads(out.read_text())
     assert [c["gains"] for c in s["costs"]] == [5, 7]
+    # before (through loop_function) and now (on the integrator) are the same derivative
+    assert all(c["before_vs_now_rel"] < 1e-9 for c in s["costs"])
     assert s["robust"]["rms_after_rad"] > 0 and (tmp_path / "tune_scan.png").exists()
     assert [r["gains"] for r in s["compare"]][:4] == ["paper", "nominal-tuned", "robust-tuned", "best bandwidth"]
     assert (tmp_path / "tune_compare.png").exists()

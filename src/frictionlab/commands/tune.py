@@ -23,6 +23,9 @@ def register(sub):
     p.add_argument("--starts", type=int, default=3, help="Ipopt starts, the first from the scenario's gains (default 3)")
     p.add_argument("--max-iter", type=int, default=15, help="Ipopt iterations per start (default 15)")
     p.add_argument("--effort-weight", type=float, default=0.0, help="weight on the integral of u^2 [rad^2/(N m)^2]")
+    p.add_argument("--noise-weight", type=float, default=0.0,
+                   help="weight W on the mean square error of the sampled loop with the scenario's [sampling] "
+                        "noise and encoder (seeded); needs [sampling] (default 0: off)")
     p.add_argument("--out", type=Path, help="write the tuned scenario TOML here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -48,7 +51,8 @@ def run(args):
         raise ConfigError(f"--effort-weight = {args.effort_weight!r} is invalid: must be a finite number >= 0")
     progress = None if args.json else print
     res = tune(args.scenario, args.case, params=args.params, bandwidth=args.bandwidth, robust=args.robust,
-               seed=args.seed, effort_weight=args.effort_weight, starts=args.starts, max_iter=args.max_iter,
+               seed=args.seed, effort_weight=args.effort_weight, noise_weight=args.noise_weight,
+               starts=args.starts, max_iter=args.max_iter,
                progress=progress)
     if args.out is not None:
         args.out.write_text(res.toml)

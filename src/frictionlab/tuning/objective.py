@@ -28,6 +28,7 @@ from ..errors import IntegrationError
 from ..integrate import Horizon
 from ..loop.parametric import PARAM_NAMES, loop_integrator, param_vector, structure_of
 from ..model.plant import Plant
+from . import noise
 from . import space as sp
 
 MAX_STEPS = 2_000_000
@@ -47,6 +48,7 @@ class Problem:
     bandwidth: bool = False
     plants: tuple = ()
     effort_weight: float = 0.0
+    noise_weight: float = 0.0
 
     def draws(self, sc) -> tuple[Plant, ...]:
         return self.plants or (sc.plant,)
@@ -150,6 +152,8 @@ class Evaluator:
         self.workers = max(1, min(workers, self.n_draws))
         self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
         self.n_value = self.n_gradient = self.failures = self.n_cached = 0
+        self.noise_weight = problem.noise_weight
+        self.cpu_noise = 0.0     # CPU of the noise term's sampled runs [s]
         self.wall_value = self.wall_gradient = 0.0
         self.history = []        # (θ, J) of every evaluation, in order
 
@@ -179,18 +183,38 @@ class Evaluator:
             return self.history[-1][1]
         t0 = time.perf_counter()
         res = self._map(theta, False)
-        J = float(np.mean([r[0] for r in res]))
+        J = float(np.mean([r[0] for r in res])) + self._noise_value(theta)
         self.n_value += 1
         self.wall_value += time.perf_counter() - t0
         self.history.append((np.array(theta, dtype=float), J))
         return J
+
+    def _noise_value(self, theta) -> float:
+        """W·J_s(θ), the sampled loop's term (0 without a noise weight)."""
+        if not self.noise_weight:
+            return 0.0
+        t0 = time.process_time()
+        sc, case, space, _, _ = built(self.problem)
+        v = self.noise_weight * noise.sampled_mse(sc, case, space, theta)
+        self.cpu_noise += time.process_time() - t0
+        return v
+
+    def _noise_gradient(self, theta) -> np.ndarray | float:
+        """W·dJ_s/dθ by central differences (``tuning.noise``; 0 without a noise weight)."""
+        if not self.noise_weight:
+            return 0.0
+        t0 = time.process_time()
+        sc, case, space, _, _ = built(self.problem)
+        g = self.noise_weight * noise.sampled_mse_gradient(sc, case, space, theta)
+        self.cpu_noise += time.process_time() - t0
+        return g
 
     def gradient(self, theta) -> np.ndarray:
         """dJ/dθ alone (mean over draws): the adjoint runs without a separate forward run, for
         a caller that already has J at θ (Ipopt's gradient callback receives it)."""
         t0 = time.perf_counter()
         res = self._map(theta, "only")
-        G = np.mean([r[1] for r in res], axis=0)
+        G = np.mean([r[1] for r in res], axis=0) + self._noise_gradient(theta)
         self.n_gradient += 1
         self.wall_gradient += time.perf_counter() - t0
         return G
@@ -198,8 +222,8 @@ class Evaluator:
     def value_and_gradient(self, theta) -> tuple[float, np.ndarray]:
         t0 = time.perf_counter()
         res = self._map(theta, True)
-        J = float(np.mean([r[0] for r in res]))
-        G = np.mean([r[1] for r in res], axis=0)
+        J = float(np.mean([r[0] for r in res])) + self._noise_value(theta)
+        G = np.mean([r[1] for r in res], axis=0) + self._noise_gradient(theta)
         self.n_gradient += 1
         self.wall_gradient += time.perf_counter() - t0
         self.history.append((np.array(theta, dtype=float), J))

@@ -84,7 +84,8 @@ def gradient_check(problem: Problem, theta, *, h: float = FD_STEP, draw: int = 0
 
 
 def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = False, robust: int | None = None,
-         seed: int = 0, effort_weight: float = 0.0, starts: int = 3, max_iter: int = 15,
+         seed: int = 0, effort_weight: float = 0.0, noise_weight: float = 0.0, starts: int = 3,
+         max_iter: int = 15,
          workers: int | None = None, progress=None) -> TuneResult:
     """Tune one case of a scenario (preset name, path or Scenario).
 
@@ -94,7 +95,10 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         l3 and the controller's kp, kd); bandwidth: tune Gao's (ω_o, ω_c) instead.
     robust : minimise the mean of J over this many seeded friction draws (None: nominal plant).
     seed : seeds the friction draws and the extra Ipopt starts.
-    effort_weight : w_u on ∫u² dt [rad²/(N·m)²]; starts, max_iter: Ipopt multi-start settings.
+    effort_weight : w_u on ∫u² dt [rad²/(N·m)²].
+    noise_weight : W on the mean square error of the sampled loop with the scenario's
+        [sampling] noise and encoder (``tuning.noise``; needs [sampling]).
+    starts, max_iter : Ipopt multi-start settings.
     """
     t_start, cpu_start = time.perf_counter(), time.process_time()
     sc = spec if isinstance(spec, scen.Scenario) else scen.load(spec)
@@ -106,7 +110,10 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         raise ConfigError(f"--seed = {seed!r} is invalid: must be an integer >= 0")
     case = sc.case(case_name)
     plants = tuple(plant_draws(sc.plant, robust, seed)) if robust else ()
-    problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight))
+    from . import noise
+
+    problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight),
+                      noise.check(sc, noise_weight))
     _, case, space, _, _ = built(problem)
     say = progress or (lambda s: None)
 
@@ -128,6 +135,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         costs = {"forward_s": t_fwd, "gradient_s": t_grad, "gradient_over_forward": t_grad / t_fwd,
                  "value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached, "gradient_evaluations": ev.n_gradient,
                  "failed_evaluations": ev.failures, "workers": ev.workers,
+                 "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise,
                  "optimiser_wall_s": sum(s.wall_s for s in runs)}
     top = op.best(runs)
     tuned_case = sp.apply(case, space, top.theta)
