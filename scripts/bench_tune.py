@@ -83,6 +83,34 @@ def costs(text, case, params, repeat):
             "before_vs_now_rel": same}
 
 
+def robust_cost(text, case, n_draws, workers=2):
+    """One n-draw gradient (and value) serially and on `workers` processes, side by side: CPU of
+    the serial run per draw-gradient, the wall times and the parallel efficiency
+    wall_serial / (workers · wall_parallel). Each evaluator is warmed up once (the workers build
+    their CasADi functions on the first call)."""
+    from frictionlab.tuning.draws import plant_draws
+    from frictionlab.tuning.objective import Evaluator
+
+    sc = scenario.parse(text)
+    problem = Problem(text, case, None, False, tuple(plant_draws(sc.plant, n_draws, 0)))
+    th0 = built(problem)[2].theta0
+    out = {"draws": n_draws, "workers": workers}
+    for label, w in (("serial", 1), ("parallel", workers)):
+        with Evaluator(problem, workers=w) as ev:
+            ev.gradient(th0 + 1e-3)                      # warm-up (builds the functions)
+            c0, t0 = time.process_time(), time.perf_counter()
+            ev.value(th0)
+            c1, t1 = time.process_time(), time.perf_counter()
+            ev.gradient(th0)
+            c2, t2 = time.process_time(), time.perf_counter()
+        out[f"{label}_value_wall_s"], out[f"{label}_gradient_wall_s"] = t1 - t0, t2 - t1
+        if w == 1:
+            out["cpu_per_draw_value_s"], out["cpu_per_draw_gradient_s"] = (c1 - c0) / n_draws, (c2 - c1) / n_draws
+    out["parallel_efficiency_gradient"] = out["serial_gradient_wall_s"] / (workers * out["parallel_gradient_wall_s"])
+    out["parallel_efficiency_value"] = out["serial_value_wall_s"] / (workers * out["parallel_value_wall_s"])
+    return out
+
+
 def scan(text, case, *, path="observers.nonlinear.l1", half_width=0.01, points=41):
     """J and the adjoint dJ/dθ along θ = log(gain) ± half_width; compares each interval's
     secant slope with the mean of the adjoint slopes at its ends."""
@@ -130,8 +158,10 @@ def main(argv=None):
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
     ap.add_argument("--parts", default="costs,scan,tune",
-                    help="comma-separated subset of costs,scan,tune,compare (compare: the paper's gains, the "
+                    help="comma-separated subset of costs,robustcost,scan,tune,compare (robustcost: one "
+                         "--robust-draws gradient serially and on 2 processes; compare: the paper's gains, the "
                          "tuned scenarios of --out and the best bandwidth, nominal and over 16 held-out draws)")
+    ap.add_argument("--robust-draws", type=int, default=16, help="draws of the robustcost part (default 16)")
     ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
     ap.add_argument("--json", help="write all numbers to this JSON file")
     ap.add_argument("--out", help="folder for the tuned scenarios (tuned_nominal.toml, tuned_robust.toml)")
@@ -141,11 +171,18 @@ def main(argv=None):
     sc = scenario.parse(text)
     out = {"t_end_s": sc.horizon.t_end}
     parts = set(a.parts.split(","))
-    if not parts <= {"costs", "scan", "tune", "compare"}:
-        ap.error(f"--parts {a.parts!r}: allowed costs, scan, tune, compare")
+    if not parts <= {"costs", "robustcost", "scan", "tune", "compare"}:
+        ap.error(f"--parts {a.parts!r}: allowed costs, robustcost, scan, tune, compare")
     print(f"{a.case}, {sc.horizon.t_end:g} s horizon")
     if "costs" in parts:
         _costs(a, text, out)
+    if "robustcost" in parts:
+        r = out["robust_cost"] = robust_cost(text, a.case, a.robust_draws)
+        print(f"{r['draws']} draws: CPU per draw {r['cpu_per_draw_value_s']:.3f} s (value), "
+              f"{r['cpu_per_draw_gradient_s']:.3f} s (gradient); wall serial / {r['workers']} processes: value "
+              f"{r['serial_value_wall_s']:.2f} / {r['parallel_value_wall_s']:.2f} s, gradient "
+              f"{r['serial_gradient_wall_s']:.2f} / {r['parallel_gradient_wall_s']:.2f} s; parallel efficiency "
+              f"{r['parallel_efficiency_value']:.2f} (value), {r['parallel_efficiency_gradient']:.2f} (gradient)")
     if "scan" in parts:
         _scan(a, text, out)
     if "tune" in parts:
