@@ -1,0 +1,53 @@
+"""The identified parameter vector: names, units, conversion to and from a Plant, ``--fix``."""
+
+import math
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..model.friction import LuGre
+from ..model.plant import Plant
+
+#: Order of every parameter vector in ``frictionlab.ident``.
+PARAM_NAMES = ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")
+UNITS = {"m": "kg m^2", "sigma0": "N m/rad", "sigma1": "N m s/rad", "sigma2": "N m s/rad",
+         "Fc": "N m", "Fs": "N m", "vs": "rad/s"}
+
+
+def plant_vector(plant: Plant) -> np.ndarray:
+    """Parameters of ``plant`` ordered as PARAM_NAMES."""
+    f = plant.friction
+    return np.array([plant.m, f.sigma0, f.sigma1, f.sigma2, f.Fc, f.Fs, f.vs], dtype=float)
+
+
+def vector_plant(p) -> Plant:
+    """The Plant with parameters ``p`` ordered as PARAM_NAMES."""
+    d = dict(zip(PARAM_NAMES, (float(v) for v in p)))
+    m = d.pop("m")
+    return Plant(m=m, friction=LuGre(**d))
+
+
+def parse_fix(items) -> dict:
+    """``["m=0.0025", "sigma2=0"]`` → ``{"m": 0.0025, "sigma2": 0.0}``; ConfigError naming the
+    entry and what is allowed."""
+    out = {}
+    for item in items or ():
+        name, sep, value = str(item).partition("=")
+        name = name.strip()
+        if not sep:
+            raise ConfigError(f"--fix {item!r} is invalid: must be NAME=VALUE with NAME one of {list(PARAM_NAMES)}")
+        if name not in PARAM_NAMES:
+            raise ConfigError(f"--fix {item!r}: unknown parameter {name!r}; allowed: {list(PARAM_NAMES)}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ConfigError(f"--fix {item!r}: value {value!r} is not a number") from None
+        if not math.isfinite(v) or v < 0 or (v == 0 and name not in ("sigma1", "sigma2")):
+            allowed = ">= 0" if name in ("sigma1", "sigma2") else "> 0"
+            raise ConfigError(f"--fix {item!r}: {name} = {value} is invalid: must be finite and {allowed} [{UNITS[name]}]")
+        if name in out:
+            raise ConfigError(f"--fix {item!r}: {name} is fixed twice")
+        out[name] = v
+    if "Fc" in out and "Fs" in out and out["Fc"] > out["Fs"]:
+        raise ConfigError(f"--fix Fc = {out['Fc']} > Fs = {out['Fs']} is invalid: the Coulomb level must be <= the static one")
+    return out
