@@ -7,7 +7,7 @@ import sys
 
 from .errors import ConfigError, IntegrationError
 
-COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound")
+COMMANDS = ("simulate", "scenario", "reproduce", "codegen", "bound", "experiment", "identify")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,10 +1,13 @@
 """An open- or closed-loop sampled run of the true plant for synthetic experiments.
 
 Per sample k: y[k] = Q(x(t[k]) + n[k]); torque u[k] = u_ff[k] + kp[k]·(x_r[k] − x) + kd[k]·(v_r[k] − v)
-on the true states (an idealised experiment controller: the identification sees only y and the
-logged torque); the plant integrates over [t[k], t[k+1]] with u[k] held, by the RK4 step of
-``sampled.plant_step`` (the same model and substeps as the sampled servo loop). The logged torque
-is u[k] + w[k]: w is the torque measurement noise of a drive's current reading. Everything runs
++ w[k] on the true states (an idealised experiment controller: the identification sees only y
+and the logged torque); the plant integrates over [t[k], t[k+1]] with u[k] held, by the RK4 step
+of ``sampled.plant_step`` (the same model and substeps as the sampled servo loop). w is torque
+noise (current-loop ripple) in the applied torque, and the log records the torque applied, as a
+drive logging its measured current does. A white error between logged and applied torque would
+be replayed by any output-error fit as a disturbance: at 0.5 % of Fs it integrates to a position
+random walk of ~0.01·√t rad on the paper's axis, far above the encoder quantum (docs/logs.md). Everything runs
 inside one CasADi mapaccum; numpy only prepares the rows.
 """
 
@@ -30,8 +33,8 @@ def _block_function(plant: Plant, Ts: float, nsub: int) -> ca.Function:
     for j in range(BLOCK):
         xr, vr, uff, kp, kd, n_y, w_u = (R[i, j] for i in range(len(ROW_NAMES)))
         y = quantise(xk[0] + n_y, q)
-        u = uff + kp * (xr - xk[0]) + kd * (vr - xk[1])
-        outs.append(ca.vertcat(y, u + w_u, u, xk))
+        u = uff + kp * (xr - xk[0]) + kd * (vr - xk[1]) + w_u
+        outs.append(ca.vertcat(y, u, u, xk))
         xk, _ = pstep(0, xk, ca.DM.zeros(2), u)
     return ca.Function("ident_block", [x, R, q], [xk, ca.horzcat(*outs)], ["x", "rows", "qstep"],
                        ["x_next", "out"], {"cse": True})

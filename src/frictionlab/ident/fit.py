@@ -1,0 +1,264 @@
+"""One output-error fit of the LuGre axis over all experiments, on the encoder position.
+
+Multiple shooting: each log is cut into intervals of ``interval`` samples; the state
+(x, v, z) at every interval start is a decision variable, continuity at the interval ends is an
+equality constraint, and the first node of each log is its own free initial state. Inside an
+interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
+of |v| at 0 is 0), advanced per sample with the logged torque held, by ``substeps`` RK4 steps.
+The residual is the predicted minus the logged encoder position at every sample, never a
+differentiated velocity.
+
+Parameters enter as θ = log(p/p0) with bounds (so σ0, σ1, σ2, Fc, Fs, vs, m stay positive) and
+Fs >= Fc as a linear constraint in θ. Ipopt gets a Gauss-Newton Hessian JᵀJ of the residuals
+(``hess_lag``): the curvature of the continuity constraints is dropped, which is what makes
+output-error least squares converge in few iterations when the residuals are small.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+
+from ..model.friction import stribeck
+from ..model.plant import plant_rhs
+from .logs import Log
+from .params import PARAM_NAMES
+
+#: Default RK4 substep of the fit model [s] (4 substeps at 1 kHz). The data are made with 50 µs
+#: substeps; tests/test_ident.py bounds the bias this coarser step leaves on noise-free data.
+H_FIT = 250e-6
+#: Samples per shooting interval.
+INTERVAL = 20
+IPOPT_EXTRA = {}
+#: Levenberg-Marquardt factor on diag(JᵀJ) in the Gauss-Newton Hessian.
+DAMPING = 1e-3
+FINAL_DAMPING = 1e-3
+#: Stop when the sum of squares changes by less than this (relative) over 3 iterations: |v| in
+#: LuGre has a kink at 0, so the gradient never vanishes to round-off in stick phases.
+OBJ_CHANGE_TOL = 1e-6
+#: Continuity penalty weights of the homotopy before the exact multiple-shooting solve.
+HOMOTOPY = (1.0, 10.0, 100.0)
+#: Bounds on log(p/p0): how far the fit may move a parameter from its start.
+LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
+             "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
+
+
+class FitError(RuntimeError):
+    """Ipopt did not converge; carries its status and iteration count."""
+
+    def __init__(self, message: str, *, status: str, iterations: int):
+        super().__init__(message)
+        self.status = status
+        self.iterations = iterations
+
+
+@dataclass
+class FitResult:
+    params: dict                     # name -> estimate (fixed ones included)
+    free: tuple                      # names estimated
+    status: str
+    iterations: int
+    success: bool
+    wall_s: float
+    residuals: list                  # per log: predicted − logged position [rad], one per sample
+    x0: list                         # per log: fitted initial state (x, v, z)
+    jac: dict = field(repr=False, default_factory=dict)   # Jacobians at the solution, for uncertainty
+
+
+def _symbolic_plant(p):
+    """A plant-like namespace with CasADi parameters, read by ``plant_rhs`` and ``lugre``."""
+    d = dict(zip(PARAM_NAMES, (p[i] for i in range(len(PARAM_NAMES)))))
+    fr = SimpleNamespace(**{k: d[k] for k in PARAM_NAMES[1:]})
+    return SimpleNamespace(m=d["m"], friction=fr)
+
+
+def interval_function(M: int, n: int) -> ca.Function:
+    """``interval(x0, p, u, Ts) -> (x_end, y)``: M samples from x0 with torques u (1×M) held per
+    sample, n RK4 substeps each; y[j] is the position at sample j; p ordered as PARAM_NAMES."""
+    x0, p, U, Ts = ca.SX.sym("x0", 3), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("u", 1, M), ca.SX.sym("Ts")
+    xs, us = ca.SX.sym("xs", 3), ca.SX.sym("us")
+    f = ca.Function("rhs", [xs, us, p], [plant_rhs(_symbolic_plant(p), xs, us)[0]])
+    h = Ts / n
+    xk, ys = x0, []
+    for j in range(M):
+        ys.append(xk[0])
+        for _ in range(n):
+            k1 = f(xk, U[j], p)
+            k2 = f(xk + h / 2 * k1, U[j], p)
+            k3 = f(xk + h / 2 * k2, U[j], p)
+            k4 = f(xk + h * k3, U[j], p)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("interval", [x0, p, U, Ts], [xk, ca.horzcat(*ys)], ["x0", "p", "u", "Ts"], ["x_end", "y"],
+                       {"cse": True})
+
+
+def state_guess(log: Log, p: dict) -> np.ndarray:
+    """(x, v, z) at every sample from the data: y, its Savitzky-Golay derivative (quadratic over
+    11 samples), and the bristle state integrated along that velocity (implicit Euler, which is
+    stable however stiff the bristle is)."""
+    import scipy.signal as ss
+
+    v = ss.savgol_filter(log.y, 11, 2, deriv=1, delta=log.Ts, mode="interp")
+    fr = SimpleNamespace(**{k: p[k] for k in PARAM_NAMES[1:]})
+    rate = p["sigma0"] * np.abs(v) / stribeck(fr, v)
+    z = np.zeros_like(v)
+    for k in range(1, len(v)):
+        z[k] = (z[k - 1] + log.Ts * v[k - 1]) / (1 + log.Ts * rate[k - 1])
+    return np.vstack([log.y, v, z])
+
+
+def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int = INTERVAL, h_max: float = H_FIT,
+        max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
+        states: list | None = None, damping: float = DAMPING, exact: bool = False,
+        homotopy: tuple = HOMOTOPY) -> FitResult:
+    """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
+
+    ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
+    """
+    t_wall = time.perf_counter()
+    fixed = dict(fixed or {})
+    p0 = {k: float(fixed.get(k, p0[k])) for k in PARAM_NAMES}
+    # Positive starts for the log form: a zero damping or viscous start becomes a small one.
+    p0["sigma1"] = max(p0["sigma1"], 1e-3 * math.sqrt(p0["sigma0"] * p0["m"]))
+    p0["sigma2"] = max(p0["sigma2"], 1e-4 * p0["Fc"])
+    free = tuple(k for k in PARAM_NAMES if k not in fixed)
+    nf = len(free)
+    M = int(interval)
+    n = max(1, math.ceil(max(lg.Ts for lg in logs) / h_max - 1e-9))
+    F = interval_function(M, n)
+
+    # Layout: per log, K intervals; nodes of all logs side by side.
+    Ks = [-(-len(lg.t) // M) for lg in logs]
+    K = sum(Ks)
+    U, Ymeas, mask, Tsrow, first = (np.zeros((1, M * K)), np.zeros((1, M * K)), np.zeros((1, M * K)),
+                                    np.zeros((1, K)), [])
+    X0 = np.zeros((3, K))
+    qs = [lg.quantum for lg in logs]
+    sig_r = max(min([q for q in qs if q > 0], default=1e-5) / math.sqrt(12), 1e-9)
+    zs = p0["Fs"] / p0["sigma0"]
+    scale = np.array([1.0, 1.0, zs])
+    k0 = 0
+    for i, (lg, Kl) in enumerate(zip(logs, Ks)):
+        N = len(lg.t)
+        sl = slice(k0 * M, k0 * M + N)
+        U[0, sl], Ymeas[0, sl], mask[0, sl] = lg.u, lg.y, 1.0
+        Tsrow[0, k0:k0 + Kl] = lg.Ts
+        guess = state_guess(lg, p0) if states is None else np.asarray(states[i], float)
+        X0[:, k0:k0 + Kl] = guess[:, ::M] / scale[:, None]
+        first.append(k0)
+        k0 += Kl
+    last = [f + Kl - 1 for f, Kl in zip(first, Ks)]
+    links = [k for k in range(K) if k not in last]      # interval k's end joins node k+1
+
+    th = ca.MX.sym("theta", nf)
+    Xs = ca.MX.sym("X", 3, K)
+    w = ca.vertcat(th, ca.vec(Xs))
+    pvec = []
+    for name in PARAM_NAMES:
+        pvec.append(fixed[name] if name in fixed else p0[name] * ca.exp(th[free.index(name)]))
+    P = ca.vertcat(*pvec)
+    Xphys = Xs * ca.DM(scale) @ ca.DM.ones(1, K) if False else ca.diag(ca.DM(scale)) @ Xs
+    Fm = F.map(K, "thread", threads) if threads > 1 else F.map(K)
+    Xend, Y = Fm(Xphys, ca.repmat(P, 1, K), ca.DM(U), ca.DM(Tsrow))
+    n_res = int(mask.sum())
+    keep = np.flatnonzero(mask[0])
+    r = (Y[0, keep.tolist()].T - ca.DM(Ymeas[0, keep])) / sig_r
+    c = 1.0 / math.sqrt(n_res)
+    gscale = ca.DM([1 / sig_r, min(logs, key=lambda x: x.Ts).Ts / sig_r, 1 / zs])
+    if links:
+        gc = ca.diag(gscale) @ (Xend[:, links] - Xphys[:, [k + 1 for k in links]])
+        g_cont = ca.vec(gc)
+    else:
+        g_cont = ca.MX(0, 1)
+    rs = c * r
+    if "Fc" in free or "Fs" in free:       # Fs >= Fc, linear in θ
+        g_ineq, lbi, ubi = ca.log(P[5]) - ca.log(P[4]), [0.0], [np.inf]
+    else:
+        g_ineq, lbi, ubi = ca.MX(0, 1), [], []
+    # Node bounds, physical and generous: |z| <= 2 Fs/σ0 (LuGre keeps |z| <= Fs/σ0), |v| within
+    # twice the data's largest speed, x within 0.1 rad of the encoder. They act as a trust region
+    # on the weakly observed nodes (a sliding z relaxes in milliseconds) during the homotopy.
+    vmax = 2.0 * max(np.max(np.abs(X0[1])), 0.1)
+    node_lb = np.vstack([X0[0] - 0.1, np.full(K, -vmax), np.full(K, -2.0)])
+    node_ub = np.vstack([X0[0] + 0.1, np.full(K, vmax), np.full(K, 2.0)])
+    lbx = np.r_[[-LOG_BOUND[k] for k in free], node_lb.T.ravel()]
+    ubx = np.r_[[LOG_BOUND[k] for k in free], node_ub.T.ravel()]
+    wk = np.r_[np.zeros(nf), X0.T.ravel()]
+    W = ca.MX.sym("W")
+    history = []
+
+    def solve(penalised: bool, weight: float, wk, max_it: int, damp: float):
+        if penalised:
+            # Continuity as a penalty: a homotopy start whose defects shrink as W grows.
+            res, g, lbg, ubg, par = ca.vertcat(rs, ca.sqrt(W) * c * g_cont), g_ineq, lbi, ubi, W
+        else:
+            res, g = rs, ca.vertcat(g_cont, g_ineq)
+            lbg, ubg, par = np.r_[np.zeros(g_cont.shape[0]), lbi], np.r_[np.zeros(g_cont.shape[0]), ubi], ca.MX(0, 1)
+        J = ca.jacobian(res, w)
+        JtJ = ca.mtimes(J.T, J)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+        # Levenberg-Marquardt damping (Marquardt's diagonal scaling) keeps early steps where the
+        # linearised stick/slip transitions still predict the residuals.
+        H = ca.triu(lam_f * (JtJ + damp * ca.diag(ca.diag(JtJ))))
+        hess = ca.Function("nlp_hess_l", [w, par, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"],
+                           ["triu_hess_gamma_x_x"])
+        opts = {"hess_lag": hess, "print_time": False,
+                "ipopt": {"max_iter": int(max_it), "tol": tol, "acceptable_tol": 1e3, "acceptable_iter": 3,
+                          "acceptable_obj_change_tol": OBJ_CHANGE_TOL,
+                          "print_level": 5 if progress else 0, "sb": "yes", "mu_strategy": "adaptive",
+                          "linear_solver": "mumps", **IPOPT_EXTRA}}
+        solver = ca.nlpsol("ident_fit", "ipopt", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(res), "g": g}, opts)
+        sol = solver(x0=wk, p=weight if penalised else [], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        st = solver.stats()
+        history.append({"W": weight if penalised else None, "status": st["return_status"],
+                        "iterations": int(st["iter_count"])})
+        return np.asarray(sol["x"]).ravel(), st
+
+    ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    # The homotopy raises the continuity weight while Ipopt still converges; the estimate is the
+    # last converged stage (its weight is reported), then, if ``exact``, the constrained solve.
+    status, final_W = None, None
+    for weight in homotopy:
+        wtry, st = solve(True, weight, wk, max_iter, damping)
+        if st["return_status"] not in ok:
+            if status is None:
+                status = st["return_status"]
+            break
+        wk, status, final_W = wtry, st["return_status"], weight
+    if exact and final_W is not None:
+        wtry, st = solve(False, 0.0, wk, max_iter, FINAL_DAMPING)
+        if st["return_status"] in ok:
+            wk, status, final_W = wtry, st["return_status"], math.inf
+    sol_w = wk
+    iters = sum(h["iterations"] for h in history)
+    if final_W is None:
+        raise FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
+                       f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history})",
+                       status=status, iterations=iters)
+    wopt = sol_w
+    popt = dict(p0)
+    for i, name in enumerate(free):
+        popt[name] = p0[name] * math.exp(wopt[i])
+    popt.update(fixed)
+    jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r])
+    jf_d = ca.Function("ident_defects", [w], [g_cont])
+    Jr, Jg, rv = jf(wopt)
+    rv = np.asarray(rv).ravel() * sig_r
+    Xo = wopt[nf:].reshape(K, 3).T * scale[:, None]
+    residuals, starts, pos = [], [], 0
+    for lg, f0 in zip(logs, first):
+        N = len(lg.t)
+        residuals.append(rv[pos:pos + N])
+        starts.append(Xo[:, f0].copy())
+        pos += N
+    # Derivatives with respect to θ = log(p/p0) and to the physical node states.
+    jac = {"Jr": Jr.sparse() if hasattr(Jr, "sparse") else Jr, "Jg": Jg, "nf": nf, "K": K, "first": first,
+           "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel()}
+    jac["stages"] = history
+    jac["W"] = final_W
+    jac["Jd"] = jf_d(wopt) if final_W is not None and math.isfinite(final_W) else None
+    return FitResult(params=popt, free=free, status=status, iterations=iters, success=True,
+                     wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)

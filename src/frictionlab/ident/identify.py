@@ -1,0 +1,71 @@
+"""The identification pipeline as one call: checks → initial estimates → output-error fit →
+uncertainty → (validation). Plain data in, a plain dict out (the ``--json`` object)."""
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import ConfigError
+from .checks import check_breakaway, data_checks
+from .fit import FitError, fit
+from .initial import initial_estimates
+from .logs import Log, check_torque_unit
+from .params import PARAM_NAMES
+from .uncertainty import passivity, uncertainty
+
+#: How far the inertia implied by the torque may be from the reference inertia before the torque
+#: column is called a unit error (mN·m, or amperes without the torque constant, are 1000x off).
+UNIT_FACTOR = 100.0
+
+
+def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] | None = None,
+             m_ref: float | None = None, fit_options: dict | None = None) -> dict:
+    """Estimate PARAM_NAMES from ``logs``; returns the ``--json`` object plus "notes", "checks",
+    "weak", "initial" and "stages". ``m_ref``: a reference inertia [kg·m²] for the torque-unit check
+    (the fixed m if given)."""
+    t0 = time.perf_counter()
+    fixed = dict(fixed or {})
+    if not logs:
+        raise ConfigError("identify needs at least one log")
+    check_breakaway(logs)
+    m_ref = fixed.get("m", m_ref)
+    if m_ref is not None:
+        for lg in logs:
+            check_torque_unit(lg, m_ref)
+    p0, notes = initial_estimates(logs, fixed)
+    if m_ref is not None and "m" not in fixed and not (1 / UNIT_FACTOR <= p0["m"] / m_ref <= UNIT_FACTOR):
+        raise ConfigError(f"{', '.join(lg.name for lg in logs)}: column u implies an inertia m = {p0['m']:.3g} kg·m², "
+                          f"{p0['m'] / m_ref:.3g}x the reference {m_ref:g} kg·m²; u must be in N·m "
+                          f"(mN·m or A without the torque constant?), or give --fix m=VALUE")
+    checks = data_checks(logs, p0)
+    try:
+        res = fit(logs, p0, fixed=fixed, **(fit_options or {}))
+    except FitError as exc:
+        raise ConfigError(str(exc)) from None
+    unc = uncertainty(res)
+    params = {k: {kk: unc["params"][k][kk] for kk in ("estimate", "std", "ci95_low", "ci95_high", "identifiable")}
+              for k in PARAM_NAMES}
+    rms = float(np.sqrt(np.mean(np.concatenate(res.residuals) ** 2)))
+    out = {"status": res.status, "params": params, "correlation": unc["correlation"], "residual_rms_rad": rms,
+           "validation_rms_rad": None, "passivity": passivity(params), "iterations": res.iterations,
+           "wall_s": None}
+    if validate:
+        est = {k: params[k]["estimate"] for k in PARAM_NAMES}
+        try:
+            vres = fit(validate, est, fixed=est, **(fit_options or {}))
+        except FitError as exc:
+            raise ConfigError(f"validation: {exc}") from None
+        out["validation_rms_rad"] = float(np.sqrt(np.mean(np.concatenate(vres.residuals) ** 2)))
+    out["wall_s"] = time.perf_counter() - t0
+    out["notes"] = notes
+    out["checks"] = checks
+    out["weak"] = unc["weak"]
+    out["initial"] = p0
+    out["stages"] = res.jac.get("stages", [])
+    out["s_rad"] = unc["s_rad"]
+    out["fit_wall_s"] = res.wall_s
+    out["_full"] = {"estimate": {k: {**unc["params"][k]} for k in PARAM_NAMES}}
+    if not all(math.isfinite(params[k]["estimate"]) for k in PARAM_NAMES):
+        raise ConfigError("identify: the fit returned a non-finite estimate")
+    return out

@@ -1,0 +1,160 @@
+"""Identification: log round trip, bad input, the fit model against the sampled plant step, and a
+short output-error fit on noise-free synthetic data."""
+
+import json
+
+import numpy as np
+import pytest
+
+from frictionlab.cli import main
+from frictionlab.errors import ConfigError
+from frictionlab.ident import experiments as ex
+from frictionlab.ident.fit import fit, interval_function
+from frictionlab.ident.identify import identify
+from frictionlab.ident.logs import Log, read_log, write_log
+from frictionlab.ident.params import PARAM_NAMES, parse_fix, plant_vector
+from frictionlab.ident.runner import run
+from frictionlab.ident.uncertainty import passivity, uncertainty
+from frictionlab.model.friction import LuGre
+from frictionlab.model.plant import Plant
+
+PAPER = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+Q16 = 2 * np.pi / 65536
+
+
+def _log(n=50, **kw):
+    t = np.arange(n) * 1e-3
+    return dict(t=t, y=np.sin(t), u=np.cos(t), **kw)
+
+
+def test_log_round_trip_is_exact(tmp_path):
+    lg = Log(**_log(kind="presliding", name="x", meta={"seed": "3"}))
+    write_log(lg, tmp_path / "a.csv")
+    back = read_log(tmp_path / "a.csv")
+    assert back.kind == "presliding" and back.meta["seed"] == "3"
+    for c in ("t", "y", "u"):
+        np.testing.assert_array_equal(getattr(back, c), getattr(lg, c))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.update(u=d["u"][:-1]), "unequal lengths"),
+    (lambda d: d["t"].__setitem__(10, d["t"][9]), "row 11"),
+    (lambda d: d["y"].__setitem__(7, np.nan), "row 8, column y"),
+    (lambda d: d["t"].__setitem__(slice(20, None), d["t"][20:] + 0.5), "uniformly sampled"),
+])
+def test_bad_logs_name_row_and_field(edit, message):
+    d = _log()
+    edit(d)
+    with pytest.raises(ConfigError, match=message):
+        Log(**d, name="bad.csv")
+
+
+def test_csv_errors_name_file_row_column(tmp_path):
+    p = tmp_path / "b.csv"
+    p.write_text("t,y,u\n0,0,0\n0.001,abc,0\n0.002,0,0\n")
+    with pytest.raises(ConfigError, match=r"b\.csv: row 2 \(line 3\), column y = 'abc'"):
+        read_log(p)
+    p.write_text("t,y\n0,0\n")
+    with pytest.raises(ConfigError, match=r"lacks column\(s\) \['u'\]"):
+        read_log(p)
+    p.write_text("t,y,u\n0,0,0\n0.001,0\n0.002,0,0\n")
+    with pytest.raises(ConfigError, match="unequal lengths"):
+        read_log(p)
+
+
+def test_fix_names_and_values_are_checked():
+    assert parse_fix(["m=0.0025", "sigma2=0"]) == {"m": 0.0025, "sigma2": 0.0}
+    with pytest.raises(ConfigError, match=r"unknown parameter 'J'; allowed: \['m', 'sigma0'"):
+        parse_fix(["J=0.1"])
+    with pytest.raises(ConfigError, match="must be NAME=VALUE"):
+        parse_fix(["m"])
+    with pytest.raises(ConfigError, match="must be finite and > 0"):
+        parse_fix(["Fc=-1"])
+
+
+def test_fit_model_matches_the_sampled_plant_step():
+    """The symbolic-parameter interval model against the sampled loop's RK4 step (20 substeps of
+    50 µs): the 4-substep fit model must agree to RK4's error, far below the encoder quantum."""
+    rows = ex.presliding_rows(PAPER, 1e-3)
+    out = run(PAPER, 1e-3, rows, qstep=0.0)
+    M = 200
+    F = interval_function(M, 4)
+    _, y = F([0, 0, 0], plant_vector(PAPER), rows["uff"][:M].reshape(1, -1), 1e-3)
+    err = np.max(np.abs(np.asarray(y).ravel() - out["x"][:M]))
+    assert err < 1e-3 * Q16, err
+
+
+def test_too_still_log_is_refused():
+    lg, _ = ex.make_experiment(PAPER, "presliding", ex.Setup(), seed=0)
+    with pytest.raises(ConfigError, match="too short or too still to contain a breakaway"):
+        identify([lg])
+
+
+def test_torque_in_wrong_unit_is_refused():
+    lg, _ = ex.make_experiment(PAPER, "excitation", ex.Setup(), seed=0)
+    milli = Log(t=lg.t, y=lg.y, u=lg.u / 1000, kind=lg.kind, name="kNm.csv")
+    with pytest.raises(ConfigError, match=r"kNm\.csv: column u .* must be in N·m"):
+        identify([milli], m_ref=0.0025)
+
+
+@pytest.fixture(scope="module")
+def short_fit():
+    """2 s of the excitation experiment (sine reversals under the paper's PD), noise-free, static
+    friction fixed at the truth: m, sigma0, sigma1 from the encoder position alone."""
+    lg, truth = ex.make_experiment(PAPER, "excitation", ex.Setup(), seed=0)
+    n = 2000
+    short = Log(t=lg.t[:n], y=lg.y[:n], u=lg.u[:n], kind="excitation", name="short")
+    p_true = truth["params"]
+    fixed = {k: p_true[k] for k in ("sigma2", "Fc", "Fs", "vs")}
+    start = {**p_true, "m": 1.2 * p_true["m"], "sigma0": 0.8 * p_true["sigma0"], "sigma1": 1.5 * p_true["sigma1"]}
+    return fit([short], start, fixed=fixed), p_true
+
+
+def test_short_fit_recovers_inertia(short_fit):
+    """Noise-free data: what remains is quantisation (2^16 counts) and the fit's coarser RK4 step.
+    m is seen by every acceleration: within 1 %; the residual is at the quantisation level
+    (uniform rounding: q/√12 = 2.8e-5 rad)."""
+    res, p_true = short_fit
+    assert res.success
+    assert abs(res.params["m"] / p_true["m"] - 1) < 0.01
+    rms = float(np.sqrt(np.mean(res.residuals[0] ** 2)))
+    assert rms < 2 * Q16 / np.sqrt(12)
+
+
+def test_short_fit_intervals_are_honest(short_fit):
+    """The truth lies in the 95 % interval of every identifiable parameter, or the parameter is
+    flagged with an unbounded interval; the fixed ones are reported as fixed."""
+    res, p_true = short_fit
+    u = uncertainty(res)
+    for k in ("m", "sigma0", "sigma1"):
+        e = u["params"][k]
+        if e["identifiable"]:
+            assert e["ci95_low"] <= p_true[k] <= e["ci95_high"], (k, e, p_true[k])
+        else:
+            assert e["ci95_high"] is None
+    assert u["params"]["Fc"]["fixed"]
+    assert isinstance(passivity(u["params"]), bool)
+
+
+def test_experiment_cli_writes_log_and_truth(tmp_path):
+    out = tmp_path / "s.csv"
+    assert main(["experiment", "paper", "--kind", "presliding", "--out", str(out), "--seed", "2"]) == 0
+    lg = read_log(out)
+    truth = json.loads((tmp_path / "s.truth.json").read_text())
+    assert lg.kind == "presliding" and truth["params"]["sigma0"] == 280.0
+    assert abs(lg.Ts - 1e-3) < 1e-12 and lg.quantum == pytest.approx(Q16, rel=1e-9)
+
+
+def test_identify_cli_bad_input_writes_nothing(tmp_path, capsys):
+    log = tmp_path / "e.csv"
+    assert main(["experiment", "paper", "--kind", "presliding", "--out", str(log)]) == 0
+    model = tmp_path / "m.toml"
+    assert main(["identify", str(log), "--out", str(model), "--fix", "mass=1"]) == 2
+    assert "unknown parameter 'mass'" in capsys.readouterr().err
+    bad = tmp_path / "nan.csv"
+    bad.write_text("t,y,u\n0,0,0\n0.001,nan,0\n0.002,0,0\n")
+    assert main(["identify", str(bad), "--out", str(model)]) == 2
+    assert "row 2, column y" in capsys.readouterr().err
+    assert main(["identify", str(log), "--out", str(model)]) == 2
+    assert "breakaway" in capsys.readouterr().err
+    assert not model.exists() and not list(tmp_path.glob(".m.toml.*"))
