@@ -40,7 +40,7 @@ FINAL_DAMPING = 1e-3
 #: LuGre has a kink at 0, so the gradient never vanishes to round-off in stick phases.
 OBJ_CHANGE_TOL = 1e-6
 #: Continuity penalty weights of the homotopy before the exact multiple-shooting solve.
-HOMOTOPY = (1.0, 10.0, 100.0)
+HOMOTOPY = (1.0,)
 #: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
@@ -167,7 +167,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     keep = np.flatnonzero(mask[0])
     r = (Y[0, keep.tolist()].T - ca.DM(Ymeas[0, keep])) / sig_r
     c = 1.0 / math.sqrt(n_res)
-    gscale = ca.DM([1 / sig_r, min(logs, key=lambda x: x.Ts).Ts / sig_r, 1 / zs])
+    # Each defect priced as the position error it causes over one interval: δx itself, δv·M·Ts,
+    # and δz (in stick the axis moves with the bristle), all in units of the quantisation noise.
+    gscale = ca.DM([1 / sig_r, M * min(logs, key=lambda x: x.Ts).Ts / sig_r, 1 / sig_r])
     if links:
         gc = ca.diag(gscale) @ (Xend[:, links] - Xphys[:, [k + 1 for k in links]])
         g_cont = ca.vec(gc)

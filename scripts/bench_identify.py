@@ -1,0 +1,89 @@
+"""Benchmark and Monte Carlo of ``frictionlab identify`` on synthetic three-experiment data.
+
+    python scripts/bench_identify.py                       # one fit per truth: wall time, iterations
+    python scripts/bench_identify.py --datasets 50         # Monte Carlo: median errors, coverage
+    python scripts/bench_identify.py --counts 4096 --datasets 10   # what a 2^12 encoder can identify
+
+Truths: the paper's axis with sigma2 = 0.005, and Olsson et al. 1998, Table 2. 1 kHz, torque noise
+0.5 % of Fs (in the applied, logged torque), data sets differ by the noise seed.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from frictionlab.ident.experiments import TORQUE_NOISE_FRACTION, Setup, make_experiment
+from frictionlab.ident.identify import identify
+from frictionlab.ident.params import PARAM_NAMES, plant_vector
+from frictionlab.model.friction import LuGre
+from frictionlab.model.plant import Plant
+
+TRUTHS = {
+    "paper": Plant(m=0.0025, friction=LuGre(sigma0=280.0, sigma1=1.0, sigma2=0.005, Fc=0.22, Fs=0.39, vs=0.1)),
+    "olsson": Plant(m=0.0023, friction=LuGre(sigma0=260.0, sigma1=0.6, sigma2=0.0176, Fc=0.28, Fs=0.33, vs=0.01)),
+}
+KINDS = ("stribeck", "presliding", "excitation")
+TARGET = {"m": 0.02, "Fc": 0.02, "Fs": 0.02, "sigma2": 0.02, "sigma0": 0.10, "vs": 0.10, "sigma1": None}
+
+
+def one(plant, seed, counts, Ts):
+    setup = Setup(Ts=Ts, encoder_counts=counts, torque_noise_std=TORQUE_NOISE_FRACTION * plant.friction.Fs)
+    logs = [make_experiment(plant, k, setup, seed=seed)[0] for k in KINDS]
+    return identify(logs, m_ref=plant.m)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--truth", choices=[*TRUTHS, "both"], default="both")
+    ap.add_argument("--datasets", type=int, default=1, help="data sets per truth (seeds 0..N-1)")
+    ap.add_argument("--counts", type=int, default=65536, help="encoder counts per revolution")
+    ap.add_argument("--Ts", type=float, default=1e-3)
+    ap.add_argument("--json", help="write per-data-set rows to this JSON file")
+    a = ap.parse_args(argv)
+    truths = list(TRUTHS) if a.truth == "both" else [a.truth]
+    rows = []
+    for name in truths:
+        plant = TRUTHS[name]
+        truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
+        for seed in range(a.datasets):
+            t0 = time.perf_counter()
+            out = one(plant, seed, a.counts, a.Ts)
+            row = {"truth": name, "seed": seed, "counts": a.counts, "iterations": out["iterations"],
+                   "fit_wall_s": out["fit_wall_s"], "total_wall_s": time.perf_counter() - t0, "status": out["status"]}
+            for k in PARAM_NAMES:
+                e = out["params"][k]
+                lo, hi = e["ci95_low"], e["ci95_high"]
+                row[k] = {"rel_err": e["estimate"] / truth[k] - 1, "identifiable": e["identifiable"],
+                          "covered": bool(lo <= truth[k] <= (np.inf if hi is None else hi)),
+                          "rel_half_width": None if e["std"] is None else 1.96 * e["std"] / e["estimate"]}
+            rows.append(row)
+            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
+                  + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2f}%{'' if row[k]['identifiable'] else '(n.i.)'}"
+                              for k in PARAM_NAMES), flush=True)
+        summarise([r for r in rows if r["truth"] == name], name, a.counts)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+def summarise(rows, name, counts):
+    n = len(rows)
+    print(f"\n{name}: {n} data set(s), {counts} counts; fit wall median {np.median([r['fit_wall_s'] for r in rows]):.1f} s, "
+          f"iterations median {np.median([r['iterations'] for r in rows]):.0f}")
+    print(f"  {'param':<8}{'median |rel err|':>18}{'target':>9}{'CI covers truth':>17}{'identifiable':>14}")
+    for k in PARAM_NAMES:
+        med = float(np.median([abs(r[k]["rel_err"]) for r in rows]))
+        cov = np.mean([r[k]["covered"] for r in rows])
+        idf = np.mean([r[k]["identifiable"] for r in rows])
+        tgt = "-" if TARGET[k] is None else f"{100 * TARGET[k]:.0f}%"
+        print(f"  {k:<8}{100 * med:>17.3f}%{tgt:>9}{100 * cov:>16.0f}%{100 * idf:>13.0f}%")
+    flagged_ok = all((not r["sigma1"]["identifiable"]) == (r["sigma1"]["rel_half_width"] is None or
+                                                          r["sigma1"]["rel_half_width"] > 1.0) for r in rows)
+    print(f"  sigma1 flagged exactly when its interval exceeds +-100 %: {flagged_ok}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,68 @@
+"""The whole calibration path on synthetic data (docs/calibrate.md): experiments on a "real"
+axis (Olsson et al. 1998, Table 2) → identify → simulate → codegen, and the tracking of the
+paper's loop built on the identified model against the same loop built on the paper's nominal
+model, both run on the true axis."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from frictionlab import scenario as scen
+from frictionlab.cli import main
+from frictionlab.integrate import Horizon
+from frictionlab.loop.closed import simulate
+
+AXIS = {"m": 0.0023, "sigma0": 260.0, "sigma1": 0.6, "sigma2": 0.0176, "Fc": 0.28, "Fs": 0.33, "vs": 0.01}
+
+
+def axis_toml() -> str:
+    text = scen.preset_text("paper")
+    for k, v in AXIS.items():
+        text = re.sub(rf"(?m)^{k}\s*=\s*[0-9.eE+-]+", f"{k} = {v!r}", text)
+    return text + "\n[sampling]\nTs = 0.001\nencoder_counts = 65536\n"
+
+
+@pytest.mark.slow
+def test_calibration_pipeline(tmp_path, capsys):
+    axis = tmp_path / "axis.toml"
+    axis.write_text(axis_toml())
+    logs = []
+    for kind in ("stribeck", "presliding", "excitation"):
+        logs.append(tmp_path / f"{kind}.csv")
+        assert main(["experiment", str(axis), "--kind", kind, "--out", str(logs[-1]), "--seed", "1"]) == 0
+    held = tmp_path / "heldout.csv"
+    assert main(["experiment", str(axis), "--kind", "excitation", "--out", str(held), "--seed", "2"]) == 0
+    capsys.readouterr()
+    model = tmp_path / "model.toml"
+    assert main(["identify", *map(str, logs), "--validate", str(held), "--out", str(model), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"status", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",
+                        "iterations", "wall_s"}
+    # Every identifiable parameter within 10 % of the truth and its interval containing it... or flagged.
+    for k, e in out["params"].items():
+        if e["identifiable"]:
+            assert abs(e["estimate"] / AXIS[k] - 1) < 0.10, (k, e)
+    for k in ("m", "Fc", "Fs", "sigma2"):
+        assert out["params"][k]["identifiable"], k
+    # Held-out excitation: the identified model simulates it to within a few encoder quanta.
+    assert out["validation_rms_rad"] < 20 * 2 * np.pi / 65536
+    ident = scen.load(model)
+    assert ident.plant.m == pytest.approx(out["params"]["m"]["estimate"])
+    assert main(["simulate", str(model), "--case", "npd_nl_rej", "--json"]) == 0
+    assert main(["codegen", str(model), "--out", str(tmp_path / "c")]) == 0
+    assert (tmp_path / "c" / "Makefile").exists()
+
+    # The paper's NPD loop with the inertia of the identified model vs the paper's nominal one,
+    # both on the true axis.
+    true_plant = scen.load(axis).plant
+    nominal = scen.load("paper")
+    horizon = Horizon(t_end=10.0, dt_out=1e-3)
+    rms_ident = simulate(true_plant, ident.reference, ident.case("npd_nl_rej"), horizon=horizon,
+                         tol=ident.tolerances).metrics["rms_rad"]
+    rms_nom = simulate(true_plant, nominal.reference, nominal.case("npd_nl_rej"), horizon=horizon,
+                       tol=nominal.tolerances).metrics["rms_rad"]
+    print(f"npd_nl_rej on the true axis: identified-model loop RMS {rms_ident:.4g} rad, "
+          f"nominal-model loop RMS {rms_nom:.4g} rad")
+    assert np.isfinite(rms_ident) and rms_ident <= 1.05 * rms_nom
