@@ -46,8 +46,17 @@ def test_calibration_pipeline(tmp_path, capsys):
             assert abs(e["estimate"] / AXIS[k] - 1) < 0.10, (k, e)
     for k in ("m", "Fc", "Fs", "sigma2"):
         assert out["params"][k]["identifiable"], k
-    # Held-out excitation: the identified model simulates it to within a few encoder quanta.
-    assert out["validation_rms_rad"] < 20 * 2 * np.pi / 65536
+    # Held-out excitation, free-run simulation: the identified model against the paper's nominal
+    # model (the model a user would otherwise start from) on the same log.
+    from frictionlab.ident.fit import simulate_log
+    from frictionlab.ident.logs import read_log
+    from frictionlab.ident.params import PARAM_NAMES, plant_vector
+
+    lg = read_log(held)
+    nominal_p = dict(zip(PARAM_NAMES, plant_vector(scen.load("paper").plant)))
+    rms_nominal_model = float(np.sqrt(np.mean((simulate_log(lg, nominal_p) - lg.y) ** 2)))
+    print(f"held-out RMS: identified {out['validation_rms_rad']:.3g} rad, paper nominal {rms_nominal_model:.3g} rad")
+    assert out["validation_rms_rad"] < 0.5 * rms_nominal_model
     ident = scen.load(model)
     assert ident.plant.m == pytest.approx(out["params"]["m"]["estimate"])
     assert main(["simulate", str(model), "--case", "npd_nl_rej", "--json"]) == 0

@@ -264,3 +264,24 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     jac["Jd"] = jf_d(wopt) if final_W is not None and math.isfinite(final_W) else None
     return FitResult(params=popt, free=free, status=status, iterations=iters, success=True,
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
+
+
+def simulate_log(log: Log, params: dict, *, interval: int = INTERVAL, h_max: float = H_FIT) -> np.ndarray:
+    """Free-run simulation of ``log``'s torque through the model with ``params`` from the state
+    the data give at the first sample (y, its Savitzky-Golay velocity, the bristle state along it);
+    returns the predicted position at every sample [rad]. Nothing is fitted: a validation."""
+    M = int(interval)
+    n = max(1, math.ceil(log.Ts / h_max - 1e-9))
+    K = -(-len(log.t) // M)
+    U = np.zeros((1, M * K))
+    U[0, :len(log.t)] = log.u
+    F = interval_function(M, n).mapaccum("ident_sim", K)
+    P = np.array([params[k] for k in PARAM_NAMES])
+    x0 = state_guess(log, params)[:, 0]
+    _, Y = F(x0, np.tile(P, (K, 1)).T, U, np.full((1, K), log.Ts))
+    y = np.asarray(Y).ravel()[:len(log.t)]
+    if not np.all(np.isfinite(y)):
+        k = int(np.argmax(~np.isfinite(y)))
+        raise FitError(f"{log.name}: the identified model diverged near t = {log.t[k]:.6g} s in the validation "
+                       f"simulation", status="simulation", iterations=0)
+    return y

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .checks import check_breakaway, data_checks
-from .fit import FitError, fit
+from .fit import FitError, fit, simulate_log
 from .initial import initial_estimates
 from .logs import Log, check_torque_unit
 from .params import PARAM_NAMES
@@ -53,10 +53,10 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     if validate:
         est = {k: params[k]["estimate"] for k in PARAM_NAMES}
         try:
-            vres = fit(validate, est, fixed=est, **(fit_options or {}))
+            err = np.concatenate([simulate_log(lg, est) - lg.y for lg in validate])
         except FitError as exc:
             raise ConfigError(f"validation: {exc}") from None
-        out["validation_rms_rad"] = float(np.sqrt(np.mean(np.concatenate(vres.residuals) ** 2)))
+        out["validation_rms_rad"] = float(np.sqrt(np.mean(err**2)))
     out["wall_s"] = time.perf_counter() - t0
     out["notes"] = notes
     out["checks"] = checks
