@@ -77,10 +77,13 @@ def test_fit_model_matches_the_sampled_plant_step():
     50 µs): the 4-substep fit model must agree to RK4's error, far below the encoder quantum."""
     rows = ex.presliding_rows(PAPER, 1e-3)
     out = run(PAPER, 1e-3, rows, qstep=0.0)
-    M = 200
+    M, k0 = 60, 2300                 # inside the chirp: the axis oscillates in presliding
     F = interval_function(M, 4)
-    _, y = F([0, 0, 0], plant_vector(PAPER), rows["uff"][:M].reshape(1, -1), 1e-3)
-    err = np.max(np.abs(np.asarray(y).ravel() - out["x"][:M]))
+    x0 = [out["x"][k0], out["v"][k0], out["z"][k0]]
+    _, y = F(x0, plant_vector(PAPER), rows["uff"][k0:k0 + M].reshape(1, -1), 1e-3)
+    y = np.asarray(y).ravel()
+    assert np.ptp(out["x"][k0:k0 + M]) > 5e-5           # the window moves: the check can fail
+    err = np.max(np.abs(y - out["x"][k0:k0 + M]))
     assert err < 1e-3 * Q16, err
 
 
