@@ -40,14 +40,22 @@ def main(argv=None):
     ap.add_argument("--datasets", type=int, default=1, help="data sets per truth (seeds 0..N-1)")
     ap.add_argument("--counts", type=int, default=65536, help="encoder counts per revolution")
     ap.add_argument("--Ts", type=float, default=1e-3)
+    ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--summarise", nargs="+", metavar="ROWS.json", help="only summarise stored rows (no fit)")
     ap.add_argument("--json", help="write per-data-set rows to this JSON file")
     a = ap.parse_args(argv)
+    if a.summarise:
+        rows = [r for f in a.summarise for r in json.load(open(f))]
+        for name in dict.fromkeys(r["truth"] for r in rows):
+            for counts in dict.fromkeys(r["counts"] for r in rows if r["truth"] == name):
+                summarise([r for r in rows if r["truth"] == name and r["counts"] == counts], name, counts)
+        return 0
     truths = list(TRUTHS) if a.truth == "both" else [a.truth]
     rows = []
     for name in truths:
         plant = TRUTHS[name]
         truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
-        for seed in range(a.datasets):
+        for seed in range(a.seed0, a.seed0 + a.datasets):
             t0 = time.perf_counter()
             out = one(plant, seed, a.counts, a.Ts)
             row = {"truth": name, "seed": seed, "counts": a.counts, "iterations": out["iterations"],
@@ -59,9 +67,14 @@ def main(argv=None):
                           "covered": bool(lo <= truth[k] <= (np.inf if hi is None else hi)),
                           "rel_half_width": None if e["std"] is None else 1.96 * e["std"] / e["estimate"]}
             rows.append(row)
+            # Per data set: error, and "in" when the 95 % interval holds the truth ("n.i.": flagged).
             print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
-                  + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2f}%{'' if row[k]['identifiable'] else '(n.i.)'}"
+                  + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2f}%"
+                              f"{'' if row[k]['identifiable'] else ' n.i.'}{' in' if row[k]['covered'] else ' out'}"
                               for k in PARAM_NAMES), flush=True)
+            if a.json:       # rewritten after every data set: a long run interrupted keeps its rows
+                with open(a.json, "w") as fh:
+                    json.dump(rows, fh, indent=1)
         summarise([r for r in rows if r["truth"] == name], name, a.counts)
     if a.json:
         with open(a.json, "w") as fh:
