@@ -43,6 +43,7 @@ def run(args):
     print(f"identified from {len(logs)} log(s): Ipopt {out['status']}, {out['iterations']} iterations, "
           f"{out['wall_s']:.1f} s; residual RMS {out['residual_rms_rad']:.3g} rad"
           + (f", validation RMS {out['validation_rms_rad']:.3g} rad" if out["validation_rms_rad"] is not None else ""))
+    print(f"  multiple shooting, continuity {_continuity(out['stages'])}; noise s = {out['s_rad']:.3g} rad")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")
     print(f"  {'param':<8}{'estimate':>13}{'std':>12}{'95% low':>13}{'95% high':>13}  identifiable")
@@ -55,3 +56,11 @@ def run(args):
     print(f"  passivity sigma2 > sigma1 (Fs - Fc)/Fc: {'holds' if out['passivity'] else 'does not hold'}")
     print(f"wrote {args.out}")
     return 0
+
+
+def _continuity(stages) -> str:
+    done = [st for st in stages if st["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")]
+    if not done:
+        return "not converged"
+    w = done[-1]["W"]
+    return "exact" if w is None else f"penalised with weight {w:g} (docs/calibrate.md)"

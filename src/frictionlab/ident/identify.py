@@ -34,9 +34,12 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
         for lg in logs:
             check_torque_unit(lg, m_ref)
     p0, notes = initial_estimates(logs, fixed)
-    if m_ref is not None and "m" not in fixed and not (1 / UNIT_FACTOR <= p0["m"] / m_ref <= UNIT_FACTOR):
-        raise ConfigError(f"{', '.join(lg.name for lg in logs)}: column u implies an inertia m = {p0['m']:.3g} kg·m², "
-                          f"{p0['m'] / m_ref:.3g}x the reference {m_ref:g} kg·m²; u must be in N·m "
+    # The unit check uses the inertia the sliding accelerations imply (the presliding resonance
+    # is invisible to a coarse encoder).
+    m_dyn = p0.pop("_m_dynamic", p0["m"])
+    if m_ref is not None and "m" not in fixed and not (1 / UNIT_FACTOR <= m_dyn / m_ref <= UNIT_FACTOR):
+        raise ConfigError(f"{', '.join(lg.name for lg in logs)}: column u implies an inertia m = {m_dyn:.3g} kg·m², "
+                          f"{m_dyn / m_ref:.3g}x the reference {m_ref:g} kg·m²; u must be in N·m "
                           f"(mN·m or A without the torque constant?), or give --fix m=VALUE")
     checks = data_checks(logs, p0)
     try:

@@ -115,15 +115,21 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
     Fs = max(Fs, Fc * 1.001)
     # Inertia from accelerating windows with friction from the static map.
     acc = W[(W[:, 3] == 0) & (np.abs(W[:, 0]) > 5 * vs)]
-    m = None
+    m = m_dyn = None
     if len(acc) >= 5 and np.sum(acc[:, 1] ** 2) > 0:
         resid = acc[:, 2] - static_map(acc[:, 0], Fc, Fs, vs, s2)
         m_ls = float(np.sum(acc[:, 1] * resid) / np.sum(acc[:, 1] ** 2))
         if m_ls > 0:
-            m = m_ls
+            m = m_dyn = m_ls
             notes.append(f"m from {len(acc)} accelerating windows")
     pres = [lg for lg in logs if lg.kind == "presliding"] or \
         [lg for lg in logs if np.ptp(lg.y) < 100 * max(lg.quantum, 1e-6)]
+    # A presliding response spanning under 10 encoder quanta is quantisation, not a response.
+    seen = [lg for lg in pres if lg.quantum == 0 or np.ptp(lg.y) >= 10 * lg.quantum]
+    if pres and not seen:
+        notes.append(f"the presliding log spans {np.ptp(pres[0].y) / max(pres[0].quantum, 1e-12):.3g} encoder quanta: "
+                     f"too few to fit; crude starts for sigma0, sigma1")
+    pres = seen
     m_start = fixed.get("m", m if m is not None else 1e-3)
     if pres:
         lg = max(pres, key=lambda x: len(x.t))
@@ -143,5 +149,10 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
         raise ConfigError("the logs show neither accelerating motion nor a presliding response: m cannot be "
                           "started; give --fix m=VALUE or add an excitation log")
     est = {"m": m, "sigma0": s0, "sigma1": s1, "sigma2": s2, "Fc": Fc, "Fs": Fs, "vs": vs}
+    if m_dyn is not None:
+        notes.append(f"inertia from the accelerating windows: {m_dyn:.4g} kg·m² (torque-unit check)")
     est.update(fixed)
-    return {k: float(est[k]) for k in PARAM_NAMES}, notes
+    out = {k: float(est[k]) for k in PARAM_NAMES}
+    if m_dyn is not None:
+        out["_m_dynamic"] = float(m_dyn)
+    return out, notes
