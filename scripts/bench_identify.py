@@ -16,7 +16,7 @@ import numpy as np
 
 from frictionlab.ident.experiments import TORQUE_NOISE_FRACTION, Setup, make_experiment
 from frictionlab.ident.identify import identify
-from frictionlab.ident.params import PARAM_NAMES, plant_vector
+from frictionlab.ident.params import PARAM_NAMES, parse_fix, plant_vector
 from frictionlab.model.friction import LuGre
 from frictionlab.model.plant import Plant
 
@@ -28,10 +28,10 @@ KINDS = ("stribeck", "presliding", "excitation")
 TARGET = {"m": 0.02, "Fc": 0.02, "Fs": 0.02, "sigma2": 0.02, "sigma0": 0.10, "vs": 0.10, "sigma1": None}
 
 
-def one(plant, seed, counts, Ts):
+def one(plant, seed, counts, Ts, fixed=None):
     setup = Setup(Ts=Ts, encoder_counts=counts, torque_noise_std=TORQUE_NOISE_FRACTION * plant.friction.Fs)
     logs = [make_experiment(plant, k, setup, seed=seed)[0] for k in KINDS]
-    return identify(logs, m_ref=plant.m)
+    return identify(logs, m_ref=plant.m, fixed=fixed)
 
 
 def main(argv=None):
@@ -41,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--counts", type=int, default=65536, help="encoder counts per revolution")
     ap.add_argument("--Ts", type=float, default=1e-3)
     ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="as identify --fix")
     ap.add_argument("--summarise", nargs="+", metavar="ROWS.json", help="only summarise stored rows (no fit)")
     ap.add_argument("--json", help="write per-data-set rows to this JSON file")
     a = ap.parse_args(argv)
@@ -57,7 +58,7 @@ def main(argv=None):
         truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
         for seed in range(a.seed0, a.seed0 + a.datasets):
             t0 = time.perf_counter()
-            out = one(plant, seed, a.counts, a.Ts)
+            out = one(plant, seed, a.counts, a.Ts, parse_fix(a.fix))
             row = {"truth": name, "seed": seed, "counts": a.counts, "iterations": out["iterations"],
                    "fit_wall_s": out["fit_wall_s"], "total_wall_s": time.perf_counter() - t0, "status": out["status"]}
             for k in PARAM_NAMES:
