@@ -26,7 +26,7 @@ from ..controllers.pd import PARAM_NAMES as PD_PARAMS
 from ..controllers.pd import control_law
 from ..compiled import compiled as compile_function
 from ..errors import ConfigError
-from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure
+from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure, fixed_failure, fixed_stats, rk4_grid
 from ..model.actuator import Actuator, rate_limited_rhs, saturate
 from ..model.plant import plant_rhs
 from ..model.reference import Reference, derivatives, reference_function
@@ -151,7 +151,8 @@ def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
 
     compiled: the right-hand side, its Jacobian and the output map as compiled C
     (``frictionlab.compiled``, cached on disk), else CasADi's virtual machine. Both take the same
-    steps and return the same numbers, bit for bit; only the VM loop is differentiable in p.
+    steps and return the same numbers, bit for bit. With ``tol.method == "fixed"`` the
+    integrator is the RK4 loop of ``rk4_grid``, compiled as a whole.
     """
     s = structure
     m = loop_model(s.observer, s.reference, s.saturates, s.rate_limited)
@@ -164,13 +165,15 @@ def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
     tgrid = s.grid()
     ng = tgrid.size
     outputs = ca.Function("outputs", [t, X, p], [m["outputs"]])
-    if compiled:
-        dae = compile_function(_dae_function(t, xi, p, ode))
-        if s.outputs:
-            outputs = compile_function(outputs, derivatives=())
+    if compiled and s.outputs:
+        outputs = compile_function(outputs, derivatives=())
+    if s.tol.method == "fixed":   # RK4, the whole horizon one loop: compiled as a whole
+        integrator = rk4_grid("loop_rk4", _dae_function(t, xi, p, ode), tgrid, s.tol.fixed_step)
+        if compiled:
+            integrator = compile_function(integrator, derivatives=())
     else:
-        dae = {"t": t, "x": xi, "p": p, "ode": ode}
-    integrator = cvodes("loop", dae, tgrid, s.tol)
+        dae = compile_function(_dae_function(t, xi, p, ode)) if compiled else {"t": t, "x": xi, "p": p, "ode": ode}
+        integrator = cvodes("loop", dae, tgrid, s.tol)
     scale = ca.Function("scale", [p], [S], ["p"], ["scale"])
 
     xf, pm = ca.MX.sym("xf", nx + nq, ng), ca.MX.sym("p", p.numel())
@@ -206,10 +209,12 @@ def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Fun
     sqrt(ise / t_end)); max_abs_e: max |x_r − x| on the output grid; xf: state at t_end; with
     ``structure.outputs``: X (nx × grid) and Y (OUTPUT_NAMES × grid).
 
-    compiled: False (default) is the differentiable loop on CasADi's virtual machine
-    (``ca.jacobian`` / ``ca.gradient`` w.r.t. p are CVODES sensitivities); True runs CVODES on
-    compiled C (``frictionlab.compiled``): the same numbers, faster to evaluate, without
-    sensitivities.
+    compiled: False (default) is the loop on CasADi's virtual machine, whose ``ca.jacobian`` /
+    ``ca.gradient`` w.r.t. p are CVODES sensitivities on the symbolic model; True runs CVODES on
+    compiled C (``frictionlab.compiled``): the same outputs bit for bit, and sensitivities through
+    the compiled Jacobian only (measured on npd_nl_rej over 2 s: adjoint gradients within 0.6 % of
+    the VM's, the backward problem taking its own steps), so gradients should use the default.
+    With ``tol.method == "fixed"`` the loop is RK4 (see ``integrate.rk4_grid``).
     """
     return _built(structure, compiled).function
 
@@ -231,12 +236,15 @@ def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: 
         raise ConfigError(f"case {case!r}: x0 must have {structure.nx} entries, got {x0.shape}")
     # The integrator is called directly (not through ``function``) so that its statistics and
     # failure time are those of this call; DM stays DM between the two calls.
+    fixed = structure.tol.method == "fixed"
     t0 = time.perf_counter()
     try:
         xi_f = b.integrator(x0=ca.vertcat(ca.DM(x0) / b.scale(p)[:structure.nx], ca.DM.zeros(2)), p=p)["xf"]
     except RuntimeError as exc:
         raise failure(b.integrator, exc, case) from None
     wall = time.perf_counter() - t0  # the integration itself, as before the outputs are formed
+    if fixed and not np.all(np.isfinite(np.asarray(xi_f[:, -1]))):
+        raise fixed_failure(np.asarray(xi_f), structure.grid(), case)
     out = b.post(xi_f=xi_f, p=p)
     result = {k: np.asarray(v) for k, v in out.items()}
     for k in ("ise", "effort", "max_abs_e"):
@@ -244,4 +252,5 @@ def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: 
     result["xf"] = result["xf"].ravel()
     if not all(math.isfinite(result[k]) for k in ("ise", "effort")):
         raise failure(b.integrator, RuntimeError("non-finite quadrature"), case)
-    return result, wall, cvodes_stats(b.integrator)
+    stats = fixed_stats(structure.grid(), structure.tol.fixed_step) if fixed else cvodes_stats(b.integrator)
+    return result, wall, stats
