@@ -192,6 +192,10 @@ def _fallback(f: ca.Function, reason: str) -> ca.Function:
     return f
 
 
+#: Revision of the code generation below (bump it when _functions / _jacobian change what they emit).
+GENERATOR_REV = "1"
+
+
 def compiled(f: ca.Function, *, derivatives: tuple[str, ...] = ("jacobian",)) -> ca.Function:
     """``f`` as compiled code: generated, compiled once, cached on disk, loaded with ``ca.external``.
 
@@ -223,7 +227,9 @@ def compiled(f: ca.Function, *, derivatives: tuple[str, ...] = ("jacobian",)) ->
     if ident is None:
         return _fallback(f, f"no working C compiler (CC={os.environ.get('CC', 'cc')!r})")
     h = hashlib.sha256()
-    for part in (f.serialize(), repr(derivatives), ca.__version__, ident, " ".join(FLAGS)):
+    # GENERATOR_REV: how this module generates the derivative blocks; a change to that code
+    # must not load an entry written by the old one.
+    for part in (f.serialize(), repr(derivatives), GENERATOR_REV, ca.__version__, ident, " ".join(FLAGS)):
         h.update(part.encode() if isinstance(part, str) else part)
         h.update(b"\0")
     key = h.hexdigest()

@@ -214,6 +214,8 @@ def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Fun
     compiled C (``frictionlab.compiled``): the same outputs bit for bit, and sensitivities through
     the compiled Jacobian only (measured on npd_nl_rej over 2 s: adjoint gradients within 0.6 % of
     the VM's, the backward problem taking its own steps), so gradients should use the default.
+    With ``structure.outputs`` the compiled output map carries no derivatives: differentiate the
+    compiled loop only with ``outputs=False``.
     With ``tol.method == "fixed"`` the loop is RK4 (see ``integrate.rk4_grid``).
     """
     return _built(structure, compiled).function
