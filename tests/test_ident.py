@@ -57,8 +57,11 @@ def test_csv_errors_name_file_row_column(tmp_path):
     p.write_text("t,y\n0,0\n")
     with pytest.raises(ConfigError, match=r"lacks column\(s\) \['u'\]"):
         read_log(p)
-    p.write_text("t,y,u\n0,0,0\n0.001,0\n0.002,0,0\n")
-    with pytest.raises(ConfigError, match="unequal lengths"):
+    p.write_text("t,y,u\n0,0,0\n0.001,0\n0.002,0,0\n")   # a short row: its row and column are named
+    with pytest.raises(ConfigError, match=r"b\.csv: row 2 \(line 3\), column u is empty"):
+        read_log(p)
+    p.write_text("t,y,u\n0,0,0\n0.001,,0\n0.002,0,0\n")
+    with pytest.raises(ConfigError, match=r"row 2 \(line 3\), column y is empty"):
         read_log(p)
 
 

@@ -17,8 +17,8 @@ def register(sub):
                                     "observers.nonlinear.l1,controllers.npd.kp (default: the observer's l1, l2, l3 "
                                     "and the controller's kp, kd)")
     p.add_argument("--bandwidth", action="store_true", help="tune Gao's bandwidths (w_o, w_c) instead")
-    p.add_argument("--robust", type=int, help="minimise the mean over N seeded friction draws (+-30 %% on Fc, Fs, "
-                                              "sigma0, sigma1, vs)")
+    p.add_argument("--robust", type=int, help="minimise the mean over N seeded friction draws (the robustness "
+                                              "preset's distribution: Fc, Fs, sigma0, sigma1, vs +-50 %%, m +-20 %%)")
     p.add_argument("--seed", type=int, default=0, help="seed of the friction draws and of the extra starts (default 0)")
     p.add_argument("--starts", type=int, default=3, help="Ipopt starts, the first from the scenario's gains (default 3)")
     p.add_argument("--max-iter", type=int, default=15, help="Ipopt iterations per start (default 15)")

@@ -130,7 +130,9 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
         notes.append(f"the presliding log spans {np.ptp(pres[0].y) / max(pres[0].quantum, 1e-12):.3g} encoder quanta: "
                      f"too few to fit; crude starts for sigma0, sigma1")
     pres = seen
-    m_start = fixed.get("m", m if m is not None else 1e-3)
+    if "m" in fixed:
+        m = fixed["m"]
+    m_start = m if m is not None else 1e-3
     if pres:
         lg = max(pres, key=lambda x: len(x.t))
         mp, s0, s1 = presliding_fit(lg, m_start, s2, Fs)

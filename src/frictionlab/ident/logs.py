@@ -72,11 +72,12 @@ def validate(t, y, u, name: str) -> None:
         bad = ~np.isfinite(arr)
         if bad.any():
             k = int(np.argmax(bad))
-            raise ConfigError(f"{name}: row {k + 1}, column {col} = {arr[k]!r} is invalid: must be a finite number")
+            raise ConfigError(f"{name}: row {k + 1}, column {col} = {float(arr[k])} is invalid: must be a finite number "
+                              f"(an empty cell reads as nan)")
     dt = np.diff(t)
     if np.any(dt <= 0):
         k = int(np.argmax(dt <= 0)) + 1
-        raise ConfigError(f"{name}: row {k + 1}: t = {t[k]!r} is not after row {k}'s t = {t[k - 1]!r}; "
+        raise ConfigError(f"{name}: row {k + 1}: t = {float(t[k]):.9g} is not after row {k}'s t = {float(t[k - 1]):.9g}; "
                           f"time must increase strictly")
     Ts = (t[-1] - t[0]) / (n - 1)
     off = np.abs(dt - Ts) > TS_JITTER * Ts
@@ -123,7 +124,8 @@ def read_log(path) -> Log:
     for k, (lineno, fields) in enumerate(rows):
         for j, (col, i) in enumerate(zip(COLUMNS, idx)):
             if i >= len(fields) or fields[i].strip() == "":
-                continue  # a short row: caught as unequal column lengths below
+                raise ConfigError(f"{name}: row {k + 1} (line {lineno}), column {col} is empty; every row needs "
+                                  f"t, y and u")
             try:
                 cols[j].append(float(fields[i]))
             except ValueError:
@@ -174,8 +176,9 @@ def check_torque_unit(log: Log, m: float, *, what: str = "the inertia") -> None:
 
     The test compares the RMS torque with m times a robust acceleration level (the 90th
     percentile of |Δ²y|/Ts² over smoothed windows) and with the friction level implied by the
-    stick-slip: a torque far below m·a cannot have moved the axis (a unit 1000x too small) and
-    one far above every possible friction and inertial torque (1000x too large) is flagged too.
+    stick-slip: a torque far below m·a cannot have moved the axis (a unit 1000x too small).
+    A torque 1000x too large is not detected here: at constant velocity friction carries the
+    torque, and without its level the log cannot tell N·m from mN·m.
     """
     if not (math.isfinite(m) and m > 0):
         return
