@@ -22,27 +22,93 @@ SEVEN = FIVE + ",observers.nonlinear.eps,controllers.npd.eps"
 
 
 def _best_of(f, repeat):
+    """Best-of-`repeat` CPU time [s] of f() (process time: the machine is shared, wall time is not
+    the cost) and its result."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best, out
 
 
+def _through_loop_function(text, case, params):
+    """The tuner's first objective, J through ``loop_function``'s composed Function (the
+    before of the gradient-cost comparison): (J, dJ/dθ) of draw 0."""
+    from dataclasses import replace
+
+    from frictionlab.integrate import Horizon
+    from frictionlab.loop.parametric import loop_function, param_vector, structure_of
+    from frictionlab.tuning import space as sp
+    from frictionlab.tuning.objective import _CTRL, _OBS, MAX_STEPS
+
+    sc, cs, space, _, _ = built(Problem(text, case, params))
+    T = sc.horizon.t_end
+    tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
+    loop = loop_function(structure_of(cs, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False))
+    theta = ca.MX.sym("theta", len(space.names))
+    po, pc = sp.loop_gains(space, cs, theta)
+    entries = [ca.MX(v) for v in param_vector(sc.plant, cs, sc.actuator)]
+    for i, j in enumerate(_OBS):
+        entries[j] = po[i]
+    for i, j in enumerate(_CTRL):
+        entries[j] = pc[i]
+    J = loop(x0=ca.DM.zeros(6 if cs.observer is not None else 3), p=ca.vertcat(*entries))["ise"] / T
+    return ca.Function("JG_old", [theta], [J, ca.gradient(J, theta)])
+
+
 def costs(text, case, params, repeat):
-    """Best-of-`repeat` wall times [s] of J, J + adjoint gradient, J + forward-sensitivity Jacobian."""
-    _, _, space, fs, fgs = built(Problem(text, case, params))
+    """Best-of-`repeat` CPU times [s] of J, of J + adjoint gradient before (through
+    loop_function) and now, of the gradient alone (what the optimiser pays: it has J), and of
+    J + the forward-sensitivity Jacobian; all side by side in one run."""
+    b = built(Problem(text, case, params))
+    _, _, space, fs, fgs = b
     th0 = space.theta0
+    old = _through_loop_function(text, case, params)
     # Forward sensitivities, all directions in one CVODES run (the function's forward mode; a
     # ca.jacobian would let CasADi pick the adjoint for a scalar output).
     fwd = fs[0].forward(th0.size)
     t_f, J0 = _best_of(lambda: fs[0](th0), repeat)
+    t_o, (_, go) = _best_of(lambda: old(th0), repeat)
     t_a, (_, ga) = _best_of(lambda: fgs[0](th0), repeat)
+    t_g, gg = _best_of(lambda: b.gs[0](th0), repeat)
     t_s, (_, gs) = _best_of(lambda: (fs[0](th0), fwd(th0, J0, ca.DM.eye(th0.size))), repeat)
-    diff = float(np.max(np.abs(np.asarray(ga).ravel() - np.asarray(gs).ravel())) / np.max(np.abs(np.asarray(ga))))
-    return {"gains": th0.size, "forward_s": t_f, "adjoint_s": t_a, "fsens_s": t_s, "adjoint_ratio": t_a / t_f,
-            "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff}
+    ga = np.asarray(ga).ravel()
+    scale = np.max(np.abs(ga))
+    diff = float(np.max(np.abs(ga - np.asarray(gs).ravel())) / scale)
+    same = float(max(np.max(np.abs(ga - np.asarray(go).ravel())), np.max(np.abs(ga - np.asarray(gg).ravel()))) / scale)
+    return {"gains": th0.size, "forward_s": t_f, "adjoint_before_s": t_o, "adjoint_s": t_a, "gradient_only_s": t_g,
+            "fsens_s": t_s, "adjoint_before_ratio": t_o / t_f, "adjoint_ratio": t_a / t_f,
+            "gradient_only_ratio": t_g / t_f, "fsens_ratio": t_s / t_f, "fsens_vs_adjoint_rel": diff,
+            "before_vs_now_rel": same}
+
+
+def robust_cost(text, case, n_draws, workers=2):
+    """One n-draw gradient (and value) serially and on `workers` processes, side by side: CPU of
+    the serial run per draw-gradient, the wall times and the parallel efficiency
+    wall_serial / (workers · wall_parallel). Each evaluator is warmed up once (the workers build
+    their CasADi functions on the first call)."""
+    from frictionlab.tuning.draws import plant_draws
+    from frictionlab.tuning.objective import Evaluator
+
+    sc = scenario.parse(text)
+    problem = Problem(text, case, None, False, tuple(plant_draws(sc.plant, n_draws, 0)))
+    th0 = built(problem)[2].theta0
+    out = {"draws": n_draws, "workers": workers}
+    for label, w in (("serial", 1), ("parallel", workers)):
+        with Evaluator(problem, workers=w) as ev:
+            ev.gradient(th0 + 1e-3)                      # warm-up (builds the functions)
+            c0, t0 = time.process_time(), time.perf_counter()
+            ev.value(th0)
+            c1, t1 = time.process_time(), time.perf_counter()
+            ev.gradient(th0)
+            c2, t2 = time.process_time(), time.perf_counter()
+        out[f"{label}_value_wall_s"], out[f"{label}_gradient_wall_s"] = t1 - t0, t2 - t1
+        if w == 1:
+            out["cpu_per_draw_value_s"], out["cpu_per_draw_gradient_s"] = (c1 - c0) / n_draws, (c2 - c1) / n_draws
+    out["parallel_efficiency_gradient"] = out["serial_gradient_wall_s"] / (workers * out["parallel_gradient_wall_s"])
+    out["parallel_efficiency_value"] = out["serial_value_wall_s"] / (workers * out["parallel_value_wall_s"])
+    return out
 
 
 def scan(text, case, *, path="observers.nonlinear.l1", half_width=0.01, points=41):
@@ -92,8 +158,10 @@ def main(argv=None):
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
     ap.add_argument("--parts", default="costs,scan,tune",
-                    help="comma-separated subset of costs,scan,tune,compare (compare: the paper's gains, the "
+                    help="comma-separated subset of costs,robustcost,scan,tune,compare (robustcost: one "
+                         "--robust-draws gradient serially and on 2 processes; compare: the paper's gains, the "
                          "tuned scenarios of --out and the best bandwidth, nominal and over 16 held-out draws)")
+    ap.add_argument("--robust-draws", type=int, default=16, help="draws of the robustcost part (default 16)")
     ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
     ap.add_argument("--json", help="write all numbers to this JSON file")
     ap.add_argument("--out", help="folder for the tuned scenarios (tuned_nominal.toml, tuned_robust.toml)")
@@ -103,11 +171,18 @@ def main(argv=None):
     sc = scenario.parse(text)
     out = {"t_end_s": sc.horizon.t_end}
     parts = set(a.parts.split(","))
-    if not parts <= {"costs", "scan", "tune", "compare"}:
-        ap.error(f"--parts {a.parts!r}: allowed costs, scan, tune, compare")
+    if not parts <= {"costs", "robustcost", "scan", "tune", "compare"}:
+        ap.error(f"--parts {a.parts!r}: allowed costs, robustcost, scan, tune, compare")
     print(f"{a.case}, {sc.horizon.t_end:g} s horizon")
     if "costs" in parts:
         _costs(a, text, out)
+    if "robustcost" in parts:
+        r = out["robust_cost"] = robust_cost(text, a.case, a.robust_draws)
+        print(f"{r['draws']} draws: CPU per draw {r['cpu_per_draw_value_s']:.3f} s (value), "
+              f"{r['cpu_per_draw_gradient_s']:.3f} s (gradient); wall serial / {r['workers']} processes: value "
+              f"{r['serial_value_wall_s']:.2f} / {r['parallel_value_wall_s']:.2f} s, gradient "
+              f"{r['serial_gradient_wall_s']:.2f} / {r['parallel_gradient_wall_s']:.2f} s; parallel efficiency "
+              f"{r['parallel_efficiency_value']:.2f} (value), {r['parallel_efficiency_gradient']:.2f} (gradient)")
     if "scan" in parts:
         _scan(a, text, out)
     if "tune" in parts:
@@ -121,13 +196,17 @@ def main(argv=None):
 
 
 def _costs(a, text, out):
-    print(f"{'gains':>6}{'forward s':>11}{'adjoint s':>11}{'ratio':>7}{'fsens s':>10}{'ratio':>7}{'fsens vs adj':>14}")
+    print("CPU seconds, best of --repeat; ratios to one forward run. before: J + adjoint gradient through "
+          "loop_function; now: J + gradient on the integrator; grad: the gradient alone (the optimiser's cost)")
+    print(f"{'gains':>6}{'forward':>9}{'before':>8}{'ratio':>7}{'now':>8}{'ratio':>7}{'grad':>8}{'ratio':>7}"
+          f"{'fsens':>8}{'ratio':>7}{'fsens vs adj':>13}{'before vs now':>14}")
     out["costs"] = []
     for params in (FIVE, SEVEN):
         c = costs(text, a.case, params, a.repeat)
         out["costs"].append(c)
-        print(f"{c['gains']:>6}{c['forward_s']:>11.3f}{c['adjoint_s']:>11.3f}{c['adjoint_ratio']:>7.2f}"
-              f"{c['fsens_s']:>10.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>14.2e}")
+        print(f"{c['gains']:>6}{c['forward_s']:>9.3f}{c['adjoint_before_s']:>8.3f}{c['adjoint_before_ratio']:>7.2f}"
+              f"{c['adjoint_s']:>8.3f}{c['adjoint_ratio']:>7.2f}{c['gradient_only_s']:>8.3f}{c['gradient_only_ratio']:>7.2f}"
+              f"{c['fsens_s']:>8.3f}{c['fsens_ratio']:>7.2f}{c['fsens_vs_adjoint_rel']:>13.2e}{c['before_vs_now_rel']:>14.1e}")
 
 
 def _scan(a, text, out):

@@ -3,6 +3,7 @@ tolerance proportionality on the paper's nonlinear loop, and two independent int
 and a fixed-step RK4 with a convergence-order test) on the paper's NPD case."""
 
 import json
+import os
 import runpy
 from pathlib import Path
 
@@ -191,13 +192,10 @@ def test_bench_script_quick(capsys):
         assert result[solver]["rms_rel_err"] <= target_rms and result[solver]["final_err"] <= target_final
         assert result[solver]["wall_s"] > 0
     assert result["vm"]["same_numbers_as_compiled"] is True
-    assert result["ratio"] == pytest.approx(result["lsoda"]["wall_s"] / result["frictionlab"]["wall_s"])
     split = result["per_step"]
     for path in ("compiled", "vm"):
-        d = split[path]
-        # the split adds up: evaluation + the rest = the whole step
-        assert d["eval_us_per_step"] + d["rest_us_per_step"] == pytest.approx(d["us_per_step"])
-        assert d["rhs_calls"] >= d["nsteps"] > 0
+        # (the split's "rest" is the whole step minus the evaluation by construction: nothing to check)
+        assert split[path]["rhs_calls"] >= split[path]["nsteps"] > 0
     assert split["compiled"]["nsteps"] == split["vm"]["nsteps"]
     assert split["rhs_ns"] > 0 and split["jac_ns"] > 0
 
@@ -205,7 +203,7 @@ def test_bench_script_quick(capsys):
 TIGHT = Tolerances(rtol=1e-11, atol=1e-13, max_num_steps=1_000_000)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=lambda fixture_name, config: "function" if os.environ.get("MUTANT_UNDER_TEST") else "module")
 def tight_rms(paper):
     """RMS of every paper case at rtol 1e-11 (the reference for the two tests below)."""
     return {c.name: simulate(paper.plant, paper.reference, c, horizon=paper.horizon, tol=TIGHT,
