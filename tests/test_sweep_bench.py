@@ -21,7 +21,8 @@ def _check(out: str, executors):
     for name in executors:
         row = next(line for line in lines if line.startswith(name))
         workers, wall, rate = row[len(name):].split()[:3]
-        assert float(wall) > 0 and float(rate) == pytest.approx(6 / float(wall), rel=0.02)
+        wall, rate = float(wall), float(rate)  # wall printed to 0.01 s, rate to 0.01 runs/s
+        assert wall > 0 and 6 / (wall + 0.005) - 0.005 <= rate <= 6 / max(wall - 0.005, 1e-9) + 0.005
     assert any(line.startswith("speed-up pool 1 -> 2 workers: ") for line in lines)
 
 
