@@ -150,3 +150,17 @@ def test_sensitivity_preset_end_to_end_and_refusal(tmp_path):
     df.to_parquet(part)
     with pytest.raises(SobolError, match=rf"sample ids \[{int(df['sample_id'].iloc[0])}\]"):
         summarise(out)
+
+
+def test_findings_call_first_order_sums_above_one_unconverged():
+    """S1 of independent inputs sums to at most 1; an estimate above 1 is sampling error and is
+    said so, not called additive."""
+    from frictionlab.studies.sweep.summaries.sensitivity import findings
+
+    def rows(s1s):
+        return [{"case": "c", "input": f"x{i}", "S1": s, "ST": s, "ST_conf": 0.01} for i, s in enumerate(s1s)]
+
+    assert "nearly additive" in findings(rows([0.6, 0.35]))[0]
+    assert "interactions carry the rest" in findings(rows([0.3, 0.2]))[0]
+    over = findings(rows([1.5, 0.52]))[0]
+    assert "not converged" in over and "additive" not in over

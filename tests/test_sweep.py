@@ -278,3 +278,16 @@ def test_pin_nominal_keeps_the_models_m(tmp_path, pin, expected_m):
     sc = scenario.parse_data(scenario_data(ctx, {"plant.m": 0.003}, seed=0))
     assert sc.plant.m == 0.003
     assert {o.m for o in sc.observers.values()} == {c.m for c in sc.controllers.values()} == {expected_m}
+
+
+def test_box_plot_of_a_sweep_whose_runs_all_failed_says_so():
+    """A case with no ok run (all failed) gives a figure that says so, not a matplotlib error."""
+    import pandas as pd
+
+    from frictionlab.plotting import plot_sweep
+
+    table = pd.DataFrame({"case": ["a", "a"], "status": ["failed", "failed"], "rms_rad": [float("nan")] * 2})
+    for kind in ("box", "ecdf"):
+        fig, ax = plot_sweep(table, kind=kind)
+        if kind == "box":
+            assert "no successful runs" in ax.texts[0].get_text()

@@ -62,6 +62,10 @@ def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, c
             ax.set_xlim(*limits)
     else:
         keep = [(c, d) for c, d in zip(cases, data) if d.size]
+        if not keep:  # every run failed: an empty figure that says so, not a matplotlib error
+            ax.text(0.5, 0.5, f"no successful runs: no {metric} to show", ha="center", va="center",
+                    transform=ax.transAxes)
+            return fig, ax
         params = inspect.signature(ax.boxplot).parameters  # matplotlib 3.10 renamed vert and labels
         names = [c for c, _ in keep]
         ax.boxplot([d for _, d in keep], whis=(1, 99), showfliers=True, flierprops={"markersize": 2},

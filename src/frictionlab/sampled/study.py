@@ -110,10 +110,7 @@ def format_table(rows) -> str:
 def plot_sampling_study(rows):
     """RMS tracking error against sample rate, one panel per encoder resolution, one line per
     case; the continuous loop's RMS dashed. Returns (fig, axes)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the CLI chooses Agg)
 
     counts = sorted({r["encoder_counts"] for r in rows}, key=lambda n: math.inf if n is None else n)
     cases = list(dict.fromkeys(r["case"] for r in rows))

@@ -136,10 +136,7 @@ def report_section(sc, case_name: str, tuned: dict, *, bound_rms: float | None =
 
 def plot_comparison(rows, sweep):
     """Left: RMS per gain set, nominal and over draws; right: the bandwidth sweep's RMS map."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the CLI chooses Agg)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     ax = axes[0]

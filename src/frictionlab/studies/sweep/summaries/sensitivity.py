@@ -102,7 +102,12 @@ def findings(rows: list[dict]) -> list[str]:
         small = [f"`{r['input']}`" for r in sub if r["ST"] + r["ST_conf"] < 0.05]
         s1 = sum(r["S1"] for r in sub)
         text = f"- `{case}`: driven by {top}; sum of S1 = {s1:.2f}"
-        text += (" (interactions carry the rest)" if s1 < 0.9 else " (nearly additive)")
+        if s1 < 0.9:
+            text += " (interactions carry the rest)"
+        elif s1 <= 1.1:
+            text += " (nearly additive)"
+        else:  # first-order indices cannot sum above 1: sampling error at this N
+            text += " (above 1: not converged at this sample size; increase design.draws)"
         if small:
             text += f"; negligible (ST + CI < 0.05): {', '.join(small)}"
         out.append(text + ".")
