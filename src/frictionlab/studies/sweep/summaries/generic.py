@@ -71,9 +71,14 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
         fig.savefig(out / "ecdf.png", dpi=110)
         plt.close(fig)
         lines += ["", "![ECDF](ecdf.png)"]
-    fails = failures(table)
+    return write_summary(out, lines, table)
+
+
+def write_summary(out: Path, lines: list[str], table: pd.DataFrame | None = None) -> Path:
+    """Write ``out/summary.md`` from ``lines``, with the failed runs of ``table`` (if given) last."""
+    fails = failures(table) if table is not None else []
     if fails:
-        lines += ["", "## Failed runs", ""] + fails
+        lines = lines + ["", "## Failed runs", ""] + fails
     path = out / "summary.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ....errors import ConfigError
-from .generic import failures, header, markdown_table, stats_section
+from .generic import header, markdown_table, stats_section, write_summary
 
 OPTIONS = {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 1.0}
 
@@ -124,9 +124,4 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
         if len(drv):
             lines += ["", f"## Which drift moves `{metric}` (Spearman rank correlation)", "",
                       markdown_table(drv, {**{a: "{:+.2f}" for a in axes}, "case": "`{}`"})]
-    fails = failures(table)
-    if fails:
-        lines += ["", "## Failed runs", ""] + fails
-    path = out / "summary.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_summary(out, lines, table)

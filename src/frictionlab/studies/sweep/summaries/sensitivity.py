@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..sobol import analyse
-from .generic import header, markdown_table, stats_section
+from .generic import header, markdown_table, stats_section, write_summary
 
 OPTIONS = {"metric": "rms_rad", "num_resamples": 1000, "conf_level": 0.95}
 
@@ -82,9 +82,7 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
                                             "ST": "{:.3f}", "ST_conf": "± {:.3f}"}),
               "", "![Sobol indices of the log](sobol_log.png)", ""] + findings(logs)
     lines += ["", f"## `{metric}` per case over the samples", ""] + stats_section(table, spec["cases"], metric)
-    path = out / "summary.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_summary(out, lines)
 
 
 def _frame(rows):
