@@ -40,3 +40,13 @@ def check_fields(obj, rules: dict) -> None:
     owner = type(obj).__name__
     for name, rule in rules.items():
         rule(owner, name, getattr(obj, name))
+
+
+def check_table(where: str, value, allowed, *, what: str = "a table") -> dict:
+    """``value`` as a TOML table with only ``allowed`` keys; else ConfigError naming ``where``."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where} = {value!r} is invalid: must be {what}")
+    unknown = sorted(set(value) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(allowed)}")
+    return value

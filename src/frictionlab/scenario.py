@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from ._validate import check_table
 from .controllers.pd import PD
 from .errors import ConfigError
 from .integrate import Horizon, Tolerances
@@ -172,11 +173,7 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
     allowed = ["name", "controller", "observer", "rejection"]
     for i, c in enumerate(raw_cases):
         where = f"[[cases]] #{i + 1}"
-        if not isinstance(c, dict):
-            raise ConfigError(f"{where} = {c!r} is invalid: must be a table")
-        unknown = sorted(set(c) - set(allowed))
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {allowed}")
+        check_table(where, c, allowed)
         cname = c.get("name")
         if not isinstance(cname, str) or not cname or cname in seen:
             raise ConfigError(f"{where}: name = {cname!r} is invalid: must be a unique non-empty string")

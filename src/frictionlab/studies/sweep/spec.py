@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 from ... import scenario as scen
+from ..._validate import check_table
 from ...errors import ConfigError
 
 DESIGNS = ("grid", "random", "lhs", "sobol", "saltelli")
@@ -195,11 +196,7 @@ def _pair(where: str, value) -> tuple[float, float]:
 
 def _axis(sc, i: int, tab, design: str) -> Axis:
     where = f"axes[{i}]"
-    if not isinstance(tab, dict):
-        raise ConfigError(f"{where} = {tab!r} is invalid: must be a table with path = \"table.field\"")
-    unknown = sorted(set(tab) - set(AXIS_KEYS))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(AXIS_KEYS)}")
+    check_table(where, tab, AXIS_KEYS, what='a table with path = "table.field"')
     path = tab.get("path")
     if isinstance(path, str) and path.startswith("scale."):
         return _scale_axis(sc, i, tab, design)
@@ -286,11 +283,7 @@ def _scale_axis(sc, i: int, tab, design: str) -> Axis:
 
 def _model_based(sc, name: str, tab) -> ModelBased:
     where = f"model_based.{name}"
-    if not isinstance(tab, dict):
-        raise ConfigError(f"{where} = {tab!r} is invalid: must be a table")
-    unknown = sorted(set(tab) - set(MB_KEYS))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {list(MB_KEYS)}")
+    check_table(where, tab, MB_KEYS)
     mb = ModelBased(name, **tab)
     if mb.parameters not in MB_PARAMETERS:
         raise ConfigError(f"{where}.parameters = {mb.parameters!r} is invalid: must be one of {list(MB_PARAMETERS)}")
