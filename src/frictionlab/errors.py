@@ -16,3 +16,12 @@ class IntegrationError(RuntimeError):
         super().__init__(message)
         self.case = case
         self.time = time
+
+
+class OptimisationError(RuntimeError):
+    """Ipopt did not converge; carries its return status and the iteration count reached."""
+
+    def __init__(self, message: str, *, status: str, iterations: int):
+        super().__init__(message)
+        self.status = status
+        self.iterations = iterations

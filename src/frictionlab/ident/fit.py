@@ -22,6 +22,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
+from ..errors import OptimisationError
 from ..model.friction import stribeck
 from ..model.plant import plant_rhs
 from .logs import Log
@@ -46,13 +47,8 @@ LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4)
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
 
 
-class FitError(RuntimeError):
-    """Ipopt did not converge; carries its status and iteration count."""
-
-    def __init__(self, message: str, *, status: str, iterations: int):
-        super().__init__(message)
-        self.status = status
-        self.iterations = iterations
+class FitError(OptimisationError):
+    """The identification's Ipopt fit did not converge (status, iterations)."""
 
 
 @dataclass

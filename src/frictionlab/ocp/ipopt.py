@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import OptimisationError
 from .collocation import Transcription
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -25,13 +26,8 @@ ADVICE = {
 }
 
 
-class SolveError(RuntimeError):
-    """Ipopt did not converge; carries Ipopt's return status and iteration count."""
-
-    def __init__(self, message: str, *, status: str, iterations: int):
-        super().__init__(message)
-        self.status = status
-        self.iterations = iterations
+class SolveError(OptimisationError):
+    """The optimal-control bound's Ipopt solve did not converge (status, iterations)."""
 
 
 @dataclass
