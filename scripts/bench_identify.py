@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from frictionlab.errors import ConfigError
 from frictionlab.ident.experiments import TORQUE_NOISE_FRACTION, Setup, make_experiment
 from frictionlab.ident.identify import identify
 from frictionlab.ident.params import PARAM_NAMES, parse_fix, plant_vector
@@ -28,10 +29,18 @@ KINDS = ("stribeck", "presliding", "excitation")
 TARGET = {"m": 0.02, "Fc": 0.02, "Fs": 0.02, "sigma2": 0.02, "sigma0": 0.10, "vs": 0.10, "sigma1": None}
 
 
-def one(plant, seed, counts, Ts, fixed=None):
+def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False):
     setup = Setup(Ts=Ts, encoder_counts=counts, torque_noise_std=TORQUE_NOISE_FRACTION * plant.friction.Fs)
-    logs = [make_experiment(plant, k, setup, seed=seed)[0] for k in KINDS]
-    return identify(logs, m_ref=plant.m, fixed=fixed)
+    runs = [make_experiment(plant, k, setup, seed=seed, states=start_at_truth) for k in KINDS]
+    logs = [lg for lg, _ in runs]
+    if not start_at_truth:
+        return identify(logs, m_ref=plant.m, fixed=fixed)
+    # Local identifiability at the truth: no fit, the information at the true parameters and
+    # node states (what the data can see, whether or not a fit from the data's own starts
+    # converges); its estimates are the truth, so only the intervals and flags mean anything.
+    p_true = dict(zip(PARAM_NAMES, plant_vector(plant)))
+    return identify(logs, m_ref=plant.m, fixed=fixed, fit_options={"optimise": False},
+                    start=(p_true, [truth["states"] for _, truth in runs]))
 
 
 def main(argv=None):
@@ -42,14 +51,18 @@ def main(argv=None):
     ap.add_argument("--Ts", type=float, default=1e-3)
     ap.add_argument("--seed0", type=int, default=0, help="first seed")
     ap.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="as identify --fix")
+    ap.add_argument("--start-at-truth", action="store_true",
+                    help="no fit: the intervals of the information at the true parameters and states "
+                         "(local identifiability at the truth)")
     ap.add_argument("--summarise", nargs="+", metavar="ROWS.json", help="only summarise stored rows (no fit)")
     ap.add_argument("--json", help="write per-data-set rows to this JSON file")
     a = ap.parse_args(argv)
     if a.summarise:
         rows = [r for f in a.summarise for r in json.load(open(f))]
-        for name in dict.fromkeys(r["truth"] for r in rows):
-            for counts in dict.fromkeys(r["counts"] for r in rows if r["truth"] == name):
-                summarise([r for r in rows if r["truth"] == name and r["counts"] == counts], name, counts)
+        groups = dict.fromkeys((r["truth"], r["counts"], r.get("start_at_truth", False)) for r in rows)
+        for name, counts, at_truth in groups:
+            summarise([r for r in rows if (r["truth"], r["counts"], r.get("start_at_truth", False)) ==
+                       (name, counts, at_truth)], name, counts)
         return 0
     truths = list(TRUTHS) if a.truth == "both" else [a.truth]
     rows = []
@@ -58,9 +71,17 @@ def main(argv=None):
         truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
         for seed in range(a.seed0, a.seed0 + a.datasets):
             t0 = time.perf_counter()
-            out = one(plant, seed, a.counts, a.Ts, parse_fix(a.fix))
-            row = {"truth": name, "seed": seed, "counts": a.counts, "iterations": out["iterations"],
-                   "fit_wall_s": out["fit_wall_s"], "total_wall_s": time.perf_counter() - t0, "status": out["status"]}
+            try:
+                out = one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth)
+            except ConfigError as exc:          # a fit that does not converge is a row, not a crash
+                print(f"{name:<7} seed {seed:<3} failed: {exc}", flush=True)
+                rows.append({"truth": name, "seed": seed, "counts": a.counts, "failed": str(exc),
+                             "start_at_truth": a.start_at_truth})
+                _store(rows, a.json)
+                continue
+            row = {"truth": name, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth, "iterations": out["iterations"],
+                   "fit_wall_s": out["fit_wall_s"], "total_wall_s": time.perf_counter() - t0, "status": out["status"],
+                   "continuity": out["continuity"]}
             for k in PARAM_NAMES:
                 e = out["params"][k]
                 lo, hi = e["ci95_low"], e["ci95_high"]
@@ -69,31 +90,44 @@ def main(argv=None):
                           "rel_half_width": None if e["std"] is None else 1.96 * e["std"] / e["estimate"]}
             rows.append(row)
             # Per data set: error, and "in" when the 95 % interval holds the truth ("n.i.": flagged).
-            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
-                  + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2f}%"
+            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  {out['continuity']:<9} "
+                  + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2e}%"
                               f"{'' if row[k]['identifiable'] else ' n.i.'}{' in' if row[k]['covered'] else ' out'}"
                               for k in PARAM_NAMES), flush=True)
-            if a.json:       # rewritten after every data set: a long run interrupted keeps its rows
-                with open(a.json, "w") as fh:
-                    json.dump(rows, fh, indent=1)
+            _store(rows, a.json)
         summarise([r for r in rows if r["truth"] == name], name, a.counts)
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(rows, fh, indent=1)
     return 0
 
 
+def _store(rows, path):
+    """Rewritten after every data set: a long run interrupted keeps its rows."""
+    if path:
+        with open(path, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
 def summarise(rows, name, counts):
+    failed = [r for r in rows if "failed" in r]
+    rows = [r for r in rows if "failed" not in r]
     n = len(rows)
-    print(f"\n{name}: {n} data set(s), {counts} counts; fit wall median {np.median([r['fit_wall_s'] for r in rows]):.1f} s, "
+    at_truth = " (started at the truth)" if any(r.get("start_at_truth") for r in rows + failed) else ""
+    print(f"\n{name}: {n + len(failed)} data set(s){at_truth}, {counts} counts; {len(failed)} did not converge")
+    if not rows:
+        return
+    print(f"  fit wall median {np.median([r['fit_wall_s'] for r in rows]):.1f} s, "
           f"iterations median {np.median([r['iterations'] for r in rows]):.0f}")
-    print(f"  {'param':<8}{'median |rel err|':>18}{'target':>9}{'CI covers truth':>17}{'identifiable':>14}")
+    cont = [r.get("continuity", "penalised") for r in rows]
+    print(f"  continuity exact in {cont.count('exact')} of {n}")
+    print(f"  {'param':<8}{'median |rel err|':>18}{'target':>9}{'CI covers truth':>17}{'median CI half-width':>22}"
+          f"{'identifiable':>14}")
     for k in PARAM_NAMES:
         med = float(np.median([abs(r[k]["rel_err"]) for r in rows]))
         cov = np.mean([r[k]["covered"] for r in rows])
         idf = np.mean([r[k]["identifiable"] for r in rows])
+        hw = [r[k]["rel_half_width"] for r in rows if r[k]["rel_half_width"] is not None]
+        hw_s = f"{100 * np.median(hw):.3g}%" if hw else "-"
         tgt = "-" if TARGET[k] is None else f"{100 * TARGET[k]:.0f}%"
-        print(f"  {k:<8}{100 * med:>17.3f}%{tgt:>9}{100 * cov:>16.0f}%{100 * idf:>13.0f}%")
+        print(f"  {k:<8}{100 * med:>17.3g}%{tgt:>9}{100 * cov:>16.0f}%{hw_s:>22}{100 * idf:>13.0f}%")
     flagged_ok = all((not r["sigma1"]["identifiable"]) == (r["sigma1"]["rel_half_width"] is None or
                                                           r["sigma1"]["rel_half_width"] > 1.0) for r in rows)
     print(f"  sigma1 flagged exactly when its interval exceeds +-100 %: {flagged_ok}")

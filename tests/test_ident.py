@@ -14,7 +14,7 @@ from frictionlab.ident.identify import identify
 from frictionlab.ident.logs import Log, read_log, write_log
 from frictionlab.ident.params import PARAM_NAMES, parse_fix, plant_vector
 from frictionlab.ident.runner import run
-from frictionlab.ident.uncertainty import passivity, uncertainty
+from frictionlab.ident.uncertainty import passivity, reduced_jacobian, theta_covariance, uncertainty
 from frictionlab.model.friction import LuGre
 from frictionlab.model.plant import Plant
 
@@ -103,17 +103,45 @@ def test_torque_in_wrong_unit_is_refused():
         identify([milli], m_ref=0.0025)
 
 
-@pytest.fixture(scope="module")
-def short_fit():
-    """2 s of the excitation experiment (sine reversals under the paper's PD), noise-free, static
-    friction fixed at the truth: m, sigma0, sigma1 from the encoder position alone."""
+def test_torque_1000x_too_large_is_refused_before_the_fit():
+    """u in mN·m logged as N·m: the accelerating windows imply an inertia 1000x the reference, and
+    identify refuses before fitting (a fit would take a minute and return nonsense)."""
+    logs = [ex.make_experiment(PAPER, k, ex.Setup(), seed=0)[0] for k in ("stribeck", "presliding", "excitation")]
+    big = [Log(t=lg.t, y=lg.y, u=1000 * lg.u, kind=lg.kind, name=f"{lg.kind}_mNm.csv") for lg in logs]
+    with pytest.raises(ConfigError, match=r"stribeck_mNm\.csv.*column u implies an inertia .*must be in N·m"):
+        identify(big, m_ref=0.0025)
+
+
+def _short_problem():
     lg, truth = ex.make_experiment(PAPER, "excitation", ex.Setup(), seed=0)
     n = 2000
     short = Log(t=lg.t[:n], y=lg.y[:n], u=lg.u[:n], kind="excitation", name="short")
     p_true = truth["params"]
     fixed = {k: p_true[k] for k in ("sigma2", "Fc", "Fs", "vs")}
     start = {**p_true, "m": 1.2 * p_true["m"], "sigma0": 0.8 * p_true["sigma0"], "sigma1": 1.5 * p_true["sigma1"]}
+    return short, start, fixed, p_true
+
+
+@pytest.fixture(scope="module")
+def short_fit():
+    """2 s of the excitation experiment (sine reversals under the paper's PD), noise-free, static
+    friction fixed at the truth: m, sigma0, sigma1 from the encoder position alone."""
+    short, start, fixed, p_true = _short_problem()
     return fit([short], start, fixed=fixed), p_true
+
+
+def test_exact_stage_failure_is_reported_not_hidden(monkeypatch, short_fit):
+    """An exact stage that does not converge (here: no iterations allowed) leaves the penalised
+    estimate, labelled as such; never an exact-looking result."""
+    import frictionlab.ident.fit as fit_mod
+
+    monkeypatch.setattr(fit_mod, "EXACT_MAX_ITER", 0)
+    short, start, fixed, _ = _short_problem()
+    res = fit([short], start, fixed=fixed)
+    assert res.continuity == "penalised"
+    assert [st["W"] for st in res.jac["stages"]] == [1.0, None]
+    exact, _ = short_fit
+    assert res.params["sigma0"] != exact.params["sigma0"]
 
 
 def test_short_fit_recovers_inertia(short_fit):
@@ -121,7 +149,7 @@ def test_short_fit_recovers_inertia(short_fit):
     m is seen by every acceleration: within 1 %; the residual is at the quantisation level
     (uniform rounding: q/√12 = 2.8e-5 rad)."""
     res, p_true = short_fit
-    assert res.success
+    assert res.success and res.continuity == "exact"
     assert abs(res.params["m"] / p_true["m"] - 1) < 0.01
     rms = float(np.sqrt(np.mean(res.residuals[0] ** 2)))
     assert rms < 2 * Q16 / np.sqrt(12)
@@ -140,6 +168,36 @@ def test_short_fit_intervals_are_honest(short_fit):
             assert e["ci95_high"] is None
     assert u["params"]["Fc"]["fixed"]
     assert isinstance(passivity(u["params"]), bool)
+
+
+def test_kkt_covariance_equals_single_shooting(short_fit):
+    """Independent reference for the covariance: where the open-loop replay is stable (2 s of
+    sine reversals), the single-shooting sensitivities exist; (J_redᵀJ_red)⁻¹, initial state
+    eliminated by a Schur complement, must equal the parameter block of the KKT inverse. 1e-5
+    relative: both are LU solves of matrices with condition ~1e8 (measured agreement 1e-7)."""
+    res, _ = short_fit
+    C_kkt, _, _ = theta_covariance(res)
+    J, nf = reduced_jacobian(res)
+    F = J.T @ J
+    S = F[:nf, :nf] - F[:nf, nf:] @ np.linalg.solve(F[nf:, nf:], F[nf:, :nf])
+    C_ss = np.linalg.inv(S)
+    assert np.abs(C_kkt - C_ss).max() <= 1e-5 * np.abs(C_ss).max()
+
+
+def test_param_table_shows_narrow_and_unbounded_intervals():
+    """A ±1e-8 relative interval prints with ends distinct from the estimate; an unidentifiable
+    parameter prints 'unbounded', never a number."""
+    from frictionlab.commands.identify import param_table
+
+    params = {k: {"estimate": 1.0, "std": 0.01, "ci95_low": 0.98, "ci95_high": 1.02, "identifiable": True}
+              for k in PARAM_NAMES}
+    params["Fc"] = {"estimate": 0.22, "std": 4.8e-9, "ci95_low": 0.22 - 9.4e-9, "ci95_high": 0.22 + 9.4e-9,
+                    "identifiable": True}
+    params["sigma1"] = {"estimate": 6e3, "std": None, "ci95_low": 0.0, "ci95_high": None, "identifiable": False}
+    rows = {line.split()[0]: line.split() for line in param_table(params)[1:]}
+    assert rows["Fc"][3] != rows["Fc"][1] != rows["Fc"][4]          # name, estimate, std, low, high
+    assert float(rows["Fc"][3]) < 0.22 < float(rows["Fc"][4])
+    assert rows["sigma1"][2:5] == ["unbounded", "0", "unbounded"] and rows["sigma1"][5] == "False"
 
 
 def test_experiment_cli_writes_log_and_truth(tmp_path):

@@ -1,7 +1,7 @@
 """The whole calibration path on synthetic data (docs/calibrate.md): experiments on a "real"
-axis (Olsson et al. 1998, Table 2) → identify → simulate → codegen, and the tracking of the
-paper's loop built on the identified model against the same loop built on the paper's nominal
-model, both run on the true axis."""
+axis (Olsson et al. 1998, Table 2) → identify → tune → codegen, and the tracking of the loop
+tuned on the identified model against the paper's loop on its nominal model, both run on the
+true axis."""
 
 import json
 import re
@@ -38,11 +38,11 @@ def test_calibration_pipeline(tmp_path, capsys):
     model = tmp_path / "model.toml"
     assert main(["identify", *map(str, logs), "--validate", str(held), "--out", str(model), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"status", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",
-                        "iterations", "wall_s"}
-    # One data set: every identifiable parameter within 20 % of the truth (the measured bias of the
-    # penalised fit on this axis is ~10 % on sigma0 and ~17 % on vs, docs/calibrate.md); the four
-    # the accuracy targets hold to 2 % are identifiable and within 2 %.
+    assert set(out) == {"status", "continuity", "params", "correlation", "residual_rms_rad", "validation_rms_rad",
+                        "passivity", "iterations", "wall_s"}
+    # One data set: every identifiable parameter within 20 % of the truth (on this axis the exact
+    # stage may not converge, and the penalised fit's measured bias is ~10 % on sigma0 and ~17 % on
+    # vs, docs/calibrate.md); the four the accuracy targets hold to 2 % are within 2 %.
     for k, e in out["params"].items():
         if e["identifiable"]:
             assert abs(e["estimate"] / AXIS[k] - 1) < 0.20, (k, e)
@@ -58,13 +58,23 @@ def test_calibration_pipeline(tmp_path, capsys):
     lg = read_log(held)
     nominal_p = dict(zip(PARAM_NAMES, plant_vector(scen.load("paper").plant)))
     rms_nominal_model = float(np.sqrt(np.mean((simulate_log(lg, nominal_p) - lg.y) ** 2)))
-    print(f"held-out RMS: identified {out['validation_rms_rad']:.3g} rad, paper nominal {rms_nominal_model:.3g} rad")
+    report = [f"held-out RMS: identified {out['validation_rms_rad']:.3g} rad, paper nominal {rms_nominal_model:.3g} rad"
+              f" (continuity {out['continuity']}, {out['iterations']} iterations, {out['wall_s']:.0f} s)"]
     assert out["validation_rms_rad"] < 0.5 * rms_nominal_model
     ident = scen.load(model)
     assert ident.plant.m == pytest.approx(out["params"]["m"]["estimate"])
     assert main(["simulate", str(model), "--case", "npd_nl_rej", "--json"]) == 0
     assert main(["codegen", str(model), "--out", str(tmp_path / "c")]) == 0
     assert (tmp_path / "c" / "Makefile").exists()
+    # Gains for the identified axis, then C from the tuned scenario.
+    tuned_path = tmp_path / "tuned.toml"
+    assert main(["tune", str(model), "--case", "npd_nl_rej", "--starts", "1", "--max-iter", "8",
+                 "--out", str(tuned_path), "--json"]) == 0
+    tune_out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    report.append(f"tune: {tune_out}")
+    assert main(["codegen", str(tuned_path), "--out", str(tmp_path / "c_tuned")]) == 0
+    assert (tmp_path / "c_tuned" / "Makefile").exists()
+    tuned = scen.load(tuned_path)
 
     # The paper's NPD loop with the inertia of the identified model vs the paper's nominal one,
     # both on the true axis.
@@ -75,12 +85,17 @@ def test_calibration_pipeline(tmp_path, capsys):
                          tol=ident.tolerances).metrics["rms_rad"]
     rms_nom = simulate(true_plant, nominal.reference, nominal.case("npd_nl_rej"), horizon=horizon,
                        tol=nominal.tolerances).metrics["rms_rad"]
-    print(f"npd_nl_rej on the true axis: identified-model loop RMS {rms_ident:.4g} rad, "
-          f"nominal-model loop RMS {rms_nom:.4g} rad")
+    report.append(f"npd_nl_rej on the true axis: identified-model loop RMS {rms_ident:.4g} rad, "
+                  f"nominal-model loop RMS {rms_nom:.4g} rad")
     # Without `tune`, only the inertia of feedforward and observer changes (the gains are the
     # paper's): measured, the identified inertia does not improve this loop (docs/calibrate.md);
     # it must not break it either.
     assert np.isfinite(rms_ident) and rms_ident <= 2.0 * rms_nom
+    # The loop tuned on the identified model, on the true axis: what the pipeline is for.
+    rms_tuned = simulate(true_plant, tuned.reference, tuned.case("npd_nl_rej"), horizon=horizon,
+                         tol=tuned.tolerances).metrics["rms_rad"]
+    report.append(f"npd_nl_rej tuned on the identified model, on the true axis: RMS {rms_tuned:.4g} rad")
+    assert rms_tuned < 0.5 * rms_nom
 
     # Where the friction model itself is used: model-based LuGre compensation (Canudas de Wit et
     # al. 1995) with the identified parameters against the paper's nominal ones, on the true axis.
@@ -93,6 +108,8 @@ def test_calibration_pipeline(tmp_path, capsys):
                                     tol=nominal.tolerances).metrics["rms_rad"]
 
     rms_mb_ident, rms_mb_nom = mb(ident.plant), mb(nominal.plant)
-    print(f"LuGre compensation on the true axis: identified model RMS {rms_mb_ident:.4g} rad, "
-          f"paper nominal model RMS {rms_mb_nom:.4g} rad")
+    report.append(f"LuGre compensation on the true axis: identified model RMS {rms_mb_ident:.4g} rad, "
+                  f"paper nominal model RMS {rms_mb_nom:.4g} rad")
+    with capsys.disabled():                    # the figures docs/calibrate.md quotes
+        print("\n" + "\n".join(report))
     assert rms_mb_ident < 0.5 * rms_mb_nom

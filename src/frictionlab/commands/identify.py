@@ -2,6 +2,7 @@
 with intervals, identifiability and a scenario TOML every command reads."""
 
 import json
+import math
 from pathlib import Path
 
 from .. import scenario as scen
@@ -20,7 +21,7 @@ def register(sub):
 
 
 def run(args):
-    from ..ident.identify import identify
+    from ..ident.identify import PENALISED_NOTE, identify
     from ..ident.logs import read_log
     from ..ident.model_toml import model_text
     from ..ident.logs import atomic_write
@@ -33,24 +34,25 @@ def run(args):
     out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m)
     full = out.pop("_full")
     notes = [c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
+    if out["continuity"] != "exact":
+        notes.append(PENALISED_NOTE)
     text = model_text(full["estimate"], base=args.base, source=", ".join(p.name for p in args.logs), notes=notes)
     atomic_write(args.out, text)
     if args.json:
-        keys = ("status", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",
+        keys = ("status", "continuity", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",
                 "iterations", "wall_s")
         print(json.dumps({k: out[k] for k in keys}))
         return 0
     print(f"identified from {len(logs)} log(s): Ipopt {out['status']}, {out['iterations']} iterations, "
           f"{out['wall_s']:.1f} s; residual RMS {out['residual_rms_rad']:.3g} rad"
           + (f", validation RMS {out['validation_rms_rad']:.3g} rad" if out["validation_rms_rad"] is not None else ""))
-    print(f"  multiple shooting, continuity {_continuity(out['stages'])}; noise s = {out['s_rad']:.3g} rad")
+    cont = "exact" if out["continuity"] == "exact" else \
+        "penalised (the exact stage did not converge: the intervals miss the penalty's bias, docs/calibrate.md)"
+    print(f"  multiple shooting, continuity {cont}; noise s = {out['s_rad']:.3g} rad")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")
-    print(f"  {'param':<8}{'estimate':>13}{'std':>12}{'95% low':>13}{'95% high':>13}  identifiable")
-    for k in PARAM_NAMES:
-        e = out["params"][k]
-        f = lambda v: "unbounded" if v is None else f"{v:.6g}"
-        print(f"  {k:<8}{e['estimate']:>13.6g}{f(e['std']):>12}{f(e['ci95_low']):>13}{f(e['ci95_high']):>13}  {e['identifiable']}")
+    for line in param_table(out["params"]):
+        print(line)
     for w in out["weak"]:
         print(f"  weak: {w['sentence']}")
     print(f"  passivity sigma2 > sigma1 (Fs - Fc)/Fc: {'holds' if out['passivity'] else 'does not hold'}")
@@ -58,9 +60,18 @@ def run(args):
     return 0
 
 
-def _continuity(stages) -> str:
-    done = [st for st in stages if st["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")]
-    if not done:
-        return "not converged"
-    w = done[-1]["W"]
-    return "exact" if w is None else f"penalised with weight {w:g} (docs/calibrate.md)"
+def param_table(params: dict) -> list[str]:
+    """The estimates as text lines, with enough digits that an interval's ends differ from the
+    estimate (a narrow interval would otherwise print as [0.22, 0.22])."""
+    from ..ident.params import PARAM_NAMES
+
+    lines = [f"  {'param':<8}{'estimate':>17}{'std':>12}{'95% low':>17}{'95% high':>17}  identifiable"]
+    for k in PARAM_NAMES:
+        e = params[k]
+        rel = (e["std"] or 0.0) / abs(e["estimate"]) if e["estimate"] else 0.0
+        d = int(min(12, max(6, 2 - math.floor(math.log10(rel))))) if rel > 0 else 6
+        f = lambda v, d=d: "unbounded" if v is None else f"{v:.{d}g}"
+        std = "unbounded" if e["std"] is None else format(e["std"], ".3g")
+        lines.append(f"  {k:<8}{f(e['estimate']):>17}{std:>12}{f(e['ci95_low']):>17}{f(e['ci95_high']):>17}"
+                     f"  {e['identifiable']}")
+    return lines

@@ -115,8 +115,10 @@ def excitation_rows(plant: Plant, Ts: float) -> dict:
 DESIGNS = {"stribeck": stribeck_rows, "presliding": presliding_rows, "excitation": excitation_rows}
 
 
-def make_experiment(plant: Plant, kind: str, setup: Setup = Setup(), *, seed: int = 0, name: str | None = None):
-    """Run experiment ``kind`` on ``plant``; returns (Log, truth dict)."""
+def make_experiment(plant: Plant, kind: str, setup: Setup = Setup(), *, seed: int = 0, name: str | None = None,
+                    states: bool = False):
+    """Run experiment ``kind`` on ``plant``; returns (Log, truth dict). ``states``: the truth also
+    holds the true (x, v, z) at every sample as a 3×N array under "states" (not for the sidecar)."""
     if kind not in DESIGNS:
         raise ConfigError(f"--kind = {kind!r} is invalid: must be one of {list(KINDS)}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -135,6 +137,8 @@ def make_experiment(plant: Plant, kind: str, setup: Setup = Setup(), *, seed: in
              "x0": [0.0, 0.0, 0.0], "Ts": setup.Ts, "encoder_counts": setup.encoder_counts,
              "noise_std": setup.noise_std, "torque_noise_std": setup.torque_noise_std, "seed": seed,
              "max_abs_v": float(np.max(np.abs(out["v"]))), "max_abs_z_over_zmax": float(np.max(np.abs(out["z"])) / plant.friction.z_max)}
+    if states:
+        truth["states"] = np.vstack([out["x"], out["v"], out["z"]])
     return log, truth
 
 

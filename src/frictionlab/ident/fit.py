@@ -2,7 +2,11 @@
 
 Multiple shooting: each log is cut into intervals of ``interval`` samples; the state
 (x, v, z) at every interval start is a decision variable, continuity at the interval ends is an
-equality constraint, and the first node of each log is its own free initial state. Inside an
+equality constraint, and the first node of each log is its own free initial state. Ipopt
+solves it in two stages: continuity as a penalty first (from node states guessed from the data,
+far from continuous), then, warm-started there, as the exact constraint. When the exact stage
+does not converge within ``EXACT_MAX_ITER`` iterations the penalised estimate is returned with
+``continuity = "penalised"`` (its bias is documented in docs/calibrate.md), never silently. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
 of |v| at 0 is 0), advanced per sample with the logged torque held, by ``substeps`` RK4 steps.
 The residual is the predicted minus the logged encoder position at every sample, never a
@@ -42,6 +46,11 @@ FINAL_DAMPING = 1e-3
 OBJ_CHANGE_TOL = 1e-6
 #: Continuity penalty weights of the homotopy before the exact multiple-shooting solve.
 HOMOTOPY = (1.0,)
+#: Iteration cap of the exact-continuity stage: warm-started from the penalised solution it
+#: converged in 10-17 iterations on every paper-axis data set; where it does not converge (the
+#: Olsson axis's slow Stribeck levels, few encoder counts per second on an open-loop-unstable
+#: branch) more iterations did not help (100 tried).
+EXACT_MAX_ITER = 40
 #: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
@@ -56,6 +65,7 @@ class FitResult:
     params: dict                     # name -> estimate (fixed ones included)
     free: tuple                      # names estimated
     status: str
+    continuity: str                  # "exact" or "penalised" (the exact stage did not converge)
     iterations: int
     success: bool
     wall_s: float
@@ -108,11 +118,14 @@ def state_guess(log: Log, p: dict) -> np.ndarray:
 
 def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int = INTERVAL, h_max: float = H_FIT,
         max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
-        states: list | None = None, damping: float = DAMPING, exact: bool = False,
-        homotopy: tuple = HOMOTOPY) -> FitResult:
+        states: list | None = None, damping: float = DAMPING, exact: bool = True,
+        homotopy: tuple = HOMOTOPY, optimise: bool = True) -> FitResult:
     """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
 
     ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
+    ``optimise=False``: no Ipopt; the result is evaluated at the start, as if continuity were exact
+    there (an identifiability study at a known truth: its intervals are the information's at the
+    truth, status "evaluated").
     """
     t_wall = time.perf_counter()
     fixed = dict(fixed or {})
@@ -218,16 +231,16 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     # The homotopy raises the continuity weight while Ipopt still converges; the estimate is the
     # last converged stage (its weight is reported), then, if ``exact``, the constrained solve.
-    status, final_W = None, None
-    for weight in homotopy:
+    status, final_W = (None, None) if optimise else ("evaluated", math.inf)
+    for weight in homotopy if optimise else ():
         wtry, st = solve(True, weight, wk, max_iter, damping)
         if st["return_status"] not in ok:
             if status is None:
                 status = st["return_status"]
             break
         wk, status, final_W = wtry, st["return_status"], weight
-    if exact and final_W is not None:
-        wtry, st = solve(False, 0.0, wk, max_iter, FINAL_DAMPING)
+    if exact and optimise and final_W is not None:
+        wtry, st = solve(False, 0.0, wk, min(max_iter, EXACT_MAX_ITER), FINAL_DAMPING)
         if st["return_status"] in ok:
             wk, status, final_W = wtry, st["return_status"], math.inf
     sol_w = wk
@@ -242,7 +255,6 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         popt[name] = p0[name] * math.exp(wopt[i])
     popt.update(fixed)
     jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r])
-    jf_d = ca.Function("ident_defects", [w], [g_cont])
     Jr, Jg, rv = jf(wopt)
     rv = np.asarray(rv).ravel() * sig_r
     Xo = wopt[nf:].reshape(K, 3).T * scale[:, None]
@@ -257,8 +269,8 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
            "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel()}
     jac["stages"] = history
     jac["W"] = final_W
-    jac["Jd"] = jf_d(wopt) if final_W is not None and math.isfinite(final_W) else None
-    return FitResult(params=popt, free=free, status=status, iterations=iters, success=True,
+    continuity = "exact" if math.isinf(final_W) else "penalised"
+    return FitResult(params=popt, free=free, status=status, continuity=continuity, iterations=iters, success=True,
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
 
 

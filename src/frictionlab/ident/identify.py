@@ -17,13 +17,16 @@ from .uncertainty import passivity, uncertainty
 #: How far the inertia implied by the torque may be from the reference inertia before the torque
 #: column is called a unit error (mN·m, or amperes without the torque constant, are 1000x off).
 UNIT_FACTOR = 100.0
+PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooting stage did not converge, so the "
+                  "estimates carry the penalty's bias and the intervals do not include it (docs/calibrate.md)")
 
 
 def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] | None = None,
-             m_ref: float | None = None, fit_options: dict | None = None) -> dict:
+             m_ref: float | None = None, fit_options: dict | None = None, start: tuple | None = None) -> dict:
     """Estimate PARAM_NAMES from ``logs``; returns the ``--json`` object plus "notes", "checks",
     "weak", "initial" and "stages". ``m_ref``: a reference inertia [kg·m²] for the torque-unit check
-    (the fixed m if given)."""
+    (the fixed m if given). ``start``: (parameters, per-log 3×N states) replacing the two-step
+    initial values and the data's state guesses (an identifiability study at a known truth)."""
     t0 = time.perf_counter()
     fixed = dict(fixed or {})
     if not logs:
@@ -33,7 +36,13 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     if m_ref is not None:
         for lg in logs:
             check_torque_unit(lg, m_ref)
-    p0, notes = initial_estimates(logs, fixed)
+    if start is None:
+        p0, notes = initial_estimates(logs, fixed)
+        states = None
+    else:
+        p0 = {**{k: float(start[0][k]) for k in PARAM_NAMES}, **fixed}
+        states = start[1]
+        notes = ["started at the given parameters and states, not the two-step initial values"]
     # The unit check uses the inertia the sliding accelerations imply (the presliding resonance
     # is invisible to a coarse encoder).
     m_dyn = p0.pop("_m_dynamic", p0["m"])
@@ -43,14 +52,15 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
                           f"(mN·m or A without the torque constant?), or give --fix m=VALUE")
     checks = data_checks(logs, p0)
     try:
-        res = fit(logs, p0, fixed=fixed, **(fit_options or {}))
+        res = fit(logs, p0, fixed=fixed, states=states, **(fit_options or {}))
     except FitError as exc:
         raise ConfigError(str(exc)) from None
     unc = uncertainty(res)
     params = {k: {kk: unc["params"][k][kk] for kk in ("estimate", "std", "ci95_low", "ci95_high", "identifiable")}
               for k in PARAM_NAMES}
     rms = float(np.sqrt(np.mean(np.concatenate(res.residuals) ** 2)))
-    out = {"status": res.status, "params": params, "correlation": unc["correlation"], "residual_rms_rad": rms,
+    out = {"status": res.status, "continuity": res.continuity, "params": params, "correlation": unc["correlation"],
+           "residual_rms_rad": rms,
            "validation_rms_rad": None, "passivity": passivity(params), "iterations": res.iterations,
            "wall_s": None}
     if validate:
@@ -61,6 +71,8 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
             raise ConfigError(f"validation: {exc}") from None
         out["validation_rms_rad"] = float(np.sqrt(np.mean(err**2)))
     out["wall_s"] = time.perf_counter() - t0
+    if res.continuity != "exact":
+        notes.append(PENALISED_NOTE)
     out["notes"] = notes
     out["checks"] = checks
     out["weak"] = unc["weak"]

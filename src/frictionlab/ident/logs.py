@@ -177,8 +177,9 @@ def check_torque_unit(log: Log, m: float, *, what: str = "the inertia") -> None:
     The test compares the RMS torque with m times a robust acceleration level (the 90th
     percentile of |Δ²y|/Ts² over smoothed windows) and with the friction level implied by the
     stick-slip: a torque far below m·a cannot have moved the axis (a unit 1000x too small).
-    A torque 1000x too large is not detected here: at constant velocity friction carries the
-    torque, and without its level the log cannot tell N·m from mN·m.
+    A torque 1000x too large is not detected here (at constant velocity friction carries the
+    torque, and one log cannot tell N·m from mN·m); ``identify`` catches it from the inertia
+    the accelerating windows imply, before fitting.
     """
     if not (math.isfinite(m) and m > 0):
         return

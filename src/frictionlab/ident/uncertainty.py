@@ -2,10 +2,18 @@
 the weakly observed directions of JᵀJ.
 
 J is the Jacobian of the position residuals with respect to the free parameters (in log form)
-and each log's initial state, with the continuity of the multiple shooting eliminated: the
-dependent nodes follow from the linearised continuity A_dep·dX_dep + A_ind·dX_ind = 0, so
-J = J_ind − J_dep·A_dep⁻¹·A_ind (a sparse solve), the sensitivity of a single-shooting
-simulation. The noise variance s² = Σr²/(n − p) comes from the residuals.
+and each log's initial state, with the continuity of the multiple shooting eliminated. The
+elimination is never done by forming the single-shooting sensitivities: the open-loop replay of
+a constant-velocity log is unstable on the falling Stribeck branch (dF/dv < 0 grows
+perturbations like e^(t·|dF/dv|/m), ~500 1/s on the paper's axis), so those sensitivities
+overflow. Instead the parameter block of the inverse of the KKT matrix
+
+    [ JᵀJ  Gᵀ ]
+    [ G    0  ]        (J: residuals, G: continuity, both over every node)
+
+is the covariance of the constrained linearised least squares (Bock's generalised inverse),
+which equals (J_redᵀJ_red)⁻¹ where the reduced J exists. The noise variance
+s² = Σr²/(n − p) comes from the residuals, p counting parameters and initial states.
 """
 
 import math
@@ -43,7 +51,9 @@ def _sparse(M):
 
 
 def reduced_jacobian(res: FitResult) -> tuple[np.ndarray, int]:
-    """Dense J (n_res × (n_free + 3·n_logs)) with continuity eliminated, and n_free."""
+    """Dense single-shooting J (n_res × (n_free + 3·n_logs)) with continuity eliminated by
+    forward substitution, and n_free. Only for logs whose open-loop replay is stable (a
+    cross-check of the KKT form in the tests; see the module docstring)."""
     j = res.jac
     nf, K, first = j["nf"], j["K"], j["first"]
     Jr, Jg = _sparse(j["Jr"]), _sparse(j["Jg"])
@@ -57,59 +67,63 @@ def reduced_jacobian(res: FitResult) -> tuple[np.ndarray, int]:
     return J_ind + Jr[:, dep] @ S, nf
 
 
-def theta_information(res: FitResult) -> tuple[np.ndarray, int, int]:
-    """Information JᵀJ on the free log-parameters alone (nodes eliminated), the residual count
-    and the number of estimated quantities (parameters and initial states).
+def _theta_block_of_inverse(A, nf: int) -> np.ndarray:
+    """The leading nf×nf block of A⁻¹ (A sparse, square, symmetric), symmetrised.
 
-    Exact continuity: the reduced (single-shooting) Jacobian, initial states eliminated by a
-    Schur complement. Penalised continuity (weight W): the stacked Jacobian [J_r; √W·J_g] over
-    every node, and the parameter block of its inverse by a sparse solve.
+    A is equilibrated (rows and columns by √ of their largest entry) before the LU, and the
+    solve refined twice: the parameter variances span ten decades (Fc to σ1), and the smallest
+    ones are otherwise lost in the round-off of the largest."""
+    d = np.sqrt(np.asarray(abs(A).max(axis=1).todense()).ravel())
+    d = np.where(d > 0, d, 1.0)
+    D = sp.diags(1.0 / d)
+    lu = spla.splu((D @ A @ D).tocsc())
+    E = np.zeros((A.shape[0], nf))
+    E[np.arange(nf), np.arange(nf)] = 1.0
+    X = D @ lu.solve(D @ E)
+    for _ in range(2):
+        X = X + D @ lu.solve(D @ (E - A @ X))
+    C = X[:nf, :]
+    return 0.5 * (C + C.T)
+
+
+def theta_covariance(res: FitResult) -> tuple[np.ndarray, int, int]:
+    """(JᵀJ)⁻¹ on the free log-parameters alone (nodes and initial states eliminated; multiply by
+    s²), the residual count and the number of estimated quantities (parameters and initial states).
+
+    Exact continuity: the parameter block of the KKT inverse (module docstring). Penalised
+    continuity (weight W): the parameter block of the inverse of [J_r; √W·J_g]ᵀ[J_r; √W·J_g].
+    Both add 1e-12 of the largest diagonal entry to JᵀJ, so an unobservable direction gets a
+    huge, not a singular, variance (and is flagged).
     """
     j = res.jac
     nf, n_logs = j["nf"], len(j["first"])
     W = j.get("W")
-    if W is None or not math.isfinite(W):
-        J, nf = reduced_jacobian(res)
-        F = J.T @ J
-        if J.shape[1] > nf:
-            F = F[:nf, :nf] - F[:nf, nf:] @ np.linalg.pinv(F[nf:, nf:]) @ F[nf:, :nf]
-        return F, J.shape[0], J.shape[1]
     Jr, Jg = _sparse(j["Jr"]), _sparse(j["Jg"])
-    Ja = sp.vstack([Jr, math.sqrt(W) * Jg]).tocsc()
-    Fa = (Ja.T @ Ja).tocsc()
-    ridge = 1e-12 * float(Fa.diagonal().max())
-    Fa = Fa + ridge * sp.identity(Fa.shape[0], format="csc")
-    E = np.zeros((Fa.shape[0], nf))
-    E[np.arange(nf), np.arange(nf)] = 1.0
-    Cth = spla.splu(Fa).solve(E)[:nf, :]
-    Cth = 0.5 * (Cth + Cth.T)
-    return np.linalg.pinv(Cth, hermitian=True), Jr.shape[0], nf + 3 * n_logs
+    if W is None or not math.isfinite(W):
+        H = (Jr.T @ Jr).tocsc()
+        H = H + 1e-12 * float(H.diagonal().max()) * sp.identity(H.shape[0], format="csc")
+        A = sp.bmat([[H, Jg.T], [Jg, None]], format="csc") if Jg.shape[0] else H
+    else:
+        Ja = sp.vstack([Jr, math.sqrt(W) * Jg]).tocsc()
+        A = (Ja.T @ Ja).tocsc()
+        A = A + 1e-12 * float(A.diagonal().max()) * sp.identity(A.shape[0], format="csc")
+    return _theta_block_of_inverse(A, nf), Jr.shape[0], nf + 3 * n_logs
 
 
 def uncertainty(res: FitResult, *, level: float = 0.95) -> dict:
     """Per-parameter estimate, std, interval and identifiability; correlation; weak directions."""
-    Fth, n, p = theta_information(res)
-    nf = Fth.shape[0]
+    Cth, n, p = theta_covariance(res)
+    nf = Cth.shape[0]
     r = np.concatenate(res.residuals) / res.jac["sig_r"]
     dof = max(n - p, 1)
     s2 = float(r @ r / dof)
-    # Eigen-decomposition of the information: a zero eigenvalue is an infinite variance, never a
-    # division by round-off.
-    lam_t, V_t = np.linalg.eigh(Fth) if nf else (np.zeros(0), np.zeros((0, 0)))
-    tiny = lam_t <= (lam_t.max() if nf else 1.0) * 1e-14
-    inv = np.where(tiny, np.inf, 1.0 / np.where(tiny, 1.0, lam_t))
-    C = _cov_with_inf(V_t, inv) * s2 if nf else np.zeros((0, 0))
+    # Eigen-decomposition of the covariance (the inverse information's): a direction of huge
+    # variance is a weakly observed one; round-off below zero is a zero variance.
+    mu, V = np.linalg.eigh(Cth) if nf else (np.zeros(0), np.zeros((0, 0)))
+    mu = np.clip(mu, 0.0, None)
+    C = s2 * Cth
     t = float(st.t.ppf(0.5 + level / 2, dof))
-    return _summary(res, C, s2, t, lam_t, V_t, dof)
-def _cov_with_inf(V, inv):
-    """V·diag(inv)·Vᵀ where inv may hold inf: entries touched by an infinite direction are inf."""
-    fin = np.isfinite(inv)
-    C = (V[:, fin] * inv[fin]) @ V[:, fin].T
-    if fin.all():
-        return C
-    touched = np.abs(V[:, ~fin]).max(axis=1) > 1e-8
-    C[np.ix_(touched, touched)] = np.inf
-    return C
+    return _summary(res, C, s2, t, mu, V, dof)
 
 
 def weak_sentence(names: list, log_std: float, t: float) -> str:
@@ -127,7 +141,7 @@ def passivity(params: dict) -> bool:
     return bool(e["sigma2"] > e["sigma1"] * (e["Fs"] - e["Fc"]) / e["Fc"])
 
 
-def _summary(res, C, s2, t, lam_t, V_t, dof):
+def _summary(res, C, s2, t, mu, V_t, dof):
     free = list(res.free)
     nf = len(free)
     params = {}
@@ -151,8 +165,7 @@ def _summary(res, C, s2, t, lam_t, V_t, dof):
     np.fill_diagonal(R, 1.0)
     weak = []
     for k in range(nf):
-        lk = lam_t[k]
-        log_std = math.inf if lk <= 0 else math.sqrt(s2 / lk)
+        log_std = math.sqrt(s2 * mu[k])
         if t * log_std > MAX_REL_HALF_WIDTH:
             comp = {free[i]: float(V_t[i, k]) for i in range(nf) if abs(V_t[i, k]) >= 0.3}
             names = sorted(comp, key=lambda q: -abs(comp[q]))
@@ -160,4 +173,4 @@ def _summary(res, C, s2, t, lam_t, V_t, dof):
                          "sentence": weak_sentence(names, log_std, t)})
     return {"params": params, "correlation": {"names": free, "matrix": R.round(6).tolist()},
             "s_rad": math.sqrt(s2) * res.jac["sig_r"], "dof": dof, "t": t, "weak": weak,
-            "eigenvalues": lam_t.tolist()}
+            "cov_eigenvalues": mu.tolist()}
