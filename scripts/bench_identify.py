@@ -114,6 +114,9 @@ def summarise(rows, name, counts):
     print(f"\n{name}: {n + len(failed)} data set(s){at_truth}, {counts} counts; {len(failed)} did not converge")
     if not rows:
         return
+    if at_truth:
+        print("  no fit: the errors (0) and the coverage (100 %) hold by construction; the half-widths and "
+              "the identifiable column are the information's at the truth, after the data checks")
     print(f"  fit wall median {np.median([r['fit_wall_s'] for r in rows]):.1f} s, "
           f"iterations median {np.median([r['iterations'] for r in rows]):.0f}")
     cont = [r.get("continuity", "penalised") for r in rows]

@@ -122,6 +122,24 @@ def _short_problem():
     return short, start, fixed, p_true
 
 
+def test_coarse_encoder_flags_presliding_parameters_whatever_the_intervals_say():
+    """2^12 counts: the quantum (1.5e-3 rad) exceeds the presliding range Fs/σ0 (1.4e-3 rad). The
+    information at the truth, quantisation modelled as white noise, gives σ0 and σ1 intervals of
+    ±0.1 %; the data check overrules them (identifiable: false, unbounded) and leaves the rest."""
+    setup = ex.Setup(encoder_counts=4096, torque_noise_std=0.005 * 0.39)
+    runs = [ex.make_experiment(PAPER, k, setup, seed=0, states=True) for k in ("stribeck", "presliding", "excitation")]
+    p_true = runs[0][1]["params"]
+    out = identify([lg for lg, _ in runs], m_ref=PAPER.m, fit_options={"optimise": False},
+                   start=(p_true, [tr["states"] for _, tr in runs]))
+    assert out["status"] == "evaluated" and out["continuity"] == "exact"
+    for k in ("sigma0", "sigma1"):
+        assert out["params"][k]["identifiable"] is False and out["params"][k]["ci95_high"] is None, k
+        assert any(w["sentence"].startswith(f"{k} is not identifiable") for w in out["weak"])
+    for k in ("m", "sigma2", "Fc", "Fs", "vs"):
+        e = out["params"][k]
+        assert e["identifiable"] and e["ci95_low"] <= p_true[k] <= e["ci95_high"], (k, e)
+
+
 @pytest.fixture(scope="module")
 def short_fit():
     """2 s of the excitation experiment (sine reversals under the paper's PD), noise-free, static

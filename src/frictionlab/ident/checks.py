@@ -18,7 +18,10 @@ from .logs import Log
 
 
 def data_checks(logs: list[Log], p: dict) -> list[dict]:
-    """List of {"check", "ok", "sentence"} for the starting parameters ``p``."""
+    """List of {"check", "ok", "sentence", "blind"} for the starting parameters ``p``; "blind"
+    names the parameters the data cannot see at all (``identify`` flags them whatever their
+    intervals say: the intervals model quantisation as white noise, which a quantum larger than
+    the whole presliding range is not)."""
     out = []
     q = max(lg.quantum for lg in logs)
     zr = p["Fs"] / p["sigma0"]
@@ -29,9 +32,10 @@ def data_checks(logs: list[Log], p: dict) -> list[dict]:
              + ("" if ok else (" — too coarse to see presliding: sigma0 and sigma1 will not be identifiable; "
                                "use an encoder with >= 10 counts over Fs/sigma0" if counts < 2 else
                                " — coarse: sigma0 and sigma1 are resolved by few counts")))
+        blind = ["sigma0", "sigma1"] if counts < 2 else []
     else:
-        ok, s = True, f"encoder: no quantisation detected; presliding range Fs/sigma0 = {zr:.3g} rad"
-    out.append({"check": "encoder_vs_presliding", "ok": bool(ok), "sentence": s})
+        ok, s, blind = True, f"encoder: no quantisation detected; presliding range Fs/sigma0 = {zr:.3g} rad", []
+    out.append({"check": "encoder_vs_presliding", "ok": bool(ok), "sentence": s, "blind": blind})
     fs = 1.0 / min(lg.Ts for lg in logs)
     fr = math.sqrt(p["sigma0"] / p["m"]) / (2 * math.pi)
     ratio = fs / fr
@@ -39,14 +43,15 @@ def data_checks(logs: list[Log], p: dict) -> list[dict]:
     s = (f"sample rate {fs:.4g} Hz vs presliding resonance sqrt(sigma0/m)/2pi = {fr:.3g} Hz: {ratio:.3g} samples per period"
          + ("" if ok else (" — below Nyquist: the resonance, sigma1 and sigma0 cannot be seen" if ratio < 2 else
                            " — under 10 samples per period: sigma1 is poorly resolved")))
-    out.append({"check": "rate_vs_resonance", "ok": bool(ok), "sentence": s})
+    out.append({"check": "rate_vs_resonance", "ok": bool(ok), "sentence": s,
+                "blind": ["sigma0", "sigma1"] if ratio < 2 else []})
     W = np.vstack([windows(lg, ws) for lg in logs for ws in (0.1, 0.4)])
     steady = W[W[:, 3] > 0]
     vmin = float(np.min(np.abs(steady[:, 0]))) if steady.size else math.inf
     ok = vmin < p["vs"]
     s = (f"slowest steady velocity {vmin:.3g} rad/s vs Stribeck velocity vs = {p['vs']:.3g} rad/s"
          + ("" if ok else " — no steady run below vs: Fs and vs are seen in transients only; add slower constant-velocity runs"))
-    out.append({"check": "steady_vs_stribeck", "ok": bool(ok), "sentence": s})
+    out.append({"check": "steady_vs_stribeck", "ok": bool(ok), "sentence": s, "blind": []})
     return out
 
 

@@ -12,7 +12,7 @@ from .fit import FitError, fit, simulate_log
 from .initial import initial_estimates
 from .logs import Log, check_torque_unit
 from .params import PARAM_NAMES
-from .uncertainty import passivity, uncertainty
+from .uncertainty import PINNED_BY, passivity, uncertainty
 
 #: How far the inertia implied by the torque may be from the reference inertia before the torque
 #: column is called a unit error (mN·m, or amperes without the torque constant, are 1000x off).
@@ -56,6 +56,16 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     except FitError as exc:
         raise ConfigError(str(exc)) from None
     unc = uncertainty(res)
+    for name in dict.fromkeys(n for c in checks for n in c["blind"]):
+        e = unc["params"][name]
+        if not e.get("fixed") and e["identifiable"]:
+            # The data check overrules a narrow interval: the linearised white-noise model claims
+            # information that a quantum larger than the whole presliding range, or a resonance
+            # above Nyquist, cannot carry.
+            e.update(std=None, ci95_low=0.0, ci95_high=None, identifiable=False)
+            unc["weak"].append({"direction": {name: 1.0}, "log_std": None,
+                                "sentence": f"{name} is not identifiable from these data whatever its interval says "
+                                            f"(data check); what would pin it: {PINNED_BY[name]}"})
     params = {k: {kk: unc["params"][k][kk] for kk in ("estimate", "std", "ci95_low", "ci95_high", "identifiable")}
               for k in PARAM_NAMES}
     rms = float(np.sqrt(np.mean(np.concatenate(res.residuals) ** 2)))
