@@ -50,6 +50,7 @@ def main(argv=None):
     ap.add_argument("--counts", type=int, default=65536, help="encoder counts per revolution")
     ap.add_argument("--Ts", type=float, default=1e-3)
     ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--seeds", help="comma-separated seeds instead of --seed0/--datasets (a re-run of some)")
     ap.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="as identify --fix")
     ap.add_argument("--start-at-truth", action="store_true",
                     help="no fit: the intervals of the information at the true parameters and states "
@@ -58,7 +59,10 @@ def main(argv=None):
     ap.add_argument("--json", help="write per-data-set rows to this JSON file")
     a = ap.parse_args(argv)
     if a.summarise:
-        rows = [r for f in a.summarise for r in json.load(open(f))]
+        # A data set (truth, counts, start, seed) stored twice counts once: the later file's row.
+        keyed = {(r["truth"], r["counts"], r.get("start_at_truth", False), r["seed"]): r
+                 for f in a.summarise for r in json.load(open(f))}
+        rows = list(keyed.values())
         groups = dict.fromkeys((r["truth"], r["counts"], r.get("start_at_truth", False)) for r in rows)
         for name, counts, at_truth in groups:
             summarise([r for r in rows if (r["truth"], r["counts"], r.get("start_at_truth", False)) ==
@@ -69,7 +73,8 @@ def main(argv=None):
     for name in truths:
         plant = TRUTHS[name]
         truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
-        for seed in range(a.seed0, a.seed0 + a.datasets):
+        seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else range(a.seed0, a.seed0 + a.datasets)
+        for seed in seeds:
             t0 = time.perf_counter()
             try:
                 out = one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth)
@@ -131,6 +136,13 @@ def summarise(rows, name, counts):
         hw_s = f"{100 * np.median(hw):.3g}%" if hw else "-"
         tgt = "-" if TARGET[k] is None else f"{100 * TARGET[k]:.0f}%"
         print(f"  {k:<8}{100 * med:>17.3g}%{tgt:>9}{100 * cov:>16.0f}%{hw_s:>22}{100 * idf:>13.0f}%")
+    for kind in ("exact", "penalised"):
+        sub = [r for r in rows if r.get("continuity", "penalised") == kind]
+        if sub and len(sub) < n:
+            print(f"  {kind} continuity only ({len(sub)}): CI covers truth "
+                  + ", ".join(f"{k} {100 * np.mean([r[k]['covered'] for r in sub]):.0f}%" for k in PARAM_NAMES)
+                  + "; median |rel err| "
+                  + ", ".join(f"{k} {100 * np.median([abs(r[k]['rel_err']) for r in sub]):.2g}%" for k in PARAM_NAMES))
     flagged_ok = all((not r["sigma1"]["identifiable"]) == (r["sigma1"]["rel_half_width"] is None or
                                                           r["sigma1"]["rel_half_width"] > 1.0) for r in rows)
     print(f"  sigma1 flagged exactly when its interval exceeds +-100 %: {flagged_ok}")

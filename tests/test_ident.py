@@ -153,11 +153,11 @@ def test_exact_stage_failure_is_reported_not_hidden(monkeypatch, short_fit):
     estimate, labelled as such; never an exact-looking result."""
     import frictionlab.ident.fit as fit_mod
 
-    monkeypatch.setattr(fit_mod, "EXACT_MAX_ITER", 0)
+    monkeypatch.setattr(fit_mod, "EXACT_ATTEMPTS", ((0, {}), (0, {"nlp_scaling_method": "none"})))
     short, start, fixed, _ = _short_problem()
     res = fit([short], start, fixed=fixed)
     assert res.continuity == "penalised"
-    assert [st["W"] for st in res.jac["stages"]] == [1.0, None]
+    assert [st["W"] for st in res.jac["stages"]] == [1.0, None, None]
     exact, _ = short_fit
     assert res.params["sigma0"] != exact.params["sigma0"]
 

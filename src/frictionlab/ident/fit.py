@@ -5,7 +5,7 @@ Multiple shooting: each log is cut into intervals of ``interval`` samples; the s
 equality constraint, and the first node of each log is its own free initial state. Ipopt
 solves it in two stages: continuity as a penalty first (from node states guessed from the data,
 far from continuous), then, warm-started there, as the exact constraint. When the exact stage
-does not converge within ``EXACT_MAX_ITER`` iterations the penalised estimate is returned with
+does not converge in any of its ``EXACT_ATTEMPTS`` the penalised estimate is returned with
 ``continuity = "penalised"`` (its bias is documented in docs/calibrate.md), never silently. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
 of |v| at 0 is 0), advanced per sample with the logged torque held, by ``substeps`` RK4 steps.
@@ -46,11 +46,12 @@ FINAL_DAMPING = 1e-3
 OBJ_CHANGE_TOL = 1e-6
 #: Continuity penalty weights of the homotopy before the exact multiple-shooting solve.
 HOMOTOPY = (1.0,)
-#: Iteration cap of the exact-continuity stage: warm-started from the penalised solution it
-#: converged in 10-17 iterations on every paper-axis data set; where it does not converge (the
-#: Olsson axis's slow Stribeck levels, few encoder counts per second on an open-loop-unstable
-#: branch) more iterations did not help (100 tried).
-EXACT_MAX_ITER = 40
+#: The exact-continuity stage's attempts, each from the penalised solution: (iteration cap,
+#: extra Ipopt options). Converged, it took 8-17 iterations; where it does not, more iterations
+#: did not help (100 tried). The second attempt without Ipopt's gradient-based scaling (which
+#: shrinks continuity rows whose derivatives reach 1e5, and so its view of their violation)
+#: converged on 2 of the 5 paper-axis data sets tried where the first failed.
+EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
 #: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
@@ -201,7 +202,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     W = ca.MX.sym("W")
     history = []
 
-    def solve(penalised: bool, weight: float, wk, max_it: int, damp: float):
+    def solve(penalised: bool, weight: float, wk, max_it: int, damp: float, extra: dict | None = None):
         if penalised:
             # Continuity as a penalty: a homotopy start whose defects shrink as W grows.
             res, g, lbg, ubg, par = ca.vertcat(rs, ca.sqrt(W) * c * g_cont), g_ineq, lbi, ubi, W
@@ -220,7 +221,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                 "ipopt": {"max_iter": int(max_it), "tol": tol, "acceptable_tol": 1e3, "acceptable_iter": 3,
                           "acceptable_obj_change_tol": OBJ_CHANGE_TOL,
                           "print_level": 5 if progress else 0, "sb": "yes", "mu_strategy": "adaptive",
-                          "linear_solver": "mumps", **IPOPT_EXTRA}}
+                          "linear_solver": "mumps", **IPOPT_EXTRA, **(extra or {})}}
         solver = ca.nlpsol("ident_fit", "ipopt", {"x": w, "p": par, "f": 0.5 * ca.sumsqr(res), "g": g}, opts)
         sol = solver(x0=wk, p=weight if penalised else [], lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         st = solver.stats()
@@ -239,10 +240,11 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                 status = st["return_status"]
             break
         wk, status, final_W = wtry, st["return_status"], weight
-    if exact and optimise and final_W is not None:
-        wtry, st = solve(False, 0.0, wk, min(max_iter, EXACT_MAX_ITER), FINAL_DAMPING)
+    for cap, extra in EXACT_ATTEMPTS if exact and optimise and final_W is not None else ():
+        wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
         if st["return_status"] in ok:
             wk, status, final_W = wtry, st["return_status"], math.inf
+            break
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
     if final_W is None:
