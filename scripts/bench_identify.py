@@ -2,7 +2,8 @@
 
     python scripts/bench_identify.py                       # one fit per truth: wall time, iterations
     python scripts/bench_identify.py --datasets 50         # Monte Carlo: median errors, coverage
-    python scripts/bench_identify.py --counts 4096 --datasets 10   # what a 2^12 encoder can identify
+    python scripts/bench_identify.py --counts 4096 --datasets 5 --start-at-truth   # what a 2^12 encoder can see
+    python scripts/bench_identify.py --summarise rows.json more.json   # re-read stored rows, no fit
 
 Truths: the paper's axis with sigma2 = 0.005, and Olsson et al. 1998, Table 2. 1 kHz, torque noise
 0.5 % of Fs (in the applied, logged torque), data sets differ by the noise seed.
@@ -84,9 +85,9 @@ def main(argv=None):
                              "start_at_truth": a.start_at_truth})
                 _store(rows, a.json)
                 continue
-            row = {"truth": name, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth, "iterations": out["iterations"],
-                   "fit_wall_s": out["fit_wall_s"], "total_wall_s": time.perf_counter() - t0, "status": out["status"],
-                   "continuity": out["continuity"]}
+            row = {"truth": name, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth,
+                   "iterations": out["iterations"], "fit_wall_s": out["fit_wall_s"],
+                   "total_wall_s": time.perf_counter() - t0, "status": out["status"], "continuity": out["continuity"]}
             for k in PARAM_NAMES:
                 e = out["params"][k]
                 lo, hi = e["ci95_low"], e["ci95_high"]
@@ -95,7 +96,8 @@ def main(argv=None):
                           "rel_half_width": None if e["std"] is None else 1.96 * e["std"] / e["estimate"]}
             rows.append(row)
             # Per data set: error, and "in" when the 95 % interval holds the truth ("n.i.": flagged).
-            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  {out['continuity']:<9} "
+            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
+                  f"{out['continuity']:<9} "
                   + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2e}%"
                               f"{'' if row[k]['identifiable'] else ' n.i.'}{' in' if row[k]['covered'] else ' out'}"
                               for k in PARAM_NAMES), flush=True)

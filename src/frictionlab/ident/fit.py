@@ -50,7 +50,7 @@ HOMOTOPY = (1.0,)
 #: extra Ipopt options). Converged, it took 8-17 iterations; where it does not, more iterations
 #: did not help (100 tried). The second attempt without Ipopt's gradient-based scaling (which
 #: shrinks continuity rows whose derivatives reach 1e5, and so its view of their violation)
-#: converged on 2 of the 5 paper-axis data sets tried where the first failed.
+#: converged on 4 of the 8 paper-axis Monte Carlo data sets where the first failed.
 EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
 #: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
