@@ -124,8 +124,9 @@ def _short_problem():
 
 def test_coarse_encoder_flags_presliding_parameters_whatever_the_intervals_say():
     """2^12 counts: the quantum (1.5e-3 rad) exceeds the presliding range Fs/σ0 (1.4e-3 rad). The
-    information at the truth, quantisation modelled as white noise, gives σ0 and σ1 intervals of
-    ±0.1 %; the data check overrules them (identifiable: false, unbounded) and leaves the rest."""
+    information at the truth, quantisation modelled as white noise, gives σ0 and σ1 intervals under
+    ±0.1 % (±0.015 % and ±0.06 % measured); the data check overrules them (identifiable: false,
+    unbounded) and leaves the rest."""
     setup = ex.Setup(encoder_counts=4096, torque_noise_std=0.005 * 0.39)
     runs = [ex.make_experiment(PAPER, k, setup, seed=0, states=True) for k in ("stribeck", "presliding", "excitation")]
     p_true = runs[0][1]["params"]
