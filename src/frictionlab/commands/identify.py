@@ -46,9 +46,9 @@ def run(args):
     print(f"identified from {len(logs)} log(s): Ipopt {out['status']}, {out['iterations']} iterations, "
           f"{out['wall_s']:.1f} s; residual RMS {out['residual_rms_rad']:.3g} rad"
           + (f", validation RMS {out['validation_rms_rad']:.3g} rad" if out["validation_rms_rad"] is not None else ""))
-    cont = "exact" if out["continuity"] == "exact" else \
-        "penalised (the exact stage did not converge: the intervals miss the penalty's bias, docs/calibrate.md)"
-    print(f"  multiple shooting, continuity {cont}; noise s = {out['s_rad']:.3g} rad")
+    print(f"  multiple shooting, continuity {out['continuity']}; noise s = {out['s_rad']:.3g} rad")
+    if out["continuity"] != "exact":
+        print(f"  note: {PENALISED_NOTE}")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")
     for line in param_table(out["params"]):

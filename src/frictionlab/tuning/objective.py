@@ -189,25 +189,24 @@ class Evaluator:
         self.history.append((np.array(theta, dtype=float), J))
         return J
 
-    def _noise_value(self, theta) -> float:
-        """W·J_s(θ), the sampled loop's term (0 without a noise weight)."""
+    def _noise_term(self, fn, theta):
+        """W·fn(θ) for a ``tuning.noise`` function of the sampled loop (0 without a noise
+        weight), its CPU time counted in ``cpu_noise``."""
         if not self.noise_weight:
             return 0.0
         t0 = time.process_time()
         sc, case, space, _, _ = built(self.problem)
-        v = self.noise_weight * noise.sampled_mse(sc, case, space, theta)
+        out = self.noise_weight * fn(sc, case, space, theta)
         self.cpu_noise += time.process_time() - t0
-        return v
+        return out
+
+    def _noise_value(self, theta) -> float:
+        """W·J_s(θ), the sampled loop's term."""
+        return self._noise_term(noise.sampled_mse, theta)
 
     def _noise_gradient(self, theta) -> np.ndarray | float:
-        """W·dJ_s/dθ by central differences (``tuning.noise``; 0 without a noise weight)."""
-        if not self.noise_weight:
-            return 0.0
-        t0 = time.process_time()
-        sc, case, space, _, _ = built(self.problem)
-        g = self.noise_weight * noise.sampled_mse_gradient(sc, case, space, theta)
-        self.cpu_noise += time.process_time() - t0
-        return g
+        """W·dJ_s/dθ by central differences (``tuning.noise``)."""
+        return self._noise_term(noise.sampled_mse_gradient, theta)
 
     def gradient(self, theta) -> np.ndarray:
         """dJ/dθ alone (mean over draws): the adjoint runs without a separate forward run, for
