@@ -80,14 +80,9 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     from . import sections, tasks
     from ..sampled.study import STUDY_CASES
 
-    import importlib.util
-
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     progress(f"reproduce: scenario {sc.name}, {sc.horizon.t_end:g} s, {len(sc.cases)} cases")
-    if robustness and importlib.util.find_spec("pandas") is None:
-        progress("  robustness preview skipped: it needs the studies extra (pip install -e '.[studies]')")
-        robustness = False
     jobs, rob = [], None
     if bound:  # the longest tasks first: the pool starts them at once
         jobs += [{"call": "frictionlab.studies.sections:_ladder_task", "args": [(sc, w)], "tag": w}

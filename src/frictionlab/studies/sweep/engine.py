@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from ...errors import ConfigError
+from ...extras import require
 from . import executors
 from .planning import context, plan
 from .spec import SweepSpec, load
@@ -51,6 +52,10 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
         raise ConfigError(f"--workers = {workers!r} is invalid: must be an integer >= 1")
     if scheduler and workers != 1:
         raise ConfigError("--workers applies to the local process pool; a Dask cluster (--scheduler) brings its own")
+    if scheduler:
+        require("dask", "--scheduler (a Dask cluster)")
+    if spec.design == "saltelli" or spec.summary["kind"] == "sensitivity":
+        require("sobol", f"sweep {spec.name!r} (design.kind = {spec.design!r}, summary {spec.summary['kind']!r})")
     full = plan(spec, spec.available)
     axis_paths = [a.path for a in spec.axes]
     ctx = context(spec)

@@ -48,9 +48,11 @@ def plot_indices(rows: list[dict], *, conf_level: float = 0.95):
 
 
 def summarise(table, spec: dict, out: Path, options: dict) -> Path:
+    from ....extras import require
     from ....plotting import plt
     from ...report import write_csv
 
+    require("sobol", "the sensitivity summary (Sobol indices)")
     metric = options["metric"]
     rows = indices(table, spec, options)  # refuses an incomplete matrix before anything is written
     logs = indices(table, spec, options, log=True)
