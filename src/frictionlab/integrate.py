@@ -107,6 +107,19 @@ def cvodes(name: str, dae: dict | ca.Function, tgrid: np.ndarray, tol: Tolerance
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
 
 
+def rk4_step(f, x, h, stages=(None, None, None, None)):
+    """One classical RK4 step of dx/dt = f(x, s): x + h/6·(k1 + 2k2 + 2k3 + k4), the one RK4 of
+    the loops, the sampled plant and the identification. ``stages`` is what f needs of time at the
+    four stages (the step's start, its midpoint twice, its end): times, or the reference's values
+    there; None where f does not depend on time. Works on CasADi expressions and numbers."""
+    s1, s2, s3, s4 = stages
+    k1 = f(x, s1)
+    k2 = f(x + h / 2 * k1, s2)
+    k3 = f(x + h / 2 * k2, s3)
+    k4 = f(x + h * k3, s4)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Function:
     """Classical RK4 on the uniform grid ``tgrid`` with n = ceil(Δt/h) equal steps per interval.
 
@@ -122,14 +135,12 @@ def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Fun
     t, x, p = ca.SX.sym("t"), dae.sx_in(1), dae.sx_in(3)
     e = ca.SX(0, 1)
 
-    def f(tt, xx):
+    def f(xx, tt):
         return dae(tt, xx, e, p, e)[0]
 
-    k1 = f(t, x)
-    k2 = f(t + hs / 2, x + hs / 2 * k1)
-    k3 = f(t + hs / 2, x + hs / 2 * k2)
-    k4 = f(t + hs, x + hs * k3)
-    step = ca.Function(f"{name}_step", [ca.vertcat(t, x), p], [ca.vertcat(t + hs, x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4))])
+    mid = t + hs / 2
+    x_next = rk4_step(f, x, hs, (t, mid, mid, t + hs))
+    step = ca.Function(f"{name}_step", [ca.vertcat(t, x), p], [ca.vertcat(t + hs, x_next)])
     c, pm = ca.MX.sym("c", x.numel() + 1), ca.MX.sym("p", p.numel())
     interval = ca.Function(f"{name}_interval", [c, pm], [step.mapaccum(f"{name}_steps", n)(c, pm)[:, -1]])
     x0 = ca.MX.sym("x0", x.numel())

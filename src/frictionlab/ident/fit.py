@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import OptimisationError
+from ..integrate import rk4_step
 from ..model.friction import stribeck
 from ..model.plant import plant_rhs
 from .logs import Log
@@ -93,11 +94,7 @@ def interval_function(M: int, n: int) -> ca.Function:
     for j in range(M):
         ys.append(xk[0])
         for _ in range(n):
-            k1 = f(xk, U[j], p)
-            k2 = f(xk + h / 2 * k1, U[j], p)
-            k3 = f(xk + h / 2 * k2, U[j], p)
-            k4 = f(xk + h * k3, U[j], p)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            xk = rk4_step(lambda xs_, _t: f(xs_, U[j], p), xk, h)
     return ca.Function("interval", [x0, p, U, Ts], [xk, ca.horzcat(*ys)], ["x0", "p", "u", "Ts"], ["x_end", "y"],
                        {"cse": True})
 

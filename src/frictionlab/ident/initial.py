@@ -15,11 +15,14 @@ Olsson et al. 1998, Section 6).
 Only starting values: the output-error fit of ``fit`` refines all of them together.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import scipy.optimize as so
 import scipy.signal as ss
 
 from ..errors import ConfigError
+from ..model.friction import static_friction
 from .logs import Log
 from .params import PARAM_NAMES
 
@@ -45,7 +48,8 @@ def windows(log: Log, window_s: float = WINDOW_S):
 
 
 def static_map(v, Fc, Fs, vs, sigma2):
-    return np.sign(v) * (Fc + (Fs - Fc) * np.exp(-(v / vs) ** 2)) + sigma2 * v
+    """The model's static map (``model.friction.static_friction``), parameters positional for curve_fit."""
+    return static_friction(SimpleNamespace(Fc=Fc, Fs=Fs, vs=vs, sigma2=sigma2), v)
 
 
 def fit_static_map(v, F):

@@ -5,19 +5,18 @@ import math
 import numpy as np
 
 from ..errors import ConfigError
-from ..model.friction import LuGre
+from ..model.friction import FRICTION_PARAMS, LuGre
 from ..model.plant import Plant
 
 #: Order of every parameter vector in ``frictionlab.ident``.
-PARAM_NAMES = ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")
+PARAM_NAMES = ("m",) + FRICTION_PARAMS
 UNITS = {"m": "kg m^2", "sigma0": "N m/rad", "sigma1": "N m s/rad", "sigma2": "N m s/rad",
          "Fc": "N m", "Fs": "N m", "vs": "rad/s"}
 
 
 def plant_vector(plant: Plant) -> np.ndarray:
     """Parameters of ``plant`` ordered as PARAM_NAMES."""
-    f = plant.friction
-    return np.array([plant.m, f.sigma0, f.sigma1, f.sigma2, f.Fc, f.Fs, f.vs], dtype=float)
+    return np.array([plant.m, *(getattr(plant.friction, n) for n in FRICTION_PARAMS)], dtype=float)
 
 
 def vector_plant(p) -> Plant:

@@ -28,12 +28,12 @@ from ..compiled import compiled as compile_function
 from ..errors import ConfigError
 from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure, fixed_failure, fixed_stats, rk4_grid
 from ..model.actuator import Actuator, rate_limited_rhs, saturate
+from ..model.friction import FRICTION_PARAMS
 from ..model.plant import plant_rhs
 from ..model.reference import Reference, derivatives, reference_function
 from ..observers.eso import ESO, eso_rhs, estimates
 from ..observers.eso import PARAM_NAMES as ESO_PARAMS
 
-FRICTION_PARAMS = ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")
 PARAM_NAMES = (("plant.m",) + tuple(f"friction.{n}" for n in FRICTION_PARAMS)
                + tuple(f"observer.{n}" for n in ESO_PARAMS) + tuple(f"controller.{n}" for n in PD_PARAMS)
                + ("actuator.u_max", "actuator.rate_max"))

@@ -4,6 +4,7 @@ Units are SI for the rotary axis (N·m, rad, rad/s); the translational literatur
 equations with N, m, m/s and the same numbers.
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
@@ -41,6 +42,11 @@ class LuGre:
         return self.Fs / self.sigma0
 
 
+#: The LuGre parameters in the order of every parameter vector that carries them (the loops',
+#: the identification's): the dataclass's fields, so a new parameter is added in one place.
+FRICTION_PARAMS = tuple(f.name for f in dataclasses.fields(LuGre))
+
+
 def stribeck(fr: LuGre, v):
     """σ0·g(v) of eq. (3): the steady-sliding friction level at velocity v [N·m].
 
@@ -56,11 +62,23 @@ def static_friction(fr: LuGre, v):
     return stribeck(fr, v) * lib.sign(v) + fr.sigma2 * v
 
 
-def lugre(fr: LuGre, z, v):
-    """Bristle rate ż and friction torque F for bristle state z [rad] at velocity v [rad/s]."""
-    zdot = v - fr.sigma0 * ca.fabs(v) / stribeck(fr, v) * z
-    force = fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
-    return zdot, force
+def bristle_rate(fr: LuGre, z, v, absv=None):
+    """ż = v − σ0·|v|/(σ0 g(v))·z of eq. (2) [rad/s]; ``absv`` replaces |v| where a caller needs a
+    smooth stand-in (the OCP's sqrt(v² + ε_v²)). ``fr`` may hold numbers or CasADi symbols."""
+    absv = ca.fabs(v) if absv is None else absv
+    return v - fr.sigma0 * absv / stribeck(fr, v) * z
+
+
+def friction_force(fr: LuGre, z, zdot, v):
+    """F = σ0·z + σ1·ż + σ2·v of eq. (3) [N·m]."""
+    return fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+
+
+def lugre(fr: LuGre, z, v, *, absv=None):
+    """Bristle rate ż and friction torque F for bristle state z [rad] at velocity v [rad/s]: the one
+    LuGre of the plant, the model-based observer, the OCP and the identification."""
+    zdot = bristle_rate(fr, z, v, absv)
+    return zdot, friction_force(fr, z, zdot, v)
 
 
 def lugre_function(fr: LuGre) -> ca.Function:

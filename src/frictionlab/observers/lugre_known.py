@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 
 from .._validate import check_fields, nonnegative
-from ..model.friction import LuGre, stribeck
+from ..model.friction import LuGre, bristle_rate, friction_force
 
 
 @dataclass(frozen=True)
@@ -32,8 +32,8 @@ class LuGreObserver:
 def lugre_observer_rhs(obs: LuGreObserver, zhat, v, e):
     """(dẑ/dt [rad/s], F̂ [N·m]) for observer state ẑ [rad], velocity v [rad/s], error e = x − x_r [rad]."""
     fr = obs.friction
-    zdot = v - fr.sigma0 * ca.fabs(v) / stribeck(fr, v) * zhat - obs.k * e
-    return zdot, fr.sigma0 * zhat + fr.sigma1 * zdot + fr.sigma2 * v
+    zdot = bristle_rate(fr, zhat, v) - obs.k * e
+    return zdot, friction_force(fr, zhat, zdot, v)
 
 
 def lugre_observer_function(obs: LuGreObserver) -> ca.Function:

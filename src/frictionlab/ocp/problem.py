@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from ..errors import ConfigError
-from ..model.friction import LuGre, stribeck
+from ..model.friction import LuGre, lugre
 from ..model.plant import Plant
 
 #: Default smoothing of |v| [rad/s]: 1e-4 rad/s is 0.1% of the Stribeck velocity of the paper
@@ -114,9 +114,7 @@ def control_blocks(opts: BoundOptions, t_end: float) -> tuple[int, int]:
 
 def smooth_lugre(fr: LuGre, z, v, eps_v):
     """LuGre ż and F (eqs. 2-3) with |v| -> sqrt(v² + ε_v²)."""
-    absv = ca.sqrt(v**2 + eps_v**2)
-    zdot = v - fr.sigma0 * absv / stribeck(fr, v) * z
-    return zdot, fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+    return lugre(fr, z, v, absv=ca.sqrt(v**2 + eps_v**2))
 
 
 def smooth_plant_rhs(plant: Plant, x, u, eps_v):

@@ -16,6 +16,7 @@ import math
 import casadi as ca
 
 from ..errors import ConfigError
+from ..integrate import rk4_step as _rk4
 from ..model.plant import Plant, plant_rhs
 from ..model.reference import Reference
 
@@ -50,19 +51,12 @@ def rk4_step(plant, x, q, u, nodes, h: float, n: int):
     """(x_next, q_next) after n RK4 substeps of h with u held; nodes: x_r at the 2n + 1 points
     t + j·h/2 (substep ends at even j, midpoints at odd j). ``plant`` has attributes m and
     friction (numbers or CasADi symbols)."""
-    xk, qk = x, q
+    def stage(xq, xr):  # ẋ and the quadrature integrands (e², u²); the quadratures feed nothing back
+        xdot, _ = plant_rhs(plant, xq[:3], u)
+        return ca.vertcat(xdot, (xr - xq[0]) ** 2, u**2)
+
+    xq = ca.vertcat(x, q)
     for i in range(n):
-        e0, mid, e1 = nodes[2 * i], nodes[2 * i + 1], nodes[2 * i + 2]
-        k1, g1 = _stage(plant, xk, e0, u)
-        k2, g2 = _stage(plant, xk + h / 2 * k1, mid, u)
-        k3, g3 = _stage(plant, xk + h / 2 * k2, mid, u)
-        k4, g4 = _stage(plant, xk + h * k3, e1, u)
-        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        qk = qk + h / 6 * (g1 + 2 * g2 + 2 * g3 + g4)
-    return xk, qk
-
-
-def _stage(plant, x, xr, u):
-    """ẋ and the quadrature integrands (e², u²) at one RK4 stage."""
-    xdot, _ = plant_rhs(plant, x, u)
-    return xdot, ca.vertcat((xr - x[0]) ** 2, u**2)
+        mid = nodes[2 * i + 1]
+        xq = _rk4(stage, xq, h, (nodes[2 * i], mid, mid, nodes[2 * i + 2]))
+    return xq[:3], xq[3:]

@@ -8,6 +8,7 @@ import numpy as np
 from ..errors import ConfigError, IntegrationError
 from ..integrate import Horizon
 from ..loop.closed import simulate
+from ..tables import markdown_table
 from .discrete import check_discrete_stability
 from .loop import encoder_step, simulate_sampled
 
@@ -95,16 +96,16 @@ def format_table(rows) -> str:
     keyed = {}
     for r in rows:
         keyed.setdefault((r["case"], r["rate_hz"]), {})[r["encoder_counts"]] = r
-    head = "| case | observer | controller | rate [kHz] | " + " | ".join(
-        f"RMS [mrad], {'ideal' if n is None else f'2^{int(round(math.log2(n)))}'}" for n in counts) + " | continuous [mrad] |"
-    lines = [head, "|" + "---|" * (5 + len(counts))]
+    count_cols = [f"RMS [mrad], {'ideal' if n is None else f'2^{int(round(math.log2(n)))}'}" for n in counts]
+    lines = []
     for (case, rate), by_n in keyed.items():
         any_row = next(iter(by_n.values()))
         cells = [f"{1e3 * by_n[n]['rms_rad']:.3f}" if n in by_n and by_n[n]["status"] == "ok" else
                  (by_n[n]["status"].split(":")[0] if n in by_n else "") for n in counts]
-        lines.append(f"| {case} | {any_row['observer']} | {any_row['controller']} | {rate / 1e3:g} | "
-                     + " | ".join(cells) + f" | {1e3 * any_row['rms_continuous_rad']:.3f} |")
-    return "\n".join(lines)
+        lines.append({"case": case, "observer": any_row["observer"], "controller": any_row["controller"],
+                      "rate [kHz]": f"{rate / 1e3:g}", **dict(zip(count_cols, cells)),
+                      "continuous [mrad]": f"{1e3 * any_row['rms_continuous_rad']:.3f}"})
+    return markdown_table(lines, ["case", "observer", "controller", "rate [kHz]", *count_cols, "continuous [mrad]"])
 
 
 def plot_sampling_study(rows):

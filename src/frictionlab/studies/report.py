@@ -1,6 +1,5 @@
 """Writes the reproduction report: figures, CSV tables and report.md, from computed results."""
 
-import csv
 import math
 import time
 from importlib import resources
@@ -13,6 +12,7 @@ from ..integrate import Horizon
 from ..loop.open_loop import simulate_open_loop
 from ..plotting import plt
 from ..scenario import Scenario
+from ..tables import markdown_table, write_csv
 from . import figures, reproduce
 
 # Fig. 4's drive (reading 13 in paper_readings.md): a spring pulled sinusoidally.
@@ -23,26 +23,6 @@ SPRING_TEXT = "spring drive u = 1 N·m/rad · (sin(πt/2) rad − x)"
 def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def write_csv(path: Path, rows: list[dict], columns) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-
-
-def _md_table(rows: list[dict], columns, fmt=None) -> str:
-    fmt = fmt or {}
-    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for r in rows:
-        cells = []
-        for c in columns:
-            v = r.get(c, "")
-            cells.append(fmt[c](v) if c in fmt and v != "" else (f"{v:.4g}" if isinstance(v, float) else str(v)))
-        out.append("| " + " | ".join(cells) + " |")
-    return "\n".join(out)
 
 
 def _fig4(sc: Scenario, out: Path) -> None:
@@ -222,7 +202,7 @@ def _report_md(sc, results, table, ol, sens, extras, elapsed, timing=None) -> st
           "RMS per eq. (8) from a CVODES quadrature of e² over the whole horizon. "
           f"Whole run: {elapsed:.1f} s wall.", "",
           ] + (_timing_md(timing) if timing else []) + [
-          "## RMS tracking error", "", _md_table(table, reproduce.TABLE_COLUMNS, ratio_fmt), ""]
+          "## RMS tracking error", "", markdown_table(table, reproduce.TABLE_COLUMNS, ratio_fmt), ""]
     md += _discussion(results, sens)
     md += ["## Figures", ""]
     for f, cap in [("fig2", "Fig. 2: fal against the linear gain"), ("fig4", "Fig. 4: observers in open loop"),
@@ -231,7 +211,7 @@ def _report_md(sc, results, table, ol, sens, extras, elapsed, timing=None) -> st
                    ("fig9", "Fig. 9: true vs estimated friction"), ("all_errors", "All cases")]:
         md += [f"![{cap}]({f}.png)", ""]
     md += ["Open-loop observer errors (Fig. 4, " + SPRING_TEXT + "):", "",
-           _md_table(_open_loop_rows(ol), ["observer", "rms_x_err_rad", "rms_v_err_rad_s", "rms_F_err_Nm"]), ""]
+           markdown_table(_open_loop_rows(ol), ["observer", "rms_x_err_rad", "rms_v_err_rad_s", "rms_F_err_Nm"]), ""]
     readings = resources.files("frictionlab.studies").joinpath("paper_readings.md").read_text()
     md += [readings.replace("# What the paper does not say", "## What the paper does not say", 1), ""]
     if sens:
@@ -274,12 +254,13 @@ def _sensitivity_md(sens) -> list[str]:
           "![sensitivity](sensitivity.png)", ""]
     cases = list(dict.fromkeys(r["case"] for r in sens))
     params = list(dict.fromkeys(r["parameter"] for r in sens))
-    md += ["| case | parameter | RMS range [rad] | max/min | paper [rad] |", "|---|---|---|---|---|"]
+    rows = []
     for c in cases:
         for p in params:
             vals = [r["rms_rad"] for r in sens if r["case"] == c and r["parameter"] == p]
-            md.append(f"| {c} | {p} | {min(vals):.4g} – {max(vals):.4g} | {max(vals) / min(vals):.3g} | "
-                      f"{reproduce.PAPER_RMS[c]} |")
+            rows.append({"case": c, "parameter": p, "RMS range [rad]": f"{min(vals):.4g} – {max(vals):.4g}",
+                         "max/min": f"{max(vals) / min(vals):.3g}", "paper [rad]": str(reproduce.PAPER_RMS[c])})
+    md.append(markdown_table(rows, ["case", "parameter", "RMS range [rad]", "max/min", "paper [rad]"]))
     md += ["", "Closest reading to each of the paper's values (one choice changed at a time):", ""]
     for c, r in reproduce.closest_reading(sens).items():
         md.append(f"- `{c}`: {r['parameter']} = {r['value']:g} gives {r['rms_rad']:.4g} rad, ratio {r['ratio']:.3g} "

@@ -45,7 +45,7 @@ def sampling_section(sc, out, progress, rows=None, explain=None) -> str:
     """The sampled-loop study (rows: ``tasks.study_rows``; computed here, serially, when None) and
     the explanation of its two odd rows (``explain``: rows of ``explanation_points``)."""
     from ..sampled.study import STUDY_CASES, format_table, plot_sampling_study
-    from .report import write_csv
+    from ..tables import write_csv
 
     if rows is None:
         from ..sampled.study import run_sampling_study
@@ -84,6 +84,7 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
     """The two odd rows of the study explained from the explanation sweep's numbers."""
     import math
 
+    from ..tables import markdown_table
     from .tasks import SAMPLING_COUNTS
 
     fine = max(SAMPLING_COUNTS)
@@ -99,25 +100,26 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
 
     rates = sorted({r["rate_hz"] for r in rows})
     cont = {c: 1e3 * next(r["rms_continuous_rad"] for r in rows if r["case"] == c) for c in ODD_CASES}
-    head = ("| case | observer discretisation | " + " | ".join(f"{r / 1e3:g} kHz" for r in rates)
-            + " | continuous |")
-    tab = [head, "|" + "---|" * (len(rates) + 3)]
+    rate_cols = [f"{r / 1e3:g} kHz" for r in rates]
+    tab = []
     for c in ODD_CASES:
         for disc, delay in (("euler", False), ("zoh", False), ("zoh", True)):
             if not get(c, rates[0], fine, disc, False, delay):
                 continue
-            tab.append(f"| {c} | {disc}{' + one-sample delay' if delay else ''} | " + " | ".join(
-                f"{one(c, r, fine, disc, False, delay):.1f} (τ {one(c, r, fine, disc, False, delay, key='rms_torque_Nm'):.0f})"
-                for r in rates) + f" | {cont[c]:.1f} |")
+            tab.append({"case": c, "observer discretisation": f"{disc}{' + one-sample delay' if delay else ''}",
+                        "continuous": f"{cont[c]:.1f}", **{col: (
+                            f"{one(c, r, fine, disc, False, delay):.1f} "
+                            f"(τ {one(c, r, fine, disc, False, delay, key='rms_torque_Nm'):.0f})")
+                            for col, r in zip(rate_cols, rates)}})
+    tab = markdown_table(tab, ["case", "observer discretisation", *rate_cols, "continuous"])
     counts = sorted({r["encoder_counts"] for r in allr if r["case"] == "pd_lin_rej" and r["rate_hz"] == 1000
                      and r["discretisation"] == "euler" and r["noise_std_rad"] == 0})
     noisy = {c: sorted(1e3 * r["rms_rad"] for r in get(c, 1000, fine, "euler", True)) for c in ODD_CASES}
-    ctab = ["| case | " + " | ".join(f"2^{int(round(math.log2(n)))}" for n in counts)
-            + f" | 2^{int(round(math.log2(fine)))} + noise q₁₂/√12, {len(NOISE_SEEDS)} seeds |",
-            "|" + "---|" * (len(counts) + 2)]
-    for c in ODD_CASES:
-        ctab.append(f"| {c} | " + " | ".join(f"{one(c, 1000, n):.1f}" for n in counts) + " | "
-                    + ", ".join(f"{v:.1f}" for v in noisy[c]) + " |")
+    count_cols = [f"2^{int(round(math.log2(n)))}" for n in counts]
+    noise_col = f"2^{int(round(math.log2(fine)))} + noise q₁₂/√12, {len(NOISE_SEEDS)} seeds"
+    ctab = markdown_table([{"case": c, **{col: f"{one(c, 1000, n):.1f}" for col, n in zip(count_cols, counts)},
+                            noise_col: ", ".join(f"{v:.1f}" for v in noisy[c])} for c in ODD_CASES],
+                          ["case", *count_cols, noise_col])
     lin = sc.observers.get("linear") if hasattr(sc, "observers") else None
     z_c, z_1k = _eso_damping(lin, 1e-3) if lin is not None else (math.nan, math.nan)
     n_e, n_z = one("npd_lin_rej", 1000, fine), one("npd_lin_rej", 1000, fine, "zoh")
@@ -131,9 +133,9 @@ def odd_rows_md(sc, rows, explain) -> list[str]:
         "### The two odd rows, explained", "",
         "A sweep over the sample rate, the observer's discretisation and the encoder (table "
         "`sampling_explained.csv`). RMS [mrad] with a 2^20 encoder, the torque RMS τ [mN·m] in brackets; "
-        "`zoh` is the exact discretisation of the linear observer, `euler` the study's:", "", "\n".join(tab), "",
+        "`zoh` is the exact discretisation of the linear observer, `euler` the study's:", "", tab, "",
         "At 1 kHz with Euler, more encoder resolutions, and a near-ideal encoder plus white position noise with the "
-        "power of a 2^12 encoder's quantisation (q₁₂/√12), one run per noise seed [mrad]:", "", "\n".join(ctab), ""]
+        "power of a 2^12 encoder's quantisation (q₁₂/√12), one run per noise seed [mrad]:", "", ctab, ""]
     c_n = cont["npd_lin_rej"]
     npd_c = sc.controllers["npd"]
     kp_eff = npd_c.kp * npd_c.eps ** (npd_c.a - 1)
@@ -209,7 +211,7 @@ def _intervals(t_end: float) -> int:
 def ladder_section(sc, out, progress, results=None) -> str:
     from ..ocp.ladder import plot_frontier, plot_ladder
     from ..ocp.problem import DEFAULT_U_MAX
-    from .report import _md_table, write_csv
+    from ..tables import markdown_table, write_csv
 
     ladder, frontier = results or _pool_map(_ladder_task, [(sc, "ladder"), (sc, "frontier")])
     f_t_end = min(FRONTIER_T_END, sc.horizon.t_end)
@@ -227,9 +229,9 @@ def ladder_section(sc, out, progress, results=None) -> str:
     lims = sorted({r["u_max_Nm"] for r in frontier})
     rungs = list(dict.fromkeys(r["rung"] for r in frontier))
     by = {(r["rung"], r["u_max_Nm"]): r["rms_rad"] for r in frontier}
-    head = "| rung | " + " | ".join("no limit" if u == float("inf") else f"{u:g} N·m" for u in lims) + " |"
-    ftab = [head, "|" + "---|" * (len(lims) + 1)]
-    ftab += ["| " + r + " | " + " | ".join(f"{by.get((r, u), float('nan')):.3g}" for u in lims) + " |" for r in rungs]
+    lim_cols = ["no limit" if u == float("inf") else f"{u:g} N·m" for u in lims]
+    ftab = markdown_table([{"rung": r, **{col: by.get((r, u), float("nan")) for col, u in zip(lim_cols, lims)}}
+                           for r in rungs], ["rung", *lim_cols], default="{:.3g}")
     return "\n".join([
         "## How far from the best possible? The optimal-control ladder", "",
         f"All rungs under the same torque limit |u| <= {u_max:g} N·m (just above Fs = {sc.plant.friction.Fs:g} N·m; the "
@@ -238,11 +240,11 @@ def ladder_section(sc, out, progress, results=None) -> str:
         f"rung is the Ipopt optimum (Radau collocation, N = {_intervals(sc.horizon.t_end)}, degree 3, piecewise-linear torque, intervals 4x shorter at low speed) with full "
         "knowledge of friction and future reference: the best tracking found, a local optimum, not a certified bound "
         "(docs/ocp.md). Table in `ladder.csv`.", "",
-        _md_table(ladder, ["rung", "rms_rad", "max_abs_torque_Nm", "notes"]), "", "![ladder](ladder.png)", "",
+        markdown_table(ladder, ["rung", "rms_rad", "max_abs_torque_Nm", "notes"]), "", "![ladder](ladder.png)", "",
         _ladder_reading(ladder), "",
         f"### Frontier: RMS against u_max ({f_t_end:g} s horizon, mean interval {MESH_H * 1e3:g} ms)", "",
         "The closed loops run with the same actuator limits; the bound is warm-started from limit to limit. "
-        "Table in `frontier.csv`.", "", "\n".join(ftab), "", "![frontier](frontier.png)", "",
+        "Table in `frontier.csv`.", "", ftab, "", "![frontier](frontier.png)", "",
         "Below Fs the PD and NPD loops cannot break the axis away and keep the reference's own RMS, while the "
         "known-model rung and the optimiser still move it by exploiting the bristle dynamics (a torque that rocks the "
         "presliding mode). There the optimiser's numbers are **not verified**: its torque changes on the scale of the "

@@ -13,6 +13,7 @@ import numpy as np
 from .. import scenario as scen
 from ..loop.closed import simulate
 from ..sampled.loop import simulate_sampled
+from ..tables import markdown_table
 from . import space as sp
 from .constraints import VALIDATION_TS
 from .draws import HELD_OUT_OFFSET, distribution, plant_draws
@@ -121,15 +122,14 @@ def report_section(sc, case_name: str, tuned: dict, *, bound_rms: float | None =
              f"with a 2^16 encoder. Best bandwidth: ω_o = {best_bw['w_o']:.3g}, ω_c = {best_bw['w_c']:.3g} rad/s, "
              f"the best of a {len(sweep)}-point sweep that satisfies the tuner's stability constraints"
              + ("" if best_any is best_bw else f" (unconstrained best: ω_o = {best_any['w_o']:.3g}, "
-                f"ω_c = {best_any['w_c']:.3g} rad/s)") + ".", "",
-             "| gains | values | nominal [mrad] | draws mean [mrad] | draws worst [mrad] | sampled 10 kHz [mrad] |",
-             "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['gains']} | {_gains_text(r['case'])} | {1e3 * r['rms_nominal_rad']:.3f} | "
-                     f"{1e3 * r['rms_draws_mean_rad']:.3f} | {1e3 * r['rms_draws_worst_rad']:.3f} | "
-                     f"{_mrad(r['rms_sampled_rad'])} |")
+                f"ω_c = {best_any['w_c']:.3g} rad/s)") + ".", ""]
+    cols = ["gains", "values", "nominal [mrad]", "draws mean [mrad]", "draws worst [mrad]", "sampled 10 kHz [mrad]"]
+    tab = [dict(zip(cols, (r["gains"], _gains_text(r["case"]), f"{1e3 * r['rms_nominal_rad']:.3f}",
+                           f"{1e3 * r['rms_draws_mean_rad']:.3f}", f"{1e3 * r['rms_draws_worst_rad']:.3f}",
+                           _mrad(r["rms_sampled_rad"])))) for r in rows]
     if bound_rms is not None:
-        lines.append(f"| optimal-control bound | (any controller, friction known) | {1e3 * bound_rms:.3g} | | | |")
+        tab.append(dict(zip(cols, ("optimal-control bound", "(any controller, friction known)", f"{1e3 * bound_rms:.3g}"))))
+    lines.append(markdown_table(tab, cols))
     fig, axes = plot_comparison(rows, sweep)
     return "\n".join(lines) + "\n", (fig, axes), rows
 

@@ -5,6 +5,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .... import tables
+
 OPTIONS = {"metric": "rms_rad"}
 
 
@@ -21,12 +23,9 @@ def case_stats(table: pd.DataFrame, cases, metric: str = "rms_rad") -> pd.DataFr
 
 
 def markdown_table(df: pd.DataFrame, formats: dict) -> str:
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(formats.get(c, "{}").format(r[c]) if not (isinstance(r[c], float) and np.isnan(r[c]))
-                                       else "-" for c in cols) + " |")
-    return "\n".join(lines)
+    """``df`` as the summaries write it (``tables.markdown_table``): format strings per column, a
+    number without one as Python prints it, NaN as "-"."""
+    return tables.markdown_table(df, None, formats, default="{}", nan="-")
 
 
 def failures(table: pd.DataFrame, limit: int = 10) -> list[str]:

@@ -49,7 +49,7 @@ def plot_indices(rows: list[dict], *, conf_level: float = 0.95):
 
 def summarise(table, spec: dict, out: Path, options: dict) -> Path:
     from ....plotting import plt
-    from ...report import write_csv
+    from ....tables import write_csv
 
     metric = options["metric"]
     rows = indices(table, spec, options)  # refuses an incomplete matrix before anything is written
