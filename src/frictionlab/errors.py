@@ -2,11 +2,23 @@
 
 Every error says which field or scenario it concerns, the offending value and what is allowed,
 so a user can fix the input without reading the source.
+
+Exit statuses of the ``frictionlab`` command: 0 done; EXIT_ERROR (2) bad input or a failed
+integration, one line on stderr; EXIT_ALL_FAILED (3) a sweep in which every run failed (its
+table and summary are written); EXIT_DIVERGED (4) ``simulate``: a case diverged.
 """
+
+EXIT_ERROR = 2
+EXIT_ALL_FAILED = 3
+EXIT_DIVERGED = 4
 
 
 class ConfigError(ValueError):
     """An invalid parameter, scenario key or option value."""
+
+
+class DataWarning(UserWarning):
+    """Stored data found damaged or foreign and set aside (the command goes on without it)."""
 
 
 class IntegrationError(RuntimeError):

@@ -1,10 +1,13 @@
 """The stored table of a sweep, read back: a pandas DataFrame with a plot."""
 
+import warnings
 from pathlib import Path
 
 import pandas as pd
+import pyarrow as pa
 
-from ...errors import ConfigError
+from ...errors import ConfigError, DataWarning
+from .store import plan_ids, scan
 
 
 class SweepTable(pd.DataFrame):
@@ -28,11 +31,16 @@ class SweepTable(pd.DataFrame):
 
 
 def read(out: str | Path, *, cases=None) -> SweepTable:
-    """Read ``out/runs`` (any moment, also mid-sweep), ordered by sample and case."""
+    """Read ``out/runs`` (any moment, also mid-sweep), ordered by sample and case. A damaged or
+    foreign batch (``store.check_batch``) is left out with a DataWarning."""
     runs = Path(out) / "runs"
     if not runs.is_dir():
         raise ConfigError(f"--out {str(out)!r} holds no sweep results (no runs/ directory)")
-    df = pd.read_parquet(runs)
+    sound, bad = scan(runs, plan_ids=plan_ids(out))  # a writer may be at work: warn, move nothing
+    for path, why in bad:
+        warnings.warn(f"batch {path.name} is damaged or foreign ({why}): left out of the table (the next sweep "
+                      f"on {str(out)!r} moves it to quarantine/ and runs its runs again)", DataWarning, stacklevel=2)
+    df = pa.concat_tables([t for _, t in sound]).to_pandas() if sound else pd.DataFrame()
     if len(df) == 0:
         return SweepTable(df)
     if cases is not None:
