@@ -55,7 +55,11 @@ def plot_sweep(table, *, metric: str = "rms_rad", kind: str = "ecdf", ax=None, c
         ax.set_xlabel(metric)
         ax.set_ylabel("fraction of runs <= value")
         ax.grid(alpha=0.3)
-        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+        if any(d.size for d in data):
+            ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+        else:  # every run failed or diverged: say so (and no legend warning on the command line)
+            ax.text(0.5, 0.5, f"no successful runs: no {metric} to show", ha="center", va="center",
+                    transform=ax.transAxes)
         if log:
             ax.set_xscale("log")
         if limits is not None:

@@ -1,16 +1,22 @@
 """``frictionlab sweep SPEC --out DIR``: a sweep or Monte Carlo study, resumable; ``--print-spec``
 prints a preset's spec to copy and edit."""
 
+import argparse
 import json
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import EXIT_ALL_FAILED, ConfigError
 from ..studies.sweep import spec as sweep_spec
+
+EPILOG = f"""exit status: 0 when the sweep ran, also with some runs failed or diverged (a result of the study:
+the last line and the JSON count them); {EXIT_ALL_FAILED} when every run failed (the table and summary are
+written, stderr gives the first error); 2 for bad input (one line on stderr)."""
 
 
 def register(sub):
-    p = sub.add_parser("sweep", help="run a sweep / Monte Carlo study into a Parquet table (resumable)")
+    p = sub.add_parser("sweep", help="run a sweep / Monte Carlo study into a Parquet table (resumable)",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", help=f"sweep preset ({', '.join(sweep_spec.preset_names())}) or path to a sweep .toml")
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory (DIR/runs is the Parquet table); rerun to resume")
     p.add_argument("--workers", type=int, default=1, metavar="N", help="local worker processes (1: run in this process)")
@@ -39,9 +45,15 @@ def run(args):
     counts = table.attrs["sweep"]
     summary = summarise(args.out)
     if args.json:
-        print(json.dumps({k: counts[k] for k in ("runs", "done", "skipped", "failed", "wall_s", "out")}))
-        return 0
-    print(f"sweep: {counts['runs']} runs ({counts['done']} done now, {counts['skipped']} already in {args.out}), "
-          f"{counts['failed']} failed, {counts['wall_s']:.1f} s on {counts['executor']}")
-    print(f"table: {args.out / 'runs'} (pandas.read_parquet); summary: {summary}")
+        print(json.dumps({k: counts[k] for k in ("runs", "done", "skipped", "failed", "diverged", "wall_s", "out")}))
+    else:
+        print(f"table: {args.out / 'runs'} (pandas.read_parquet); summary: {summary}")
+        print(f"sweep: {counts['runs']} runs ({counts['done']} done now, {counts['skipped']} already in {args.out}), "
+              f"{counts['failed']} failed, {counts['diverged']} diverged, {counts['wall_s']:.1f} s on "
+              f"{counts['executor']}")
+    if counts["runs"] and counts["failed"] == counts["runs"]:
+        first = table.loc[table["status"] == "failed", "error"].iloc[0]
+        print(f"frictionlab sweep: error: every one of the {counts['runs']} runs failed (the first: {first}); "
+              f"table and summary written", file=sys.stderr)
+        return EXIT_ALL_FAILED
     return 0

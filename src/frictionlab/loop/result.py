@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,6 +59,13 @@ class SimResult:
 
         return plot_result(self, title=title)
 
+    def divergence(self) -> str:
+        """Why this run diverged (``divergence``), or "" when it stayed within the bound."""
+        finite = all(np.isfinite(np.asarray(getattr(self, n), dtype=float)).all() for n in self.SERIES)
+        e = np.abs(np.asarray(self.e, dtype=float))
+        return divergence(float(e.max()) if e.size else 0.0, travel(self.xr, float(self.x[0]) if self.x.size else 0.0),
+                          finite=finite)
+
     def to_json(self) -> str:
         return json.dumps(self.summary())
 
@@ -83,3 +91,35 @@ def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, quad_final: np
     return {"rms_rad": float(np.sqrt(max(ise, 0.0) / T)), "max_abs_error_rad": float(np.max(np.abs(e))),
             "rms_torque_Nm": float(np.sqrt(max(effort, 0.0) / T)), "max_abs_torque_Nm": float(np.max(np.abs(u))),
             "effort_N2m2s": effort}
+
+
+# A loop diverged when its error leaves a bound far above anything a working loop shows: the
+# paper's seven cases reach max|e| <= 0.47 rad on a travel of 2.65 rad (bound 265 rad); the runs
+# that ran away in the robustness sweep had RMS errors of 5e3-2e6 rad. A reference that does not
+# move gets the floor.
+DIVERGENCE_FACTOR = 100.0
+DIVERGENCE_FLOOR_RAD = 1.0
+
+
+def travel(xr, x0: float = 0.0) -> float:
+    """The span the position must cover [rad]: the reference's range with the initial position."""
+    xr = np.asarray(xr, dtype=float)
+    return float(max(xr.max(initial=x0), x0) - min(xr.min(initial=x0), x0))
+
+
+def divergence_bound(span: float) -> float:
+    """The largest |e| [rad] a run may reach without counting as diverged."""
+    return DIVERGENCE_FACTOR * max(span, DIVERGENCE_FLOOR_RAD)
+
+
+def divergence(max_abs_e: float, span: float, *, finite: bool = True) -> str:
+    """The one divergence criterion (``simulate`` and sweeps): a non-finite state or error, or
+    max |e| above ``divergence_bound(span)``, span being the reference's travel [rad] (``travel``).
+    Returns why the run diverged, or "" when it did not."""
+    if not finite or not math.isfinite(max_abs_e):
+        return "diverged: a state or the error is not finite"
+    bound = divergence_bound(span)
+    if max_abs_e > bound:
+        return (f"diverged: max|e| = {max_abs_e:.3g} rad exceeds the bound {bound:.3g} rad "
+                f"({DIVERGENCE_FACTOR:g} x the reference's travel of {span:.3g} rad, at least {DIVERGENCE_FLOOR_RAD:g} rad)")
+    return ""

@@ -39,7 +39,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
     Returns
     -------
     SweepTable (a pandas DataFrame): one row per planned run; ``table.attrs["sweep"]`` holds
-    runs, done, skipped, failed, wall_s, out.
+    runs, done, skipped, failed, diverged, wall_s, out, executor, requeued.
     """
     t0 = time.perf_counter()
     if not isinstance(spec, SweepSpec):
@@ -77,6 +77,7 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path, *, workers: int = 1, sc
     table = read(out, cases=spec.cases)
     table.attrs["sweep"] = {"runs": len(planned), "done": done, "skipped": len(planned) - len(todo),
                             "failed": int((table["status"] == "failed").sum()) if len(table) else 0,
+                            "diverged": int((table["status"] == "diverged").sum()) if len(table) else 0,
                             "wall_s": time.perf_counter() - t0, "out": str(out), "executor": executor.label,
                             "requeued": executor.requeued}
     return table

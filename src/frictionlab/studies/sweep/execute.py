@@ -8,7 +8,9 @@ reused by every later run of that structure with new parameter values.
 
 A draw is applied to the scenario's TOML data before the scenario's own validation
 (``scenario.parse_data``), so a bad draw fails with the same message as a bad file. A draw that
-fails validation or an integration that fails becomes a ``failed`` row with the error text.
+fails validation or an integration that fails becomes a ``failed`` row with the error text; a
+run that completes beyond the divergence bound (``loop.result.divergence``) a ``diverged`` row
+with its metrics and the reason.
 """
 
 import copy
@@ -24,6 +26,8 @@ from ...errors import ConfigError, IntegrationError
 from ...loop.closed import simulate
 from ...loop.model_based import ModelBasedCase, simulate_model_based
 from ...loop.parametric import evaluate, param_vector, structure_of
+from ...loop.result import divergence, travel
+from ...model.reference import reference_function
 from ...model.plant import Plant
 from ...observers.lugre_known import LuGreObserver
 
@@ -68,10 +72,17 @@ def _model_based_case(ctx: dict, name: str, sc):
                           m=known.plant.m, feedforward=mb["feedforward"])
 
 
+@functools.lru_cache(maxsize=32)
+def _travel(reference, horizon) -> float:
+    grid = horizon.grid()
+    return travel(np.asarray(reference_function(reference).map(grid.size)(grid[None, :])[0]).ravel())
+
+
 def simulate_row(ctx: dict, row: dict, *, series: bool = False):
-    """Build and integrate one run: (metrics dict with METRICS, SimResult or None). Continuous
-    closed loops run metrics-only on the process's cached ``loop_function`` of their structure
-    unless ``series`` asks for the time series. Raises ConfigError / IntegrationError."""
+    """Build and integrate one run: (metrics dict with METRICS, SimResult or None, why it diverged
+    or ""). Continuous closed loops run metrics-only on the process's cached ``loop_function`` of
+    their structure unless ``series`` asks for the time series. Raises ConfigError /
+    IntegrationError."""
     sc = scen.parse_data(scenario_data(ctx, json.loads(row["overrides"]), row["seed"]))
     name = row["case"]
     kw = {"horizon": sc.horizon, "tol": sc.tolerances, "actuator": sc.actuator}
@@ -88,16 +99,17 @@ def simulate_row(ctx: dict, row: dict, *, series: bool = False):
         structure = structure_of(case, sc.reference, sc.horizon, sc.tolerances, sc.actuator, outputs=False)
         out, wall, _ = evaluate(structure, param_vector(sc.plant, case, sc.actuator), case=name)
         T = sc.horizon.grid()[-1]  # as tracking_metrics: RMS over the output grid's span
+        why = divergence(out["max_abs_e"], _travel(sc.reference, sc.horizon), finite=bool(np.isfinite(out["xf"]).all()))
         return {"rms_rad": math.sqrt(max(out["ise"], 0.0) / T), "max_abs_error_rad": out["max_abs_e"],
-                "rms_torque_Nm": math.sqrt(max(out["effort"], 0.0) / T), "sim_wall_s": wall}, None
-    return {**{k: res.metrics[k] for k in METRICS[:-1]}, "sim_wall_s": res.sim_wall_s}, res
+                "rms_torque_Nm": math.sqrt(max(out["effort"], 0.0) / T), "sim_wall_s": wall}, None, why
+    return {**{k: res.metrics[k] for k in METRICS[:-1]}, "sim_wall_s": res.sim_wall_s}, res, res.divergence()
 
 
 def run_row(ctx: dict, row: dict) -> dict:
     out = {**row, "status": "ok", "error": "", **{k: float("nan") for k in METRICS}}
     keep = row["sample_id"] in ctx["trajectories"]
     try:
-        metrics, res = simulate_row(ctx, row, series=keep)
+        metrics, res, why = simulate_row(ctx, row, series=keep)
     except ConfigError as exc:
         out.update(status="failed", error=f"invalid draw: {exc}")
         return out
@@ -105,6 +117,8 @@ def run_row(ctx: dict, row: dict) -> dict:
         out.update(status="failed", error=str(exc))
         return out
     out.update({k: float(v) for k, v in metrics.items()})
+    if why:  # a result of the study (kept with its metrics), not an error of the run
+        out.update(status="diverged", error=why)
     if keep:
         out["_trajectory"] = {k: np.asarray(v) for k, v in res.to_frame().items()}
     return out

@@ -1,4 +1,4 @@
-"""The default summary: per case, how many runs, how many failed, the RMS distribution."""
+"""The default summary: per case, how many runs, how many failed or diverged, the RMS distribution."""
 
 from pathlib import Path
 
@@ -9,14 +9,16 @@ OPTIONS = {"metric": "rms_rad"}
 
 
 def case_stats(table: pd.DataFrame, cases, metric: str = "rms_rad") -> pd.DataFrame:
-    """Per case: runs, ok, failed, median, p90, p99, worst of ``metric`` over the ok runs."""
+    """Per case: runs, ok, failed, median, p90, p99, worst of ``metric`` over the ok runs, diverged."""
     rows = []
     for case in cases:
         sub = table[table["case"] == case]
         ok = sub.loc[sub["status"] == "ok", metric].to_numpy(dtype=float)
         q = np.quantile(ok, [0.5, 0.9, 0.99]) if ok.size else [np.nan] * 3
-        rows.append({"case": case, "runs": len(sub), "ok": int(ok.size), "failed": int(len(sub) - ok.size),
-                     "median": q[0], "p90": q[1], "p99": q[2], "worst": ok.max() if ok.size else np.nan})
+        diverged = int((sub["status"] == "diverged").sum())
+        rows.append({"case": case, "runs": len(sub), "ok": int(ok.size), "failed": int(len(sub) - ok.size - diverged),
+                     "median": q[0], "p90": q[1], "p99": q[2], "worst": ok.max() if ok.size else np.nan,
+                     "diverged": diverged})
     return pd.DataFrame(rows)
 
 
@@ -29,11 +31,11 @@ def markdown_table(df: pd.DataFrame, formats: dict) -> str:
     return "\n".join(lines)
 
 
-def failures(table: pd.DataFrame, limit: int = 10) -> list[str]:
-    bad = table[table["status"] == "failed"]
+def failures(table: pd.DataFrame, limit: int = 10, *, status: str = "failed") -> list[str]:
+    bad = table[table["status"] == status]
     lines = [f"- sample {r.sample_id}, `{r.case}` (`{r.run_id}`): {r.error}" for r in bad.head(limit).itertuples()]
     if len(bad) > limit:
-        lines.append(f"- ... and {len(bad) - limit} more (`status == 'failed'` in the table)")
+        lines.append(f"- ... and {len(bad) - limit} more (`status == '{status}'` in the table)")
     return lines
 
 
@@ -43,7 +45,7 @@ def header(table: pd.DataFrame, spec: dict) -> list[str]:
     lines = [f"# Sweep `{spec['name']}`", "", spec.get("description", ""), "",
              f"Base scenario `{spec['scenario']}`; design {spec['design']}"
              + (f", {spec['draws']} draws" if spec.get("draws") else "") + f", seed {spec['seed']}; axes {axes}; "
-             f"{len(table)} runs stored, {int((table['status'] == 'failed').sum()) if len(table) else 0} failed. "
+             f"{len(table)} runs stored, {_count(table, 'failed')} failed, {_count(table, 'diverged')} diverged. "
              f"Spec hash `{spec['hash'][:12]}`."]
     if adjusted:
         lines += ["", f"{adjusted} samples drew Fc > Fs; rule `on_invariant = \"{spec['on_invariant']}\"`"
@@ -75,10 +77,16 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
 
 
 def write_summary(out: Path, lines: list[str], table: pd.DataFrame | None = None) -> Path:
-    """Write ``out/summary.md`` from ``lines``, with the failed runs of ``table`` (if given) last."""
-    fails = failures(table) if table is not None else []
-    if fails:
-        lines = lines + ["", "## Failed runs", ""] + fails
+    """Write ``out/summary.md`` from ``lines``, with the failed and diverged runs of ``table`` (if
+    given) last."""
+    for status in ("failed", "diverged"):
+        listed = failures(table, status=status) if table is not None and len(table) else []
+        if listed:
+            lines = lines + ["", f"## {status.capitalize()} runs", ""] + listed
     path = out / "summary.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _count(table: pd.DataFrame, status: str) -> int:
+    return int((table["status"] == status).sum()) if len(table) else 0
