@@ -13,7 +13,7 @@ import time
 
 import pandas as pd
 import pytest
-from sweep_support import env, write_spec
+from sweep_support import cli, env, write_spec
 
 from frictionlab.studies.sweep import sweep
 
@@ -131,3 +131,41 @@ def test_dask_survives_a_killed_worker(serial_reference, cluster, tmp_path):
     assert table.attrs["sweep"]["done"] == len(ref)
     pd.testing.assert_frame_equal(_metrics(table), ref)
     assert pd.read_parquet(out / "runs")["run_id"].is_unique
+
+
+def test_pool_workers_die_with_the_sweep(tmp_path):
+    """SIGKILL of the sweep's main process only (not its group): its workers, the forkserver and
+    the resource tracker are gone within seconds (they used to stay for good)."""
+    import psutil
+
+    spec = write_spec(tmp_path, draws=40, cases=("npd_nl_rej", "pd_nl_rej"), t_end=1.0)
+    proc = subprocess.Popen(cli("sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "2", "--json"),
+                            env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    main = psutil.Process(proc.pid)
+    try:
+        deadline = time.monotonic() + 120
+        while len(family := main.children(recursive=True)) < 4:  # tracker, forkserver, 2 workers
+            assert proc.poll() is None and time.monotonic() < deadline, "the pool did not start"
+            time.sleep(0.05)
+        assert sum("forkserver" in " ".join(p.cmdline()) for p in family) == 3  # the server and its 2 workers
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+    def alive():
+        out = []
+        for p in family:
+            try:
+                if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                    out.append(p)
+            except psutil.NoSuchProcess:
+                pass
+        return out
+
+    deadline = time.monotonic() + 10
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = alive()
+    for p in left:  # do not leak them into the rest of the session
+        p.kill()
+    assert not left, [" ".join(p.cmdline())[:100] for p in left]
