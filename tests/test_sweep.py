@@ -291,3 +291,22 @@ def test_box_plot_of_a_sweep_whose_runs_all_failed_says_so():
         fig, ax = plot_sweep(table, kind=kind)
         if kind == "box":
             assert "no successful runs" in ax.texts[0].get_text()
+
+
+def test_sweep_size_has_a_limit_named_in_the_error(tmp_path, capsys):
+    """Samples x cases is capped (spec.MAX_RUNS) before the plan is built: the error names the
+    field, the value and the limit, at once."""
+    from frictionlab.studies.sweep.spec import MAX_RUNS
+
+    t0 = time.monotonic()
+    assert main(["sweep", "robustness", "--out", str(tmp_path / "o"), "--draws", "200000"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("frictionlab sweep: error: design.draws = 200000: 200000 samples x 9 cases = 1800000 runs "
+                          f"exceeds the limit of {MAX_RUNS} runs per sweep") and err.count("\n") == 1
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+    axes = ('[[axes]]\npath = "friction.Fc"\nrelative = [-0.5, 0.5]\nlevels = 1001\n'
+            '[[axes]]\npath = "friction.Fs"\nrelative = [-0.5, 0.5]\nlevels = 1000\n')
+    with pytest.raises(ConfigError, match=r"axes \(levels/values per axis \[1001, 1000\]\): 1001000 samples x 7 cases"):
+        parse(_spec_text(tmp_path, axes, 'kind = "grid"'), base_dir=tmp_path)
+    text = _spec_text(tmp_path, axes.replace("1001", "100").replace("1000", "100"), 'kind = "grid"')
+    assert len(plan(parse(text, base_dir=tmp_path))) == 100 * 100

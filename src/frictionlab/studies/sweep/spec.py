@@ -31,6 +31,11 @@ MB_KEYS = ("parameters", "controller", "k", "feedforward")
 ROOTS = {"plant": 2, "friction": 2, "reference": 2, "horizon": 2, "tolerances": 2, "actuator": 2, "sampling": 2,
          "observers": 3, "controllers": 3}
 NOT_AXES = {"plant.friction", "controllers.rejection"}
+# Samples x cases the plan may hold. The plan is built whole before anything runs, at ~0.9 KB
+# and ~0.15 ms per run (measured on the robustness preset with 10^4 draws): 10^6 runs is ~1 GB
+# and ~2.5 min of planning, and days of simulation on a workstation; the robustness preset is
+# 9000 runs. Beyond that, split the study into several sweeps.
+MAX_RUNS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -298,6 +303,21 @@ def _model_based(sc, name: str, tab) -> ModelBased:
     return mb
 
 
+def _check_size(kind: str, draws, axes, available) -> None:
+    """Refuse a design whose plan (every sample x every case the spec defines) exceeds MAX_RUNS."""
+    if kind == "grid":
+        sizes = [len(a.values) if a.values is not None else a.levels for a in axes]
+        samples, field = math.prod(sizes), f"axes (levels/values per axis {sizes})"
+    else:
+        samples = draws * (len(axes) + 2) if kind == "saltelli" else draws
+        field = f"design.draws = {draws}" + (f" (x {len(axes) + 2} for saltelli)" if kind == "saltelli" else "")
+    runs = samples * len(available)
+    if runs > MAX_RUNS:
+        raise ConfigError(f"{field}: {samples} samples x {len(available)} cases = {runs} runs exceeds the limit of "
+                          f"{MAX_RUNS} runs per sweep (the plan, every run of every case the spec defines, is "
+                          f"built in memory first): use fewer draws or levels, or split the study")
+
+
 def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cases=None) -> SweepSpec:
     """Validate sweep TOML text (paths in it are relative to ``base_dir``)."""
     try:
@@ -354,6 +374,7 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
             raise ConfigError(f"model_based.{name}: the name is already a case of the base scenario")
     model_based = tuple(_model_based(sc, name, tab) for name, tab in mb_tab.items())
     available = tuple(scenario_cases + [m.name for m in model_based])
+    _check_size(kind, n, axes, available)
     chosen = cases if cases is not None else data.get("cases", list(available))
     if isinstance(chosen, str):
         chosen = [c for c in chosen.split(",") if c]
