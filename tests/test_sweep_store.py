@@ -158,3 +158,15 @@ def test_cli_names_the_path_of_an_oserror_without_filename():
     assert text == "Couldn't deserialize thrift: TProtocolException (working on out '/some/dir')"
     assert os_error_text(PermissionError(13, "Permission denied", "/x/y"), args) == "Permission denied: '/x/y'"
     assert "None" not in os_error_text(OSError(), args)
+
+
+
+def test_store_errors_without_a_filename_get_the_path():
+    from frictionlab.studies.sweep.store import _naming
+
+    with pytest.raises(OSError) as info, _naming(Path("/x/runs/part-1.parquet")):
+        raise OSError("IOError: Couldn't write")  # pyarrow's kind: no errno, no filename
+    assert info.value.filename == "/x/runs/part-1.parquet" and info.value.strerror == "IOError: Couldn't write"
+    with pytest.raises(OSError) as info, _naming(Path("/x/y")):
+        raise FileNotFoundError(2, "No such file or directory", "/other")
+    assert info.value.filename == "/other"

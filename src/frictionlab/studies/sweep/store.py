@@ -18,6 +18,7 @@ Opening a DIR cleans what a killed writer left (``.tmp/*``) and checks every bat
 of the plan, none stored twice); the run ids of the sound batches are done and are not run again.
 """
 
+import contextlib
 import fcntl
 import json
 import os
@@ -79,10 +80,21 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def _naming(path: Path):
+    """An OSError without a filename (a write on a full disk, pyarrow's) gets ``path``."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is not None:
+            raise
+        raise OSError(exc.errno, exc.strerror or str(exc) or type(exc).__name__, str(path)) from exc
+
+
 def atomic_write_table(table: pa.Table, dest: Path, tmp_dir: Path) -> None:
     """Write ``table`` to ``dest`` so that ``dest`` is either absent or complete."""
     tmp = tmp_dir / f"{uuid.uuid4().hex}.parquet"
-    with open(tmp, "wb") as fh:
+    with _naming(dest), open(tmp, "wb") as fh:
         pq.write_table(table, fh, write_page_checksum=True)  # CRCs: damaged pages fail to read
         fh.flush()
         os.fsync(fh.fileno())
@@ -92,7 +104,7 @@ def atomic_write_table(table: pa.Table, dest: Path, tmp_dir: Path) -> None:
 
 def atomic_write_text(text: str, dest: Path, tmp_dir: Path) -> None:
     tmp = tmp_dir / f"{uuid.uuid4().hex}.txt"
-    with open(tmp, "w") as fh:
+    with _naming(dest), open(tmp, "w") as fh:
         fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
