@@ -19,7 +19,7 @@ from .loop.closed import Case
 from .model.actuator import Actuator
 from .model.friction import LuGre
 from .model.plant import Plant
-from .model.reference import Expression, PaperReference, Reference, Sine, Step
+from .model.reference import Expression, PaperReference, Reference, Sine, Step, check_finite
 from .observers.eso import ESO
 from .sampled.discrete import check_ts
 from .sampled.loop import check_noise_std, encoder_step
@@ -153,6 +153,11 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
         ref_tab["text"] = ref_tab.pop("expression")
     reference = _build(REFERENCE_KINDS[kind], ref_tab, f"[reference] (kind = {kind!r})")
     horizon = _build(Horizon, _table(data, "horizon", ""), "[horizon]")
+    if isinstance(reference, Expression):   # the fixed kinds are finite by their parameters' checks
+        try:
+            check_finite(reference, horizon.t_end)
+        except ConfigError as exc:
+            raise ConfigError(f"[reference] (kind = {kind!r}): {exc}") from None
     tolerances = _build(Tolerances, _table(data, "tolerances", ""), "[tolerances]")
     actuator = _build(Actuator, _table(data, "actuator", ""), "[actuator]")
     sampling = _build(Sampling, data["sampling"], "[sampling]") if "sampling" in data else None

@@ -4,7 +4,6 @@ Each reference is a frozen dataclass with ``expr(t)`` returning a CasADi express
 symbol t; ``derivatives`` differentiates it twice with CasADi's AD (no finite differences).
 """
 
-import ast
 from dataclasses import dataclass
 
 import casadi as ca
@@ -12,6 +11,7 @@ import numpy as np
 
 from .._validate import check_fields, finite, nonnegative, positive
 from ..errors import ConfigError
+from . import expression
 
 
 @dataclass(frozen=True)
@@ -62,49 +62,23 @@ class Sine:
         return self.amplitude * ca.sin(2 * np.pi * self.frequency * t)
 
 
-_ALLOWED_FUNCS = {
-    "sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "atan": ca.atan, "exp": ca.exp,
-    "log": ca.log, "sqrt": ca.sqrt, "tanh": ca.tanh, "fabs": ca.fabs, "abs": ca.fabs,
-    "fmin": ca.fmin, "fmax": ca.fmax,
-}
-_ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load,
-                  ast.Constant, ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd)
-
-
 @dataclass(frozen=True)
 class Expression:
     """A user expression of t, e.g. ``"0.3*sin(2*t)*(1-exp(-t**2))"`` [rad].
 
     Allowed: numbers, t, pi, + - * / **, and the functions sin cos tan atan exp log sqrt tanh
-    abs fmin fmax. Parsed with ``ast``, never ``eval`` on arbitrary code.
+    abs fmin fmax. Parsed with ``ast`` and evaluated by ``model.expression``'s bounded evaluator
+    (never ``eval``): its length, size, depth and constant exponents are capped, and a constant
+    part that fails (1/0, an overflow) is a ConfigError at construction.
     """
 
     text: str = "0.1*sin(t)"
 
     def __post_init__(self):
-        self._parse()
-
-    def _parse(self) -> ast.Expression:
-        try:
-            tree = ast.parse(self.text, mode="eval")
-        except SyntaxError as exc:
-            raise ConfigError(f"reference.expression = {self.text!r} is not a valid expression: {exc.msg}") from None
-        for node in ast.walk(tree):
-            if not isinstance(node, _ALLOWED_NODES):
-                raise ConfigError(f"reference.expression = {self.text!r}: {type(node).__name__} is not allowed; "
-                                  f"use numbers, t, pi, + - * / ** and {sorted(_ALLOWED_FUNCS)}")
-            if isinstance(node, ast.Name) and node.id not in {"t", "pi", *_ALLOWED_FUNCS}:
-                raise ConfigError(f"reference.expression = {self.text!r}: unknown name {node.id!r}; "
-                                  f"allowed: t, pi, {', '.join(sorted(_ALLOWED_FUNCS))}")
-            if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id in _ALLOWED_FUNCS):
-                raise ConfigError(f"reference.expression = {self.text!r}: only calls to {sorted(_ALLOWED_FUNCS)} are allowed")
-            if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
-                raise ConfigError(f"reference.expression = {self.text!r}: constant {node.value!r} is not a number")
-        return tree
+        self.expr(ca.SX.sym("t"))
 
     def expr(self, t):
-        code = compile(self._parse(), "<reference>", "eval")
-        value = eval(code, {"__builtins__": {}}, {"t": t, "pi": np.pi, **_ALLOWED_FUNCS})  # noqa: S307 (AST-whitelisted)
+        value = expression.evaluate(self.text, expression.parse(self.text), t)
         return value + 0 * t  # a constant expression still depends (trivially) on t
 
 
@@ -123,3 +97,20 @@ def reference_function(ref: Reference) -> ca.Function:
     """Named function ``reference(t) -> (xr, vr, ar)``."""
     t = ca.SX.sym("t")
     return ca.Function("reference", [t], list(derivatives(ref, t)), ["t"], ["xr", "vr", "ar"])
+
+
+#: Points of [0, t_end] at which ``check_finite`` evaluates a reference.
+CHECK_POINTS = 10_001
+
+
+def check_finite(ref: Reference, t_end: float) -> None:
+    """ConfigError unless x_r, ẋ_r and ẍ_r are finite at CHECK_POINTS points spread evenly over
+    [0, t_end] [s] (e.g. ``1/t`` at t = 0, ``sqrt(t)``'s slope at 0, ``exp(t**2)`` at 20 s)."""
+    t = np.linspace(0.0, float(t_end), CHECK_POINTS)
+    values = reference_function(ref).map(CHECK_POINTS)(t[None, :])
+    for name, row in zip(("x_r", "its first derivative", "its second derivative"), values):
+        bad = ~np.isfinite(np.asarray(row).ravel())
+        if bad.any():
+            what = f"reference.expression = {ref.text!r}" if isinstance(ref, Expression) else f"reference {ref!r}"
+            raise ConfigError(f"{what}: {name} is not finite at t = {t[int(np.argmax(bad))]:.6g} s "
+                              f"(checked at {CHECK_POINTS:,} points of the horizon [0, {t_end:g}] s)")
