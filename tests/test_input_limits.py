@@ -115,3 +115,53 @@ def test_any_expression_tree_gives_a_value_or_a_config_error_within_a_second(tex
     except ConfigError as exc:
         assert str(exc).startswith("reference.expression = "), exc
     assert time.perf_counter() - t0 < 1.0, text[:80]
+
+
+# --- Row 3: fixed_step and the sampled substeps have limits --------------------------------------
+
+def _fixed_scenario(tmp_path, fixed_step: str, **horizon):
+    src = scenario.preset_text("paper").replace("max_num_steps = 100000",
+                                                f'max_num_steps = 100000\nmethod = "fixed"\nfixed_step = {fixed_step}')
+    for key, value in horizon.items():
+        src = src.replace(f"{key} = ", f"{key} = {value}\n# was: ", 1)
+    path = tmp_path / "fixed.toml"
+    path.write_text(src)
+    return path
+
+
+def test_tiny_fixed_step_is_refused_before_anything_is_built(capsys, tmp_path):
+    # It took 7.3 GB in 49 s, then died with std::bad_alloc.
+    code = main(["simulate", str(_fixed_scenario(tmp_path, "1e-12")), "--case", "npd_nl_rej"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err, err
+    assert ("[tolerances]: Tolerances.fixed_step = 1e-12 is invalid with t_end = 20: 2e+13 RK4 steps, "
+            "the limit is 1e+08 (raise fixed_step to at least 2e-07 s or shorten t_end)") in err, err
+
+
+def test_fixed_step_count_per_output_interval_is_limited(paper, tmp_path):
+    # 1e6 steps in one output interval of 10 ms: 9 GB in 70 s while the loop was built.
+    with pytest.raises(ConfigError, match=r"fixed_step = 1e-08 is invalid with dt_out = 0\.01: 1,000,000 RK4 steps "
+                                          r"per output interval and 1 intervals, the limit is 150,000 together"):
+        scenario.load(_fixed_scenario(tmp_path, "1e-8", t_end="0.01", dt_out="0.01"))
+    # the API path (no scenario) meets the same check in rk4_grid
+    import dataclasses
+
+    from frictionlab.loop import simulate
+    tol = dataclasses.replace(paper.tolerances, method="fixed", fixed_step=1e-12)
+    with pytest.raises(ConfigError, match=r"Tolerances\.fixed_step = 1e-12 is invalid with t_end = 20"):
+        simulate(paper.plant, paper.reference, paper.case("npd_nl_rej"), horizon=paper.horizon, tol=tol,
+                 actuator=paper.actuator)
+    assert scenario.load(_fixed_scenario(tmp_path, "2.5e-4")).tolerances.fixed_step == 2.5e-4
+
+
+def test_sampled_substeps_are_limited(paper, tmp_path):
+    # Ts = 0.5 s was 10,000 unrolled RK4 substeps: 97 s and 0.7 GB to build a 1 s run.
+    from frictionlab.sampled import simulate_sampled
+
+    with pytest.raises(ConfigError, match=r"sampling\.Ts = 0\.5 is invalid with h_max = 5e-05 s: 10,000 RK4 substeps "
+                                          r"per sample, the limit is 200 \(lower Ts to at most 0\.01 s"):
+        simulate_sampled(paper.plant, paper.reference, paper.case("pd_true"), Ts=0.5, horizon=Horizon(1.0, 0.5))
+    src = scenario.preset_text("paper") + "\n[sampling]\nTs = 5.0\n"
+    with pytest.raises(ConfigError, match=r"\[sampling\]: sampling\.Ts = 5\.0 is invalid with h_max"):
+        scenario.parse(src)
+    assert scenario.parse(scenario.preset_text("paper") + "\n[sampling]\nTs = 0.01\n").sampling.Ts == 0.01

@@ -29,6 +29,7 @@ class Tolerances:
     horizon one compiled loop (``rk4_grid``), for studies that run a loop thousands of times.
     No error control: its error against a tight CVODES run is stated per case in the README
     (scripts/bench_simulate.py); rtol, atol, max_num_steps and max_step do not apply to it.
+    Its step count on a horizon is limited (``fixed_steps``: MAX_FIXED_STEPS, MAX_FIXED_NODES).
 
     The step limit is an accuracy setting for loops that stick and slip: the BDF error estimate
     assumes a smooth right-hand side, and a long step across a breakaway (the kinks of |v| in
@@ -107,6 +108,37 @@ def cvodes(name: str, dae: dict | ca.Function, tgrid: np.ndarray, tol: Tolerance
     return ca.integrator(name, "cvodes", dae, float(tgrid[0]), list(map(float, tgrid)), opts)
 
 
+#: Most RK4 steps of one fixed-step run: 1,250 times the paper preset's 80,000 (measured 0.4 µs
+#: a step compiled, 2.2 µs on the virtual machine: ~40 s and ~4 min).
+MAX_FIXED_STEPS = 100_000_000
+#: Most steps per output interval plus output intervals: ``rk4_grid``'s two mapaccum loops hold a
+#: call node per step of an interval and per interval while they are built, ~10 kB each
+#: (measured: 1e5 of either, 0.97 GB), so ~1.5 GB at the limit, as MAX_OUTPUT_POINTS.
+MAX_FIXED_NODES = 150_000
+
+
+def fixed_steps(tgrid: np.ndarray, h: float) -> int:
+    """RK4 steps per output interval of ``rk4_grid`` on ``tgrid`` at most ``h`` [s] long, checked
+    against MAX_FIXED_STEPS and MAX_FIXED_NODES before anything is built."""
+    intervals = tgrid.size - 1
+    if intervals < 1:
+        return 0
+    t_end, dt = float(tgrid[-1] - tgrid[0]), float(tgrid[1] - tgrid[0])
+    n = dt / h
+    if not n * intervals <= MAX_FIXED_STEPS:
+        raise ConfigError(f"Tolerances.fixed_step = {h!r} is invalid with t_end = {t_end:g}: {n * intervals:.3g} RK4 "
+                          f"steps, the limit is {MAX_FIXED_STEPS:.0e} (raise fixed_step to at least "
+                          f"{t_end / MAX_FIXED_STEPS:.3g} s or shorten t_end)")
+    n = max(1, math.ceil(n - 1e-9))
+    if n + intervals > MAX_FIXED_NODES:
+        best = math.sqrt(t_end * h)
+        raise ConfigError(f"Tolerances.fixed_step = {h!r} is invalid with dt_out = {dt:g}: {n:,} RK4 steps per "
+                          f"output interval and {intervals:,} intervals, the limit is {MAX_FIXED_NODES:,} together "
+                          f"(~10 kB each while the loop is built; raise fixed_step, or bring dt_out nearer "
+                          f"sqrt(t_end * fixed_step) = {best:.3g} s)")
+    return n
+
+
 def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Function:
     """Classical RK4 on the uniform grid ``tgrid`` with n = ceil(Δt/h) equal steps per interval.
 
@@ -117,7 +149,7 @@ def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Fun
     ``frictionlab.compiled`` turns into a C loop.
     """
     dt = float(tgrid[1] - tgrid[0]) if tgrid.size > 1 else 0.0
-    n = max(1, math.ceil(dt / h - 1e-9))
+    n = max(1, fixed_steps(tgrid, h))
     hs = dt / n
     t, x, p = ca.SX.sym("t"), dae.sx_in(1), dae.sx_in(3)
     e = ca.SX(0, 1)
@@ -139,7 +171,7 @@ def rk4_grid(name: str, dae: ca.Function, tgrid: np.ndarray, h: float) -> ca.Fun
 
 def fixed_stats(tgrid: np.ndarray, h: float) -> dict:
     """Step and right-hand-side counts of ``rk4_grid`` on this grid (4 evaluations a step)."""
-    n = max(1, math.ceil(float(tgrid[1] - tgrid[0]) / h - 1e-9)) * (tgrid.size - 1) if tgrid.size > 1 else 0
+    n = fixed_steps(tgrid, h) * (tgrid.size - 1)
     return {"nsteps": n, "nfevals": 4 * n}
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from ._validate import check_table
 from .controllers.pd import PD
 from .errors import ConfigError
-from .integrate import Horizon, Tolerances
+from .integrate import Horizon, Tolerances, fixed_steps
 from .loop.closed import Case
 from .model.actuator import Actuator
 from .model.friction import LuGre
@@ -23,6 +23,7 @@ from .model.reference import Expression, PaperReference, Reference, Sine, Step, 
 from .observers.eso import ESO
 from .sampled.discrete import check_ts
 from .sampled.loop import check_noise_std, encoder_step
+from .sampled.plant_step import substeps
 
 REFERENCE_KINDS = {"paper": PaperReference, "step": Step, "sine": Sine, "expression": Expression}
 OBSERVER_DISCRETISATIONS = ("euler", "zoh")
@@ -46,6 +47,7 @@ class Sampling:
     def __post_init__(self):
         # The same checks guard simulate_sampled's keyword arguments: one rule, one message.
         check_ts(self.Ts)
+        substeps(self.Ts)
         encoder_step(self.encoder_counts)
         check_noise_std(self.noise_std)
         if self.discretisation not in OBSERVER_DISCRETISATIONS:
@@ -159,6 +161,11 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
         except ConfigError as exc:
             raise ConfigError(f"[reference] (kind = {kind!r}): {exc}") from None
     tolerances = _build(Tolerances, _table(data, "tolerances", ""), "[tolerances]")
+    if tolerances.method == "fixed":   # its step count on the horizon, before anything is built
+        try:
+            fixed_steps(horizon.grid(), tolerances.fixed_step)
+        except ConfigError as exc:
+            raise ConfigError(f"[tolerances]: {exc}") from None
     actuator = _build(Actuator, _table(data, "actuator", ""), "[actuator]")
     sampling = _build(Sampling, data["sampling"], "[sampling]") if "sampling" in data else None
 

@@ -22,13 +22,23 @@ from ..model.reference import Reference
 #: Declared convergence order of the fixed-step scheme.
 ORDER = 4
 H_MAX = 50e-6
+#: Most RK4 substeps per sample: the step is one unrolled expression, compiled as a whole
+#: (measured: 200 substeps, Ts = 10 ms, build and compile in ~20 s; 10,000 took 97 s and 0.7 GB
+#: without compiling). At the default h_max this admits Ts <= 10 ms, the bound that
+#: identification experiments already set.
+MAX_SUBSTEPS = 200
 
 
 def substeps(Ts: float, h_max: float = H_MAX) -> int:
-    """Number of RK4 substeps per sample so that h = Ts/n <= h_max."""
+    """Number of RK4 substeps per sample so that h = Ts/n <= h_max, at most MAX_SUBSTEPS."""
     if isinstance(h_max, bool) or not isinstance(h_max, (int, float)) or not math.isfinite(h_max) or h_max <= 0:
         raise ConfigError(f"h_max = {h_max!r} is invalid: must be a finite number > 0 [s]")
-    return max(1, math.ceil(Ts / h_max - 1e-9))
+    n = Ts / h_max
+    if not n <= MAX_SUBSTEPS + 1e-9:
+        raise ConfigError(f"sampling.Ts = {Ts!r} is invalid with h_max = {h_max:g} s: {math.ceil(n - 1e-9):,} RK4 "
+                          f"substeps per sample, the limit is {MAX_SUBSTEPS} (lower Ts to at most "
+                          f"{MAX_SUBSTEPS * h_max:g} s, or raise h_max)")
+    return max(1, math.ceil(n - 1e-9))
 
 
 def plant_step_function(plant: Plant, ref: Reference, Ts: float, n: int) -> ca.Function:
