@@ -2,9 +2,11 @@
 did (a 9**9**9 reference, a 1e-12 s fixed step, ...) and asserts a clear ConfigError instead."""
 
 import os
+import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -165,3 +167,29 @@ def test_sampled_substeps_are_limited(paper, tmp_path):
     with pytest.raises(ConfigError, match=r"\[sampling\]: sampling\.Ts = 5\.0 is invalid with h_max"):
         scenario.parse(src)
     assert scenario.parse(scenario.preset_text("paper") + "\n[sampling]\nTs = 0.01\n").sampling.Ts == 0.01
+
+
+# --- Rows 18-19: the README ------------------------------------------------------------------
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_python_snippet_prints_the_tables_npd_nl_rej(capsys):
+    # It printed 0.007083 (the API's max_step = inf), the table says 0.007111 (the preset's 1 ms).
+    text = README.read_text()
+    snippet = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    table = re.search(r"^\| `npd_nl_rej` \|(?:[^|]*\|){3} ([0-9.]+) \|", text, re.M).group(1)
+    exec(compile(snippet, "README.md", "exec"), {})          # noqa: S102 (the README's own code)
+    printed = float(capsys.readouterr().out.split()[0])
+    digits = len(table.split(".")[1].lstrip("0"))            # the table's significant digits
+    assert f"{printed:.{digits}g}" == table, (printed, table)
+
+
+def test_readme_cites_the_paper_without_a_link_outside_the_repository():
+    text = README.read_text()
+    assert "*A Disturbance Observer Based Nonlinear Controller for Friction Compensation in a Servomechanism*" in text
+    assert "[docs/equations.md](docs/equations.md)" in text
+    for target in re.findall(r"\]\(([^)#]+)", text) + re.findall(r"`(\.\./[^`]+)`", text):
+        if "://" not in target:
+            path = (README.parent / target).resolve()
+            assert path.is_relative_to(README.parent) and path.exists(), target
