@@ -126,6 +126,14 @@ def _build(cls, values: dict, where: str, *, defaults: dict | None = None, skip=
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def _within(where: str, check, *args) -> None:
+    """``check(*args)``, its ConfigError prefixed with the table it concerns."""
+    try:
+        check(*args)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
 def parse(text: str) -> Scenario:
     """Parse scenario TOML text."""
     try:
@@ -156,16 +164,10 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
     reference = _build(REFERENCE_KINDS[kind], ref_tab, f"[reference] (kind = {kind!r})")
     horizon = _build(Horizon, _table(data, "horizon", ""), "[horizon]")
     if isinstance(reference, Expression):   # the fixed kinds are finite by their parameters' checks
-        try:
-            check_finite(reference, horizon.t_end)
-        except ConfigError as exc:
-            raise ConfigError(f"[reference] (kind = {kind!r}): {exc}") from None
+        _within(f"[reference] (kind = {kind!r})", check_finite, reference, horizon.t_end)
     tolerances = _build(Tolerances, _table(data, "tolerances", ""), "[tolerances]")
     if tolerances.method == "fixed":   # its step count on the horizon, before anything is built
-        try:
-            fixed_steps(horizon.grid(), tolerances.fixed_step)
-        except ConfigError as exc:
-            raise ConfigError(f"[tolerances]: {exc}") from None
+        _within("[tolerances]", fixed_steps, horizon.grid(), tolerances.fixed_step)
     actuator = _build(Actuator, _table(data, "actuator", ""), "[actuator]")
     sampling = _build(Sampling, data["sampling"], "[sampling]") if "sampling" in data else None
 

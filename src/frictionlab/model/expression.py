@@ -38,12 +38,13 @@ _ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, as
                   *_BINOPS, ast.USub, ast.UAdd)
 
 
-def _quote(text: str) -> str:
+def quote(text: str) -> str:
+    """``text`` for an error message: its repr, cut to 60 characters when it is long."""
     return repr(text) if len(text) <= 80 else f"{text[:60]!r}... ({len(text):,} characters)"
 
 
 def _fail(text: str, why: str) -> ConfigError:
-    return ConfigError(f"reference.expression = {_quote(text)}: {why}")
+    return ConfigError(f"reference.expression = {quote(text)}: {why}")
 
 
 def parse(text) -> ast.Expression:
@@ -55,7 +56,7 @@ def parse(text) -> ast.Expression:
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
-        raise ConfigError(f"reference.expression = {_quote(text)} is not a valid expression: {exc.msg}") from None
+        raise ConfigError(f"reference.expression = {quote(text)} is not a valid expression: {exc.msg}") from None
     except (RecursionError, MemoryError):
         raise _fail(text, f"nested too deeply to parse (the limit is {MAX_DEPTH} levels)") from None
     nodes = list(ast.walk(tree))   # iterative, and at most a few thousand within MAX_CHARS

@@ -111,6 +111,6 @@ def check_finite(ref: Reference, t_end: float) -> None:
     for name, row in zip(("x_r", "its first derivative", "its second derivative"), values):
         bad = ~np.isfinite(np.asarray(row).ravel())
         if bad.any():
-            what = f"reference.expression = {ref.text!r}" if isinstance(ref, Expression) else f"reference {ref!r}"
+            what = f"reference.expression = {expression.quote(ref.text)}" if isinstance(ref, Expression) else f"reference {ref!r}"
             raise ConfigError(f"{what}: {name} is not finite at t = {t[int(np.argmax(bad))]:.6g} s "
                               f"(checked at {CHECK_POINTS:,} points of the horizon [0, {t_end:g}] s)")
