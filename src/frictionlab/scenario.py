@@ -14,15 +14,16 @@ from pathlib import Path
 from ._validate import check_table
 from .controllers.pd import PD
 from .errors import ConfigError
-from .integrate import Horizon, Tolerances
+from .integrate import Horizon, Tolerances, fixed_steps
 from .loop.closed import Case
 from .model.actuator import Actuator
 from .model.friction import LuGre
 from .model.plant import Plant
-from .model.reference import Expression, PaperReference, Reference, Sine, Step
+from .model.reference import Expression, PaperReference, Reference, Sine, Step, check_finite
 from .observers.eso import ESO
 from .sampled.discrete import check_ts
 from .sampled.loop import check_noise_std, encoder_step
+from .sampled.plant_step import substeps
 
 REFERENCE_KINDS = {"paper": PaperReference, "step": Step, "sine": Sine, "expression": Expression}
 OBSERVER_DISCRETISATIONS = ("euler", "zoh")
@@ -46,6 +47,7 @@ class Sampling:
     def __post_init__(self):
         # The same checks guard simulate_sampled's keyword arguments: one rule, one message.
         check_ts(self.Ts)
+        substeps(self.Ts)
         encoder_step(self.encoder_counts)
         check_noise_std(self.noise_std)
         if self.discretisation not in OBSERVER_DISCRETISATIONS:
@@ -124,6 +126,14 @@ def _build(cls, values: dict, where: str, *, defaults: dict | None = None, skip=
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def _within(where: str, check, *args) -> None:
+    """``check(*args)``, its ConfigError prefixed with the table it concerns."""
+    try:
+        check(*args)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
 def parse(text: str) -> Scenario:
     """Parse scenario TOML text."""
     try:
@@ -153,7 +163,11 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
         ref_tab["text"] = ref_tab.pop("expression")
     reference = _build(REFERENCE_KINDS[kind], ref_tab, f"[reference] (kind = {kind!r})")
     horizon = _build(Horizon, _table(data, "horizon", ""), "[horizon]")
+    if isinstance(reference, Expression):   # the fixed kinds are finite by their parameters' checks
+        _within(f"[reference] (kind = {kind!r})", check_finite, reference, horizon.t_end)
     tolerances = _build(Tolerances, _table(data, "tolerances", ""), "[tolerances]")
+    if tolerances.method == "fixed":   # its step count on the horizon, before anything is built
+        _within("[tolerances]", fixed_steps, horizon.grid(), tolerances.fixed_step)
     actuator = _build(Actuator, _table(data, "actuator", ""), "[actuator]")
     sampling = _build(Sampling, data["sampling"], "[sampling]") if "sampling" in data else None
 
