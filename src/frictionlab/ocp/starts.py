@@ -20,13 +20,14 @@ import math
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 
 import numpy as np
 
 from ..integrate import Horizon, Tolerances
 from ..loop.closed import simulate
 from ..model.actuator import Actuator
+from ..workers import process_pool
 from . import guess, ipopt
 from .collocation import transcribe
 from .problem import HOMOTOPY_EPS, BoundOptions
@@ -160,8 +161,8 @@ def run_starts(tr, plant, ref, opts: BoundOptions, *, starts=STARTS, loop_case=N
     else:
         ctx = multiprocessing.get_context(START_METHOD)
         best = ctx.Value("d", math.inf)
-        with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx, initializer=_init_worker,
-                                 initargs=(best,)) as pool:
+        with process_pool(min(workers, len(tasks)), mp_context=ctx, initializer=_init_worker,
+                          initargs=(best,)) as pool:
             futures = {pool.submit(_solve_in_worker, task): task["name"] for task in tasks}
             for fut in as_completed(futures):
                 out = fut.result()

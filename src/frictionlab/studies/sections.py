@@ -5,16 +5,16 @@ into ``out`` and returns the report text.
 """
 
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 from ..plotting import plt
+from ..workers import process_pool
 
 
 def _pool_map(fn, items):
     workers = min(2, os.cpu_count() or 1, len(items))
     if workers <= 1:
         return [fn(i) for i in items]
-    with ProcessPoolExecutor(workers) as pool:
+    with process_pool(workers) as pool:
         return list(pool.map(fn, items))
 
 

@@ -17,7 +17,6 @@ draws): built CasADi objects never travel between processes.
 import functools
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -28,6 +27,7 @@ from ..errors import IntegrationError
 from ..integrate import Horizon
 from ..loop.parametric import PARAM_NAMES, loop_integrator, param_vector, structure_of
 from ..model.plant import Plant
+from ..workers import process_pool
 from . import noise
 from . import space as sp
 
@@ -150,7 +150,7 @@ class Evaluator:
         sc = scen.parse(problem.scenario_text)
         self.n_draws = len(problem.draws(sc))
         self.workers = max(1, min(workers, self.n_draws))
-        self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        self.pool = process_pool(self.workers) if self.workers > 1 else None
         self.n_value = self.n_gradient = self.failures = self.n_cached = 0
         self.noise_weight = problem.noise_weight
         self.cpu_noise = 0.0     # CPU of the noise term's sampled runs [s]

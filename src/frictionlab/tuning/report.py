@@ -6,7 +6,6 @@ case and the tuned gain sets (``TuneResult``s or cases), get markdown and a figu
 """
 
 import math
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -14,6 +13,7 @@ from .. import scenario as scen
 from ..loop.closed import simulate
 from ..sampled.loop import simulate_sampled
 from ..tables import markdown_table
+from ..workers import process_pool
 from . import space as sp
 from .constraints import VALIDATION_TS
 from .draws import HELD_OUT_OFFSET, distribution, plant_draws
@@ -41,7 +41,7 @@ def _rms(args) -> float:
 def _map(tasks, workers):
     if workers <= 1:
         return [_rms(t) for t in tasks]
-    with ProcessPoolExecutor(workers) as pool:
+    with process_pool(workers) as pool:
         return list(pool.map(_rms, tasks))
 
 

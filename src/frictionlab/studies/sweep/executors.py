@@ -7,57 +7,17 @@ console ``progress()`` would block that thread).
 """
 
 import multiprocessing as mp
-import os
-import select
-import threading
-import time
 import uuid
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from concurrent.futures.process import BrokenProcessPool
 
 from ...errors import ConfigError
+from ...workers import process_pool
 from .execute import run_batch
 
 # forkserver is Python 3.14's default on POSIX; set it explicitly so 3.11-3.13 behave the same
 # (fork would copy the parent's threads and CasADi state).
 DEFAULT_START_METHOD = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-
-
-def exit_with(pid: int, *, poll_s: float = 0.5) -> None:
-    """Pool initializer: end this worker as soon as process ``pid`` (the sweep) is gone.
-
-    A SIGKILL of the sweep alone (not its process group) would otherwise leave the workers
-    blocked on their task queue for ever (every worker holds that pipe's write end too), and with
-    them the forkserver (each worker holds its liveness pipe) and the resource tracker (which
-    waits for both). A parent-death signal does not reach forkserver workers, whose parent is the
-    forkserver; so a daemon thread waits on a pidfd of ``pid`` (polls where there is none) and
-    exits the process. It needs the GIL to do so: a worker inside one long CasADi call goes when
-    that call returns."""
-    def watch():
-        try:
-            fd = os.pidfd_open(pid)
-        except AttributeError:  # no pidfd (not Linux >= 5.3): poll
-            fd = None
-        except OSError:  # already gone
-            os._exit(1)
-        if fd is not None:
-            select.select([fd], [], [])  # readable once pid has exited
-        else:
-            while _exists(pid):
-                time.sleep(poll_s)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="frictionlab-exit-with-parent", daemon=True).start()
-
-
-def _exists(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class Serial:
@@ -85,8 +45,7 @@ class Pool:
     def run(self, jobs):
         pending = dict(enumerate(jobs))
         while pending:
-            ex = ProcessPoolExecutor(self.workers, mp_context=mp.get_context(self.start_method),
-                                     initializer=exit_with, initargs=(os.getpid(),))
+            ex = process_pool(self.workers, mp_context=mp.get_context(self.start_method))
             futures = {ex.submit(self.fn, job): i for i, job in pending.items()}
             try:
                 for fut in as_completed(futures):
