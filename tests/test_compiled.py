@@ -5,10 +5,12 @@ no C compiler it falls back to the virtual machine with one warning."""
 import json
 import logging
 import os
+import signal
 import stat
 import subprocess
 import sys
 import textwrap
+import time
 
 import casadi as ca
 import numpy as np
@@ -116,9 +118,85 @@ def test_cache_directory_is_private(cache, tmp_path):
     assert stat.S_IMODE(cache.stat().st_mode) == 0o700
     for p in cache.iterdir():
         assert not stat.S_IMODE(p.stat().st_mode) & 0o077, p
-    cache.chmod(0o777)   # made group/world-writable behind our back: fixed before use
-    assert C.cache_dir() == cache
-    assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+    cache.chmod(0o777)   # made group/world-writable behind our back: refused, its mode left alone
+    with pytest.raises(PermissionError, match="group- or world-writable"):
+        C.cache_dir()
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o777
+
+
+@pytest.mark.parametrize("mode", [0o1777, 0o777, 0o770])
+def test_shared_directory_is_refused_not_chmodded(cache, monkeypatch, caplog, mode):
+    # FRICTIONLAB_CACHE_DIR=/tmp (1777) run as root used to become 0700, sticky bit gone.
+    cache.mkdir()
+    cache.chmod(mode)
+    monkeypatch.setattr(C, "_warned", False)
+    f = _function("fl_test_shared")
+    with caplog.at_level(logging.WARNING, logger="frictionlab"):
+        assert C.compiled(f) is f                      # the virtual machine, not a library from there
+    assert stat.S_IMODE(cache.stat().st_mode) == mode and not list(cache.iterdir())
+    msg = caplog.records[0].getMessage()
+    assert len(caplog.records) == 1 and f"{str(cache)!r} is group- or world-writable (mode {mode:04o})" in msg
+
+
+def test_symlinked_directory_is_named_as_a_symlink(tmp_path, monkeypatch):
+    real = tmp_path / "real"
+    real.mkdir(mode=0o700)
+    (tmp_path / "link").symlink_to(real)
+    monkeypatch.setenv("FRICTIONLAB_CACHE_DIR", str(tmp_path / "link"))
+    with pytest.raises(PermissionError, match=r"'.*link' is a symlink \(to '.*real'\)"):
+        C.cache_dir()
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("FRICTIONLAB_CACHE_DIR", str(tmp_path / "file"))
+    with pytest.raises(PermissionError, match="is not a directory"):
+        C.cache_dir()
+
+
+def _age(path, seconds):
+    t = path.stat().st_mtime - seconds
+    os.utime(path, (t, t))
+
+
+def test_stale_build_leftovers_are_removed_by_the_next_build(cache):
+    cache.mkdir(mode=0o700)
+    old, fresh = cache / ".build-old", cache / ".build-fresh"
+    for d in (old, fresh):
+        d.mkdir()
+        (d / "x.c").write_text("int x;")
+    tmp = cache / ".tmp-old.so"
+    tmp.write_bytes(b"half a library")
+    _age(old, C.STALE_S + 60)
+    _age(tmp, C.STALE_S + 60)
+    _age(fresh, C.STALE_S - 600)                       # younger than a build may live: kept
+    C.compiled(_function("fl_test_stale"))
+    assert C.COUNTS["built"] == 1
+    assert not old.exists() and not tmp.exists() and (fresh / "x.c").exists()
+
+
+def test_sigkill_during_a_compile_leaves_a_build_folder_the_next_build_removes(cache, tmp_path, monkeypatch):
+    # A real process killed with SIGKILL while its compiler runs (a fake cc that sleeps), then a
+    # build in this process with the age limit at 0 s: the dead build's folder is gone.
+    fake = tmp_path / "slowcc"
+    fake.write_text(f"#!/bin/sh\n[ \"$1\" = --version ] && echo slowcc 1.0 && exit 0\n"
+                    f"touch {tmp_path / 'compiling'}\nexec sleep 60\n")
+    fake.chmod(0o755)
+    e = {**os.environ, "FRICTIONLAB_CACHE_DIR": str(cache), "CC": str(fake)}
+    e["PYTHONPATH"] = os.pathsep.join([os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"),
+                                       e.get("PYTHONPATH", "")])
+    proc = subprocess.Popen([sys.executable, "-c", CHILD], env=e, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (tmp_path / "compiling").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "the child never reached the compiler"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)            # the child and its compiler, mid-compile
+        proc.wait(timeout=30)
+    left = list(cache.glob(".build-*"))
+    assert len(left) == 1 and list(left[0].glob("*.c"))
+    monkeypatch.setattr(C, "STALE_S", 0.0)
+    C.compiled(_function("fl_test_after_kill"))
+    assert C.COUNTS["built"] == 1 and not list(cache.glob(".build-*"))
 
 
 def test_xdg_cache_home_is_the_default(tmp_path, monkeypatch):

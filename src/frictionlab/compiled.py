@@ -20,9 +20,12 @@ on the compiled function then takes the same steps and returns the same numbers,
 reason.
 
 Cache. Directory: ``$FRICTIONLAB_CACHE_DIR``, else ``$XDG_CACHE_HOME/frictionlab``, else
-``~/.cache/frictionlab``; created 0700, and a group- or world-writable one of ours is made 0700
-again (a shared library is code: nobody else may write what we load); one owned by another user
-is not used. Entry key: SHA-256 of f's serialised form, the derivatives, the CasADi version, the
+``~/.cache/frictionlab``; created 0700 (a shared library is code: nobody else may write what we
+load). The mode of a directory that exists is never changed: one that is group- or
+world-writable, owned by another user, a symlink or not a directory is not used (one warning,
+then the virtual machine, as without a compiler); point the variable at a path of its own. A
+``.build-*`` folder or ``.tmp-*`` file older than ``STALE_S`` (left by a compile that was killed)
+is removed by the next build. Entry key: SHA-256 of f's serialised form, the derivatives, the CasADi version, the
 compiler (path and ``--version``) and the flags. Each entry is ``<key>.so`` and a sidecar
 ``<key>.json`` holding the key and the library's SHA-256, written after the library; both are
 written to a temporary file and renamed into place, under a per-key lock (``fcntl.flock``), so
@@ -47,6 +50,7 @@ import shutil
 import stat
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -67,9 +71,10 @@ _compiler_ids: dict[str, str | None] = {}
 
 def cache_dir() -> Path:
     """The cache directory (``$FRICTIONLAB_CACHE_DIR``, ``$XDG_CACHE_HOME/frictionlab`` or
-    ``~/.cache/frictionlab``), created 0700; one that is ours but group/world-writable is made 0700.
+    ``~/.cache/frictionlab``), created 0700 if absent.
 
-    Raises PermissionError if it is owned by another user or is not a directory.
+    Raises PermissionError, naming the path and why, if it is a symlink, not a directory, owned by
+    another user or group/world-writable; its mode is left as it is (it may be shared, e.g. /tmp).
     """
     env = os.environ.get("FRICTIONLAB_CACHE_DIR")
     if env:
@@ -77,15 +82,50 @@ def cache_dir() -> Path:
     else:
         base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
         d = Path(base).expanduser() / "frictionlab"
-    d.mkdir(parents=True, exist_ok=True, mode=0o700)
+    try:
+        d.parent.mkdir(parents=True, exist_ok=True)
+        d.mkdir(mode=0o700)
+        d.chmod(0o700)          # ours: the umask may have taken bits off, never added any
+    except FileExistsError:
+        pass
     st = d.lstat()
+    if stat.S_ISLNK(st.st_mode):
+        raise PermissionError(f"frictionlab cache {str(d)!r} is a symlink (to {os.readlink(d)!r}); "
+                              f"give the directory itself")
     if not stat.S_ISDIR(st.st_mode):
         raise PermissionError(f"frictionlab cache {str(d)!r} is not a directory")
     if st.st_uid != os.getuid():
         raise PermissionError(f"frictionlab cache {str(d)!r} belongs to another user (uid {st.st_uid})")
-    if stat.S_IMODE(st.st_mode) != 0o700:
-        d.chmod(0o700)
+    if st.st_mode & 0o022:
+        raise PermissionError(f"frictionlab cache {str(d)!r} is group- or world-writable (mode "
+                              f"{stat.S_IMODE(st.st_mode):04o}); frictionlab loads code from its cache and "
+                              f"leaves the mode of a directory it did not create alone: give a private "
+                              f"directory or a new path")
     return d
+
+
+#: Age [s] after which a ``.build-*`` folder or ``.tmp-*`` file is a dead build's: a build is
+#: bounded by the compiler's 600 s timeout plus the code generation, so an hour is never a live one.
+STALE_S = 3600.0
+
+
+def _remove_stale(d: Path) -> None:
+    """Remove what killed builds left in ``d``: ``.build-*`` folders and ``.tmp-*`` files of ours
+    older than STALE_S (a live build's are younger; removal races with nothing that is still running)."""
+    now = time.time()
+    for p in d.iterdir():
+        if not p.name.startswith((".build-", ".tmp-")):
+            continue
+        try:
+            st = p.lstat()
+            if st.st_uid != os.getuid() or now - st.st_mtime < STALE_S:
+                continue
+            if stat.S_ISDIR(st.st_mode):
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink()
+        except OSError:
+            continue
 
 
 def compiler() -> list[str] | None:
@@ -251,6 +291,7 @@ def compiled(f: ca.Function, *, derivatives: tuple[str, ...] = ("jacobian",)) ->
                     COUNTS["disk"] += 1
                 else:
                     side.unlink(missing_ok=True)
+                    _remove_stale(d)
                     _build(_functions(f, derivatives), cmd, d, so, side, key)
                     COUNTS["built"] += 1
         except (OSError, subprocess.SubprocessError) as exc:
