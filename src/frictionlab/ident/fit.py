@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import OptimisationError
 from ..model.friction import stribeck
 from ..model.plant import plant_rhs
-from .logs import Log
+from .logs import MIN_ROWS, Log
 from .params import PARAM_NAMES
 
 #: Default RK4 substep of the fit model [s] (4 substeps at 1 kHz). The data are made with 50 µs
@@ -104,11 +104,11 @@ def interval_function(M: int, n: int) -> ca.Function:
 
 def state_guess(log: Log, p: dict) -> np.ndarray:
     """(x, v, z) at every sample from the data: y, its Savitzky-Golay derivative (quadratic over
-    11 samples), and the bristle state integrated along that velocity (implicit Euler, which is
+    MIN_ROWS = 11 samples), and the bristle state integrated along that velocity (implicit Euler, which is
     stable however stiff the bristle is)."""
     import scipy.signal as ss
 
-    v = ss.savgol_filter(log.y, 11, 2, deriv=1, delta=log.Ts, mode="interp")
+    v = ss.savgol_filter(log.y, MIN_ROWS, 2, deriv=1, delta=log.Ts, mode="interp")
     fr = SimpleNamespace(**{k: p[k] for k in PARAM_NAMES[1:]})
     rate = p["sigma0"] * np.abs(v) / stribeck(fr, v)
     z = np.zeros_like(v)

@@ -10,13 +10,10 @@ from ..errors import ConfigError
 from .checks import check_breakaway, data_checks
 from .fit import FitError, fit, simulate_log
 from .initial import initial_estimates
-from .logs import Log, check_torque_unit
+from .logs import UNIT_FACTOR, Log, check_torque_magnitudes, check_torque_unit
 from .params import PARAM_NAMES
 from .uncertainty import PINNED_BY, passivity, uncertainty
 
-#: How far the inertia implied by the torque may be from the reference inertia before the torque
-#: column is called a unit error (mN·m, or amperes without the torque constant, are 1000x off).
-UNIT_FACTOR = 100.0
 PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooting stage did not converge, so the "
                   "estimates carry the penalty's bias and the intervals do not include it (docs/calibrate.md)")
 
@@ -31,11 +28,13 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     fixed = dict(fixed or {})
     if not logs:
         raise ConfigError("identify needs at least one log")
-    check_breakaway(logs)
+    # Unit checks first: they take milliseconds, the fit of a log in the wrong unit minutes.
+    check_torque_magnitudes([*logs, *(validate or [])])
     m_ref = fixed.get("m", m_ref)
     if m_ref is not None:
-        for lg in logs:
+        for lg in [*logs, *(validate or [])]:
             check_torque_unit(lg, m_ref)
+    check_breakaway(logs)
     if start is None:
         p0, notes = initial_estimates(logs, fixed)
         states = None

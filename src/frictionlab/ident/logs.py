@@ -9,9 +9,11 @@ leaves a half-written log behind. Format: docs/logs.md.
 
 import csv
 import io
+import itertools
 import math
 import os
 import tempfile
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +25,18 @@ COLUMNS = ("t", "y", "u")
 KINDS = ("stribeck", "presliding", "excitation")
 #: Relative spread of the sample intervals accepted as one sample time (jitter of a logger).
 TS_JITTER = 0.01
+#: Fewest rows: the velocity estimate of the fit's state guess is a Savitzky-Golay filter over
+#: this many samples (ident.fit.state_guess).
+MIN_ROWS = 11
+#: Largest log: a million rows is 100 s at 10 kHz, far more than an output-error fit takes in
+#: reasonable time (its cost grows with the samples); the byte limit refuses a larger file before
+#: reading it (about 130 characters a row: repr-exact floats and a few extra columns).
+MAX_ROWS = 1_000_000
+MAX_BYTES = 128 * 1024 * 1024
+#: Longest line read: a row of t, y, u and a few extra columns is under 200 characters.
+MAX_LINE = 65536
+#: Lines parsed at once (about 0.5 MB of text: memory stays the columns plus one block).
+BLOCK_LINES = 8192
 
 
 @dataclass(frozen=True)
@@ -66,8 +80,9 @@ def validate(t, y, u, name: str) -> None:
     if len(set(lengths.values())) != 1:
         raise ConfigError(f"{name}: columns have unequal lengths {lengths}; every row needs t, y and u")
     n = lengths["t"]
-    if n < 3:
-        raise ConfigError(f"{name}: {n} data row(s); a log needs at least 3 rows")
+    if n < MIN_ROWS:
+        raise ConfigError(f"{name}: {n} data row(s) is too short: a log needs at least {MIN_ROWS} rows (the "
+                          f"fit's velocity estimate filters over {MIN_ROWS} samples)")
     for col, arr in zip(COLUMNS, (t, y, u)):
         bad = ~np.isfinite(arr)
         if bad.any():
@@ -88,51 +103,139 @@ def validate(t, y, u, name: str) -> None:
                           f"(resample, or split the file at the gap)")
 
 
+def _lines(fh, name: str):
+    """(line number, text) of each physical line, read in bounded pieces and decoded one at a time
+    (so a binary file fails at its line, and no line longer than MAX_LINE is ever held)."""
+    for lineno in itertools.count(1):
+        raw = fh.readline(MAX_LINE + 1)
+        if not raw:
+            return
+        if len(raw) > MAX_LINE and not raw.endswith(b"\n"):
+            raise ConfigError(f"{name}: line {lineno} is longer than {MAX_LINE} bytes; a log row is t,y,u "
+                              f"(is it a CSV text file?)")
+        nul = raw.find(b"\0")
+        if nul >= 0:
+            raise ConfigError(f"{name}: line {lineno}, byte {nul + 1} is a NUL byte; a log is a CSV text file")
+        try:
+            text = raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{name}: line {lineno}, byte {exc.start + 1} = {raw[exc.start:exc.start + 1]!r} is not "
+                              f"UTF-8 text; a log is a CSV text file") from None
+        yield lineno, text
+
+
 def read_log(path) -> Log:
-    """Read a log CSV; ConfigError naming the file, row and column on bad input."""
+    """Read a log CSV; ConfigError naming the file, row and column on bad input.
+
+    The file is streamed: memory holds the three float columns (24 bytes a row), never the text,
+    and the first bad value ends the read at its row. Larger than MAX_BYTES or MAX_ROWS is refused.
+    """
     path = Path(path)
     name = str(path)
     try:
-        text = path.read_text()
+        fh = open(path, "rb")
     except FileNotFoundError:
         raise ConfigError(f"{name}: no such log file") from None
-    kind, meta, rows = "", {}, []
-    header = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    except OSError as exc:
+        raise ConfigError(f"{name}: cannot read the log ({exc.strerror})") from None
+    with fh:
+        try:
+            size = os.fstat(fh.fileno()).st_size
+            if size > MAX_BYTES:
+                raise ConfigError(f"{name}: file size {size} bytes is too large: the limit for a log is {MAX_BYTES} "
+                                  f"bytes (about {MAX_ROWS} rows); split it or decimate it")
+            return _parse(_lines(fh, name), name)
+        except OSError as exc:
+            raise ConfigError(f"{name}: cannot read the log ({exc.strerror or exc})") from None
+
+
+def _content(lines, meta: dict):
+    """(line number, stripped text) of the lines that are neither blank nor comments; the comments'
+    ``key: value`` pairs go into ``meta``."""
+    for lineno, line in lines:
         s = line.strip()
-        if not s:
-            continue
         if s.startswith("#"):
             key, sep, value = s[1:].partition(":")
             if sep:
                 meta[key.strip()] = value.strip()
-                if key.strip() == "kind":
-                    kind = value.strip()
-            continue
-        if header is None:
-            header = [c.strip() for c in next(csv.reader([s]))]
-            continue
-        rows.append((lineno, next(csv.reader([s]))))
-    if header is None:
+        elif s:
+            yield lineno, s
+
+
+def _fields(name: str, lineno: int, s: str) -> list:
+    try:
+        return next(csv.reader([s], strict=True))
+    except csv.Error as exc:
+        raise ConfigError(f"{name}: line {lineno} is not CSV ({exc})") from None
+
+
+def _row(name: str, lineno: int, s: str, k: int, header: list, idx: list) -> tuple:
+    """t, y, u of data row ``k`` (text ``s`` of line ``lineno``), or the ConfigError naming them."""
+    where = f"row {k} (line {lineno})"
+    if k > MAX_ROWS:
+        raise ConfigError(f"{name}: {where}: more than {MAX_ROWS} data rows, the limit for a log; split it or "
+                          f"decimate it")
+    fields = _fields(name, lineno, s)
+    vals = []
+    for col, i in zip(COLUMNS, idx):
+        if i >= len(fields) or fields[i].strip() == "":
+            raise ConfigError(f"{name}: {where}, column {col} is empty; every row needs t, y and u")
+        try:
+            v = float(fields[i])
+        except ValueError:
+            raise ConfigError(f"{name}: {where}, column {col} = {fields[i]!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ConfigError(f"{name}: row {k}, column {col} = {v} is invalid: must be a finite number "
+                              f"(line {lineno})")
+        vals.append(v)
+    if len(fields) != len(header):
+        raise ConfigError(f"{name}: {where} has {len(fields)} fields, the header {len(header)} "
+                          f"({','.join(header)}); every row has one field per column")
+    return vals
+
+
+def _block(texts: list, header: list, idx: list):
+    """The block's rows as an array by numpy's C parser (ten times Python's csv), or None when any
+    line needs the row-by-row path: comments, quotes, a bad value or a ragged row, which that path
+    then names."""
+    texts = [t for t in texts if not t.isspace()]
+    if not texts:
+        return np.empty((0, len(header)))
+    if any("#" in t or '"' in t for t in texts):
+        return None
+    try:
+        a = np.loadtxt(texts, delimiter=",", comments=None, ndmin=2, dtype=float)
+    except ValueError:
+        return None
+    return a if a.shape[1] == len(header) and np.isfinite(a[:, idx]).all() else None
+
+
+def _parse(lines, name: str) -> Log:
+    meta = {}
+    first = next(_content(lines, meta), None)
+    if first is None:
         raise ConfigError(f"{name}: no header line; the first non-comment line must name the columns t,y,u")
+    header = [c.strip() for c in _fields(name, *first)]
     missing = [c for c in COLUMNS if c not in header]
     if missing:
         raise ConfigError(f"{name}: header {header} lacks column(s) {missing}; required: {list(COLUMNS)} "
                           f"(t [s], y [rad], u [N·m])")
     idx = [header.index(c) for c in COLUMNS]
-    cols = [[], [], []]
-    for k, (lineno, fields) in enumerate(rows):
-        for j, (col, i) in enumerate(zip(COLUMNS, idx)):
-            if i >= len(fields) or fields[i].strip() == "":
-                raise ConfigError(f"{name}: row {k + 1} (line {lineno}), column {col} is empty; every row needs "
-                                  f"t, y and u")
-            try:
-                cols[j].append(float(fields[i]))
-            except ValueError:
-                raise ConfigError(f"{name}: row {k + 1} (line {lineno}), column {col} = {fields[i]!r} "
-                                  f"is not a number") from None
-    t, y, u = (np.asarray(c, dtype=float) for c in cols)
-    return Log(t=t, y=y, u=u, kind=kind, name=name, meta=meta)
+    cols = [array("d"), array("d"), array("d")]
+    k = 0
+    while block := list(itertools.islice(lines, BLOCK_LINES)):
+        a = _block([t for _, t in block], header, idx)
+        if a is not None and k + len(a) <= MAX_ROWS:
+            for c, i in zip(cols, idx):
+                c.frombytes(np.ascontiguousarray(a[:, i]).tobytes())
+            k += len(a)
+            continue
+        for lineno, s in _content(block, meta):
+            k += 1
+            for c, v in zip(cols, _row(name, lineno, s, k, header, idx)):
+                c.append(v)
+    t, y, u = (np.frombuffer(c, dtype=float) for c in cols)
+    return Log(t=t, y=y, u=u, kind=meta.get("kind", ""), name=name, meta=meta)
 
 
 def log_text(log: Log) -> str:
@@ -169,6 +272,42 @@ def write_log(log: Log, path) -> None:
     atomic_write(path, log_text(log))
 
 
+#: How far apart the torques of one axis's logs, or the inertia the torque implies and the
+#: reference inertia, may be before the torque column is called a unit error (mN·m, or amperes
+#: without the torque constant, are 1000x off; the experiment's three logs differ by under 5x).
+UNIT_FACTOR = 100.0
+
+
+def _torque_rms(log: Log) -> float:
+    u_scale = float(np.sqrt(np.mean(log.u**2)))
+    if u_scale == 0.0:
+        raise ConfigError(f"{log.name}: column u is zero throughout; the torque applied [N·m] is needed")
+    return u_scale
+
+
+def check_torque_magnitudes(logs: list[Log]) -> None:
+    """ConfigError when the logs' torques fall into groups more than UNIT_FACTOR apart (RMS): logs
+    of one axis share its friction and inertia, so one in mN·m among logs in N·m stands out by
+    1000x. The smaller group is named (both when they are the same size)."""
+    if len(logs) < 2:
+        return
+    rms = sorted(((_torque_rms(lg), lg.name) for lg in logs))
+    gaps = [b[0] / a[0] for a, b in zip(rms[:-1], rms[1:])]
+    i = int(np.argmax(gaps))
+    if gaps[i] <= UNIT_FACTOR:
+        return
+    lo, hi = rms[:i + 1], rms[i + 1:]
+    show = lambda g: ", ".join(f"{n} ({r:.3g} N·m)" for r, n in g)
+    advice = (f"the logs of one axis agree within {UNIT_FACTOR:g}x: u must be in N·m in every log "
+              f"(mN·m, or A without the torque constant?)")
+    if len(lo) == len(hi):
+        raise ConfigError(f"torque RMS of {show(hi)} is {gaps[i]:.3g}x that of {show(lo)}; one group is in the "
+                          f"wrong unit: {advice}")
+    odd, rest, how = (hi, lo, "larger") if len(hi) < len(lo) else (lo, hi, "smaller")
+    raise ConfigError(f"{', '.join(n for _, n in odd)}: column u (RMS {', '.join(f'{r:.3g}' for r, _ in odd)} N·m) "
+                      f"is {gaps[i]:.3g}x {how} than in the other logs ({show(rest)}); {advice}")
+
+
 def check_torque_unit(log: Log, m: float, *, what: str = "the inertia") -> None:
     """Magnitude check of u against the inertia: the torque must be able to produce the
     accelerations the encoder saw. A log in mN·m (1000x) or in amperes without the torque
@@ -178,14 +317,13 @@ def check_torque_unit(log: Log, m: float, *, what: str = "the inertia") -> None:
     percentile of |Δ²y|/Ts² over smoothed windows) and with the friction level implied by the
     stick-slip: a torque far below m·a cannot have moved the axis (a unit 1000x too small).
     A torque 1000x too large is not detected here (at constant velocity friction carries the
-    torque, and one log cannot tell N·m from mN·m); ``identify`` catches it from the inertia
-    the accelerating windows imply, before fitting.
+    torque, and one log cannot tell N·m from mN·m); ``check_torque_magnitudes`` catches it
+    against the other logs, and ``identify`` from the inertia the accelerating windows imply,
+    before fitting.
     """
     if not (math.isfinite(m) and m > 0):
         return
-    u_scale = float(np.sqrt(np.mean(log.u**2)))
-    if u_scale == 0.0:
-        raise ConfigError(f"{log.name}: column u is zero throughout; the torque applied [N·m] is needed")
+    u_scale = _torque_rms(log)
     w = max(5, int(round(0.01 / log.Ts)))            # 10 ms windows: quantisation averages out
     if len(log.y) < 3 * w:
         return
