@@ -1,8 +1,11 @@
 """Generated C: strict compilation, the API's promises, and round trips against CasADi over a
 whole recorded closed-loop trajectory (through casadi.external and through the example client)."""
 
+import importlib
+import os
 import re
 import shutil
+import stat
 import subprocess
 
 import casadi as ca
@@ -239,3 +242,65 @@ def test_generic_api_is_the_casadi_kernel_bit_for_bit(built, record):
     np.testing.assert_array_equal(C[:, 2], X[1])
     np.testing.assert_array_equal(C[:, 3], -case.observer.m * X[2])
     np.testing.assert_array_equal(C[:, 4], U)
+
+
+def _tree(folder):
+    return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else None) for p in sorted(folder.rglob("*"))}
+
+
+def test_unwritable_target_is_a_clear_error(tmp_path, capsys):
+    # Used to end in CasADi's RuntimeError traceback. The tests run as root, whom permission bits
+    # do not stop, so the unwritable target is a path under a regular file (ENOTDIR stops root too).
+    (tmp_path / "file").write_text("")
+    out = tmp_path / "file" / "out"
+    with pytest.raises(ConfigError, match=r"codegen --out = '.*file/out' is not writable: Not a directory"):
+        generate(SC, out)
+    assert main(["codegen", "paper", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "is not writable" in err
+    assert _tree(tmp_path) == {"file": b""}
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a 0500 folder: the ENOTDIR test covers root")
+def test_read_only_empty_folder_is_a_clear_error(tmp_path):
+    out = tmp_path / "ro"
+    out.mkdir(mode=0o500)
+    with pytest.raises(ConfigError, match=r"'.*ro' is not writable: Permission denied"):
+        generate(SC, out)
+    assert not list(out.iterdir())
+
+
+def test_casadi_file_in_the_target_is_refused_before_anything_is_written(tmp_path):
+    # `--force` into a folder whose `casadi` is a file: used to fail after paper_kernels.c/.h were written.
+    (tmp_path / "casadi").write_text("a file of mine")
+    (tmp_path / "paper.h").write_text("old header")
+    before = _tree(tmp_path)
+    with pytest.raises(ConfigError, match=r"'.*casadi' is a file where the generated folder 'casadi' goes"):
+        generate(SC, tmp_path, force=True)
+    assert main(["codegen", "paper", "--out", str(tmp_path), "--force"]) == 2
+    assert _tree(tmp_path) == before
+
+
+def test_a_failure_while_generating_leaves_the_target_as_it_was(tmp_path, monkeypatch):
+    G = importlib.import_module("frictionlab.codegen.generate")     # the module, not the function
+
+    def broken(*a, **k):
+        raise RuntimeError("disk full")              # after the kernels were written, as a full disk would
+
+    real_export = G.export_casadi
+    monkeypatch.setattr(G, "export_casadi", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        generate(SC, tmp_path / "new")
+    assert _tree(tmp_path) == {}                      # neither the folder nor a staging folder
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "paper.h").write_text("old header")
+    with pytest.raises(RuntimeError, match="disk full"):
+        generate(SC, tmp_path / "old", force=True)
+    assert _tree(tmp_path / "old") == {"paper.h": b"old header"}
+    monkeypatch.setattr(G, "export_casadi", real_export)
+    info = generate(SC, tmp_path / "new")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "new").stat().st_mode) == 0o777 & ~umask     # not mkdtemp's 0700
+    assert sorted(_tree(tmp_path / "new")) == sorted([*info["files"], "casadi",
+                                                      *(f"casadi/{n}" for n in info["casadi"])])

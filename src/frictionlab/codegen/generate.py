@@ -1,7 +1,12 @@
 """``generate``: write the C99 folder (kernels, API, client, benchmark, Makefile) and the
 serialised CasADi functions for a scenario."""
 
+import errno
+import os
 import re
+import shutil
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import casadi as ca
@@ -62,6 +67,7 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
         raise ConfigError(f"codegen --out = {str(out)!r} is a file; give a folder")
     if out.exists() and any(out.iterdir()) and not force:
         raise ConfigError(f"codegen --out = {str(out)!r} is not empty; pass --force to overwrite its files")
+    _check_targets(out, ["casadi/plant.casadi"])     # a file named casadi: refused before any work
     Ts = check_ts(Ts if Ts is not None else (sc.sampling.Ts if sc.sampling is not None else DEFAULT_TS))
     P = prefix if prefix is not None else c_prefix(sc.name)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", P):
@@ -77,30 +83,33 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
     for c in cases:
         check_discrete_stability(c.observer, Ts, "euler")
 
-    out.mkdir(parents=True, exist_ok=True)
-    kc, kh, _ = generate_kernels(P, out)
-    rows = []
-    for c in cases:
-        po, pc = (", ".join(lit(v, real) for v in vals) for vals in default_params(sc, c, Ts))
-        rows.append(f'  {{"{c.name}", {{{{{po}}}, {{{pc}}}}}}}')
-    obs_a = specialised_exponents([c.observer.a for c in cases], fal)
-    ctl_a = specialised_exponents([c.controller.a for c in cases], fal)
-    spec = sorted(set(obs_a) | set(ctl_a), reverse=True)
-    note = ("generic pow" if not spec else
-            "pow-free fal for a = " + ", ".join("1" if a == 1 else "1/3" for a in spec) + ", pow otherwise")
-    subs = {"P": P, "PU": P.upper(), "api_version": API_VERSION, "version": __version__, "scenario": sc.name,
-            "default_case": default_case, "cases": ",\n".join(rows), "name_len": max(map(len, names)) + 1,
-            "case_list": ", ".join(names), "real": real, "f": "f" if real == "float" else "", "fal": fal,
-            "huge": "HUGE_VALF" if real == "float" else "HUGE_VAL", "fal_note": note,
-            "obs_gain": gain_code(P, real, "g", "e", "o->a", "o->eps", obs_a),
-            "ctl_gain": gain_code(P, real, "g", "e", "c->a", "c->eps", ctl_a)}
-    casadi_files = export_casadi(sc, out / "casadi", P, Ts)
-    subs["casadi_list"] = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
-    (out / f"{P}_fal.h").write_text(fal_header(P, real))
-    files = {f"{P}.h": templates.HEADER, f"{P}.c": templates.SOURCE, "example_client.c": templates.CLIENT,
-             "bench.c": templates.BENCH, "Makefile": templates.MAKEFILE, "README.md": templates.README}
-    for name, tpl in files.items():
-        (out / name).write_text(tpl.substitute(subs))
+    # Everything is written into a staging folder on the target's filesystem and moved into place
+    # at the end: a failure (a full disk, an error in the export) leaves the target as it was.
+    with _staging(out) as stage:
+        kc, kh, _ = generate_kernels(P, stage)
+        rows = []
+        for c in cases:
+            po, pc = (", ".join(lit(v, real) for v in vals) for vals in default_params(sc, c, Ts))
+            rows.append(f'  {{"{c.name}", {{{{{po}}}, {{{pc}}}}}}}')
+        obs_a = specialised_exponents([c.observer.a for c in cases], fal)
+        ctl_a = specialised_exponents([c.controller.a for c in cases], fal)
+        spec = sorted(set(obs_a) | set(ctl_a), reverse=True)
+        note = ("generic pow" if not spec else
+                "pow-free fal for a = " + ", ".join("1" if a == 1 else "1/3" for a in spec) + ", pow otherwise")
+        subs = {"P": P, "PU": P.upper(), "api_version": API_VERSION, "version": __version__, "scenario": sc.name,
+                "default_case": default_case, "cases": ",\n".join(rows), "name_len": max(map(len, names)) + 1,
+                "case_list": ", ".join(names), "real": real, "f": "f" if real == "float" else "", "fal": fal,
+                "huge": "HUGE_VALF" if real == "float" else "HUGE_VAL", "fal_note": note,
+                "obs_gain": gain_code(P, real, "g", "e", "o->a", "o->eps", obs_a),
+                "ctl_gain": gain_code(P, real, "g", "e", "c->a", "c->eps", ctl_a)}
+        casadi_files = export_casadi(sc, stage / "casadi", P, Ts)
+        subs["casadi_list"] = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
+        (stage / f"{P}_fal.h").write_text(fal_header(P, real))
+        files = {f"{P}.h": templates.HEADER, f"{P}.c": templates.SOURCE, "example_client.c": templates.CLIENT,
+                 "bench.c": templates.BENCH, "Makefile": templates.MAKEFILE, "README.md": templates.README}
+        for name, tpl in files.items():
+            (stage / name).write_text(tpl.substitute(subs))
+        _install(stage, out)
     return {"prefix": P, "files": sorted([kc, kh, f"{P}_fal.h", *files]), "casadi": sorted(casadi_files),
             "default_case": default_case, "Ts": Ts, "real": real, "fal": fal, "specialised": spec}
 
@@ -136,3 +145,65 @@ def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float) -> dict:
         save(step, f"sample_step_{case.name}.casadi",
              f"case {case.name}: one sample of the digital loop at Ts = {Ts:g} s (c, t, n, qstep) -> (c_next, out)")
     return made
+
+
+def _fs_error(out: Path, exc: OSError) -> ConfigError:
+    return ConfigError(f"codegen --out = {str(out)!r} is not writable: {exc.strerror or exc} "
+                       f"({exc.filename or out})")
+
+
+@contextmanager
+def _staging(out: Path):
+    """A fresh folder to write into: inside ``out`` when it exists (the same filesystem even if it
+    is a mount point), else beside it; removed afterwards, whatever happened."""
+    try:
+        if out.exists():
+            if not os.access(out, os.W_OK | os.X_OK):
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(out))
+            stage = Path(tempfile.mkdtemp(prefix=".codegen-", dir=out))
+        else:
+            # the nearest existing ancestor must be a folder (mkdir would say "File exists")
+            near = next(d for d in out.parents if d.exists())
+            if not near.is_dir():
+                raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(near))
+            out.parent.mkdir(parents=True, exist_ok=True)
+            stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.codegen-", dir=out.parent))
+    except OSError as exc:
+        raise _fs_error(out, exc) from None
+    try:
+        yield stage
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _check_targets(out: Path, rels) -> None:
+    """ConfigError if a generated file cannot replace what is at its place in ``out``: a folder where
+    a file goes, or a file where a folder goes (``casadi``)."""
+    for rel in rels:
+        dest = out / rel
+        for d in reversed(dest.relative_to(out).parents[:-1]):
+            if (out / d).exists() and not (out / d).is_dir():
+                raise ConfigError(f"codegen --out = {str(out)!r}: {str(out / d)!r} is a file where the generated "
+                                  f"folder {str(d)!r} goes; remove or rename it")
+        if dest.is_dir() and not dest.is_symlink():
+            raise ConfigError(f"codegen --out = {str(out)!r}: {str(dest)!r} is a folder where a generated file goes; "
+                              f"remove or rename it")
+
+
+def _install(stage: Path, out: Path) -> None:
+    """Move the staged files into ``out``: the whole folder by one rename when ``out`` is absent,
+    else file by file (``--force`` overwrites the generated files and leaves the others)."""
+    try:
+        if not out.exists():
+            umask = os.umask(0)
+            os.umask(umask)
+            stage.chmod(0o777 & ~umask)           # mkdtemp's 0700 is not what a user's mkdir makes
+            os.rename(stage, out)
+            return
+        rels = sorted(p.relative_to(stage) for p in stage.rglob("*") if not p.is_dir())
+        _check_targets(out, rels)
+        for rel in rels:
+            (out / rel).parent.mkdir(exist_ok=True)
+            os.replace(stage / rel, out / rel)
+    except OSError as exc:
+        raise _fs_error(out, exc) from None
