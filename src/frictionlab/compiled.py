@@ -25,11 +25,11 @@ load). The mode of a directory that exists is never changed: one that is group- 
 world-writable, owned by another user, a symlink or not a directory is not used (one warning,
 then the virtual machine, as without a compiler); point the variable at a path of its own. A
 ``.build-*`` folder or ``.tmp-*`` file older than ``STALE_S`` (left by a compile that was killed)
-is removed by the next build. Entry key: SHA-256 of f's serialised form, the derivatives, the CasADi version, the
-compiler (path and ``--version``) and the flags. Each entry is ``<key>.so`` and a sidecar
-``<key>.json`` holding the key and the library's SHA-256, written after the library; both are
-written to a temporary file and renamed into place, under a per-key lock (``fcntl.flock``), so
-concurrent processes never see half a file. An entry is loaded only if its sidecar names this key
+is removed by the next build. Entry key: SHA-256 of f's serialised form, the derivatives, the
+CasADi version, the compiler (path and ``--version``) and the flags. Each entry is ``<key>.so``
+and a sidecar ``<key>.json`` holding the key and the library's SHA-256, written after the
+library; both are written to a temporary file and renamed into place, under a per-key lock
+(``fcntl.flock``), so concurrent processes never see half a file. An entry is loaded only if its sidecar names this key
 and the library's checksum matches; a corrupt, truncated or foreign entry is rebuilt.
 
 No C compiler (``$CC`` or ``cc`` not found, or the compile fails): ``compiled`` returns f itself
