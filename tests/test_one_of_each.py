@@ -89,3 +89,28 @@ def test_markdown_table_of_a_frame_keeps_its_columns():
     df = pd.DataFrame({"case": ["p", "q"], "runs": [3, 4], "median": [0.5, float("nan")]})
     assert markdown_table(df, None, {"median": "{:.2f}"}, default="{}", nan="-").splitlines() == [
         "| case | runs | median |", "|---|---|---|", "| p | 3 | 0.50 |", "| q | 4 | - |"]
+
+
+def test_atomic_writer_replaces_whole_or_not_at_all(tmp_path):
+    from frictionlab.files import atomic_file, atomic_write
+
+    dest = tmp_path / "model.toml"
+    atomic_write(dest, "old\n")
+    with pytest.raises(RuntimeError):
+        with atomic_file(dest, durable=True) as fh:
+            fh.write(b"half of the new")
+            raise RuntimeError("killed half-way")
+    assert dest.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["model.toml"]
+    other = tmp_path / "tmp"
+    other.mkdir()
+    atomic_write(dest, b"new\n", tmp_dir=other, durable=True)
+    assert dest.read_bytes() == b"new\n" and not any(other.iterdir())
+
+
+def test_every_atomic_write_goes_through_the_one_writer():
+    """No module renames a temporary file onto its destination by itself (one writer, issue 20)."""
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "src" / "frictionlab"
+    own = {p.relative_to(src).as_posix() for p in src.rglob("*.py") if "mkstemp(" in p.read_text()}
+    assert own == {"files.py"}

@@ -55,6 +55,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from .files import TMP_PREFIX, atomic_write
+
 __all__ = ["compiled", "cache_dir", "compiler", "FLAGS", "COUNTS"]
 
 #: Compiler flags: optimised, position independent, and no contraction of a*b+c into an FMA, so
@@ -114,7 +116,7 @@ def _remove_stale(d: Path) -> None:
     older than STALE_S (a live build's are younger; removal races with nothing that is still running)."""
     now = time.time()
     for p in d.iterdir():
-        if not p.name.startswith((".build-", ".tmp-")):
+        if not p.name.startswith((".build-", TMP_PREFIX)):
             continue
         try:
             st = p.lstat()
@@ -193,19 +195,6 @@ def _valid(so: Path, side: Path, key: str) -> bool:
         return False
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _build(fs: list[ca.Function], cmd: list[str], d: Path, so: Path, side: Path, key: str) -> None:
     """Generate, compile (in a private temporary folder) and install library then sidecar."""
     with tempfile.TemporaryDirectory(dir=d, prefix=".build-") as tmp:
@@ -219,8 +208,8 @@ def _build(fs: list[ca.Function], cmd: list[str], d: Path, so: Path, side: Path,
                               capture_output=True, text=True, timeout=600)
         if proc.returncode != 0:
             raise OSError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-500:]}")
-        _write_atomic(so, out.read_bytes())
-    _write_atomic(side, json.dumps({"key": key, "sha256": _sha256(so), "name": fs[0].name()}).encode())
+        atomic_write(so, out.read_bytes())
+    atomic_write(side, json.dumps({"key": key, "sha256": _sha256(so), "name": fs[0].name()}).encode())
 
 
 def _fallback(f: ca.Function, reason: str) -> ca.Function:

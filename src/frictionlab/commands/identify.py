@@ -24,7 +24,7 @@ def run(args):
     from ..ident.identify import PENALISED_NOTE, identify
     from ..ident.logs import read_log
     from ..ident.model_toml import model_text
-    from ..ident.logs import atomic_write
+    from ..files import atomic_write
     from ..ident.params import PARAM_NAMES, parse_fix
 
     fixed = parse_fix(args.fix)

@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
+from ..files import atomic_write
 from ..model.plant import Plant
 from ..sampled.loop import check_noise_std, encoder_step
-from .logs import KINDS, Log, atomic_write
+from .logs import KINDS, Log
 from .params import PARAM_NAMES, plant_vector
 from .runner import run
 

@@ -12,7 +12,6 @@ import io
 import itertools
 import math
 import os
-import tempfile
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
+from ..files import atomic_write
 
 COLUMNS = ("t", "y", "u")
 KINDS = ("stribeck", "presliding", "excitation")
@@ -250,21 +250,6 @@ def log_text(log: Log) -> str:
     for row in zip(log.t, log.y, log.u):
         buf.write(",".join(repr(float(v)) for v in row) + "\n")
     return buf.getvalue()
-
-
-def atomic_write(path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_log(log: Log, path) -> None:

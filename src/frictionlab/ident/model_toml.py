@@ -8,7 +8,7 @@ lands at --out is a scenario every command accepts, or nothing.
 import re
 
 from .. import scenario as scen
-from .logs import atomic_write
+from ..files import atomic_write
 from .params import PARAM_NAMES, UNITS
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.]+)\s*\]?\]\s*(#.*)?$")

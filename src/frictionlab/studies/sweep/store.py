@@ -32,6 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ...errors import ConfigError, DataWarning
+from ...files import atomic_file, atomic_write, fsync_dir
 from .execute import METRICS
 
 # Format 2 adds "batches" {file name: row count}, written before the batch; a format-1 manifest
@@ -72,14 +73,6 @@ def schema(axis_paths, plan_rows) -> pa.Schema:
     return pa.schema([*FIXED_FRONT, *axes, *FIXED_BACK, *[(m, pa.float64()) for m in METRICS]])
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 @contextlib.contextmanager
 def _naming(path: Path):
     """An OSError without a filename (a write on a full disk, pyarrow's) gets ``path``."""
@@ -93,23 +86,13 @@ def _naming(path: Path):
 
 def atomic_write_table(table: pa.Table, dest: Path, tmp_dir: Path) -> None:
     """Write ``table`` to ``dest`` so that ``dest`` is either absent or complete."""
-    tmp = tmp_dir / f"{uuid.uuid4().hex}.parquet"
-    with _naming(dest), open(tmp, "wb") as fh:
+    with _naming(dest), atomic_file(dest, tmp_dir=tmp_dir, durable=True) as fh:
         pq.write_table(table, fh, write_page_checksum=True)  # CRCs: damaged pages fail to read
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, dest)
-    _fsync_dir(dest.parent)
 
 
 def atomic_write_text(text: str, dest: Path, tmp_dir: Path) -> None:
-    tmp = tmp_dir / f"{uuid.uuid4().hex}.txt"
-    with _naming(dest), open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, dest)
-    _fsync_dir(dest.parent)
+    with _naming(dest):
+        atomic_write(dest, text, tmp_dir=tmp_dir, durable=True)
 
 
 def read_manifest(out: Path) -> dict:
@@ -271,7 +254,7 @@ class Store:
                     dest = quarantine / f"{path.stem}-{uuid.uuid4().hex[:8]}{path.suffix}"
                 os.replace(path, dest)
                 _warn(f"batch {path.name} is damaged or foreign ({why}): moved to {str(dest)!r}; its runs run again")
-            _fsync_dir(self.runs)
+            fsync_dir(self.runs)
         now = {p.name: t.num_rows for p, t in sound}
         if now != entries:  # quarantined, never finished (killed before the rename) or format 1
             self._manifest.update(format=FORMAT, batches=now)
