@@ -32,7 +32,7 @@ TARGET = 0.10
 #: mutmut leaves alone (it skips decorated functions, and loop_model is functools-cached).
 TABLE = [
     ("lugre_known: − k·e → + k·e",
-     [("src/frictionlab/observers/lugre_known.py", "/ stribeck(fr, v) * zhat - obs.k * e", "/ stribeck(fr, v) * zhat + obs.k * e")]),
+     [("src/frictionlab/observers/lugre_known.py", "bristle_rate(fr, zhat, v) - obs.k * e", "bristle_rate(fr, zhat, v) + obs.k * e")]),
     ("eso: + x̂₃ → − x̂₃ in dv̂/dt",
      [("src/frictionlab/observers/eso.py", "u / m + xhat[2] - l2 * g", "u / m - xhat[2] - l2 * g")]),
     ("fal: exponent (a−1) → (a−1)/2", [("src/frictionlab/observers/fal.py", "fmax(ca.fabs(e), eps) ** (a - 1)",
