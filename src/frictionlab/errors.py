@@ -5,12 +5,15 @@ so a user can fix the input without reading the source.
 
 Exit statuses of the ``frictionlab`` command: 0 done; EXIT_ERROR (2) bad input or a failed
 integration, one line on stderr; EXIT_ALL_FAILED (3) a sweep in which every run failed (its
-table and summary are written); EXIT_DIVERGED (4) ``simulate``: a case diverged.
+table and summary are written); EXIT_DIVERGED (4) ``simulate``: a case diverged; EXIT_NOT_IMPROVED
+(5) ``tune``: the tuned gains are not better than the scenario's on the objective, so ``--out``
+was not written (``--force`` writes it).
 """
 
 EXIT_ERROR = 2
 EXIT_ALL_FAILED = 3
 EXIT_DIVERGED = 4
+EXIT_NOT_IMPROVED = 5
 
 
 class ConfigError(ValueError):

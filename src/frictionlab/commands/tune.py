@@ -5,7 +5,8 @@ import math
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import EXIT_NOT_IMPROVED, ConfigError
+from ..files import atomic_write
 from ..tuning import tune
 
 
@@ -26,7 +27,10 @@ def register(sub):
     p.add_argument("--noise-weight", type=float, default=0.0,
                    help="weight W on the mean square error of the sampled loop with the scenario's [sampling] "
                         "noise and encoder (seeded); needs [sampling] (default 0: off)")
-    p.add_argument("--out", type=Path, help="write the tuned scenario TOML here")
+    p.add_argument("--out", type=Path, help="write the tuned scenario TOML here (not when the result is no better "
+                                            "than the scenario's gains on the objective: status not_improved, "
+                                            f"exit status {EXIT_NOT_IMPROVED}; --force writes it anyway)")
+    p.add_argument("--force", action="store_true", help="write --out even when the status is not_improved")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -54,20 +58,32 @@ def run(args):
                seed=args.seed, effort_weight=args.effort_weight, noise_weight=args.noise_weight,
                starts=args.starts, max_iter=args.max_iter,
                progress=progress)
-    if args.out is not None:
-        args.out.write_text(res.toml)
     s = res.summary()
+    refused = s["status"] == "not_improved" and not args.force
+    if args.out is not None and not refused:
+        atomic_write(args.out, res.toml)
     if args.json:
         print(json.dumps(_finite(s)))
-        return 0
+        return _refused(args, s) if refused else 0
     print(f"{'parameter':<32}{'before':>14}{'after':>14}")
     for k, v in s["params"].items():
         print(f"{k:<32}{v['before']:>14.6g}{v['after']:>14.6g}")
-    print(f"rms {s['rms_before_rad']:.6g} -> {s['rms_after_rad']:.6g} rad; status {s['status']}, "
-          f"{s['iterations']} iterations, {s['wall_s']:.1f} s; gradient check {s['gradient_check']:.3g}")
+    print(f"rms {s['rms_before_rad']:.6g} -> {s['rms_after_rad']:.6g} rad; status {s['status']} "
+          f"({s['method']}: Ipopt {s['optimiser_status']}), {s['iterations']} iterations, {s['evaluations']} "
+          f"evaluations, {s['wall_s']:.1f} s; gradient check {s['gradient_check']:.3g}")
     print(f"{'held-out run':<24}{'before':>12}{'after':>12}")
     for k, v in s["validation"].items():
         print(f"{k:<24}{v['before']:>12.5g}{v['after']:>12.5g}{'  rises' if k in s['overfitting'] else ''}")
+    if refused:
+        return _refused(args, s)
     if args.out is not None:
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
+
+
+def _refused(args, s) -> int:
+    """The result is no better than the scenario's gains: say so (and that --out was not written)."""
+    print(f"frictionlab tune: status not_improved: the objective's RMS {s['objective_rms_after_rad']:.6g} rad is not "
+          f"below the scenario's gains' {s['objective_rms_before_rad']:.6g} rad"
+          + (f"; {args.out} not written (--force writes it)" if args.out is not None else ""), file=sys.stderr)
+    return EXIT_NOT_IMPROVED

@@ -120,11 +120,12 @@ def constraint_function(space: sp.Space, case, Ts) -> ca.Function:
     return ca.Function("g", [th], [g], ["theta"], ["g"])
 
 
-def start_points(space: sp.Space, gfun: ca.Function, opts: Options) -> list[np.ndarray]:
-    """The scenario's gains, then seeded log-uniform perturbations inside the bounds that
-    satisfy the constraints."""
+def start_points(space: sp.Space, gfun: ca.Function, opts: Options, first=None) -> list[np.ndarray]:
+    """``first`` (default: the scenario's gains), then seeded log-uniform perturbations around it
+    inside the bounds that satisfy the constraints."""
     rng = np.random.default_rng(opts.seed)
-    lo, hi, th0 = np.array(space.lower), np.array(space.upper), space.theta0
+    lo, hi = np.array(space.lower), np.array(space.upper)
+    th0 = space.theta0 if first is None else np.asarray(first, dtype=float)
     pts = [np.clip(th0, lo, hi)]
     tries = 0
     while len(pts) < opts.starts:
@@ -135,8 +136,10 @@ def start_points(space: sp.Space, gfun: ca.Function, opts: Options) -> list[np.n
     return pts
 
 
-def multistart(evaluator, space: sp.Space, case, opts: Options, *, scale: float, progress=None) -> list[Start]:
-    """Run Ipopt from every start; returns every start (failed ones with status and error)."""
+def multistart(evaluator, space: sp.Space, case, opts: Options, *, scale: float, progress=None,
+               first=None) -> list[Start]:
+    """Run Ipopt from every start (``start_points``); returns every start (failed ones with
+    status and error)."""
     n = len(space.names)
     gfun = constraint_function(space, case, opts.Ts)
     F = _Objective(evaluator, n, scale)
@@ -151,7 +154,7 @@ def multistart(evaluator, space: sp.Space, case, opts: Options, *, scale: float,
              "ipopt.max_soc": 0, "ipopt.accept_after_max_steps": 2}
     solver = ca.nlpsol("tune", "ipopt", nlp, ipopt)
     starts = []
-    for i, th_start in enumerate(start_points(space, gfun, opts)):
+    for i, th_start in enumerate(start_points(space, gfun, opts, first)):
         t0 = time.perf_counter()
         first = len(evaluator.history)
         try:
@@ -186,6 +189,19 @@ def _best_seen(history, gfun, space: sp.Space):
         th, J = history[-1]
         return th, J, False
     return best_pt[0], best_pt[1], True
+
+
+#: Ipopt's statuses of a solved problem; any other ends a start early (iteration cap, restoration
+#: failure, a step too small), which ``outcome`` reports as the budget being used up.
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def outcome(top: Start, objective_start: float) -> str:
+    """``converged`` / ``budget_exhausted`` / ``not_improved``: the last when the best point is not
+    below the objective at the scenario's own gains, whatever the optimiser says."""
+    if not top.objective < objective_start:
+        return "not_improved"
+    return "converged" if top.status in CONVERGED else "budget_exhausted"
 
 
 def best(starts: list[Start]) -> Start:

@@ -123,6 +123,21 @@ def bandwidth_start(case) -> list[float]:
     return [float(wo), float(wc)]
 
 
+def bandwidth_candidates(case) -> list[list[float]]:
+    """Every (ω_o, ω_c) the bandwidth rule offers for the case's gains: each single-coefficient
+    match (ω_o from l1/3, sqrt(l2/3), l3^(1/3); ω_c from sqrt(kp·ε^(a−1)/m), kd/(2m)) and their
+    geometric means (``bandwidth_start``), every observer match with every controller match.
+    They differ by up to 8x for the paper's gains, and J differs by orders of magnitude."""
+    c = case.controller
+    wcs = [float(np.sqrt(c.kp * c.eps ** (c.a - 1) / c.m)), float(c.kd / (2 * c.m))]
+    wcs = [w for w in wcs if w > 0] + [bandwidth_start(case)[-1]]
+    if case.observer is None:
+        return [[w] for w in wcs]
+    o = case.observer
+    wos = [o.l1 / 3, float(np.sqrt(o.l2 / 3)), o.l3 ** (1 / 3), bandwidth_start(case)[0]]
+    return [[float(wo), wc] for wo in wos for wc in wcs]
+
+
 def make_space(raw: dict, case, case_name: str, params: str | None, *, bandwidth: bool) -> Space:
     okey, ckey = case_keys(raw, case_name)
     if bandwidth:
