@@ -304,3 +304,27 @@ def test_a_failure_while_generating_leaves_the_target_as_it_was(tmp_path, monkey
     assert stat.S_IMODE((tmp_path / "new").stat().st_mode) == 0o777 & ~umask     # not mkdtemp's 0700
     assert sorted(_tree(tmp_path / "new")) == sorted([*info["files"], "casadi",
                                                       *(f"casadi/{n}" for n in info["casadi"])])
+
+
+def test_a_killed_codegens_staging_folder_is_removed_by_the_next_one(tmp_path):
+    """SIGKILL leaves the hidden staging folder (nothing runs at a kill); the next codegen into
+    the same place removes those older than a generation may live (compiled.STALE_S) and keeps a
+    younger one (a codegen that may still be running)."""
+    import os
+
+    from frictionlab.compiled import STALE_S
+    from frictionlab.codegen.generate import generate
+
+    out = tmp_path / "drive"
+    out.mkdir()
+    old, young = out / ".codegen-dead", out / ".codegen-live"
+    beside = tmp_path / ".new.codegen-dead"
+    for d in (old, young, beside):
+        d.mkdir()
+        (d / "paper_kernels.c").write_text("half")
+    for d, age in ((old, STALE_S + 60), (young, 60), (beside, STALE_S + 60)):
+        t = os.stat(d).st_mtime - age
+        os.utime(d, (t, t))
+    generate(SC, out, force=True)
+    generate(SC, tmp_path / "new")
+    assert not old.exists() and young.exists() and not beside.exists()

@@ -50,12 +50,11 @@ import shutil
 import stat
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import casadi as ca
 
-from .files import TMP_PREFIX, atomic_write
+from .files import TMP_PREFIX, atomic_write, remove_stale
 
 __all__ = ["compiled", "cache_dir", "compiler", "FLAGS", "COUNTS"]
 
@@ -114,20 +113,7 @@ STALE_S = 3600.0
 def _remove_stale(d: Path) -> None:
     """Remove what killed builds left in ``d``: ``.build-*`` folders and ``.tmp-*`` files of ours
     older than STALE_S (a live build's are younger; removal races with nothing that is still running)."""
-    now = time.time()
-    for p in d.iterdir():
-        if not p.name.startswith((".build-", TMP_PREFIX)):
-            continue
-        try:
-            st = p.lstat()
-            if st.st_uid != os.getuid() or now - st.st_mtime < STALE_S:
-                continue
-            if stat.S_ISDIR(st.st_mode):
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink()
-        except OSError:
-            continue
+    remove_stale(d, (".build-", TMP_PREFIX), STALE_S)
 
 
 def compiler() -> list[str] | None:

@@ -9,7 +9,10 @@ itself survives a power loss (the sweep store's batches, which a resume trusts).
 
 import contextlib
 import os
+import shutil
+import stat
 import tempfile
+import time
 from pathlib import Path
 
 #: Prefix of the temporary files: ``compiled``'s clean-up removes stale ones by it.
@@ -49,3 +52,27 @@ def atomic_write(dest, data: str | bytes, *, tmp_dir=None, durable: bool = False
     """Write ``data`` (text as UTF-8) to ``dest`` atomically (``atomic_file``)."""
     with atomic_file(dest, tmp_dir=tmp_dir, durable=durable) as fh:
         fh.write(data.encode() if isinstance(data, str) else data)
+
+
+def remove_stale(folder: Path, prefixes: tuple, age_s: float) -> None:
+    """Remove the files and folders in ``folder`` whose names start with one of ``prefixes``, that
+    this user owns and that are older than ``age_s``: what a killed writer left (a live writer's
+    are younger). Errors are ignored: another process may remove the same entry."""
+    now = time.time()
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return
+    for p in entries:
+        if not p.name.startswith(prefixes):
+            continue
+        try:
+            st = p.lstat()
+            if st.st_uid != os.getuid() or now - st.st_mtime < age_s:
+                continue
+            if stat.S_ISDIR(st.st_mode):
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink()
+        except OSError:
+            continue

@@ -12,8 +12,10 @@ from pathlib import Path
 import casadi as ca
 
 from .. import __version__
+from ..compiled import STALE_S
 from ..controllers.pd import control_function
 from ..errors import ConfigError
+from ..files import remove_stale
 from ..loop.closed import closed_loop_model
 from ..model.plant import plant_function
 from ..observers.eso import eso_function
@@ -160,6 +162,7 @@ def _staging(out: Path):
         if out.exists():
             if not os.access(out, os.W_OK | os.X_OK):
                 raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(out))
+            remove_stale(out, (".codegen-",), STALE_S)  # what a killed codegen left
             stage = Path(tempfile.mkdtemp(prefix=".codegen-", dir=out))
         else:
             # the nearest existing ancestor must be a folder (mkdir would say "File exists")
@@ -167,6 +170,7 @@ def _staging(out: Path):
             if not near.is_dir():
                 raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(near))
             out.parent.mkdir(parents=True, exist_ok=True)
+            remove_stale(out.parent, (f".{out.name}.codegen-",), STALE_S)
             stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.codegen-", dir=out.parent))
     except OSError as exc:
         raise _fs_error(out, exc) from None
