@@ -173,7 +173,7 @@ def test_casadi_exports_round_trip(gen):
     for name in CASES:
         f = ca.Function.load(str(out / "casadi" / f"sample_step_{name}.casadi"))
         g = sample_step_function(SC.plant, SC.reference, SC.case(name), Ts=TS)
-        c = np.array([0.01, 0.2, 1e-4, 0, 0, 0.0, 0.1, -10.0, 0.05, 0.05])
+        c = np.array([0.01, 0.2, 1e-4, 0, 0, 0.0, 0.1, -10.0, 0.05, 0.05, 0.3, 0.01])  # CARRY_NAMES
         for a, b in zip(f(c, 0.3, 0.0, 0.0), g(c, 0.3, 0.0, 0.0)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert (out / "casadi" / f"closed_loop_{name}.casadi").is_file()

@@ -449,3 +449,22 @@ def lugre_ref_np(fr, z, v):
     g = fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(v / fr.vs) ** 2)
     zdot = v - fr.sigma0 * abs(v) * z / g
     return zdot, fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+
+
+def test_rms_torque_rate_against_the_closed_form_derivative():
+    """The continuous loop's RMS torque rate is sqrt(∫(du/dt)² dt / T) from differences of the
+    applied torque over dt_out. Against u' = −mRΩ³cos(Ωt) − kp·e0·ω·sin(ωt) of the oscillation
+    above, integrated by quad: a difference quotient is u' at the interval's middle to
+    O((ω·dt)²/24) = 3e-5 relative at dt = 1 ms, and the mean over intervals is the midpoint rule
+    of the integral; 2e-4 leaves room for both and catches a missing 1/dt or √ (orders off)."""
+    from scipy.integrate import quad
+
+    T, dt = 2.0, 1e-3
+    plant = Plant(m=M, friction=NO_FRICTION)
+    case = Case("osc", PD(kp=KP, kd=0.0, m=M, feedforward=True))
+    res = simulate(plant, Sine(amplitude=R, frequency=FREQ), case, horizon=Horizon(T, dt),
+                   tol=Tolerances(rtol=1e-12, atol=1e-14), x0=[-E0, R * 2 * math.pi * FREQ, 0.0])
+    w, W = math.sqrt(KP / M), 2 * math.pi * FREQ
+    du2 = quad(lambda t: (-M * R * W**3 * math.cos(W * t) - KP * E0 * w * math.sin(w * t)) ** 2, 0, T, limit=500)[0]
+    assert res.metrics["rms_torque_rate_Nm_per_s"] == pytest.approx(math.sqrt(du2 / T), rel=2e-4)
+    assert res.metrics["saturated_fraction"] == 0.0

@@ -94,7 +94,7 @@ def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Hor
     tgrid = structure.grid()
     Xg = out["X"]
     xr, vr, u, force, xh, vh, Fh = out["Y"]
-    metrics = tracking_metrics(tgrid, xr - Xg[0], u, np.array([out["ise"], out["effort"]]))
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, np.array([out["ise"], out["effort"]]), u_max=actuator.u_max)
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=xh, vhat=vh, Fhat=Fh,
                      u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall,
                      build_wall_s=build_wall)

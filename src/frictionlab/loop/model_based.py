@@ -74,6 +74,6 @@ def simulate_model_based(plant: Plant, ref: Reference, case: ModelBasedCase, *, 
     tgrid = horizon.grid()
     Xg, Y, integrals, wall, stats = integrate_loop(case.name, t, X, xdot, quad, outputs, scale, tgrid, tol, x0)
     xr, vr, u, force, fhat = Y
-    metrics = tracking_metrics(tgrid, xr - Xg[0], u, integrals)
+    metrics = tracking_metrics(tgrid, xr - Xg[0], u, integrals, u_max=actuator.u_max)
     return SimResult(case=case.name, t=tgrid, x=Xg[0], v=Xg[1], z=Xg[2], xhat=Xg[0], vhat=Xg[1], Fhat=fhat,
                      u=u, F=force, xr=xr, vr=vr, metrics=metrics, stats=stats, sim_wall_s=wall)

@@ -83,14 +83,31 @@ def _finite_or_none(v: float):
     return None if v != v else float(v)
 
 
-def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, quad_final: np.ndarray) -> dict:
+def tracking_metrics(t: np.ndarray, e: np.ndarray, u: np.ndarray, quad_final: np.ndarray, *,
+                     u_max: float = math.inf, rate_integral: float | None = None,
+                     saturated_time: float | None = None) -> dict:
     """Metrics: RMS of e per eq. (8) from the CVODES quadrature of e² (not from grid samples),
-    max |e| and max |u| on the output grid, and the control effort ∫u² dt."""
+    max |e| and max |u| on the output grid, the control effort ∫u² dt, the RMS torque rate
+    sqrt(∫(du/dt)² dt / T) and the fraction of the time in saturation.
+
+    The sampled loop passes its own ∫(du/dt)² dt (per-sample differences of the applied torque
+    over Ts, from rest) and time in saturation (samples whose command exceeds u_max, times Ts);
+    in continuous time both come from the output grid: differences of the applied torque over
+    dt_out, and the grid points where |u| has reached u_max."""
     T = t[-1] - t[0]
     ise, effort = float(quad_final[0]), float(quad_final[1])
+    if rate_integral is None:
+        rate = np.diff(u) / np.diff(t) if u.size > 1 else np.zeros(1)
+        rms_rate = float(np.sqrt(np.mean(rate**2)))
+    else:
+        rms_rate = float(np.sqrt(max(rate_integral, 0.0) / T))
+    if saturated_time is None:
+        saturated = float(np.mean(np.abs(u) >= u_max * (1 - 1e-12))) if math.isfinite(u_max) else 0.0
+    else:
+        saturated = float(saturated_time / T)
     return {"rms_rad": float(np.sqrt(max(ise, 0.0) / T)), "max_abs_error_rad": float(np.max(np.abs(e))),
             "rms_torque_Nm": float(np.sqrt(max(effort, 0.0) / T)), "max_abs_torque_Nm": float(np.max(np.abs(u))),
-            "effort_N2m2s": effort}
+            "effort_N2m2s": effort, "rms_torque_rate_Nm_per_s": rms_rate, "saturated_fraction": saturated}
 
 
 # A loop diverged when its error leaves a bound far above anything a working loop shows: the

@@ -179,7 +179,8 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     # The last column is sample N's output; its torque acts after the horizon: keep the one before.
     if n_blocks > 1:
         o["u"][-1] = o["u"][-2]
-    metrics = tracking_metrics(tg, o["xr"] - o["x"], o["u"], np.array([o["ise"][-1], o["effort"][-1]]))
+    metrics = tracking_metrics(tg, o["xr"] - o["x"], o["u"], np.array([o["ise"][-1], o["effort"][-1]]),
+                               rate_integral=o["rate_sq"][-1], saturated_time=o["t_sat"][-1])
     stats = {"samples": N, "substeps": s.nsub, "stride": stride, "padded_samples": n_pad,
              "us_per_sample": 1e6 * wall / n_pad, "sim_cpu_s": cpu, "build_reference_s": t_ref,
              "compiled": int(_is_compiled(chunk))}

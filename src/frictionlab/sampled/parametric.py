@@ -45,8 +45,10 @@ from .plant_step import H_MAX, rk4_step, substeps
 
 #: Order of the sampled loop's parameter vector: the loop's PARAM_NAMES and the ZOH gains Lc.
 SAMPLED_PARAM_NAMES = PARAM_NAMES + ("observer.lc1", "observer.lc2", "observer.lc3")
-CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending")
-OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort")
+#: rate_sq: ∫(du/dt)² dt of the applied torque, per-sample differences over Ts (from rest);
+#: t_sat: the time [s] the command spent beyond u_max. Both accumulate like the quadratures.
+CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending", "rate_sq", "t_sat")
+OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort", "rate_sq", "t_sat")
 #: Most numbers the rows of one run may hold (reference, noise and outputs: 2·nsub + 17 per
 #: sample at most), 1.6 GB: 9.5 million samples at 10 kHz (16 min), 3.5 million at 1 kHz (58 min).
 MAX_ROW_NUMBERS = 200_000_000
@@ -142,15 +144,18 @@ def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
         est = ca.vertcat(xp[0], xp[1], 0)
         xh, vh, Fh = xp[0], xp[1], 0
     u_cmd = control_law(ca.vertcat(xr, vr, ar), est, pc)
+    t_sat = c[11]
     if s.saturates:
+        t_sat = t_sat + Ts * (ca.fabs(u_cmd) > P["actuator.u_max"])
         u_cmd = saturate(u_cmd, P["actuator.u_max"])
     target = u_pend if s.delay else u_cmd
     # The drive's output stage slews the torque it applies by at most rate_max·Ts per sample.
     u_apply = rate_limit_step(target, u_prev, P["actuator.rate_max"] * Ts) if s.rate_limited else target
     xp_next, q_next = rk4_step(plant, xp, q, u_apply, nodes, h, s.nsub)
     _, force = lugre(friction, xp[2], xp[1])
-    c_next = ca.vertcat(xp_next, q_next, xo_new, u_apply, u_cmd)
-    out = ca.vertcat(xr, vr, xp[0], xp[1], xp[2], y, xh, vh, Fh, u_apply, force, q[0], q[1])
+    rate_sq = c[10] + (u_apply - u_prev) ** 2 / Ts
+    c_next = ca.vertcat(xp_next, q_next, xo_new, u_apply, u_cmd, rate_sq, t_sat)
+    out = ca.vertcat(xr, vr, xp[0], xp[1], xp[2], y, xh, vh, Fh, u_apply, force, q[0], q[1], c[10], c[11])
     return c_next, out
 
 
