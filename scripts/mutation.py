@@ -53,6 +53,22 @@ TABLE = [
      [("src/frictionlab/loop/parametric.py", "        est = xo\n", "        est = ca.vertcat(xo[0], xp[1], xo[2])\n")]),
     ("parametric (hand): δ̂ scaled by Fs instead of Fs/m (accuracy only)",
      [("src/frictionlab/loop/parametric.py", "scale += [1.0, 1.0, friction.Fs / plant.m]", "scale += [1.0, 1.0, friction.Fs]")]),
+    # Issue 23: hand mutations of the packages added since, that survived the suite before
+    # tests/test_caught_mutations.py.
+    ("uncertainty (issue 23): covariance not scaled by the residual variance s²",
+     [("src/frictionlab/ident/uncertainty.py", "    C = s2 * Cth\n", "    C = Cth\n")]),
+    ("checks (issue 23): presliding resonance in rad/s, not Hz",
+     [("src/frictionlab/ident/checks.py", 'fr = math.sqrt(p["sigma0"] / p["m"]) / (2 * math.pi)',
+       'fr = math.sqrt(p["sigma0"] / p["m"])')]),
+    ("validate (issue 23): held-out draws seeded like the training draws",
+     [("src/frictionlab/tuning/validate.py", "plant_draws(sc.plant, draws, seed + HELD_OUT_OFFSET)",
+       "plant_draws(sc.plant, draws, seed)")]),
+    ("report (issue 23): compare's held-out draws seeded like the training draws",
+     [("src/frictionlab/tuning/report.py", "plant_draws(sc.plant, draws, seed + HELD_OUT_OFFSET)",
+       "plant_draws(sc.plant, draws, seed)")]),
+    ("store (issue 23): rows whose run_id is stored are written again",
+     [("src/frictionlab/studies/sweep/store.py", 'new = [r for r in rows if r["run_id"] not in self._done]',
+       "new = list(rows)")]),
 ]
 
 
@@ -122,10 +138,13 @@ def sample_names(status: dict[str, str], k: int, seed: int) -> list[str]:
     return chosen + sorted(n for n, st in status.items() if st in ("survived", "no tests", "suspicious"))
 
 
-def run_table(pytest_args: list[str]) -> int:
-    """Apply each table mutation alone to a scratch copy of the tree; the default suite must fail."""
+def run_table(pytest_args: list[str], rows: list[str] = ()) -> int:
+    """Apply each table mutation alone to a scratch copy of the tree; the default suite must fail.
+    ``rows``: substrings of the row names to run (all rows when empty)."""
     failures = 0
     for what, edits in TABLE:
+        if rows and not any(r in what for r in rows):
+            continue
         with tempfile.TemporaryDirectory(prefix="mut_table_") as tmp:
             dst = Path(tmp) / "tree"
             shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns("mutants", ".git", "results", "__pycache__",
@@ -165,9 +184,11 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of --sample")
     p.add_argument("--table", action="store_true", help="check the issue's hand mutations against the default suite")
     p.add_argument("--pytest-args", nargs="*", default=[], help="extra pytest arguments for --table (e.g. -x)")
+    p.add_argument("--row", action="append", default=[], metavar="TEXT",
+                   help="--table: only the rows whose name contains TEXT (repeatable)")
     args = p.parse_args(argv)
     if args.table:
-        return run_table(args.pytest_args)
+        return run_table(args.pytest_args, args.row)
     only = list(args.only)
     if args.sample:
         only = sample_names(results(), args.sample, args.seed)

@@ -1,0 +1,156 @@
+"""Tests for the hand mutations of issue 23 that survived the suite, each against a reference
+computed here independently of the code under test (numpy/scipy closed forms, a simulated
+signal of known frequency, the tuner's own training draws, a store written twice).
+scripts/mutation.py --table applies each mutation and expects these tests to fail."""
+
+import math
+import re
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import scipy.integrate as si
+import scipy.linalg as sla
+import scipy.stats as st
+
+from frictionlab.ident.checks import data_checks
+from frictionlab.ident.fit import FitResult
+from frictionlab.ident.logs import Log
+from frictionlab.ident.uncertainty import uncertainty
+from frictionlab.studies.sweep.store import Store
+
+
+def _linear_fit(J, G, sig_r, noise, seed):
+    """A FitResult for the linear least squares y = J·δ + e [rad] (δ: log-parameters, then one
+    log's initial state), subject to G·δ = 0, with its residuals at the constrained optimum; the
+    fit's Jacobian is that of the residuals in units of sig_r."""
+    rng = np.random.default_rng(seed)
+    n, q = J.shape
+    y = J @ rng.normal(size=q) + noise * rng.normal(size=n)
+    N = sla.null_space(G) if G.shape[0] else np.eye(q)
+    delta = N @ np.linalg.lstsq(J @ N, y, rcond=None)[0]
+    r = y - J @ delta
+    free = ("m", "sigma0", "sigma1")
+    params = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+    jac = {"nf": len(free), "K": 1, "first": [0], "Jr": J / sig_r, "Jg": G, "W": None, "sig_r": sig_r}
+    res = FitResult(params=params, free=free, status="evaluated", continuity="exact", iterations=0, success=True,
+                    wall_s=0.0, residuals=[r], x0=[np.zeros(3)], jac=jac)
+    return res, N, r
+
+
+@pytest.mark.parametrize("constrained", [False, True], ids=["unconstrained", "kkt_with_continuity"])
+def test_interval_width_is_t_times_s_times_sqrt_of_inverse_information(constrained):
+    """Closed form of the linear problem: cov = s²·N(NᵀJᵀJN)⁻¹Nᵀ (N: null space of the continuity
+    G, the identity without one), s² = |r|²/(n − p) with p the parameters and initial states,
+    interval = estimate ± t(0.975, n − p)·estimate·√cov_ii (log form). Noise 30x the residual
+    scale sig_r makes s²/sig_r² ~ 900: a covariance not scaled by s² is 30x too narrow."""
+    rng = np.random.default_rng(5)
+    n, nf = 40, 3
+    J = rng.normal(size=(n, nf + 3)) * [1.0, 3.0, 0.2, 1.0, 1.0, 1.0]
+    G = rng.normal(size=(1, nf + 3)) if constrained else np.zeros((0, nf + 3))
+    sig_r = 1e-3
+    res, N, r = _linear_fit(J, G, sig_r, noise=30 * sig_r, seed=6)
+    u = uncertainty(res)
+
+    dof = n - (nf + 3)
+    s2 = float(r @ r) / dof                                      # [rad²]
+    assert s2 > 100 * sig_r**2                                   # the scaling matters here
+    cov = s2 * (N @ np.linalg.inv(N.T @ J.T @ J @ N) @ N.T)[:nf, :nf]
+    t = st.t.ppf(0.975, dof)
+    assert u["dof"] == dof and u["t"] == pytest.approx(t, rel=1e-12)
+    assert u["s_rad"] == pytest.approx(math.sqrt(s2), rel=1e-9)
+    for i, k in enumerate(res.free):
+        est, e = res.params[k], u["params"][k]
+        half = t * est * math.sqrt(cov[i, i])
+        if e["identifiable"]:
+            assert e["std"] == pytest.approx(est * math.sqrt(cov[i, i]), rel=1e-6), k
+            assert (e["ci95_high"] - e["ci95_low"]) / 2 == pytest.approx(half, rel=1e-6), k
+        else:                                                    # flagged exactly when wider than ±100 %
+            assert half > est and e["ci95_high"] is None, k
+    assert any(u["params"][k]["identifiable"] for k in res.free)
+    d = np.sqrt(np.diag(cov))
+    np.testing.assert_allclose(u["correlation"]["matrix"], cov / np.outer(d, d), atol=2e-6)
+
+
+def _free_response_peak_hz(p: dict) -> float:
+    """Frequency [Hz] of the spectral peak of the presliding free response m·x'' = −σ0·x − σ1·x'
+    (bristles stuck), simulated with scipy and located by a zero-padded FFT."""
+    fs, T = 20_000.0, 2.0
+    sol = si.solve_ivp(lambda t, x: [x[1], -(p["sigma0"] * x[0] + p["sigma1"] * x[1]) / p["m"]], (0, T), [1e-5, 0.0],
+                       t_eval=np.arange(0, T, 1 / fs), rtol=1e-10, atol=1e-16)
+    spec = np.abs(np.fft.rfft(sol.y[0] * np.hanning(sol.t.size), n=2**22))
+    return float(np.fft.rfftfreq(2**22, 1 / fs)[np.argmax(spec)])
+
+
+def test_rate_check_uses_the_resonance_in_hz_of_a_simulated_free_response():
+    """Light bristle damping (σ1 = 0.01: ζ ≈ 0.006) puts the spectral peak at the undamped
+    √(σ0/m)/2π ≈ 53.3 Hz to 0.01 %. The check must quote that frequency (1 %) and judge a log
+    sampled at 1.5, 5 and 20 samples per period as below Nyquist, under 10, and fine; a resonance
+    taken in rad/s (6.28x) would call the 5x log below Nyquist."""
+    p = {"m": 0.0025, "sigma0": 280.0, "sigma1": 0.01, "sigma2": 0.0, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+    f_peak = _free_response_peak_hz(p)
+    assert 40 < f_peak < 70
+    verdicts = {}
+    for per_period in (1.5, 5.0, 20.0):
+        t = np.arange(200) / (per_period * f_peak)
+        log = Log(t=t, y=1e-5 * np.cos(2 * np.pi * f_peak * t), u=np.zeros_like(t), name=f"x{per_period}")
+        c = next(c for c in data_checks([log], p) if c["check"] == "rate_vs_resonance")
+        fr = float(re.search(r"sqrt\(sigma0/m\)/2pi = ([0-9.e+-]+) Hz", c["sentence"]).group(1))
+        assert fr == pytest.approx(f_peak, rel=0.01), c["sentence"]
+        verdicts[per_period] = (c["ok"], c["blind"])
+    assert verdicts == {1.5: (False, ["sigma0", "sigma1"]), 5.0: (False, []), 20.0: (True, [])}
+
+
+def test_held_out_friction_draws_are_disjoint_from_the_robust_tuners_draws(paper, monkeypatch):
+    """The draws the robust tuner trains on (captured from ``tune`` itself) and those ``validate``
+    and ``report.compare`` hold out must share no plant: "held-out" on training draws would
+    re-measure the training set."""
+    import importlib
+
+    from frictionlab.tuning import report
+    from frictionlab.tuning.validate import held_out_runs
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")     # the package exports tune, the function
+
+    class Captured(Exception):
+        pass
+
+    def capture(*args):
+        raise Captured(args[4])                                 # Problem(source, case, params, bandwidth, plants, ...)
+
+    monkeypatch.setattr(tune_mod, "Problem", capture)
+    for seed in (0, 7):
+        with pytest.raises(Captured) as got:
+            tune_mod.tune(paper, "npd_nl_rej", robust=8, seed=seed)
+        training = list(got.value.args[0])
+        assert len(training) == 8
+        held = [r["plant"] for r in held_out_runs(paper, seed=seed, draws=8) if "plant" in r]
+        assert len(held) == 8
+        assert not [p for p in held if p in training], seed
+        assert len({p.friction.Fc for p in held + training}) == 16    # not even one coordinate repeats
+
+        tasks = []
+        monkeypatch.setattr(report, "_map", lambda ts, workers: (tasks.extend(ts), [0.0] * len(ts))[1])
+        report.compare(paper, {"x": paper.case("npd_nl_rej")}, draws=8, seed=seed)
+        compared = [fr for _, _, fr in tasks if fr not in (None, "sampled")]
+        assert len(compared) == 8 and not [p for p in compared if p in training], seed
+
+
+def test_store_writes_a_requeued_run_once(tmp_path):
+    """A batch that finished twice (requeued after its worker was presumed dead) and a resumed
+    writer that meets stored rows again: each run_id is stored once, and write returns only
+    the rows it stored."""
+    schema = pa.schema([("run_id", pa.string()), ("rms_rad", pa.float64())])
+    spec = {"hash": "0" * 64}
+    rows = lambda *ids: [{"run_id": i, "rms_rad": float(len(i))} for i in ids]   # noqa: E731
+    with Store(tmp_path, spec) as s:
+        s.write_plan(rows("a", "b", "c"), schema)
+        assert [r["run_id"] for r in s.write(rows("a", "b"))] == ["a", "b"]
+        assert [r["run_id"] for r in s.write(rows("b", "c"))] == ["c"]
+        assert s.write(rows("a")) == []
+    with Store(tmp_path, spec) as s:                               # resumed: the stored ids are done
+        s.write_plan(rows("a", "b", "c", "d"), schema)
+        assert [r["run_id"] for r in s.write(rows("c", "d"))] == ["d"]
+    ids = pq.read_table(tmp_path / "runs").column("run_id").to_pylist()
+    assert sorted(ids) == ["a", "b", "c", "d"]
