@@ -1,17 +1,22 @@
-"""Mutation testing of the numerical core (issue 13): mutmut over model/, observers/,
-controllers/, loop/ and scenario.py with the fast test subset of ``[tool.mutmut]`` in
-pyproject.toml, and the score net of the equivalent mutants listed in docs/mutation.md.
+"""Mutation testing (issues 13 and 23): mutmut over the numerical core (model/, observers/,
+controllers/, loop/, scenario.py) with the fast test subset of ``[tool.mutmut]`` in
+pyproject.toml, over each package added since (ident/, tuning/, studies/sweep/, sampled/, ocp/,
+codegen/: ``PACKAGES``, each in its own scratch tree), and the score net of the equivalent
+mutants listed in docs/mutation.md.
 
     python scripts/mutation.py                 # run mutmut (niced), then print the score
     python scripts/mutation.py --results-only  # score of the last run (mutants/ folder)
     python scripts/mutation.py --only 'frictionlab.observers.*'   # one module (mutmut globs)
-    python scripts/mutation.py --table         # the issue's hand mutations vs the default suite
+    python scripts/mutation.py --package ocp --sample 60 --seed 0 --max-children 1
+                                               # a seeded sample of one package, 95 % bound
+    python scripts/mutation.py --table         # the hand mutations vs the default suite
 
 Slow (minutes to an hour on 2 cores): never part of the default test run or CI. Run it from the
 repository root.
 """
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -72,13 +77,116 @@ TABLE = [
 ]
 
 
+#: The packages added after the core (issue 23): per package, what mutmut mutates and the fast
+#: tests that cover it. Each runs in its own scratch copy (``--package``), so its "stats" run
+#: (mutmut's one traced pass over the selected tests) is that package's tests, not the suite's.
+PACKAGES = {
+    "sweep": (["src/frictionlab/studies/sweep/*"],
+              ["tests/test_sweep.py", "tests/test_sweep_parallel.py", "tests/test_sensitivity.py",
+               "tests/test_caught_mutations.py"]),
+    "ident": (["src/frictionlab/ident/*"],
+              ["tests/test_ident.py", "tests/test_ident_pipeline.py", "tests/test_caught_mutations.py"]),
+    "tuning": (["src/frictionlab/tuning/*"],
+               ["tests/test_tune.py", "tests/test_tune_noise.py", "tests/test_caught_mutations.py"]),
+    "sampled": (["src/frictionlab/sampled/*"],
+                ["tests/test_sampled.py", "tests/test_sampled_parametric.py", "tests/test_sampled_plant_step.py",
+                 "tests/test_sampled_study.py"]),
+    "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py"]),
+    "codegen": (["src/frictionlab/codegen/*"],
+                ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py"]),
+}
+#: Matches no mutant: ``mutmut run`` then generates the mutants and collects the stats, and stops.
+NO_MUTANT = "no.such.module.x_none__mutmut_0"
+
+
+def package_tree(name: str, workdir: Path) -> Path:
+    """A scratch copy of the tree whose [tool.mutmut] mutates package ``name`` with its tests."""
+    import tomllib
+
+    mutate, tests = PACKAGES[name]
+    dst = workdir / name
+    if not dst.is_dir():
+        shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns("mutants", ".git", "results", "__pycache__",
+                                                                  ".hypothesis", "*.egg-info", "build"))
+    # the current tests (a rerun re-tests named mutants against tests added since)
+    shutil.copytree(ROOT / "tests", dst / "tests", dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__"))
+    text = (ROOT / "pyproject.toml").read_text()
+    head, tail = text.split("[tool.mutmut]", 1)
+    rest = tail.split("\n[", 1)[1] if "\n[" in tail else ""
+    cfg = tomllib.loads("[tool.mutmut]" + tail.split("\n[", 1)[0])["tool"]["mutmut"]
+    cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests}
+    lines = ["[tool.mutmut]"] + [f"{k} = {json.dumps(v, ensure_ascii=False)}" for k, v in cfg.items()]
+    (dst / "pyproject.toml").write_text(head + "\n".join(lines) + "\n" + ("\n[" + rest if rest else ""))
+    return dst
+
+
+def mutmut(tree: Path, *args: str, check: bool = False) -> subprocess.CompletedProcess:
+    # Subprocesses the tests start (the CLI, sweep workers) import the mutated tree too.
+    env = {**os.environ, "PYTHONPATH": str(tree / "mutants" / "src")}
+    return subprocess.run(["nice", sys.executable, "-m", "mutmut", *args], cwd=tree, env=env, check=check)
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided interval of a binomial proportion, k of n."""
+    import scipy.stats as st
+
+    if n == 0:
+        return 0.0, 1.0
+    ci = st.binomtest(k, n).proportion_ci(confidence_level=level, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def draw(names, k: int, seed: int) -> list[str]:
+    """A seeded simple random sample of k of ``names`` (all of them when k = 0 or k >= their number)."""
+    import random
+
+    names = sorted(names)
+    return names if not k or k >= len(names) else sorted(random.Random(seed).sample(names, k))
+
+
+def run_package(name: str, k: int, seed: int, max_children: int, workdir: Path) -> dict:
+    """mutmut over a seeded simple random sample of k of package ``name``'s mutants (all when
+    k = 0 or k >= their number) in a scratch tree; returns {mutant: status} of the sample."""
+    tree = package_tree(name, workdir)
+    if not (tree / "mutants").is_dir() or not results(tree):
+        mutmut(tree, "run", "--max-children", "1", NO_MUTANT)       # generate + stats; the filter then stops it
+    status = results(tree)
+    chosen = draw(status, k, seed)
+    # survivors of an earlier run are re-tested against the current tests
+    todo = [n for n in chosen if status[n] in ("not checked", "survived", "no tests", "suspicious")]
+    print(f"{name}: {len(status)} mutants, sample of {len(chosen)} (seed {seed}), {len(todo)} to run", flush=True)
+    if todo:
+        mutmut(tree, "run", "--max-children", str(max_children), *todo)
+    status = results(tree)
+    # mutmut forgets the results of mutants whose tests changed since (when it starts): run those too
+    left = [n for n in chosen if status[n] == "not checked"]
+    if left:
+        mutmut(tree, "run", "--max-children", str(max_children), *left)
+        status = results(tree)
+    return {n: status[n] for n in chosen}
+
+
+def print_package_score(name: str, status: dict[str, str], equivalent: set[str]) -> float:
+    c = score(status, equivalent)["total"]
+    live = c["killed"] + c["surviving"]
+    lo, hi = clopper_pearson(c["surviving"], live)
+    share = c["surviving"] / live if live else 0.0
+    print(f"{name}: {len(status)} sampled, {c['killed']} killed, {c['equivalent']} equivalent, "
+          f"{c['surviving']} surviving non-equivalent, {c['unchecked']} unchecked: {100 * share:.1f} % "
+          f"(95 % Clopper-Pearson {100 * lo:.1f}-{100 * hi:.1f} %; target <= {100 * TARGET:.0f} %)")
+    for n, st in sorted(status.items()):
+        if st not in ("killed", "timeout", "segfault", "caught by type check"):
+            print(f"    {n}: {st}{' (equivalent)' if n in equivalent else ''}")
+    return share
+
+
 def module_of(name: str) -> str:
     """frictionlab.observers.eso.x_eso_rhs__mutmut_3 -> frictionlab.observers.eso"""
     return name.split(".x_")[0].split(".xǁ")[0]
 
 
-def results() -> dict[str, str]:
-    out = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=ROOT,
+def results(tree: Path = ROOT) -> dict[str, str]:
+    out = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=tree,
                          capture_output=True, text=True, check=True).stdout
     return dict(line.strip().rsplit(": ", 1) for line in out.splitlines() if line.strip() and ": " in line)
 
@@ -186,9 +294,23 @@ def main(argv=None) -> int:
     p.add_argument("--pytest-args", nargs="*", default=[], help="extra pytest arguments for --table (e.g. -x)")
     p.add_argument("--row", action="append", default=[], metavar="TEXT",
                    help="--table: only the rows whose name contains TEXT (repeatable)")
+    p.add_argument("--package", action="append", default=[], choices=sorted(PACKAGES),
+                   help="mutate this package added after the core, in its own scratch tree (repeatable; with "
+                        "--sample K: a seeded simple random sample of K of its mutants)")
+    p.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "frictionlab-mutation",
+                   help="where --package keeps its scratch trees (kept between runs: a rerun resumes)")
     args = p.parse_args(argv)
     if args.table:
         return run_table(args.pytest_args, args.row)
+    if args.package:
+        worst = 0.0
+        for name in args.package:
+            status = (results(package_tree(name, args.workdir)) if args.results_only else
+                      run_package(name, args.sample, args.seed, args.max_children or 1, args.workdir))
+            if args.results_only:
+                status = {n: status[n] for n in draw(status, args.sample, args.seed)}
+            worst = max(worst, print_package_score(name, status, equivalent_names()))
+        return 0 if worst <= TARGET else 1
     only = list(args.only)
     if args.sample:
         only = sample_names(results(), args.sample, args.seed)

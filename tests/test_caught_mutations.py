@@ -1,7 +1,8 @@
-"""Tests for the hand mutations of issue 23 that survived the suite, each against a reference
-computed here independently of the code under test (numpy/scipy closed forms, a simulated
-signal of known frequency, the tuner's own training draws, a store written twice).
-scripts/mutation.py --table applies each mutation and expects these tests to fail."""
+"""Tests for mutations that survived the suite (issue 23): the hand mutations, each against a
+reference computed here independently of the code under test (numpy/scipy closed forms, a
+simulated signal of known frequency, the tuner's own training draws, a store written twice;
+scripts/mutation.py --table applies each and expects these tests to fail), then mutmut
+survivors of the packages added after the core (docs/mutation.md)."""
 
 import math
 import re
@@ -154,3 +155,18 @@ def test_store_writes_a_requeued_run_once(tmp_path):
         assert [r["run_id"] for r in s.write(rows("c", "d"))] == ["d"]
     ids = pq.read_table(tmp_path / "runs").column("run_id").to_pylist()
     assert sorted(ids) == ["a", "b", "c", "d"]
+
+
+def test_robustness_figure_limits_show_the_loops_not_the_oracle():
+    """The figures span an eighth of the best loop's median to twice the worst loop's p99 (capped
+    at the runaway level); the oracle's near-zero runs lie below and are said to."""
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import _limits
+
+    stats = pd.DataFrame({"case": ["mb_true", "pd_true", "npd_nl_rej"], "median": [1e-7, 4e-3, 2e-3],
+                          "p99": [2e-7, 9e-3, 5e-3], "worst": [3e-7, 1e-2, 6e-3]})
+    (lo, hi), note = _limits(stats, "mb_true", runaway=1.0)
+    assert (lo, hi) == pytest.approx((2e-3 / 8, 2 * 9e-3))
+    assert note == "The figures show 0.00025 to 0.018; `mb_true` lies below; the tables cover every run."
+    assert _limits(stats, "mb_true", runaway=0.01)[0] == pytest.approx((2e-3 / 8, 0.01))

@@ -48,3 +48,28 @@ def test_sample_is_seeded_and_stratified():
     drawn = [n for n in a if status[n] == "not checked"]
     assert sum(n.startswith("frictionlab.scenario") for n in drawn) == 30   # 40 · 300/399, rounded
     assert M["module_of"]("frictionlab.observers.eso.xǁESOǁvector__mutmut_1") == "frictionlab.observers.eso"
+
+
+def test_package_sample_is_seeded_and_bounded():
+    names = [f"frictionlab.ocp.solve.x_solve__mutmut_{i}" for i in range(500)]
+    a = M["draw"](names, 60, 2)
+    assert a == M["draw"](reversed(names), 60, 2) and len(set(a)) == 60 and a != M["draw"](names, 60, 3)
+    assert M["draw"](names[:40], 60, 2) == sorted(names[:40])          # fewer than K: all of them
+    # Clopper-Pearson: 0 of 60 has the closed-form upper end 1 - 0.025^(1/60); 1 of 116 (the
+    # core's sample) ends at 4.7 %.
+    assert M["clopper_pearson"](0, 60)[1] == pytest.approx(1 - 0.025 ** (1 / 60), rel=1e-9)
+    assert M["clopper_pearson"](1, 116)[1] == pytest.approx(0.047, abs=5e-4)
+
+
+def test_package_tree_mutates_the_package_with_its_tests(tmp_path):
+    import tomllib
+
+    tree = M["package_tree"]("sweep", tmp_path)
+    cfg = tomllib.loads((tree / "pyproject.toml").read_text())
+    mutate, tests = M["PACKAGES"]["sweep"]
+    assert cfg["tool"]["mutmut"]["only_mutate"] == mutate
+    assert cfg["tool"]["mutmut"]["pytest_add_cli_args_test_selection"] == tests
+    assert cfg["tool"]["mutmut"]["disable_mutation_types"] == ["string"]            # the rest is kept
+    assert cfg["tool"]["pytest"]["ini_options"]["addopts"] == "-ra -m 'not slow'"
+    for path in [p for _, ts in M["PACKAGES"].values() for p in ts]:
+        assert (ROOT / path).is_file(), path

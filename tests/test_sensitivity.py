@@ -164,3 +164,48 @@ def test_findings_call_first_order_sums_above_one_unconverged():
     assert "interactions carry the rest" in findings(rows([0.3, 0.2]))[0]
     over = findings(rows([1.5, 0.52]))[0]
     assert "not converged" in over and "additive" not in over
+
+
+def test_summary_of_an_additive_metric_reports_its_indices(tmp_path):
+    """The sensitivity summary of Y = 4 m + 2 k (kd unused, inputs uniform on [1, 2]): sobol.csv
+    holds S1 = ST = 0.8, 0.2, 0 per input (±0.03 at N = 256, as above) for Y and for log Y, the
+    two figures are written, and summary.md states the design size and the ranking (the slow
+    end-to-end test is the only other caller of this summary)."""
+    from frictionlab.studies.sweep.summaries import options
+    from frictionlab.studies.sweep.summaries.sensitivity import summarise as summarise_sobol
+
+    spec = _linear_spec(tmp_path)
+    d = spec.to_dict()
+    table = _table(spec, lambda r: 4 * r["plant.m"] + 2 * r["scale.kp"])
+    out = tmp_path / "out"
+    out.mkdir()
+    path = summarise_sobol(table, d, out, options(d["summary"]))
+    csv = pd.read_csv(out / "sobol.csv")
+    assert list(csv["metric"].unique()) == ["rms_rad", "log rms_rad"] and len(csv) == 2 * 3
+    for metric, sub in csv.groupby("metric"):
+        got = dict(zip(sub["input"], zip(sub["S1"], sub["ST"])))
+        assert got["controllers.pd.kd"] == pytest.approx((0.0, 0.0), abs=0.03), metric
+        if metric == "rms_rad":               # log Y is not additive: only its ranking is pinned
+            assert got["plant.m"] == pytest.approx((0.8, 0.8), abs=0.03)
+            assert got["scale.kp"] == pytest.approx((0.2, 0.2), abs=0.03)
+        assert got["plant.m"][1] > got["scale.kp"][1] > got["controllers.pd.kd"][1] + 0.1, metric
+        assert (sub.loc[sub["input"] != "controllers.pd.kd", ["S1_conf", "ST_conf"]] > 0).all().all()
+    for fig in ("sobol.png", "sobol_log.png"):
+        assert (out / fig).stat().st_size > 0
+    text = path.read_text()
+    assert "N = 256 base points, 3 inputs, N·(D + 2) = 1280 samples per case" in text
+    assert "100 bootstrap resamples, 95 % confidence intervals" in text
+    assert "- `scale.kp`: [1, 2] uniform; writes `controllers.pd.kp` = 2·k^1, `controllers.npd.kp` = 2·k^2" in text
+    assert re.search(r"- `pd_true`: driven by `plant.m` \(ST 0\.8\d.*\(nearly additive\)", text)
+    assert "negligible (ST + CI < 0.05): `controllers.pd.kd`" in text
+
+
+def test_scale_axis_on_a_grid_takes_levels(tmp_path):
+    """A derived axis is a range like any other: on a grid design it needs levels and takes them."""
+    short_scenario(tmp_path)
+    text = ('scenario = "short.toml"\ncases = ["pd_true"]\n[design]\nkind = "grid"\n[[axes]]\npath = "scale.kp"\n'
+            'absolute = [1.0, 2.0]\nlevels = 3\nscales = { "controllers.pd.kp" = 1 }\n')
+    rows = plan(parse(text, base_dir=tmp_path))
+    assert [r["scale.kp"] for r in rows] == pytest.approx([1.0, 1.5, 2.0])
+    with pytest.raises(ConfigError, match=r"levels: a grid design needs levels"):
+        parse(text.replace("levels = 3\n", ""), base_dir=tmp_path)

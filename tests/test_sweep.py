@@ -4,6 +4,7 @@ the scenario, failed runs, the store (manifest, resume, refusal) and the summari
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -233,6 +234,7 @@ def test_summary_and_table_views(tmp_path):
     share = float((wide["npd_nl_rej"] < wide["mb_nominal"]).mean())
     assert f"| `npd_nl_rej` | {share:.1%} |" in text
     assert (tmp_path / "out" / "robustness_ecdf.png").stat().st_size > 0
+    assert re.search(r"\nThe figures show \S+ to \S+(; `\w+` lies below)?; the tables cover every run\.\n", text)
     median = np.median(table.loc[table["case"] == "pd_true", "rms_rad"]) * 1e3
     assert f"| `pd_true` | 5 | 5 | 0 | {median:.4g} |" in text
     fig, ax = table.plot()

@@ -131,3 +131,19 @@ def test_dask_survives_a_killed_worker(serial_reference, cluster, tmp_path):
     assert table.attrs["sweep"]["done"] == len(ref)
     pd.testing.assert_frame_equal(_metrics(table), ref)
     assert pd.read_parquet(out / "runs")["run_id"].is_unique
+
+
+def test_dask_raises_a_batchs_own_error_without_resubmitting(cluster):
+    """A batch that raises on a worker (a bug, not a lost worker) stops the sweep with that very
+    exception at once: resubmitting it would fail the same way, and a generic "ended 'error'"
+    would hide the cause."""
+    from frictionlab.studies.sweep.execute import run_batch
+    from frictionlab.studies.sweep.executors import Dask
+
+    job = {"context": None, "rows": [{"run_id": "x"}]}
+    with pytest.raises(Exception) as local:
+        run_batch(job)
+    ex = Dask(cluster)
+    with pytest.raises(type(local.value)) as remote:
+        list(ex.run([job]))
+    assert str(remote.value) == str(local.value) and ex.requeued == 0
