@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -257,3 +258,27 @@ def test_compiled_loop_equals_virtual_machine_loop():
     # calls in the same order, so the trajectories agree to round-off.
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
     assert a.metrics["rms_rad"] == pytest.approx(b.metrics["rms_rad"], rel=1e-10)
+
+
+@pytest.mark.parametrize("stride", [None, 3], ids=["default_stride", "stride_3"])
+def test_folded_loop_equals_the_step_called_sample_by_sample(stride):
+    """The exported fold (``sampled_loop_function``) against the step it folds, called once per
+    sample in Python: out[:, j] is the step's output at sample j·stride (stride 1 by default)."""
+    from frictionlab.sampled import sample_step_function, sampled_loop_function
+    from frictionlab.sampled.loop import padded_length
+
+    Ts, n_blocks = 1e-3, 40
+    step = sample_step_function(SC.plant, SC.reference, SC.case("npd_nl_rej"), Ts=Ts)
+    f = sampled_loop_function(step, n_blocks, **({} if stride is None else {"stride": stride}))
+    s = stride or 1
+    L = padded_length(n_blocks, s)
+    t, noise, q = np.arange(L) * Ts, 1e-5 * np.sin(np.arange(L)), 2 * np.pi / 2**12
+    c0 = np.zeros(step.size1_in(0))
+    out = np.array(f(c0, t[None, :], noise[None, :], q))
+    c, want = ca.DM(c0), []
+    for k in range(n_blocks * s):
+        c, o = step(c, t[k], noise[k], q)
+        want.append(np.array(o).ravel())
+    want = np.array(want)[::s].T
+    assert out.shape[0] == want.shape[0] and out.shape[1] >= n_blocks
+    np.testing.assert_allclose(out[:, :n_blocks], want, rtol=1e-12, atol=1e-15)

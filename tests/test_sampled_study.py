@@ -1,5 +1,6 @@
 """The sampling study (rows, table, figure) and the sampled-loop benchmark script."""
 
+import dataclasses
 import importlib.util
 import math
 from pathlib import Path
@@ -9,6 +10,8 @@ import pytest
 
 from frictionlab import scenario
 from frictionlab.errors import ConfigError
+from frictionlab.loop.closed import simulate
+from frictionlab.model.actuator import Actuator
 from frictionlab.sampled import simulate_sampled
 from frictionlab.sampled.study import format_table, plot_sampling_study, run_sampling_study
 
@@ -52,6 +55,26 @@ def test_study_table_and_figure(rows):
     fig, axes = plot_sampling_study(rows)
     assert len(axes) == 2 and axes[0].get_xscale() == "log"
     assert len(axes[0].lines) >= 2
+    # rate in kHz; one colour per case in every panel, its continuous RMS dashed in that colour
+    assert [ax.get_title() for ax in axes] == ["4096 counts/rev (2^12)", "ideal encoder"]
+    for ax in axes:
+        solid = [ln for ln in ax.lines if ln.get_linestyle() == "-"]
+        dashed = [ln for ln in ax.lines if ln.get_linestyle() == "--"]
+        assert [ln.get_label() for ln in solid] == ["pd_lin_rej", "npd_nl_rej"]
+        assert [list(ln.get_xdata()) for ln in solid] == [[1.0, 5.0]] * 2
+        assert [ln.get_color() for ln in solid] == [ln.get_color() for ln in dashed] == ["C0", "C1"]
+        assert ax.xaxis.get_gridlines()[0].get_alpha() == 0.3
+
+
+def test_continuous_reference_sees_the_actuator_limits():
+    """rms_continuous_rad is the continuous loop of the same scenario, its torque limit included."""
+    sc = dataclasses.replace(SC, actuator=Actuator(u_max=0.008))    # the free loop peaks at 0.012 N·m
+    rows = run_sampling_study(sc, rates_hz=(5000,), counts=(None,), cases=("pd_lin_rej",), t_end=1.0)
+    h = type(SC.horizon)(t_end=1.0, dt_out=SC.horizon.dt_out)
+    want = simulate(sc.plant, sc.reference, sc.case("pd_lin_rej"), horizon=h, tol=sc.tolerances, actuator=sc.actuator)
+    free = simulate(sc.plant, sc.reference, sc.case("pd_lin_rej"), horizon=h, tol=sc.tolerances)
+    assert abs(want.metrics["rms_rad"] / free.metrics["rms_rad"] - 1) > 1e-4    # the limit binds (4.5e-4), far above the tolerance
+    assert rows[0]["rms_continuous_rad"] == want.metrics["rms_rad"]
 
 
 def test_unstable_rate_gives_a_row_not_an_exception():
