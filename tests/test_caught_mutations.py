@@ -71,7 +71,9 @@ def test_interval_width_is_t_times_s_times_sqrt_of_inverse_information(constrain
             assert half > est and e["ci95_high"] is None, k
     assert any(u["params"][k]["identifiable"] for k in res.free)
     d = np.sqrt(np.diag(cov))
-    np.testing.assert_allclose(u["correlation"]["matrix"], cov / np.outer(d, d), atol=2e-6)
+    R = np.array(u["correlation"]["matrix"])
+    np.testing.assert_allclose(R, cov / np.outer(d, d), atol=2e-6)
+    assert (R == R.round(6)).all()                               # reported to 6 decimals
 
 
 def _free_response_peak_hz(p: dict) -> float:
@@ -170,3 +172,66 @@ def test_robustness_figure_limits_show_the_loops_not_the_oracle():
     assert (lo, hi) == pytest.approx((2e-3 / 8, 2 * 9e-3))
     assert note == "The figures show 0.00025 to 0.018; `mb_true` lies below; the tables cover every run."
     assert _limits(stats, "mb_true", runaway=0.01)[0] == pytest.approx((2e-3 / 8, 0.01))
+
+
+PAPER_AXIS = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+
+
+def test_identified_model_text_is_the_base_scenario_with_the_estimates():
+    """The written model parses to the paper preset's cases, reference and gains with [plant] and
+    [friction] replaced by the estimates; its intervals are comments."""
+    import dataclasses
+
+    from frictionlab import scenario
+    from frictionlab.ident.model_toml import model_text
+    from frictionlab.ident.params import plant_vector, vector_plant
+
+    est = {k: {"estimate": 1.1 * v, "identifiable": True, "ci95_low": v, "ci95_high": 1.2 * v}
+           for k, v in PAPER_AXIS.items()}
+    est["sigma1"] = {"estimate": 2.0, "identifiable": False, "ci95_low": 0.0, "ci95_high": None}
+    est["sigma2"] = {"estimate": 0.005, "fixed": True, "identifiable": True}
+    text = model_text(est, source="a.csv")
+    sc, paper = scenario.parse(text), scenario.load("paper")
+    assert plant_vector(sc.plant).tolist() == [est[k]["estimate"] for k in PAPER_AXIS]
+    assert vector_plant(plant_vector(sc.plant)) == sc.plant
+    assert sc.name == "identified" and sc.description == "LuGre axis identified from a.csv"
+    assert [c.name for c in sc.cases] == [c.name for c in paper.cases] and sc.reference == paper.reference
+    # the gains are the preset's; the observer's m defaults to the (identified) plant's
+    assert sc.case("npd_nl_rej").observer == dataclasses.replace(paper.case("npd_nl_rej").observer, m=sc.plant.m)
+    assert f"Fc = {1.1 * 0.22!r}    # [N m] 95 % CI [0.22, 0.264]" in text
+    assert "sigma1 = 2.0    # [N m s/rad] not identifiable" in text and "sigma2 = 0.005    # [N m s/rad] fixed" in text
+
+
+def test_untagged_still_log_is_taken_as_the_presliding_log():
+    """A log without a kind comment that moves under 100 quanta is a presliding log: the starting
+    σ0, σ1 are the same as with the log tagged."""
+    import dataclasses
+
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import initial_estimates
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    logs = [ex.make_experiment(plant, k, seed=0)[0] for k in ("stribeck", "presliding")]
+    assert logs[1].kind == "presliding" and np.ptp(logs[1].y) < 100 * logs[1].quantum
+    tagged, notes = initial_estimates(logs)
+    untagged, notes_u = initial_estimates([logs[0], dataclasses.replace(logs[1], kind="")])
+    assert untagged == tagged and any("presliding response" in n for n in notes_u)
+
+
+def test_validation_replay_reproduces_a_noise_free_log_and_flags_divergence():
+    """``simulate_log`` with the true parameters replays an ideal-sensor excitation log to the
+    fit's RK4 accuracy; a model that blows up is a FitError naming the log, not NaNs."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.fit import FitError, simulate_log
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    log, truth = ex.make_experiment(plant, "excitation", ex.Setup(encoder_counts=None), seed=0)
+    y = simulate_log(log, truth["params"])
+    err = np.sqrt(np.mean((y - log.y) ** 2))
+    assert err < 1e-3 * np.ptp(log.y), err
+    with pytest.raises(FitError, match=f"{log.name}: the identified model diverged"):
+        simulate_log(log, {**truth["params"], "m": -1e-9})
