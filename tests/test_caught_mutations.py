@@ -235,3 +235,39 @@ def test_validation_replay_reproduces_a_noise_free_log_and_flags_divergence():
     assert err < 1e-3 * np.ptp(log.y), err
     with pytest.raises(FitError, match=f"{log.name}: the identified model diverged"):
         simulate_log(log, {**truth["params"], "m": -1e-9})
+
+
+def test_synthetic_experiment_truth_levels_and_windows():
+    """The experiment starts at rest (its truth says so), the Stribeck levels span vs/2 to
+    max(2, 20 vs) rad/s, a non-integer seed is refused, and a 0.1 s window at 1 kHz is 100 samples."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import windows
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    log, truth = ex.make_experiment(plant, "presliding", seed=0, states=True)
+    assert truth["x0"] == [0.0, 0.0, 0.0] == truth["states"][:, 0].tolist()
+    lv = ex.stribeck_levels(plant)
+    assert (lv[0], lv[-1]) == pytest.approx((0.5 * plant.friction.vs, 2.0)) and np.all(np.diff(lv) > 0)
+    with pytest.raises(ConfigError, match=r"--seed = 1\.5 is invalid"):
+        ex.make_experiment(plant, "presliding", seed=1.5)
+    n = len(log.t)
+    assert len(windows(log, 0.1)) == (n - 100) // 50 + 1
+
+
+def test_starting_values_without_steady_runs_or_a_resolved_presliding_log():
+    """Too few steady windows: the start is sigma2 = 0 (not a guess of 1 N·m·s/rad, 200x the
+    paper's); a presliding log under 10 quanta (2^12 counts) is said to be too coarse."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import initial_estimates
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    logs = [ex.make_experiment(plant, k, ex.Setup(encoder_counts=4096), seed=0)[0] for k in ("excitation", "presliding")]
+    est, notes = initial_estimates(logs)
+    assert any(n.startswith("only ") and "steady windows" in n for n in notes), notes
+    assert est["sigma2"] == 0.0
+    assert any(n.startswith("the presliding log spans ") and "encoder quanta" in n for n in notes), notes

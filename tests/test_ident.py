@@ -133,6 +133,9 @@ def test_coarse_encoder_flags_presliding_parameters_whatever_the_intervals_say()
     out = identify([lg for lg, _ in runs], m_ref=PAPER.m, fit_options={"optimise": False},
                    start=(p_true, [tr["states"] for _, tr in runs]))
     assert out["status"] == "evaluated" and out["continuity"] == "exact"
+    checks = {c["check"]: c for c in out["checks"]}
+    assert list(checks) == ["encoder_vs_presliding", "rate_vs_resonance", "steady_vs_stribeck"]
+    assert checks["encoder_vs_presliding"]["blind"] == ["sigma0", "sigma1"]
     for k in ("sigma0", "sigma1"):
         assert out["params"][k]["identifiable"] is False and out["params"][k]["ci95_high"] is None, k
         assert any(w["sentence"].startswith(f"{k} is not identifiable") for w in out["weak"])
