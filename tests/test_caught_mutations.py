@@ -271,3 +271,92 @@ def test_starting_values_without_steady_runs_or_a_resolved_presliding_log():
     assert any(n.startswith("only ") and "steady windows" in n for n in notes), notes
     assert est["sigma2"] == 0.0
     assert any(n.startswith("the presliding log spans ") and "encoder quanta" in n for n in notes), notes
+
+
+def test_observer_poles_are_the_eigenvalues_of_the_linearised_error_dynamics():
+    """The ESO error e' = A e linearised at fal's slope k: A = [[−k l1, 1, 0], [−k l2, 0, 1],
+    [−k l3, 0, 0]]; its numpy eigenvalues are the tuner's poles, and the decay-margin
+    inequalities hold exactly when every eigenvalue has Re s < −σ (σ = 2.5, off the default 1)."""
+    from frictionlab.tuning import constraints as cons
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        l1, l2, l3 = 10 ** rng.uniform([0, 0.5, 0.5], [2, 3.5, 4.5])
+        a, eps = rng.uniform(0.3, 1.0), 10 ** rng.uniform(-3, -1)
+        po = np.array([l1, l2, l3, a, eps, 0.0025])
+        k = eps ** (a - 1)
+        eig = np.linalg.eigvals(np.array([[-k * l1, 1, 0], [-k * l2, 0, 1], [-k * l3, 0, 0]]))
+        np.testing.assert_allclose(np.sort_complex(cons.poles(po)), np.sort_complex(eig), rtol=1e-6, atol=1e-9)
+        margin = -np.max(eig.real)
+        if abs(margin - 2.5) > 1e-6 * max(1.0, np.max(np.abs(eig))):
+            assert np.all(np.asarray(cons.continuous_margin(po, sigma=2.5)).ravel() > 0) == (margin > 2.5)
+
+
+def test_bandwidth_start_recovers_the_bandwidths_the_gains_were_placed_at(paper):
+    """Gains placed at ω_o (l1, l2, l3 = 3ω_o, 3ω_o², ω_o³) and ω_c (kp·ε^(a−1)/m = ω_c², kd/(2m) = ω_c)
+    give back (ω_o, ω_c)."""
+    import dataclasses
+
+    from frictionlab.tuning.space import bandwidth_start
+
+    case = paper.case("npd_nl_rej")
+    wo, wc = 40.0, 7.0
+    c = case.controller
+    ctl = dataclasses.replace(c, kp=wc**2 * c.m / c.eps ** (c.a - 1), kd=2 * c.m * wc)
+    obs = dataclasses.replace(case.observer, l1=3 * wo, l2=3 * wo**2, l3=wo**3)
+    assert bandwidth_start(dataclasses.replace(case, controller=ctl, observer=obs)) == pytest.approx([wo, wc])
+
+
+def test_tuning_helpers_edge_cases(paper):
+    """Draw ranges without Fc keep the nominal Fc; infeasible constraints still give the asked
+    number of starts (after 200 tries each, a bound on what would otherwise hang); a taken table
+    name gets the next free number; every held-out run keeps the scenario's output step."""
+    import casadi as ca
+
+    from frictionlab.tuning.draws import plant_draws
+    from frictionlab.tuning.optimise import Options, start_points
+    from frictionlab.tuning.space import make_space
+    from frictionlab.tuning.toml_out import _fresh
+    from frictionlab.tuning.validate import held_out_runs
+
+    ps = plant_draws(paper.plant, 5, 1, {"friction.Fs": (0.0, 0.3)})
+    assert all(p.friction.Fc == paper.plant.friction.Fc and p.friction.Fs >= paper.plant.friction.Fs for p in ps)
+    import tomllib
+
+    case = paper.case("npd_nl_rej")
+    space = make_space(tomllib.loads(paper.source), case, "npd_nl_rej", None, bandwidth=False)
+    th = ca.MX.sym("th", len(space.names))
+    never = ca.Function("g", [th], [-1 - ca.sumsqr(th)])
+    pts = start_points(space, never, Options(starts=3, seed=0))
+    assert len(pts) == 3 and all(np.all((p >= space.lower) & (p <= space.upper)) for p in pts)
+    assert _fresh({"npd": 1, "npd2": 1}, "npd") == "npd3" and _fresh({}, "npd") == "npd"
+    assert {r["horizon"].dt_out for r in held_out_runs(paper)} == {paper.horizon.dt_out}
+
+
+def test_tune_refuses_a_non_integer_seed_before_building_anything(paper, monkeypatch):
+    import importlib
+
+    from frictionlab.errors import ConfigError
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    def built_anyway(*a, **k):
+        raise AssertionError("tune went on with seed = 1.5")
+
+    monkeypatch.setattr(tune_mod, "Problem", built_anyway)
+    with pytest.raises(ConfigError, match=r"--seed = 1\.5 is invalid"):
+        tune_mod.tune(paper, "npd_nl_rej", seed=1.5)
+
+
+def test_comparison_figure_draws_the_rows_in_mrad():
+    """Bars at x ∓ 0.15: nominal and mean over draws, in mrad; the map's axes list ω_o and ω_c."""
+    from frictionlab.tuning.report import plot_comparison
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [2.5e-3, 3.5e-3]},
+            {"gains": "tuned", "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1.5e-3, "rms_draws": [1e-3, 2e-3]}]
+    sweep = [{"w_o": wo, "w_c": wc, "rms_rad": 1e-3 * wo * wc, "feasible": True} for wo in (10.0, 20.0) for wc in (1.0, 2.0, 4.0)]
+    fig, axes = plot_comparison(rows, sweep)
+    bars = np.array([(p.get_x() + p.get_width() / 2, p.get_height()) for p in axes[0].patches])
+    np.testing.assert_allclose(bars, [(-0.15, 2.0), (0.85, 1.0), (0.15, 3.0), (1.15, 1.5)], atol=1e-12)
+    assert [t.get_text() for t in axes[1].get_yticklabels()] == ["10", "20"]
+    assert [t.get_text() for t in axes[1].get_xticklabels()] == ["1", "2", "4"]
