@@ -311,6 +311,8 @@ def test_tuning_helpers_edge_cases(paper):
     """Draw ranges without Fc keep the nominal Fc; infeasible constraints still give the asked
     number of starts (after 200 tries each, a bound on what would otherwise hang); a taken table
     name gets the next free number; every held-out run keeps the scenario's output step."""
+    import tomllib
+
     import casadi as ca
 
     from frictionlab.tuning.draws import plant_draws
@@ -321,8 +323,6 @@ def test_tuning_helpers_edge_cases(paper):
 
     ps = plant_draws(paper.plant, 5, 1, {"friction.Fs": (0.0, 0.3)})
     assert all(p.friction.Fc == paper.plant.friction.Fc and p.friction.Fs >= paper.plant.friction.Fs for p in ps)
-    import tomllib
-
     case = paper.case("npd_nl_rej")
     space = make_space(tomllib.loads(paper.source), case, "npd_nl_rej", None, bandwidth=False)
     th = ca.MX.sym("th", len(space.names))

@@ -78,3 +78,17 @@ def test_noise_weight_bad_input(text):
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ConfigError, match="noise-weight"):
             noise.check(scenario.parse(text), bad)
+
+
+def test_value_and_gradient_is_the_value_and_the_gradient(text):
+    """The combined call gives what value and gradient give apart (same runs: 1e-12), and
+    records (θ, J) in the history like value does."""
+    problem = Problem(text, "npd_nl_rej", noise_weight=2.0)
+    th0 = built(problem)[2].theta0
+    with Evaluator(problem) as ev:
+        J, G = ev.value_and_gradient(th0)
+        assert ev.history[-1][0].tolist() == list(th0) and ev.history[-1][1] == J
+    with Evaluator(problem) as ev:
+        J1, G1 = ev.value(th0), ev.gradient(th0)
+    assert J == pytest.approx(J1, rel=1e-12) and G.shape == G1.shape == th0.shape
+    np.testing.assert_allclose(G, G1, rtol=1e-12, atol=0)
