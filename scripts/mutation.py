@@ -93,7 +93,8 @@ PACKAGES = {
                  "tests/test_sampled_study.py"]),
     "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py"]),
     "codegen": (["src/frictionlab/codegen/*"],
-                ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py"]),
+                ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py",
+                 "tests/test_caught_mutations.py"]),
 }
 #: Matches no mutant: ``mutmut run`` then generates the mutants and collects the stats, and stops.
 NO_MUTANT = "no.such.module.x_none__mutmut_0"

@@ -360,3 +360,31 @@ def test_comparison_figure_draws_the_rows_in_mrad():
     np.testing.assert_allclose(bars, [(-0.15, 2.0), (0.85, 1.0), (0.15, 3.0), (1.15, 1.5)], atol=1e-12)
     assert [t.get_text() for t in axes[1].get_yticklabels()] == ["10", "20"]
     assert [t.get_text() for t in axes[1].get_xticklabels()] == ["1", "2", "4"]
+
+
+@pytest.mark.parametrize("fal, note", [("specialised", "pow-free fal for a = 1, 1/3, pow otherwise"),
+                                       ("generic", "generic pow")])
+def test_generated_code_names_its_fal_and_prefixes_the_exported_kernels(paper, tmp_path, fal, note):
+    """The header and Makefile say which fal gain the code uses (the paper's cases have a = 1
+    and a = 1/3); the CasADi files of the kernels carry the C prefix in their function names."""
+    import casadi as ca
+
+    from frictionlab.codegen import generate
+
+    info = generate(paper, tmp_path / "c", Ts=1e-3, fal=fal, prefix="axis")
+    assert f"fal: {note}." in (tmp_path / "c" / "axis.h").read_text()
+    assert f"(axis.c, double, {note})" in (tmp_path / "c" / "Makefile").read_text()
+    for kernel in ("observer_kernel", "control_kernel"):
+        assert ca.Function.load(str(tmp_path / "c" / "casadi" / f"{kernel}.casadi")).name() == f"axis_{kernel}"
+    assert info["prefix"] == "axis"
+
+
+def test_float_literal_at_the_largest_float_is_written():
+    """FLT_MAX itself is a float; only larger values overflow."""
+    from frictionlab.codegen.falc import lit
+    from frictionlab.errors import ConfigError
+
+    big = float(np.finfo(np.float32).max)
+    assert float(lit(big, "float").rstrip("fF")) == big
+    with pytest.raises(ConfigError, match="overflows float"):
+        lit(big * (1 + 1e-6), "float")
