@@ -388,3 +388,29 @@ def test_float_literal_at_the_largest_float_is_written():
     assert float(lit(big, "float").rstrip("fF")) == big
     with pytest.raises(ConfigError, match="overflows float"):
         lit(big * (1 + 1e-6), "float")
+
+
+def test_report_section_prints_the_bound_and_passes_progress_to_both_tunes(paper, monkeypatch):
+    """The section's table ends with the optimal-control bound in mrad; ``tuned_gains_section``
+    hands its progress callback to the nominal and the robust tune (the runs are stubbed: this
+    is the wiring, the runs have their own tests)."""
+    import importlib
+
+    from frictionlab.tuning import report
+
+    case = paper.case("npd_nl_rej")
+    sweep = [{"w_o": 10.0, "w_c": 1.0, "rms_rad": 2e-3, "feasible": True, "case": case}]
+    monkeypatch.setattr(report, "bandwidth_sweep", lambda sc, name, workers: sweep)
+    row = {"case": case, "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1e-3, "rms_draws_worst_rad": 1e-3,
+           "rms_sampled_rad": 1e-3, "rms_draws": [1e-3]}
+    monkeypatch.setattr(report, "compare", lambda sc, variants, **kw: [{**row, "gains": g} for g in variants])
+    text, _, _ = report.report_section(paper, "npd_nl_rej", {}, bound_rms=1.234e-3)
+    assert text.splitlines()[-1] == "| optimal-control bound | (any controller, friction known) | 1.23 | | | |"
+
+    calls = []
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+    monkeypatch.setattr(tune_mod, "tune", lambda sc, name, **kw: calls.append(kw["progress"]) or case)
+    monkeypatch.setattr(report, "report_section", lambda *a, **kw: "section")
+    say = print
+    assert report.tuned_gains_section(paper, robust=4, progress=say) == "section"
+    assert calls == [say, say]
