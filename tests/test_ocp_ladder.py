@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+from matplotlib.colors import to_rgba
 
 from frictionlab.ocp.problem import DEFAULT_U_MAX
 from frictionlab.cli import main
@@ -19,6 +20,8 @@ def test_ladder_rows_and_bound_below_every_rung(paper):
     assert all(bound_rms <= r["rms_rad"] for r in rows[:-1])
     fig, ax = plot_ladder(rows)
     assert len(ax.patches) == 6
+    # the closed-loop rungs in one colour, the bound in another
+    assert [p.get_facecolor() for p in ax.patches] == [to_rgba("C0")] * 5 + [to_rgba("C3")]
 
 
 def test_frontier_rows_cover_every_limit(paper):
@@ -33,6 +36,8 @@ def test_frontier_rows_cover_every_limit(paper):
     assert all(x >= y - 1e-7 for x, y in zip(vals, vals[1:]))
     fig, ax = plot_frontier(rows)
     assert len([ln for ln in ax.lines if not ln.get_label().startswith("_")]) == 6  # plus the "no limit" marker
+    assert ax.get_ylabel() == "RMS tracking error [rad]" and ax.get_yscale() == "log"
+    assert {ln.get_markersize() for ln in ax.lines if not ln.get_label().startswith("_")} == {4}
 
 
 def test_cli_bound_json(capsys):
