@@ -91,7 +91,7 @@ PACKAGES = {
     "sampled": (["src/frictionlab/sampled/*"],
                 ["tests/test_sampled.py", "tests/test_sampled_parametric.py", "tests/test_sampled_plant_step.py",
                  "tests/test_sampled_study.py"]),
-    "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py"]),
+    "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py", "tests/test_caught_mutations.py"]),
     "codegen": (["src/frictionlab/codegen/*"],
                 ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py",
                  "tests/test_caught_mutations.py"]),

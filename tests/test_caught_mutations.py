@@ -414,3 +414,49 @@ def test_report_section_prints_the_bound_and_passes_progress_to_both_tunes(paper
     say = print
     assert report.tuned_gains_section(paper, robust=4, progress=say) == "section"
     assert calls == [say, say]
+
+
+def _bound_stub(**kw):
+    """The fields of ocp.result.BoundResult that ``notes_for`` reads, at a verified optimum with
+    nothing to remark."""
+    from types import SimpleNamespace
+
+    ok = {"within_10pct": True, "agrees_within_tolerance": True}
+    base = dict(inverse_dynamics={}, binding=["u_max"], replay_stabilised=dict(ok), replay_open=dict(ok), mesh={},
+                replay_backoff=None, rms_achievable_rad=1e-3, achievable_reason="", verified=True, u_max=0.3,
+                rate_max=float("inf"), rms_bound_rad=1e-3)
+    return SimpleNamespace(**(base | kw))
+
+
+def test_bound_notes_name_each_remark_and_only_those():
+    """Each condition of a bound result adds its sentence: a binding rate limit (with a
+    stabilised replay that has no correction recorded: nan, not a crash), a mesh change over 5 %,
+    an open-loop replay off by more than 10 %; a clean result gets the one caveat alone."""
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+    from frictionlab.ocp.solve import notes_for
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    clean = notes_for(_bound_stub(), plant)
+    assert len(clean) == 1 and clean[0].startswith("rms_bound_rad (= rms_best_found_rad) is the best local optimum")
+    rate = notes_for(_bound_stub(binding=["rate_max"], rate_max=5.0,
+                                 replay_stabilised={"within_10pct": True, "peak_rate_Nm_per_s": 4.9}), plant)
+    assert rate[1] == ("the rate limit binds: |du/dt| <= 5 N·m/s holds for the optimal torque; every replay applies "
+                       "its torque through the rate-limited actuator (stabilised replay: peak 4.9 N·m/s, correction "
+                       "rms nan N·m)") and len(rate) == 2
+    mesh = notes_for(_bound_stub(mesh={"within_5pct": False, "N2": 200, "rel_change": 0.08, "abs_change_rad": 2e-5,
+                                       "floor_rad": 1e-4, "agrees_within_tolerance": True}), plant)
+    assert mesh[1:] == ["mesh check: N = 200 changes the bound by 0.08 relative, 2e-05 rad absolute, within the "
+                        "replay's resolution 0.0001 rad"]
+    open_loop = notes_for(_bound_stub(replay_open={"within_10pct": False}), plant)
+    assert len(open_loop) == 2 and open_loop[1].startswith("open-loop replay differs by more than 10%")
+
+
+def test_replay_record_of_a_zero_optimum_has_an_infinite_ratio():
+    from frictionlab.ocp.verify import _replay_record
+
+    rp = {"rms_rad": 1e-6, "rms_correction_Nm": 0.0, "peak_torque_Nm": 0.1, "peak_rate_Nm_per_s": 1.0,
+          "within_limits": True, "wall_s": 0.1}
+    rec = _replay_record(rp, 0.0, 1e-5, (1.0, 2.0))
+    assert rec["ratio"] == float("inf") and not rec["within_10pct"] and rec["agrees_within_tolerance"]
+    assert (rec["kp"], rec["kd"]) == (1.0, 2.0)
