@@ -209,3 +209,19 @@ def test_scale_axis_on_a_grid_takes_levels(tmp_path):
     assert [r["scale.kp"] for r in rows] == pytest.approx([1.0, 1.5, 2.0])
     with pytest.raises(ConfigError, match=r"levels: a grid design needs levels"):
         parse(text.replace("levels = 3\n", ""), base_dir=tmp_path)
+
+
+def test_summary_confidence_level_reaches_the_intervals(tmp_path):
+    """[summary] conf_level is SALib's: a 50 % interval of the same bootstrap is narrower than
+    the 95 % one (by ~0.67/1.96 for a normal spread)."""
+    from frictionlab.studies.sweep.summaries import options
+    from frictionlab.studies.sweep.summaries.sensitivity import indices
+
+    spec = _linear_spec(tmp_path)
+    d = spec.to_dict()
+    table = _table(spec, lambda r: 4 * r["plant.m"] + 2 * r["scale.kp"])
+    wide = indices(table, d, options(d["summary"]))
+    narrow = indices(table, d, {**options(d["summary"]), "conf_level": 0.5})
+    for w, n in zip(wide, narrow):
+        if w["input"] != "controllers.pd.kd":
+            assert 0.2 < n["ST_conf"] / w["ST_conf"] < 0.5, (w, n)
