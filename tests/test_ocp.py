@@ -387,3 +387,18 @@ def test_losing_start_is_stopped_and_parallel_starts_match_serial(paper):
         assert a["name"] == b["name"] and a["iterations"] == b["iterations"]
         assert a["rms_rad"] == pytest.approx(b["rms_rad"], rel=1e-10)
     assert par.rms_bound_rad == pytest.approx(serial.rms_bound_rad, rel=1e-10) and par.workers == 2
+
+
+def test_replay_bristle_state_settles_at_the_stuck_deflection():
+    """A constant torque U0 below Fc from rest: the axis comes to rest with the bristles carrying
+    it, σ0·z = U0 (the σ1 damping's transient, ~e^-40 after 0.2 s, is long gone: 1e-3). z is
+    the state CVODES integrates scaled by z_max: this checks the unscaling."""
+    from frictionlab.ocp.collocation import Mesh
+    from frictionlab.ocp.replay import replay
+
+    plant, T, N, U0 = Plant(m=M, friction=LuGre()), 0.2, 20, 0.1
+    mesh = Mesh(t_end=T, N=N, d=3, per=1, linear=True)
+    rp = replay(plant, Expression("0*t"), mesh, np.zeros((3, N, 4)), (np.full(N, U0), np.full(N, U0)), u_max=1.0,
+                tol=Tolerances(rtol=1e-10, atol=1e-12))
+    assert U0 < plant.friction.Fc
+    assert rp["z"][-1] == pytest.approx(U0 / plant.friction.sigma0, rel=1e-3) and abs(rp["v"][-1]) < 1e-9

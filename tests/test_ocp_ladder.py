@@ -127,3 +127,14 @@ def test_every_closed_loop_rung_runs_under_the_same_rate_limit(paper):
     free = {r["case"]: r["result"] for r in closed_loop_rows(paper, u_max=0.4, rate_max=float("inf"), t_end=2.0,
                                                             observer_k=(1.0,))}
     assert np.max(np.abs(np.diff(free["npd_nl_rej"].u) / np.diff(free["npd_nl_rej"].t))) > 3.0 * 1.5
+
+
+def test_ladder_rungs_run_under_the_ladders_rate_limit(paper):
+    """run_ladder's closed-loop rungs are those of closed_loop_rows under the same u_max and
+    rate_max (3 N·m/s binds the NPD loop, see above), not under the scenario's unlimited rate."""
+    from frictionlab.ocp.ladder import closed_loop_rows
+
+    rows = run_ladder(paper, u_max=0.4, rate_max=3.0, N=50, t_end=1.0, starts=("inverse_dynamics",),
+                      observer_k=(1.0,))
+    want = closed_loop_rows(paper, u_max=0.4, rate_max=3.0, t_end=1.0, observer_k=(1.0,))
+    assert [r["rms_rad"] for r in rows[:-1]] == [r["rms_rad"] for r in want]
