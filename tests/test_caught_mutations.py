@@ -460,3 +460,26 @@ def test_replay_record_of_a_zero_optimum_has_an_infinite_ratio():
     rec = _replay_record(rp, 0.0, 1e-5, (1.0, 2.0))
     assert rec["ratio"] == float("inf") and not rec["within_10pct"] and rec["agrees_within_tolerance"]
     assert (rec["kp"], rec["kd"]) == (1.0, 2.0)
+
+
+def test_ipopt_monitor_stops_only_a_start_that_cannot_win():
+    """After ``after`` iterations a start stops when its f exceeds (1 + margin)² × the best
+    finished start's; within that, or while no start has finished (best = inf), it goes on."""
+    from types import SimpleNamespace
+
+    import casadi as ca
+
+    from frictionlab.ocp.ipopt import StopRule, _Monitor
+
+    def step(mon, f):
+        arg = [ca.DM.zeros(mon.get_sparsity_in(i)) for i in range(mon.get_n_in())]
+        arg[ca.nlpsol_out().index("f")] = ca.DM(f)
+        return mon.eval(arg)[0]
+
+    mon = _Monitor(2, 1)
+    rule = StopRule(best=SimpleNamespace(value=1.0), after=2, margin=0.1)
+    mon.rule = rule
+    assert [step(mon, 5.0), step(mon, 1.2), step(mon, 1.0)] == [0, 0, 0]      # too early, then within 1.21
+    assert step(mon, 1.3) == 1 and rule.stopped_at == (4, pytest.approx(math.sqrt(1.3e-6)), pytest.approx(1e-3))
+    mon.rule = StopRule(best=SimpleNamespace(value=math.inf), after=0, margin=0.1)
+    assert step(mon, 1e9) == 0
