@@ -483,3 +483,26 @@ def test_ipopt_monitor_stops_only_a_start_that_cannot_win():
     assert step(mon, 1.3) == 1 and rule.stopped_at == (4, pytest.approx(math.sqrt(1.3e-6)), pytest.approx(1e-3))
     mon.rule = StopRule(best=SimpleNamespace(value=math.inf), after=0, margin=0.1)
     assert step(mon, 1e9) == 0
+
+
+def test_tune_hands_its_progress_callback_to_the_multistart(paper, monkeypatch):
+    """The per-start lines of ``tune --progress`` come from the multistart: it gets the caller's
+    callback (the run is stopped there; the multistart has its own tests)."""
+    import importlib
+
+    from frictionlab import scenario
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    class Captured(Exception):
+        pass
+
+    def multistart(*args, progress=None, **kw):
+        raise Captured(progress)
+
+    monkeypatch.setattr(tune_mod.op, "multistart", multistart)
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.5"))
+    lines = []
+    with pytest.raises(Captured) as got:
+        tune_mod.tune(sc, "npd_nl_rej", progress=lines.append)
+    assert got.value.args[0] == lines.append and lines[0].startswith("tune npd_nl_rej: ")
