@@ -315,6 +315,7 @@ def test_tuning_helpers_edge_cases(paper):
 
     import casadi as ca
 
+    from frictionlab import scenario
     from frictionlab.tuning.draws import plant_draws
     from frictionlab.tuning.optimise import Options, start_points
     from frictionlab.tuning.space import make_space
@@ -330,7 +331,8 @@ def test_tuning_helpers_edge_cases(paper):
     pts = start_points(space, never, Options(starts=3, seed=0))
     assert len(pts) == 3 and all(np.all((p >= space.lower) & (p <= space.upper)) for p in pts)
     assert _fresh({"npd": 1, "npd2": 1}, "npd") == "npd3" and _fresh({}, "npd") == "npd"
-    assert {r["horizon"].dt_out for r in held_out_runs(paper)} == {paper.horizon.dt_out}
+    coarse = scenario.parse(paper.source.replace("dt_out = 0.001", "dt_out = 0.002"))
+    assert {r["horizon"].dt_out for r in held_out_runs(coarse)} == {0.002}
 
 
 def test_tune_refuses_a_non_integer_seed_before_building_anything(paper, monkeypatch):
@@ -506,3 +508,18 @@ def test_tune_hands_its_progress_callback_to_the_multistart(paper, monkeypatch):
     with pytest.raises(Captured) as got:
         tune_mod.tune(sc, "npd_nl_rej", progress=lines.append)
     assert got.value.args[0] == lines.append and lines[0].startswith("tune npd_nl_rej: ")
+
+
+def test_a_log_of_exactly_the_minimum_length_can_hold_a_breakaway():
+    """check_breakaway asks for 0.2 s of log: a log of exactly 0.2 s that slides is enough, a
+    shorter one is refused."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.checks import check_breakaway
+
+    n = 200
+    t = np.arange(n) * (0.2 / n)
+    log = Log(t=t, y=(t / 0.2) ** 2, u=np.zeros(n), name="ramp")
+    assert len(log.t) * log.Ts == 0.2 and np.ptp(log.y) > 200 * max(log.quantum, 1e-9)
+    check_breakaway([log])
+    with pytest.raises(ConfigError, match="ramp: too short or too still"):
+        check_breakaway([Log(t=t[:-1], y=log.y[:-1], u=log.u[:-1], name="ramp")])
