@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+from matplotlib.colors import to_rgba
 
 from frictionlab.ocp.problem import DEFAULT_U_MAX
 from frictionlab.cli import main
@@ -19,6 +20,8 @@ def test_ladder_rows_and_bound_below_every_rung(paper):
     assert all(bound_rms <= r["rms_rad"] for r in rows[:-1])
     fig, ax = plot_ladder(rows)
     assert len(ax.patches) == 6
+    # the closed-loop rungs in one colour, the bound in another
+    assert [p.get_facecolor() for p in ax.patches] == [to_rgba("C0")] * 5 + [to_rgba("C3")]
 
 
 def test_frontier_rows_cover_every_limit(paper):
@@ -33,6 +36,8 @@ def test_frontier_rows_cover_every_limit(paper):
     assert all(x >= y - 1e-7 for x, y in zip(vals, vals[1:]))
     fig, ax = plot_frontier(rows)
     assert len([ln for ln in ax.lines if not ln.get_label().startswith("_")]) == 6  # plus the "no limit" marker
+    assert ax.get_ylabel() == "RMS tracking error [rad]" and ax.get_yscale() == "log"
+    assert {ln.get_markersize() for ln in ax.lines if not ln.get_label().startswith("_")} == {4}
 
 
 def test_cli_bound_json(capsys):
@@ -122,3 +127,14 @@ def test_every_closed_loop_rung_runs_under_the_same_rate_limit(paper):
     free = {r["case"]: r["result"] for r in closed_loop_rows(paper, u_max=0.4, rate_max=float("inf"), t_end=2.0,
                                                             observer_k=(1.0,))}
     assert np.max(np.abs(np.diff(free["npd_nl_rej"].u) / np.diff(free["npd_nl_rej"].t))) > 3.0 * 1.5
+
+
+def test_ladder_rungs_run_under_the_ladders_rate_limit(paper):
+    """run_ladder's closed-loop rungs are those of closed_loop_rows under the same u_max and
+    rate_max (3 N·m/s binds the NPD loop, see above), not under the scenario's unlimited rate."""
+    from frictionlab.ocp.ladder import closed_loop_rows
+
+    rows = run_ladder(paper, u_max=0.4, rate_max=3.0, N=50, t_end=1.0, starts=("inverse_dynamics",),
+                      observer_k=(1.0,))
+    want = closed_loop_rows(paper, u_max=0.4, rate_max=3.0, t_end=1.0, observer_k=(1.0,))
+    assert [r["rms_rad"] for r in rows[:-1]] == [r["rms_rad"] for r in want]

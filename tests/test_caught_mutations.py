@@ -1,0 +1,525 @@
+"""Tests for mutations that survived the suite (issue 23): the hand mutations, each against a
+reference computed here independently of the code under test (numpy/scipy closed forms, a
+simulated signal of known frequency, the tuner's own training draws, a store written twice;
+scripts/mutation.py --table applies each and expects these tests to fail), then mutmut
+survivors of the packages added after the core (docs/mutation.md)."""
+
+import math
+import re
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import scipy.integrate as si
+import scipy.linalg as sla
+import scipy.stats as st
+
+from frictionlab.ident.checks import data_checks
+from frictionlab.ident.fit import FitResult
+from frictionlab.ident.logs import Log
+from frictionlab.ident.uncertainty import uncertainty
+from frictionlab.studies.sweep.store import Store
+
+
+def _linear_fit(J, G, sig_r, noise, seed):
+    """A FitResult for the linear least squares y = J·δ + e [rad] (δ: log-parameters, then one
+    log's initial state), subject to G·δ = 0, with its residuals at the constrained optimum; the
+    fit's Jacobian is that of the residuals in units of sig_r."""
+    rng = np.random.default_rng(seed)
+    n, q = J.shape
+    y = J @ rng.normal(size=q) + noise * rng.normal(size=n)
+    N = sla.null_space(G) if G.shape[0] else np.eye(q)
+    delta = N @ np.linalg.lstsq(J @ N, y, rcond=None)[0]
+    r = y - J @ delta
+    free = ("m", "sigma0", "sigma1")
+    params = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+    jac = {"nf": len(free), "K": 1, "first": [0], "Jr": J / sig_r, "Jg": G, "W": None, "sig_r": sig_r}
+    res = FitResult(params=params, free=free, status="evaluated", continuity="exact", iterations=0, success=True,
+                    wall_s=0.0, residuals=[r], x0=[np.zeros(3)], jac=jac)
+    return res, N, r
+
+
+@pytest.mark.parametrize("constrained", [False, True], ids=["unconstrained", "kkt_with_continuity"])
+def test_interval_width_is_t_times_s_times_sqrt_of_inverse_information(constrained):
+    """Closed form of the linear problem: cov = s²·N(NᵀJᵀJN)⁻¹Nᵀ (N: null space of the continuity
+    G, the identity without one), s² = |r|²/(n − p) with p the parameters and initial states,
+    interval = estimate ± t(0.975, n − p)·estimate·√cov_ii (log form). Noise 30x the residual
+    scale sig_r makes s²/sig_r² ~ 900: a covariance not scaled by s² is 30x too narrow."""
+    rng = np.random.default_rng(5)
+    n, nf = 40, 3
+    J = rng.normal(size=(n, nf + 3)) * [1.0, 3.0, 0.2, 1.0, 1.0, 1.0]
+    G = rng.normal(size=(1, nf + 3)) if constrained else np.zeros((0, nf + 3))
+    sig_r = 1e-3
+    res, N, r = _linear_fit(J, G, sig_r, noise=30 * sig_r, seed=6)
+    u = uncertainty(res)
+
+    dof = n - (nf + 3)
+    s2 = float(r @ r) / dof                                      # [rad²]
+    assert s2 > 100 * sig_r**2                                   # the scaling matters here
+    cov = s2 * (N @ np.linalg.inv(N.T @ J.T @ J @ N) @ N.T)[:nf, :nf]
+    t = st.t.ppf(0.975, dof)
+    assert u["dof"] == dof and u["t"] == pytest.approx(t, rel=1e-12)
+    assert u["s_rad"] == pytest.approx(math.sqrt(s2), rel=1e-9)
+    for i, k in enumerate(res.free):
+        est, e = res.params[k], u["params"][k]
+        half = t * est * math.sqrt(cov[i, i])
+        if e["identifiable"]:
+            assert e["std"] == pytest.approx(est * math.sqrt(cov[i, i]), rel=1e-6), k
+            assert (e["ci95_high"] - e["ci95_low"]) / 2 == pytest.approx(half, rel=1e-6), k
+        else:                                                    # flagged exactly when wider than ±100 %
+            assert half > est and e["ci95_high"] is None, k
+    assert any(u["params"][k]["identifiable"] for k in res.free)
+    d = np.sqrt(np.diag(cov))
+    R = np.array(u["correlation"]["matrix"])
+    np.testing.assert_allclose(R, cov / np.outer(d, d), atol=2e-6)
+    assert (R == R.round(6)).all()                               # reported to 6 decimals
+
+
+def _free_response_peak_hz(p: dict) -> float:
+    """Frequency [Hz] of the spectral peak of the presliding free response m·x'' = −σ0·x − σ1·x'
+    (bristles stuck), simulated with scipy and located by a zero-padded FFT."""
+    fs, T = 20_000.0, 2.0
+    sol = si.solve_ivp(lambda t, x: [x[1], -(p["sigma0"] * x[0] + p["sigma1"] * x[1]) / p["m"]], (0, T), [1e-5, 0.0],
+                       t_eval=np.arange(0, T, 1 / fs), rtol=1e-10, atol=1e-16)
+    spec = np.abs(np.fft.rfft(sol.y[0] * np.hanning(sol.t.size), n=2**22))
+    return float(np.fft.rfftfreq(2**22, 1 / fs)[np.argmax(spec)])
+
+
+def test_rate_check_uses_the_resonance_in_hz_of_a_simulated_free_response():
+    """Light bristle damping (σ1 = 0.01: ζ ≈ 0.006) puts the spectral peak at the undamped
+    √(σ0/m)/2π ≈ 53.3 Hz to 0.01 %. The check must quote that frequency (1 %) and judge a log
+    sampled at 1.5, 5 and 20 samples per period as below Nyquist, under 10, and fine; a resonance
+    taken in rad/s (6.28x) would call the 5x log below Nyquist."""
+    p = {"m": 0.0025, "sigma0": 280.0, "sigma1": 0.01, "sigma2": 0.0, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+    f_peak = _free_response_peak_hz(p)
+    assert 40 < f_peak < 70
+    verdicts = {}
+    for per_period in (1.5, 5.0, 20.0):
+        t = np.arange(200) / (per_period * f_peak)
+        log = Log(t=t, y=1e-5 * np.cos(2 * np.pi * f_peak * t), u=np.zeros_like(t), name=f"x{per_period}")
+        c = next(c for c in data_checks([log], p) if c["check"] == "rate_vs_resonance")
+        fr = float(re.search(r"sqrt\(sigma0/m\)/2pi = ([0-9.e+-]+) Hz", c["sentence"]).group(1))
+        assert fr == pytest.approx(f_peak, rel=0.01), c["sentence"]
+        verdicts[per_period] = (c["ok"], c["blind"])
+    assert verdicts == {1.5: (False, ["sigma0", "sigma1"]), 5.0: (False, []), 20.0: (True, [])}
+
+
+def test_held_out_friction_draws_are_disjoint_from_the_robust_tuners_draws(paper, monkeypatch):
+    """The draws the robust tuner trains on (captured from ``tune`` itself) and those ``validate``
+    and ``report.compare`` hold out must share no plant: "held-out" on training draws would
+    re-measure the training set."""
+    import importlib
+
+    from frictionlab.tuning import report
+    from frictionlab.tuning.validate import held_out_runs
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")     # the package exports tune, the function
+
+    class Captured(Exception):
+        pass
+
+    def capture(*args):
+        raise Captured(args[4])                                 # Problem(source, case, params, bandwidth, plants, ...)
+
+    monkeypatch.setattr(tune_mod, "Problem", capture)
+    for seed in (0, 7):
+        with pytest.raises(Captured) as got:
+            tune_mod.tune(paper, "npd_nl_rej", robust=8, seed=seed)
+        training = list(got.value.args[0])
+        assert len(training) == 8
+        held = [r["plant"] for r in held_out_runs(paper, seed=seed, draws=8) if "plant" in r]
+        assert len(held) == 8
+        assert not [p for p in held if p in training], seed
+        assert len({p.friction.Fc for p in held + training}) == 16    # not even one coordinate repeats
+
+        tasks = []
+        monkeypatch.setattr(report, "_map", lambda ts, workers: (tasks.extend(ts), [0.0] * len(ts))[1])
+        report.compare(paper, {"x": paper.case("npd_nl_rej")}, draws=8, seed=seed)
+        compared = [fr for _, _, fr in tasks if fr not in (None, "sampled")]
+        assert len(compared) == 8 and not [p for p in compared if p in training], seed
+
+
+def test_store_writes_a_requeued_run_once(tmp_path):
+    """A batch that finished twice (requeued after its worker was presumed dead) and a resumed
+    writer that meets stored rows again: each run_id is stored once, and write returns only
+    the rows it stored."""
+    schema = pa.schema([("run_id", pa.string()), ("rms_rad", pa.float64())])
+    spec = {"hash": "0" * 64}
+    rows = lambda *ids: [{"run_id": i, "rms_rad": float(len(i))} for i in ids]   # noqa: E731
+    with Store(tmp_path, spec) as s:
+        s.write_plan(rows("a", "b", "c"), schema)
+        assert [r["run_id"] for r in s.write(rows("a", "b"))] == ["a", "b"]
+        assert [r["run_id"] for r in s.write(rows("b", "c"))] == ["c"]
+        assert s.write(rows("a")) == []
+    with Store(tmp_path, spec) as s:                               # resumed: the stored ids are done
+        s.write_plan(rows("a", "b", "c", "d"), schema)
+        assert [r["run_id"] for r in s.write(rows("c", "d"))] == ["d"]
+    ids = pq.read_table(tmp_path / "runs").column("run_id").to_pylist()
+    assert sorted(ids) == ["a", "b", "c", "d"]
+
+
+def test_robustness_figure_limits_show_the_loops_not_the_oracle():
+    """The figures span an eighth of the best loop's median to twice the worst loop's p99 (capped
+    at the runaway level); the oracle's near-zero runs lie below and are said to."""
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import _limits
+
+    stats = pd.DataFrame({"case": ["mb_true", "pd_true", "npd_nl_rej"], "median": [1e-7, 4e-3, 2e-3],
+                          "p99": [2e-7, 9e-3, 5e-3], "worst": [3e-7, 1e-2, 6e-3]})
+    (lo, hi), note = _limits(stats, "mb_true", runaway=1.0)
+    assert (lo, hi) == pytest.approx((2e-3 / 8, 2 * 9e-3))
+    assert note == "The figures show 0.00025 to 0.018; `mb_true` lies below; the tables cover every run."
+    assert _limits(stats, "mb_true", runaway=0.01)[0] == pytest.approx((2e-3 / 8, 0.01))
+
+
+PAPER_AXIS = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+
+
+def test_identified_model_text_is_the_base_scenario_with_the_estimates():
+    """The written model parses to the paper preset's cases, reference and gains with [plant] and
+    [friction] replaced by the estimates; its intervals are comments."""
+    import dataclasses
+
+    from frictionlab import scenario
+    from frictionlab.ident.model_toml import model_text
+    from frictionlab.ident.params import plant_vector, vector_plant
+
+    est = {k: {"estimate": 1.1 * v, "identifiable": True, "ci95_low": v, "ci95_high": 1.2 * v}
+           for k, v in PAPER_AXIS.items()}
+    est["sigma1"] = {"estimate": 2.0, "identifiable": False, "ci95_low": 0.0, "ci95_high": None}
+    est["sigma2"] = {"estimate": 0.005, "fixed": True, "identifiable": True}
+    text = model_text(est, source="a.csv")
+    sc, paper = scenario.parse(text), scenario.load("paper")
+    assert plant_vector(sc.plant).tolist() == [est[k]["estimate"] for k in PAPER_AXIS]
+    assert vector_plant(plant_vector(sc.plant)) == sc.plant
+    assert sc.name == "identified" and sc.description == "LuGre axis identified from a.csv"
+    assert [c.name for c in sc.cases] == [c.name for c in paper.cases] and sc.reference == paper.reference
+    # the gains are the preset's; the observer's m defaults to the (identified) plant's
+    assert sc.case("npd_nl_rej").observer == dataclasses.replace(paper.case("npd_nl_rej").observer, m=sc.plant.m)
+    assert f"Fc = {1.1 * 0.22!r}    # [N m] 95 % CI [0.22, 0.264]" in text
+    assert "sigma1 = 2.0    # [N m s/rad] not identifiable" in text and "sigma2 = 0.005    # [N m s/rad] fixed" in text
+
+
+def test_untagged_still_log_is_taken_as_the_presliding_log():
+    """A log without a kind comment that moves under 100 quanta is a presliding log: the starting
+    σ0, σ1 are the same as with the log tagged."""
+    import dataclasses
+
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import initial_estimates
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    logs = [ex.make_experiment(plant, k, seed=0)[0] for k in ("stribeck", "presliding")]
+    assert logs[1].kind == "presliding" and np.ptp(logs[1].y) < 100 * logs[1].quantum
+    tagged, notes = initial_estimates(logs)
+    untagged, notes_u = initial_estimates([logs[0], dataclasses.replace(logs[1], kind="")])
+    assert untagged == tagged and any("presliding response" in n for n in notes_u)
+
+
+def test_validation_replay_reproduces_a_noise_free_log_and_flags_divergence():
+    """``simulate_log`` with the true parameters replays an ideal-sensor excitation log to the
+    fit's RK4 accuracy; a model that blows up is a FitError naming the log, not NaNs."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.fit import FitError, simulate_log
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    log, truth = ex.make_experiment(plant, "excitation", ex.Setup(encoder_counts=None), seed=0)
+    y = simulate_log(log, truth["params"])
+    err = np.sqrt(np.mean((y - log.y) ** 2))
+    assert err < 1e-3 * np.ptp(log.y), err
+    with pytest.raises(FitError, match=f"{log.name}: the identified model diverged"):
+        simulate_log(log, {**truth["params"], "m": -1e-9})
+
+
+def test_synthetic_experiment_truth_levels_and_windows():
+    """The experiment starts at rest (its truth says so), the Stribeck levels span vs/2 to
+    max(2, 20 vs) rad/s, a non-integer seed is refused, and a 0.1 s window at 1 kHz is 100 samples."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import windows
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    log, truth = ex.make_experiment(plant, "presliding", seed=0, states=True)
+    assert truth["x0"] == [0.0, 0.0, 0.0] == truth["states"][:, 0].tolist()
+    lv = ex.stribeck_levels(plant)
+    assert (lv[0], lv[-1]) == pytest.approx((0.5 * plant.friction.vs, 2.0)) and np.all(np.diff(lv) > 0)
+    with pytest.raises(ConfigError, match=r"--seed = 1\.5 is invalid"):
+        ex.make_experiment(plant, "presliding", seed=1.5)
+    n = len(log.t)
+    assert len(windows(log, 0.1)) == (n - 100) // 50 + 1
+
+
+def test_starting_values_without_steady_runs_or_a_resolved_presliding_log():
+    """Too few steady windows: the start is sigma2 = 0 (not a guess of 1 N·m·s/rad, 200x the
+    paper's); a presliding log under 10 quanta (2^12 counts) is said to be too coarse."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.initial import initial_estimates
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    logs = [ex.make_experiment(plant, k, ex.Setup(encoder_counts=4096), seed=0)[0] for k in ("excitation", "presliding")]
+    est, notes = initial_estimates(logs)
+    assert any(n.startswith("only ") and "steady windows" in n for n in notes), notes
+    assert est["sigma2"] == 0.0
+    assert any(n.startswith("the presliding log spans ") and "encoder quanta" in n for n in notes), notes
+
+
+def test_observer_poles_are_the_eigenvalues_of_the_linearised_error_dynamics():
+    """The ESO error e' = A e linearised at fal's slope k: A = [[−k l1, 1, 0], [−k l2, 0, 1],
+    [−k l3, 0, 0]]; its numpy eigenvalues are the tuner's poles, and the decay-margin
+    inequalities hold exactly when every eigenvalue has Re s < −σ (σ = 2.5, off the default 1)."""
+    from frictionlab.tuning import constraints as cons
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        l1, l2, l3 = 10 ** rng.uniform([0, 0.5, 0.5], [2, 3.5, 4.5])
+        a, eps = rng.uniform(0.3, 1.0), 10 ** rng.uniform(-3, -1)
+        po = np.array([l1, l2, l3, a, eps, 0.0025])
+        k = eps ** (a - 1)
+        eig = np.linalg.eigvals(np.array([[-k * l1, 1, 0], [-k * l2, 0, 1], [-k * l3, 0, 0]]))
+        np.testing.assert_allclose(np.sort_complex(cons.poles(po)), np.sort_complex(eig), rtol=1e-6, atol=1e-9)
+        margin = -np.max(eig.real)
+        if abs(margin - 2.5) > 1e-6 * max(1.0, np.max(np.abs(eig))):
+            assert np.all(np.asarray(cons.continuous_margin(po, sigma=2.5)).ravel() > 0) == (margin > 2.5)
+
+
+def test_bandwidth_start_recovers_the_bandwidths_the_gains_were_placed_at(paper):
+    """Gains placed at ω_o (l1, l2, l3 = 3ω_o, 3ω_o², ω_o³) and ω_c (kp·ε^(a−1)/m = ω_c², kd/(2m) = ω_c)
+    give back (ω_o, ω_c)."""
+    import dataclasses
+
+    from frictionlab.tuning.space import bandwidth_start
+
+    case = paper.case("npd_nl_rej")
+    wo, wc = 40.0, 7.0
+    c = case.controller
+    ctl = dataclasses.replace(c, kp=wc**2 * c.m / c.eps ** (c.a - 1), kd=2 * c.m * wc)
+    obs = dataclasses.replace(case.observer, l1=3 * wo, l2=3 * wo**2, l3=wo**3)
+    assert bandwidth_start(dataclasses.replace(case, controller=ctl, observer=obs)) == pytest.approx([wo, wc])
+
+
+def test_tuning_helpers_edge_cases(paper):
+    """Draw ranges without Fc keep the nominal Fc; infeasible constraints still give the asked
+    number of starts (after 200 tries each, a bound on what would otherwise hang); a taken table
+    name gets the next free number; every held-out run keeps the scenario's output step."""
+    import tomllib
+
+    import casadi as ca
+
+    from frictionlab import scenario
+    from frictionlab.tuning.draws import plant_draws
+    from frictionlab.tuning.optimise import Options, start_points
+    from frictionlab.tuning.space import make_space
+    from frictionlab.tuning.toml_out import _fresh
+    from frictionlab.tuning.validate import held_out_runs
+
+    ps = plant_draws(paper.plant, 5, 1, {"friction.Fs": (0.0, 0.3)})
+    assert all(p.friction.Fc == paper.plant.friction.Fc and p.friction.Fs >= paper.plant.friction.Fs for p in ps)
+    case = paper.case("npd_nl_rej")
+    space = make_space(tomllib.loads(paper.source), case, "npd_nl_rej", None, bandwidth=False)
+    th = ca.MX.sym("th", len(space.names))
+    never = ca.Function("g", [th], [-1 - ca.sumsqr(th)])
+    pts = start_points(space, never, Options(starts=3, seed=0))
+    assert len(pts) == 3 and all(np.all((p >= space.lower) & (p <= space.upper)) for p in pts)
+    assert _fresh({"npd": 1, "npd2": 1}, "npd") == "npd3" and _fresh({}, "npd") == "npd"
+    coarse = scenario.parse(paper.source.replace("dt_out = 0.001", "dt_out = 0.002"))
+    assert {r["horizon"].dt_out for r in held_out_runs(coarse)} == {0.002}
+
+
+def test_tune_refuses_a_non_integer_seed_before_building_anything(paper, monkeypatch):
+    import importlib
+
+    from frictionlab.errors import ConfigError
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    def built_anyway(*a, **k):
+        raise AssertionError("tune went on with seed = 1.5")
+
+    monkeypatch.setattr(tune_mod, "Problem", built_anyway)
+    with pytest.raises(ConfigError, match=r"--seed = 1\.5 is invalid"):
+        tune_mod.tune(paper, "npd_nl_rej", seed=1.5)
+
+
+def test_comparison_figure_draws_the_rows_in_mrad():
+    """Bars at x ∓ 0.15: nominal and mean over draws, in mrad; the map's axes list ω_o and ω_c."""
+    from frictionlab.tuning.report import plot_comparison
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [2.5e-3, 3.5e-3]},
+            {"gains": "tuned", "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1.5e-3, "rms_draws": [1e-3, 2e-3]}]
+    sweep = [{"w_o": wo, "w_c": wc, "rms_rad": 1e-3 * wo * wc, "feasible": True} for wo in (10.0, 20.0) for wc in (1.0, 2.0, 4.0)]
+    fig, axes = plot_comparison(rows, sweep)
+    bars = np.array([(p.get_x() + p.get_width() / 2, p.get_height()) for p in axes[0].patches])
+    np.testing.assert_allclose(bars, [(-0.15, 2.0), (0.85, 1.0), (0.15, 3.0), (1.15, 1.5)], atol=1e-12)
+    assert [t.get_text() for t in axes[1].get_yticklabels()] == ["10", "20"]
+    assert [t.get_text() for t in axes[1].get_xticklabels()] == ["1", "2", "4"]
+
+
+@pytest.mark.parametrize("fal, note", [("specialised", "pow-free fal for a = 1, 1/3, pow otherwise"),
+                                       ("generic", "generic pow")])
+def test_generated_code_names_its_fal_and_prefixes_the_exported_kernels(paper, tmp_path, fal, note):
+    """The header and Makefile say which fal gain the code uses (the paper's cases have a = 1
+    and a = 1/3); the CasADi files of the kernels carry the C prefix in their function names."""
+    import casadi as ca
+
+    from frictionlab.codegen import generate
+
+    info = generate(paper, tmp_path / "c", Ts=1e-3, fal=fal, prefix="axis")
+    assert f"fal: {note}." in (tmp_path / "c" / "axis.h").read_text()
+    assert f"(axis.c, double, {note})" in (tmp_path / "c" / "Makefile").read_text()
+    for kernel in ("observer_kernel", "control_kernel"):
+        assert ca.Function.load(str(tmp_path / "c" / "casadi" / f"{kernel}.casadi")).name() == f"axis_{kernel}"
+    assert info["prefix"] == "axis"
+
+
+def test_float_literal_at_the_largest_float_is_written():
+    """FLT_MAX itself is a float; only larger values overflow."""
+    from frictionlab.codegen.falc import lit
+    from frictionlab.errors import ConfigError
+
+    big = float(np.finfo(np.float32).max)
+    assert float(lit(big, "float").rstrip("fF")) == big
+    with pytest.raises(ConfigError, match="overflows float"):
+        lit(big * (1 + 1e-6), "float")
+
+
+def test_report_section_prints_the_bound_and_passes_progress_to_both_tunes(paper, monkeypatch):
+    """The section's table ends with the optimal-control bound in mrad; ``tuned_gains_section``
+    hands its progress callback to the nominal and the robust tune (the runs are stubbed: this
+    is the wiring, the runs have their own tests)."""
+    import importlib
+
+    from frictionlab.tuning import report
+
+    case = paper.case("npd_nl_rej")
+    sweep = [{"w_o": 10.0, "w_c": 1.0, "rms_rad": 2e-3, "feasible": True, "case": case}]
+    monkeypatch.setattr(report, "bandwidth_sweep", lambda sc, name, workers: sweep)
+    row = {"case": case, "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1e-3, "rms_draws_worst_rad": 1e-3,
+           "rms_sampled_rad": 1e-3, "rms_draws": [1e-3]}
+    monkeypatch.setattr(report, "compare", lambda sc, variants, **kw: [{**row, "gains": g} for g in variants])
+    text, _, _ = report.report_section(paper, "npd_nl_rej", {}, bound_rms=1.234e-3)
+    assert text.splitlines()[-1] == "| optimal-control bound | (any controller, friction known) | 1.23 | | | |"
+
+    calls = []
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+    monkeypatch.setattr(tune_mod, "tune", lambda sc, name, **kw: calls.append(kw["progress"]) or case)
+    monkeypatch.setattr(report, "report_section", lambda *a, **kw: "section")
+    say = print
+    assert report.tuned_gains_section(paper, robust=4, progress=say) == "section"
+    assert calls == [say, say]
+
+
+def _bound_stub(**kw):
+    """The fields of ocp.result.BoundResult that ``notes_for`` reads, at a verified optimum with
+    nothing to remark."""
+    from types import SimpleNamespace
+
+    ok = {"within_10pct": True, "agrees_within_tolerance": True}
+    base = dict(inverse_dynamics={}, binding=["u_max"], replay_stabilised=dict(ok), replay_open=dict(ok), mesh={},
+                replay_backoff=None, rms_achievable_rad=1e-3, achievable_reason="", verified=True, u_max=0.3,
+                rate_max=float("inf"), rms_bound_rad=1e-3)
+    return SimpleNamespace(**(base | kw))
+
+
+def test_bound_notes_name_each_remark_and_only_those():
+    """Each condition of a bound result adds its sentence: a binding rate limit (with a
+    stabilised replay that has no correction recorded: nan, not a crash), a mesh change over 5 %,
+    an open-loop replay off by more than 10 %; a clean result gets the one caveat alone."""
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+    from frictionlab.ocp.solve import notes_for
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    clean = notes_for(_bound_stub(), plant)
+    assert len(clean) == 1 and clean[0].startswith("rms_bound_rad (= rms_best_found_rad) is the best local optimum")
+    rate = notes_for(_bound_stub(binding=["rate_max"], rate_max=5.0,
+                                 replay_stabilised={"within_10pct": True, "peak_rate_Nm_per_s": 4.9}), plant)
+    assert rate[1] == ("the rate limit binds: |du/dt| <= 5 N·m/s holds for the optimal torque; every replay applies "
+                       "its torque through the rate-limited actuator (stabilised replay: peak 4.9 N·m/s, correction "
+                       "rms nan N·m)") and len(rate) == 2
+    mesh = notes_for(_bound_stub(mesh={"within_5pct": False, "N2": 200, "rel_change": 0.08, "abs_change_rad": 2e-5,
+                                       "floor_rad": 1e-4, "agrees_within_tolerance": True}), plant)
+    assert mesh[1:] == ["mesh check: N = 200 changes the bound by 0.08 relative, 2e-05 rad absolute, within the "
+                        "replay's resolution 0.0001 rad"]
+    open_loop = notes_for(_bound_stub(replay_open={"within_10pct": False}), plant)
+    assert len(open_loop) == 2 and open_loop[1].startswith("open-loop replay differs by more than 10%")
+
+
+def test_replay_record_of_a_zero_optimum_has_an_infinite_ratio():
+    from frictionlab.ocp.verify import _replay_record
+
+    rp = {"rms_rad": 1e-6, "rms_correction_Nm": 0.0, "peak_torque_Nm": 0.1, "peak_rate_Nm_per_s": 1.0,
+          "within_limits": True, "wall_s": 0.1}
+    rec = _replay_record(rp, 0.0, 1e-5, (1.0, 2.0))
+    assert rec["ratio"] == float("inf") and not rec["within_10pct"] and rec["agrees_within_tolerance"]
+    assert (rec["kp"], rec["kd"]) == (1.0, 2.0)
+
+
+def test_ipopt_monitor_stops_only_a_start_that_cannot_win():
+    """After ``after`` iterations a start stops when its f exceeds (1 + margin)² × the best
+    finished start's; within that, or while no start has finished (best = inf), it goes on."""
+    from types import SimpleNamespace
+
+    import casadi as ca
+
+    from frictionlab.ocp.ipopt import StopRule, _Monitor
+
+    def step(mon, f):
+        arg = [ca.DM.zeros(mon.get_sparsity_in(i)) for i in range(mon.get_n_in())]
+        arg[ca.nlpsol_out().index("f")] = ca.DM(f)
+        return mon.eval(arg)[0]
+
+    mon = _Monitor(2, 1)
+    rule = StopRule(best=SimpleNamespace(value=1.0), after=2, margin=0.1)
+    mon.rule = rule
+    assert [step(mon, 5.0), step(mon, 1.2), step(mon, 1.0)] == [0, 0, 0]      # too early, then within 1.21
+    assert step(mon, 1.3) == 1 and rule.stopped_at == (4, pytest.approx(math.sqrt(1.3e-6)), pytest.approx(1e-3))
+    mon.rule = StopRule(best=SimpleNamespace(value=math.inf), after=0, margin=0.1)
+    assert step(mon, 1e9) == 0
+
+
+def test_tune_hands_its_progress_callback_to_the_multistart(paper, monkeypatch):
+    """The per-start lines of ``tune --progress`` come from the multistart: it gets the caller's
+    callback (the run is stopped there; the multistart has its own tests)."""
+    import importlib
+
+    from frictionlab import scenario
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    class Captured(Exception):
+        pass
+
+    def multistart(*args, progress=None, **kw):
+        raise Captured(progress)
+
+    monkeypatch.setattr(tune_mod.op, "multistart", multistart)
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.5"))
+    lines = []
+    with pytest.raises(Captured) as got:
+        tune_mod.tune(sc, "npd_nl_rej", progress=lines.append)
+    assert got.value.args[0] == lines.append and lines[0].startswith("tune npd_nl_rej: ")
+
+
+def test_a_log_of_exactly_the_minimum_length_can_hold_a_breakaway():
+    """check_breakaway asks for 0.2 s of log: a log of exactly 0.2 s that slides is enough, a
+    shorter one is refused."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.checks import check_breakaway
+
+    n = 200
+    t = np.arange(n) * (0.2 / n)
+    log = Log(t=t, y=(t / 0.2) ** 2, u=np.zeros(n), name="ramp")
+    assert len(log.t) * log.Ts == 0.2 and np.ptp(log.y) > 200 * max(log.quantum, 1e-9)
+    check_breakaway([log])
+    with pytest.raises(ConfigError, match="ramp: too short or too still"):
+        check_breakaway([Log(t=t[:-1], y=log.y[:-1], u=log.u[:-1], name="ramp")])
