@@ -407,7 +407,7 @@ def test_report_section_prints_the_bound_and_passes_progress_to_both_tunes(paper
            "rms_sampled_rad": 1e-3, "rms_draws": [1e-3]}
     monkeypatch.setattr(report, "compare", lambda sc, variants, **kw: [{**row, "gains": g} for g in variants])
     text, _, _ = report.report_section(paper, "npd_nl_rej", {}, bound_rms=1.234e-3)
-    assert text.splitlines()[-1] == "| optimal-control bound | (any controller, friction known) | 1.23 | | | |"
+    assert text.splitlines()[-1] == "| optimal-control bound | (any controller, friction known) | 1.23 |  |  |  |"
 
     calls = []
     tune_mod = importlib.import_module("frictionlab.tuning.tune")
