@@ -17,8 +17,11 @@ from .initial import windows
 from .logs import Log
 
 
-def data_checks(logs: list[Log], p: dict) -> list[dict]:
-    """List of {"check", "ok", "sentence", "blind"} for the starting parameters ``p``; "blind"
+def data_checks(logs: list[Log], p: dict, evidence: dict | None = None) -> list[dict]:
+    """List of {"check", "ok", "sentence", "blind"} for the starting parameters ``p`` and what
+    ``initial.initial_estimates`` read from the logs themselves (``evidence``: the presliding
+    log's travel, the resonance its stiffness and the sliding inertia imply, and whether its
+    torque drives that resonance; a start may be wrong, the log is not); "blind"
     names the parameters the data cannot see at all (``identify`` flags them whatever their
     intervals say: the intervals model quantisation as white noise, which a quantum larger than
     the whole presliding range is not)."""
@@ -36,15 +39,24 @@ def data_checks(logs: list[Log], p: dict) -> list[dict]:
     else:
         ok, s, blind = True, f"encoder: no quantisation detected; presliding range Fs/sigma0 = {zr:.3g} rad", []
     out.append({"check": "encoder_vs_presliding", "ok": bool(ok), "sentence": s, "blind": blind})
+    evidence = evidence or {}
     fs = 1.0 / min(lg.Ts for lg in logs)
-    fr = math.sqrt(p["sigma0"] / p["m"]) / (2 * math.pi)
+    fr = evidence.get("resonance_hz") or math.sqrt(p["sigma0"] / p["m"]) / (2 * math.pi)
+    src = (" (from the presliding travel and the sliding inertia)" if evidence.get("resonance_hz") else "")
     ratio = fs / fr
     ok = ratio >= 10
-    s = (f"sample rate {fs:.4g} Hz vs presliding resonance sqrt(sigma0/m)/2pi = {fr:.3g} Hz: {ratio:.3g} samples per period"
+    s = (f"sample rate {fs:.4g} Hz vs presliding resonance sqrt(sigma0/m)/2pi = {fr:.3g} Hz{src}: {ratio:.3g} samples per period"
          + ("" if ok else (" — below Nyquist: the resonance, sigma1 and sigma0 cannot be seen" if ratio < 2 else
                            " — under 10 samples per period: sigma1 is poorly resolved")))
     out.append({"check": "rate_vs_resonance", "ok": bool(ok), "sentence": s,
                 "blind": ["sigma0", "sigma1"] if ratio < 2 else []})
+    if evidence.get("excited") is False and ratio >= 2:
+        lo, hi = 0.25 * fr, min(4 * fr, 0.25 * fs)
+        out.append({"check": "resonance_excited", "ok": False, "blind": ["sigma1"], "sentence": (
+            f"{evidence['log']}: its torque puts {100 * evidence['band_fraction']:.2g} % of its power near the "
+            f"presliding resonance ({fr:.3g} Hz): the resonance is not excited, so sigma1 (the bristle damping) "
+            f"cannot be seen; add a chirp through it, below breakaway (e.g. 0.15·Fs from {lo:.3g} to {hi:.3g} Hz, "
+            f"as frictionlab experiment --kind presliding)")})
     W = np.vstack([windows(lg, ws) for lg in logs for ws in (0.1, 0.4)])
     steady = W[W[:, 3] > 0]
     vmin = float(np.min(np.abs(steady[:, 0]))) if steady.size else math.inf

@@ -58,6 +58,37 @@ LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4)
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
 
 
+#: RK4's stability limit of h·|λ| on the negative real axis (2.83 on the imaginary one).
+RK4_STABLE = 2.78
+STABILITY_MARGIN = 1.5
+#: Most RK4 substeps per sample (the interval function's size, and its build time, grow with it).
+MAX_SUBSTEPS = 32
+
+
+FIT_HELP = ("what might help: --fix a parameter you know (m from the motor's data sheet), a presliding log "
+            "whose torque drives the resonance (a chirp, frictionlab experiment --kind presliding), more "
+            "constant-velocity levels, or fit options interval=10 / max_iter=200 (ident.fit.fit)")
+
+
+def _fmt_params(p: dict) -> str:
+    return "{" + ", ".join(f"{k}={p[k]:.4g}" for k in PARAM_NAMES) + "}"
+
+
+def fastest_rate(p: dict, vmax: float) -> float:
+    """Largest eigenvalue magnitude of the LuGre axis at parameters ``p`` up to speed ``vmax``
+    [1/s]: the bristle's relaxation σ0|v|/g(v) (g >= Fc), the damping of v through σ1 and σ2
+    ((2σ1 + σ2)/m: ∂ż/∂v reaches 2 at a reversal), and the presliding resonance √(σ0/m)."""
+    return max(p["sigma0"] * max(vmax, 1e-12) / min(p["Fc"], p["Fs"]), (2 * p["sigma1"] + p["sigma2"]) / p["m"],
+               math.sqrt(p["sigma0"] / p["m"]))
+
+
+def substeps(Ts: float, h_max: float, p: dict, vmax: float) -> int:
+    """RK4 substeps per sample: h <= h_max, and h·|λ| within RK4's stability limit by
+    STABILITY_MARGIN at the fastest eigenvalue of ``p`` up to speed ``vmax`` (capped at MAX_SUBSTEPS)."""
+    n_stable = math.ceil(STABILITY_MARGIN * Ts * fastest_rate(p, vmax) / RK4_STABLE)
+    return max(1, math.ceil(Ts / h_max - 1e-9), min(n_stable, MAX_SUBSTEPS))
+
+
 class FitError(OptimisationError):
     """The identification's Ipopt fit did not converge (status, iterations)."""
 
@@ -134,8 +165,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     free = tuple(k for k in PARAM_NAMES if k not in fixed)
     nf = len(free)
     M = int(interval)
-    n = max(1, math.ceil(max(lg.Ts for lg in logs) / h_max - 1e-9))
-    F = interval_function(M, n)
+    Ts_max = max(lg.Ts for lg in logs)
 
     # Layout: per log, K intervals; nodes of all logs side by side.
     Ks = [-(-len(lg.t) // M) for lg in logs]
@@ -157,6 +187,10 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         X0[:, k0:k0 + Kl] = guess[:, ::M] / scale[:, None]
         first.append(k0)
         k0 += Kl
+    # Substeps: h_max, or fewer if the start's fastest eigenvalue needs them (RK4 is stable for
+    # h·|λ| <= 2.78; the margin covers the fit moving the parameters).
+    n = substeps(Ts_max, h_max, p0, float(np.max(np.abs(X0[1]))) if X0.size else 0.0)
+    F = interval_function(M, n)
     last = [f + Kl - 1 for f, Kl in zip(first, Ks)]
     links = [k for k in range(K) if k not in last]      # interval k's end joins node k+1
 
@@ -226,6 +260,15 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                         "iterations": int(st["iter_count"])})
         return np.asarray(sol["x"]).ravel(), st
 
+    # Ipopt (through CasADi's NaN check on nlp_f and nlp_g) rejects a trial step whose residuals
+    # are not finite and backtracks, but a non-finite start ends it at iteration 0
+    # (Invalid_Number_Detected): the start is checked here and named.
+    start_eval = ca.Function("ident_start", [w], [ca.vertcat(rs, g_cont)])
+    bad = ~np.isfinite(np.asarray(start_eval(wk)).ravel())
+    if optimise and bad.any():
+        raise FitError(f"output-error fit cannot start: the model diverges at the start ({int(bad.sum())} non-finite "
+                       f"residuals or defects with {n} RK4 substeps per sample; start "
+                       f"{_fmt_params(p0)}); {FIT_HELP}", status="start", iterations=0)
     ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     # The homotopy raises the continuity weight while Ipopt still converges; the estimate is the
     # last converged stage (its weight is reported), then, if ``exact``, the constrained solve.
@@ -246,7 +289,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     iters = sum(h["iterations"] for h in history)
     if final_W is None:
         raise FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
-                       f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history})",
+                       f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history}); "
+                       f"failed in the penalised-continuity stage (weight {history[-1]['W'] if history else None}) "
+                       f"from the start {_fmt_params(p0)}; {FIT_HELP}",
                        status=status, iterations=iters)
     wopt = sol_w
     popt = dict(p0)
@@ -278,13 +323,13 @@ def simulate_log(log: Log, params: dict, *, interval: int = INTERVAL, h_max: flo
     the data give at the first sample (y, its Savitzky-Golay velocity, the bristle state along it);
     returns the predicted position at every sample [rad]. Nothing is fitted: a validation."""
     M = int(interval)
-    n = max(1, math.ceil(log.Ts / h_max - 1e-9))
+    x0 = state_guess(log, params)[:, 0]
+    n = substeps(log.Ts, h_max, params, float(np.max(np.abs(np.diff(log.y)))) / log.Ts)
     K = -(-len(log.t) // M)
     U = np.zeros((1, M * K))
     U[0, :len(log.t)] = log.u
     F = interval_function(M, n).mapaccum("ident_sim", K)
     P = np.array([params[k] for k in PARAM_NAMES])
-    x0 = state_guess(log, params)[:, 0]
     _, Y = F(x0, np.tile(P, (K, 1)).T, U, np.full((1, K), log.Ts))
     y = np.asarray(Y).ravel()[:len(log.t)]
     if not np.all(np.isfinite(y)):

@@ -10,8 +10,8 @@ from ..errors import ConfigError
 from .checks import check_breakaway, data_checks
 from .fit import FitError, fit, simulate_log
 from .initial import initial_estimates
-from .logs import UNIT_FACTOR, Log, check_torque_magnitudes, check_torque_unit
-from .params import PARAM_NAMES
+from .logs import UNIT_FACTOR, Log, check_sample_rates, check_torque_magnitudes, check_torque_sign, check_torque_unit
+from .params import PARAM_NAMES, check_fix_physical
 from .uncertainty import PINNED_BY, passivity, uncertainty
 
 PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooting stage did not converge, so the "
@@ -29,7 +29,10 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     if not logs:
         raise ConfigError("identify needs at least one log")
     # Unit checks first: they take milliseconds, the fit of a log in the wrong unit minutes.
+    check_sample_rates(logs)
     check_torque_magnitudes([*logs, *(validate or [])])
+    for lg in [*logs, *(validate or [])]:
+        check_torque_sign(lg)
     m_ref = fixed.get("m", m_ref)
     if m_ref is not None:
         for lg in [*logs, *(validate or [])]:
@@ -44,12 +47,17 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
         notes = ["started at the given parameters and states, not the two-step initial values"]
     # The unit check uses the inertia the sliding accelerations imply (the presliding resonance
     # is invisible to a coarse encoder).
-    m_dyn = p0.pop("_m_dynamic", p0["m"])
+    m_windows = p0.pop("_m_dynamic", None)
+    m_dyn = p0["m"] if m_windows is None else m_windows
+    evidence = p0.pop("_evidence", {})
     if m_ref is not None and "m" not in fixed and not (1 / UNIT_FACTOR <= m_dyn / m_ref <= UNIT_FACTOR):
         raise ConfigError(f"{', '.join(lg.name for lg in logs)}: column u implies an inertia m = {m_dyn:.3g} kg·m², "
                           f"{m_dyn / m_ref:.3g}x the reference {m_ref:g} kg·m²; u must be in N·m "
                           f"(mN·m or A without the torque constant?), or give --fix m=VALUE")
-    checks = data_checks(logs, p0)
+    if start is None:
+        check_fix_physical(fixed, p0, m_data=m_windows,
+                           u_max=max(float(np.max(np.abs(lg.u))) for lg in logs))
+    checks = data_checks(logs, p0, evidence)
     try:
         res = fit(logs, p0, fixed=fixed, states=states, **(fit_options or {}))
     except FitError as exc:

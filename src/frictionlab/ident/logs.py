@@ -322,3 +322,38 @@ def check_torque_unit(log: Log, m: float, *, what: str = "the inertia") -> None:
         raise ConfigError(f"{log.name}: column u (RMS {u_scale:.3g}) is {inertial / u_scale:.3g}x smaller than "
                           f"{what} times the accelerations the encoder saw (m = {m:g} kg·m², m·|a|_90 = {inertial:.3g} N·m); "
                           f"u must be in N·m (mN·m or A without the torque constant?)")
+
+
+#: A log whose torque's work Σ u·Δy is below this share of Σ |u·Δy| has torque and position of
+#: opposite sign: friction only dissipates, so the torque's net work on a sliding axis is
+#: positive (≈ +1 of it at steady sliding; −1 with a flipped sign). Presliding stores and returns
+#: bristle energy, so its share is small either way; the check needs SIGN_TRAVEL quanta of travel.
+SIGN_SHARE = -0.5
+SIGN_TRAVEL = 200
+
+
+def check_torque_sign(log: Log) -> None:
+    """ConfigError when the torque does net negative work on the axis (a flipped encoder or
+    torque sign)."""
+    dy = np.diff(log.y)
+    q = max(log.quantum, 1e-9)
+    if np.sum(np.abs(dy)) < SIGN_TRAVEL * q:
+        return
+    u = log.u[:-1]                       # u[k] acts over [t[k], t[k+1]]
+    work, scale = float(u @ dy), float(np.abs(u) @ np.abs(dy))
+    if scale > 0 and work < SIGN_SHARE * scale:
+        raise ConfigError(f"{log.name}: the torque does negative work on the axis (sum u·dy = {work:.3g} J, "
+                          f"{100 * work / scale:.3g} % of sum |u·dy|); friction only dissipates, so torque and "
+                          f"position disagree in sign: a flipped encoder or torque sign? (y must increase when a "
+                          f"positive u drives the axis; negate y or u)")
+
+
+def check_sample_rates(logs: list[Log]) -> None:
+    """ConfigError when the logs are sampled at different rates (beyond TS_JITTER): one fit, one
+    sample time; both files are named."""
+    ref = logs[0]
+    for lg in logs[1:]:
+        if abs(lg.Ts - ref.Ts) > TS_JITTER * ref.Ts:
+            raise ConfigError(f"{lg.name}: sampled at {1 / lg.Ts:.6g} Hz (Ts = {lg.Ts:.6g} s), {ref.name} at "
+                              f"{1 / ref.Ts:.6g} Hz (Ts = {ref.Ts:.6g} s); the logs of one identification must share "
+                              f"one sample rate (resample one of them)")
