@@ -4,6 +4,8 @@
     python scripts/bench_identify.py --datasets 50         # Monte Carlo: median errors, coverage
     python scripts/bench_identify.py --counts 4096 --datasets 5 --start-at-truth   # what a 2^12 encoder can see
     python scripts/bench_identify.py --summarise rows.json more.json   # re-read stored rows, no fit
+    PYTHONPATH=src:tests python scripts/bench_identify.py --generator scipy --noise measured --datasets 3
+        # logs of the tests' independent generator (tests/ident_generator.py; its axis m = 0.0023)
 
 Truths: the paper's axis with sigma2 = 0.005, and Olsson et al. 1998, Table 2. 1 kHz, torque noise
 0.5 % of Fs (in the applied, logged torque), data sets differ by the noise seed.
@@ -28,6 +30,22 @@ TRUTHS = {
 }
 KINDS = ("stribeck", "presliding", "excitation")
 TARGET = {"m": 0.02, "Fc": 0.02, "Fs": 0.02, "sigma2": 0.02, "sigma0": 0.10, "vs": 0.10, "sigma1": None}
+
+
+def scipy_truth(name):
+    """The tests' second generator (tests/ident_generator.py, on PYTHONPATH) and its axis for
+    ``name``: the issue's (m = 0.0023, the paper's LuGre with sigma2 = 0.005) or Olsson's."""
+    try:
+        import ident_generator as G
+    except ImportError:
+        raise SystemExit("--generator scipy needs tests/ on PYTHONPATH (PYTHONPATH=src:tests)") from None
+    return G, {"paper": G.ISSUE_AXIS, "olsson": G.OLSSON_AXIS}[name]
+
+
+def one_scipy(name, seed, counts, Ts, noise, fixed=None):
+    G, axis = scipy_truth(name)
+    logs = G.logs(axis, noise=noise, counts=counts, seed=seed, Ts=Ts)
+    return identify(logs, m_ref=axis.m, fixed=fixed)
 
 
 def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False):
@@ -58,6 +76,11 @@ def main(argv=None):
                          "(local identifiability at the truth)")
     ap.add_argument("--summarise", nargs="+", metavar="ROWS.json", help="only summarise stored rows (no fit)")
     ap.add_argument("--json", help="write per-data-set rows to this JSON file")
+    ap.add_argument("--generator", choices=("experiment", "scipy"), default="experiment",
+                    help="frictionlab experiment's three logs, or the tests' independent scipy generator "
+                         "(constant velocities under a PID, ramps + 5 Hz sine, multi-sine)")
+    ap.add_argument("--noise", choices=("applied", "measured"), default="measured",
+                    help="scipy generator: torque noise (0.5 %% of Fs) in the applied torque, or in its measurement")
     a = ap.parse_args(argv)
     if a.summarise:
         # A data set (truth, counts, start, seed) stored twice counts once: the later file's row.
@@ -74,18 +97,23 @@ def main(argv=None):
     for name in truths:
         plant = TRUTHS[name]
         truth = dict(zip(PARAM_NAMES, plant_vector(plant)))
+        label = name
+        if a.generator == "scipy":
+            truth = scipy_truth(name)[1].params()
+            label = f"{name}-scipy-{a.noise}"
         seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else range(a.seed0, a.seed0 + a.datasets)
         for seed in seeds:
             t0 = time.perf_counter()
             try:
-                out = one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth)
+                out = (one_scipy(name, seed, a.counts, a.Ts, a.noise, parse_fix(a.fix)) if a.generator == "scipy"
+                       else one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth))
             except ConfigError as exc:          # a fit that does not converge is a row, not a crash
-                print(f"{name:<7} seed {seed:<3} failed: {exc}", flush=True)
-                rows.append({"truth": name, "seed": seed, "counts": a.counts, "failed": str(exc),
+                print(f"{label:<7} seed {seed:<3} failed: {exc}", flush=True)
+                rows.append({"truth": label, "seed": seed, "counts": a.counts, "failed": str(exc),
                              "start_at_truth": a.start_at_truth})
                 _store(rows, a.json)
                 continue
-            row = {"truth": name, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth,
+            row = {"truth": label, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth,
                    "iterations": out["iterations"], "fit_wall_s": out["fit_wall_s"],
                    "total_wall_s": time.perf_counter() - t0, "status": out["status"], "continuity": out["continuity"]}
             for k in PARAM_NAMES:
@@ -96,13 +124,13 @@ def main(argv=None):
                           "rel_half_width": None if e["std"] is None else 1.96 * e["std"] / e["estimate"]}
             rows.append(row)
             # Per data set: error, and "in" when the 95 % interval holds the truth ("n.i.": flagged).
-            print(f"{name:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
+            print(f"{label:<7} seed {seed:<3} {out['iterations']:>4} it  fit {out['fit_wall_s']:6.1f} s  "
                   f"{out['continuity']:<9} "
                   + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2e}%"
                               f"{'' if row[k]['identifiable'] else ' n.i.'}{' in' if row[k]['covered'] else ' out'}"
                               for k in PARAM_NAMES), flush=True)
             _store(rows, a.json)
-        summarise([r for r in rows if r["truth"] == name], name, a.counts)
+        summarise([r for r in rows if r["truth"] == label], label, a.counts)
     return 0
 
 

@@ -93,6 +93,19 @@ def test_issue_logs_give_physical_starts_and_data_checks(gen, noise):
     assert res["blind"] == ["sigma1"] and "add a chirp through it" in res["sentence"]
 
 
+def test_coarse_encoder_presliding_is_flagged_from_the_logs_travel(gen):
+    """2^12 counts: the ramps-and-sine log spans 3 counts. On main the crude σ0 start Fs/(20 quanta)
+    made the encoder check pass by construction ("20 counts"); now the log's own travel decides,
+    σ0 and σ1 are flagged and a finer encoder or a larger presliding travel is named."""
+    logs = [gen("issue", d, "measured", 4096)[0] for d in ISSUE_DESIGNS]
+    p0, _ = ini.initial_estimates(logs)
+    ev = p0.pop("_evidence")
+    p0.pop("_m_dynamic", None)
+    enc = {c["check"]: c for c in data_checks(logs, p0, ev)}["encoder_vs_presliding"]
+    assert enc["ok"] is False and enc["blind"] == ["sigma0", "sigma1"]
+    assert "ramps_and_sine.csv spans only 3 counts" in enc["sentence"]
+
+
 def test_excited_presliding_gives_m_from_the_resonance_cross_checked(gen):
     """With a chirp as the presliding log the resonance is excited: m comes from it, agreeing with
     the accelerating windows (within 1.5x), and no σ1 flag is raised."""

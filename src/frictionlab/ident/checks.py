@@ -38,6 +38,13 @@ def data_checks(logs: list[Log], p: dict, evidence: dict | None = None) -> list[
         blind = ["sigma0", "sigma1"] if counts < 2 else []
     else:
         ok, s, blind = True, f"encoder: no quantisation detected; presliding range Fs/sigma0 = {zr:.3g} rad", []
+    counts_seen = (evidence or {}).get("presliding_counts")
+    if counts_seen is not None and counts_seen < 10 and not blind:
+        # The log's own travel, whatever the start says (a crude σ0 start = Fs/(20 quanta) would
+        # otherwise pass this check by construction).
+        ok, blind = False, ["sigma0", "sigma1"]
+        s += (f" — but the presliding log {evidence['log']} spans only {counts_seen:.3g} counts: sigma0 and sigma1 "
+              f"cannot be seen; use a finer encoder or a presliding log with >= 10 counts of travel below breakaway")
     out.append({"check": "encoder_vs_presliding", "ok": bool(ok), "sentence": s, "blind": blind})
     evidence = evidence or {}
     fs = 1.0 / min(lg.Ts for lg in logs)

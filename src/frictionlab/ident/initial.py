@@ -191,14 +191,15 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
         [lg for lg in logs if np.ptp(lg.y) < 100 * max(lg.quantum, 1e-6)]
     # A presliding response spanning under 10 encoder quanta is quantisation, not a response.
     seen = [lg for lg in pres if lg.quantum == 0 or np.ptp(lg.y) >= 10 * lg.quantum]
+    evidence = {}
     if pres and not seen:
-        notes.append(f"the presliding log spans {np.ptp(pres[0].y) / max(pres[0].quantum, 1e-12):.3g} encoder quanta: "
-                     f"too few to fit; crude starts for sigma0, sigma1")
+        counts = float(np.ptp(pres[0].y) / max(pres[0].quantum, 1e-12))
+        notes.append(f"the presliding log spans {counts:.3g} encoder quanta: too few to fit; crude starts for sigma0, sigma1")
+        evidence.update(log=pres[0].name, presliding_counts=counts)
     pres = seen
     if "m" in fixed:
         m = fixed["m"]
     m_start = m if m is not None else 1e-3
-    evidence = {}
     if pres:
         lg = max(pres, key=lambda x: len(x.t))
         k_sec, counts = presliding_travel(lg, Fs)
