@@ -198,3 +198,26 @@ def test_logs_of_different_sample_rates_are_refused_naming_both(gen):
 def test_fix_outside_the_physical_bounds_is_refused_naming_the_option(gen, fix, match):
     with pytest.raises(ConfigError, match=match):
         identify(_issue_logs(gen), fixed=fix, m_ref=fix.get("m", 0.0025) if "m" not in fix else None)
+
+
+def test_cli_prints_the_starts_and_writes_rejected_ones_into_the_model(gen, tmp_path, capsys, monkeypatch):
+    """The text output names every start's source, a start out of bounds included, and the model
+    file keeps the out-of-bounds note (the fit itself is replaced by its result: this is the
+    printing, the fit is tested above)."""
+    import frictionlab.ident.identify as ident_mod
+
+    a = G.ISSUE_AXIS.params()
+    est = {k: {"estimate": v, "std": 0.01 * v, "ci95_low": 0.98 * v, "ci95_high": 1.02 * v, "identifiable": True}
+           for k, v in a.items()}
+    note = "start out of bounds: m = 1.8e-07 kg·m² from the resonance of ramps.csv is 7.5e-05x the m = 0.0024"
+    fake = {"status": "Solve_Succeeded", "continuity": "exact", "params": est, "correlation": {}, "residual_rms_rad": 1e-5,
+            "validation_rms_rad": None, "passivity": True, "iterations": 3, "wall_s": 1.0, "s_rad": 1e-5,
+            "notes": ["m from 64 accelerating windows", note], "checks": [], "weak": [], "_full": {"estimate": est}}
+    monkeypatch.setattr(ident_mod, "identify", lambda *args, **kw: dict(fake))
+    logs = _issue_logs(gen)
+    for i, lg in enumerate(logs):
+        write_log(lg, tmp_path / f"{i}.csv")
+    assert main(["identify", *(str(tmp_path / f"{i}.csv") for i in range(3)), "--out", str(tmp_path / "m.toml")]) == 0
+    text = capsys.readouterr().out
+    assert "  start: m from 64 accelerating windows" in text and f"  start: {note}" in text
+    assert f"# note: {note}" in (tmp_path / "m.toml").read_text()

@@ -33,7 +33,9 @@ def run(args):
     val = [read_log(p) for p in args.validate] if args.validate else None
     out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m)
     full = out.pop("_full")
-    notes = [c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
+    # Starts out of bounds go into the model file too: which source gave a value that was replaced.
+    notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
+             + [n for n in out["notes"] if n.startswith("start out of bounds")])
     if out["continuity"] != "exact":
         notes.append(PENALISED_NOTE)
     text = model_text(full["estimate"], base=args.base, source=", ".join(p.name for p in args.logs), notes=notes)
@@ -49,6 +51,9 @@ def run(args):
     print(f"  multiple shooting, continuity {out['continuity']}; noise s = {out['s_rad']:.3g} rad")
     if out["continuity"] != "exact":
         print(f"  note: {PENALISED_NOTE}")
+    for n in out["notes"]:
+        if n != PENALISED_NOTE:
+            print(f"  start: {n}")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")
     for line in param_table(out["params"]):
