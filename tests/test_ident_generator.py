@@ -55,13 +55,16 @@ def test_generator_integrates_to_its_tolerance_and_is_the_lugre_it_claims(gen):
 
 def test_generator_presliding_does_not_excite_the_resonance_and_the_chirp_does(gen):
     """The issue's presliding design stays below breakaway and puts under 1 % of its torque power
-    near the 55 Hz resonance; the chirp puts over 5 % there. ``identify`` reads that from the log."""
+    near the 55 Hz resonance, at 15x the noise floor's density; the chirp 39 % at 6700x.
+    ``identify`` reads that from the log."""
     a = G.ISSUE_AXIS
     f_r = np.sqrt(a.sigma0 / a.m) / (2 * np.pi)
     ramps, chirp = gen("issue", "ramps_and_sine")[0], gen("issue", "chirp")[0]
     assert np.max(np.abs(ramps.u)) < 0.87 * a.Fs and np.ptp(ramps.y) < 100 * ramps.quantum
-    assert ini.resonance_band_fraction(ramps, f_r) < 0.01
-    assert ini.resonance_band_fraction(chirp, f_r) > ini.EXCITED_FRACTION
+    frac, over = ini.resonance_excitation(ramps, f_r)
+    assert frac < 0.1 * ini.EXCITED_FRACTION and over < 0.5 * ini.EXCITED_OVER_NOISE
+    frac, over = ini.resonance_excitation(chirp, f_r)
+    assert frac > 10 * ini.EXCITED_FRACTION and over > 10 * ini.EXCITED_OVER_NOISE
 
 
 def _issue_logs(gen, noise="measured", presliding="ramps_and_sine"):

@@ -187,7 +187,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         X0[:, k0:k0 + Kl] = guess[:, ::M] / scale[:, None]
         first.append(k0)
         k0 += Kl
-    # Substeps: h_max, or fewer if the start's fastest eigenvalue needs them (RK4 is stable for
+    # Substeps: h <= h_max, and more where the start's fastest eigenvalue needs them (RK4 is stable for
     # h·|λ| <= 2.78; the margin covers the fit moving the parameters).
     n = substeps(Ts_max, h_max, p0, float(np.max(np.abs(X0[1]))) if X0.size else 0.0)
     F = interval_function(M, n)

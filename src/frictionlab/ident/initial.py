@@ -11,6 +11,13 @@ Olsson et al. 1998, Section 6).
 3. Presliding: near rest the axis is a linear spring-mass-damper,
    m θ'' + (σ1 + σ2) θ' + σ0 θ = u, fitted on the presliding log by output error (exact ZOH
    discretisation, scipy least_squares on the encoder position), giving σ0, σ1 and m.
+4. Cross-checks and physical bounds (issue 19): whether the presliding log drives its resonance
+   is read from the log (the torque's power near the resonance that the quasi-static stiffness
+   of its travel and the windows' m imply); where it does not, the fit of step 3 holds m at the
+   windows' value and σ1 starts at √(σ0·m); where it does, its m is used only within
+   M_CONSISTENT of the windows'. σ0 is kept within [0.7, 10]x the secant stiffness of the
+   travel, σ1 within [0, 10·2√(σ0·m)], Fs >= Fc. A start replaced is a note "start out of
+   bounds: ..." naming the value and its source; the log evidence goes to ``checks``.
 
 Only starting values: the output-error fit of ``fit`` refines all of them together.
 """
@@ -137,17 +144,26 @@ def presliding_travel(log: Log, Fs: float):
     return float(du @ du / (du @ dy)), counts
 
 
-def resonance_band_fraction(log: Log, f_r: float) -> float:
-    """Share of the torque's (detrended) power between f_r/2 and 2·f_r: whether the log drives
-    the presliding resonance at all (a chirp through it: ~0.3; ramps and a 5 Hz sine: ~1e-4)."""
+def resonance_excitation(log: Log, f_r: float) -> tuple[float, float]:
+    """Whether the log drives the presliding resonance f_r: (share of the torque's detrended power
+    between f_r/2 and 2·f_r, mean power density there over that of the top fifth of the band
+    below Nyquist, where only noise is). Measured: a chirp through the resonance 0.04-0.39 and
+    370-7000; ramps to 0.85·Fs and a 5 Hz sine 0.0008 and 15-35 (the ramps' corners, then noise)."""
     f, P = ss.periodogram(ss.detrend(log.u), fs=1.0 / log.Ts)
     band = (f >= 0.5 * f_r) & (f <= 2.0 * f_r)
+    top = f >= 0.4 / log.Ts
     tot = float(np.sum(P[1:]))
-    return float(np.sum(P[band]) / tot) if tot > 0 else 0.0
+    if tot <= 0 or not band.any():
+        return 0.0, 0.0
+    floor = max(float(np.mean(P[top])) if top.any() else 0.0, 1e-30 * tot)
+    return float(np.sum(P[band]) / tot), float(np.mean(P[band]) / floor)
 
 
-#: Least share of torque power near the resonance for the log to count as exciting it.
-EXCITED_FRACTION = 0.05
+#: A log drives its resonance when that band holds EXCITED_FRACTION of the torque power and
+#: EXCITED_OVER_NOISE times the noise floor's density (both needed: a noise-free ramp has no
+#: floor, a noisy one little power near the resonance).
+EXCITED_FRACTION = 0.01
+EXCITED_OVER_NOISE = 100.0
 #: How far the inertias from the accelerating windows and from the resonance may differ and still
 #: be one inertia.
 M_CONSISTENT = 1.5
@@ -203,16 +219,17 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
     if pres:
         lg = max(pres, key=lambda x: len(x.t))
         k_sec, counts = presliding_travel(lg, Fs)
-        evidence.update(log=lg.name, presliding_counts=counts, secant_stiffness=k_sec)
+        evidence.update(log=lg.name, presliding_counts=float(np.ptp(lg.y) / max(lg.quantum, 1e-12)),
+                        secant_stiffness=k_sec)
         # Whether the resonance is driven is read from the log: the torque's power near the
         # resonance the stiffness of its own travel and the sliding inertia imply, and that
         # resonance under a quarter of the sample rate.
         excited = True
         if k_sec is not None and m is not None:
             f_r = np.sqrt(1.4 * k_sec / m) / (2 * np.pi)
-            frac = resonance_band_fraction(lg, f_r)
-            excited = frac >= EXCITED_FRACTION and f_r < 0.25 / lg.Ts
-            evidence.update(resonance_hz=float(f_r), band_fraction=frac)
+            frac, over_noise = resonance_excitation(lg, f_r)
+            excited = frac >= EXCITED_FRACTION and over_noise >= EXCITED_OVER_NOISE and f_r < 0.25 / lg.Ts
+            evidence.update(resonance_hz=float(f_r), band_fraction=frac, band_over_noise=over_noise)
         evidence["excited"] = bool(excited)
         mp, s0, s1 = presliding_fit(lg, m_start, s2, Fs, fit_m=excited or m is None)
         notes.append(f"sigma0, sigma1 from the presliding response of {lg.name}")
@@ -236,7 +253,7 @@ def initial_estimates(logs: list[Log], fixed: dict | None = None) -> tuple[dict,
             clipped = 1.4 * k_sec
             notes.append(f"start out of bounds: sigma0 = {s0:.3g} N·m/rad from the presliding fit of {lg.name} "
                          f"contradicts its travel ({counts:.3g} counts up to 0.5·Fs: secant stiffness "
-                         f"{k_sec:.3g}, sigma0 >= it and within 10x); started at {clipped:.3g}")
+                         f"{k_sec:.3g}, sigma0 within [0.7, 10]x it); started at {clipped:.3g}")
             s0 = clipped
     else:
         s0 = Fs / (20 * max(max(lg.quantum for lg in logs), 1e-5))
