@@ -67,7 +67,8 @@ MAX_SUBSTEPS = 32
 
 FIT_HELP = ("what might help: --fix a parameter you know (m from the motor's data sheet), a presliding log "
             "whose torque drives the resonance (a chirp, frictionlab experiment --kind presliding), more "
-            "constant-velocity levels, or fit options interval=10 / max_iter=200 (ident.fit.fit)")
+            "constant-velocity levels, or fit options interval=10 / a larger max_iter (ident.fit.fit; neither "
+            "was enough on Olsson's axis with a multi-sine log: docs/calibrate.md, 'Logs of another design')")
 
 
 def _fmt_params(p: dict) -> str:
