@@ -148,7 +148,7 @@ def test_store_writes_a_requeued_run_once(tmp_path):
     spec = {"hash": "0" * 64}
     rows = lambda *ids: [{"run_id": i, "rms_rad": float(len(i))} for i in ids]   # noqa: E731
     with Store(tmp_path, spec) as s:
-        s.write_plan(rows("a", "b", "c"), schema)
+        s.write_plan(rows("a", "b", "c", "d"), schema)
         assert [r["run_id"] for r in s.write(rows("a", "b"))] == ["a", "b"]
         assert [r["run_id"] for r in s.write(rows("b", "c"))] == ["c"]
         assert s.write(rows("a")) == []

@@ -79,8 +79,11 @@ def fastest_rate(p: dict, vmax: float) -> float:
     """Largest eigenvalue magnitude of the LuGre axis at parameters ``p`` up to speed ``vmax``
     [1/s]: the bristle's relaxation σ0|v|/g(v) (g >= Fc), the damping of v through σ1 and σ2
     ((2σ1 + σ2)/m: ∂ż/∂v reaches 2 at a reversal), and the presliding resonance √(σ0/m)."""
-    return max(p["sigma0"] * max(vmax, 1e-12) / min(p["Fc"], p["Fs"]), (2 * p["sigma1"] + p["sigma2"]) / p["m"],
-               math.sqrt(p["sigma0"] / p["m"]))
+    # magnitudes: a non-physical trial point (m <= 0, say) gets the cap of substeps and then fails
+    # as a diverged simulation, not as a math domain error
+    m, fmin = max(abs(p["m"]), 1e-300), max(min(abs(p["Fc"]), abs(p["Fs"])), 1e-300)
+    return max(abs(p["sigma0"]) * max(vmax, 1e-12) / fmin, abs(2 * p["sigma1"] + p["sigma2"]) / m,
+               math.sqrt(abs(p["sigma0"]) / m))
 
 
 def substeps(Ts: float, h_max: float, p: dict, vmax: float) -> int:
