@@ -523,3 +523,76 @@ def test_a_log_of_exactly_the_minimum_length_can_hold_a_breakaway():
     check_breakaway([log])
     with pytest.raises(ConfigError, match="ramp: too short or too still"):
         check_breakaway([Log(t=t[:-1], y=log.y[:-1], u=log.u[:-1], name="ramp")])
+
+
+def _sweep_table(runs, axis="friction.Fc"):
+    """A results table as the sweep stores it, from (sample_id, case, status, rms_rad) tuples."""
+    import pandas as pd
+
+    return pd.DataFrame([{"run_id": f"{c}-{s}", "sample_id": s, "case": c, "status": st,
+                          "rms_rad": v if st == "ok" else np.nan, "error": "" if st == "ok" else "boom",
+                          "adjusted": False, axis: 0.1 + 0.01 * s} for s, c, st, v in runs])
+
+
+def _sweep_spec(cases, axis="friction.Fc"):
+    return {"name": "t", "description": "d", "scenario": "s.toml", "design": "lhs", "draws": 4, "seed": 0,
+            "axes": [{"path": axis}], "hash": "0" * 64, "cases": list(cases), "on_invariant": "clip"}
+
+
+def test_generic_summary_lists_each_case_and_one_whose_runs_all_failed(tmp_path):
+    """The default summary: the per-case table (a case without an ok run: NaN statistics, shown
+    as "-", its runs counted as failed), the ECDF figure, and the failed runs listed."""
+    from frictionlab.studies.sweep.summaries.generic import case_stats, summarise
+
+    table = _sweep_table([(0, "a", "ok", 1e-3), (1, "a", "ok", 3e-3), (0, "b", "failed", 0), (1, "b", "failed", 0)])
+    st = case_stats(table, ["a", "b"]).set_index("case")
+    assert st.loc["a", "median"] == pytest.approx(2e-3) and st.loc["a", "worst"] == 3e-3
+    assert st.loc["b", ["runs", "ok", "failed", "diverged"]].tolist() == [2, 0, 2, 0]
+    assert st.loc["b", ["median", "p90", "p99", "worst"]].isna().all()
+    text = summarise(table, _sweep_spec(["a", "b"]), tmp_path, {"metric": "rms_rad"}).read_text()
+    assert "## `rms_rad` per case" in text and "| `a` | 2 | 2 | 0 | 2 |" in text
+    assert "| `b` | 2 | 0 | 2 | - | - | - | - | 0 |" in text
+    assert "![ECDF](ecdf.png)" in text and (tmp_path / "ecdf.png").stat().st_size > 0
+    assert "- sample 0, `b` (`b-0`): boom" in text
+
+
+def test_robustness_summary_without_baseline_runs_losing_cases_and_runaways(tmp_path):
+    """beats() with no baseline run left (every one failed): no pairs, NaN ratio, not a KeyError;
+    a case beating the baseline in a quarter of the draws "loses"; runaway runs are listed
+    by their sample ids."""
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import beats, findings, summarise
+
+    wide = pd.DataFrame({"pd_true": [1.0, 2.0], "mb_true": [0.5, 0.5]})
+    row = beats(wide, ["pd_true", "mb_nominal", "mb_true"], "mb_nominal", "mb_true").iloc[0]
+    assert row["n (mb_nominal)"] == 0 and np.isnan(row["median ratio to mb_nominal"])
+    assert row["beats mb_true"] == 0.0 and row["n (mb_true)"] == 2
+    stats = pd.DataFrame({"case": ["mb_nominal"], "median": [np.nan]})
+    beat = pd.DataFrame({"case": ["pd_true"], "beats mb_nominal": [0.25], "median ratio to mb_nominal": [1.5]})
+    assert findings(stats, beat, "mb_nominal", "rms_rad") == [
+        "- `pd_true` has a lower rms_rad than `mb_nominal` in 25.0 % of the draws: it loses in most draws "
+        "(median ratio 1.5)."]
+    runs = [(s, "mb_nominal", "ok", 1e-2) for s in range(6)] + [(s, "mb_true", "ok", 1e-7) for s in range(6)]
+    runs += [(s, "pd_true", "ok", 2.0 if s in (3, 5) else 1e-3) for s in range(6)]
+    text = summarise(_sweep_table(runs), _sweep_spec(["pd_true", "mb_nominal", "mb_true"]), tmp_path,
+                     {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 1.0}).read_text()
+    assert "- `pd_true`: 2 run(s) finished with rms_rad > 1 (the loop ran away; samples 3, 5)." in text
+
+
+def test_sobol_figure_size_and_bars():
+    """plot_indices: one 4.2 x 4 in panel per case, S1 and ST bars 0.4 wide either side of each input."""
+    from frictionlab.plotting import plt
+    from frictionlab.studies.sweep.summaries.sensitivity import plot_indices
+
+    rows = [{"case": c, "input": f"plant.{i}", "S1": 0.3, "S1_conf": 0.01, "ST": 0.4, "ST_conf": 0.02}
+            for c in ("a", "b") for i in ("m", "k")]
+    fig, axes = plot_indices(rows, conf_level=0.9)
+    try:
+        assert tuple(fig.get_size_inches()) == pytest.approx((8.4, 4.0))
+        bars = axes[0][0].patches
+        assert [b.get_width() for b in bars] == pytest.approx([0.4] * 4)
+        assert [b.get_x() for b in bars] == pytest.approx([-0.4, 0.6, 0.0, 1.0])
+        assert axes[0][0].get_ylabel() == "Sobol index (90 % CI)"
+    finally:
+        plt.close(fig)

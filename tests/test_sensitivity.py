@@ -225,3 +225,26 @@ def test_summary_confidence_level_reaches_the_intervals(tmp_path):
     for w, n in zip(wide, narrow):
         if w["input"] != "controllers.pd.kd":
             assert 0.2 < n["ST_conf"] / w["ST_conf"] < 0.5, (w, n)
+
+
+def test_summary_figures_label_the_configured_confidence_level(tmp_path, monkeypatch):
+    """[summary] conf_level reaches the figures' axis label, not only SALib (90 %, not 95 %)."""
+    from frictionlab.studies.sweep.summaries import options
+    from frictionlab.studies.sweep.summaries import sensitivity
+
+    labels = []
+
+    def plot(rows, **kw):
+        fig, axes = plot_indices(rows, **kw)
+        labels.append(axes[0][0].get_ylabel())
+        return fig, axes
+
+    plot_indices = sensitivity.plot_indices
+    monkeypatch.setattr(sensitivity, "plot_indices", plot)
+    spec = _linear_spec(tmp_path)
+    d = spec.to_dict()
+    table = _table(spec, lambda r: 4 * r["plant.m"] + 2 * r["scale.kp"])
+    out = tmp_path / "out"
+    out.mkdir()
+    text = sensitivity.summarise(table, d, out, {**options(d["summary"]), "conf_level": 0.9}).read_text()
+    assert labels == ["Sobol index (90 % CI)"] * 2 and "90 % confidence intervals" in text

@@ -185,3 +185,20 @@ def test_dask_raises_a_batchs_own_error_without_resubmitting(cluster):
     with pytest.raises(type(local.value)) as remote:
         list(ex.run([job]))
     assert str(remote.value) == str(local.value) and ex.requeued == 0
+
+
+def test_dask_leaves_the_processs_default_client_alone(cluster):
+    """The sweep's client is not made the process's default dask client: while the sweep runs
+    (its generator suspended at a batch's rows), code of the caller that uses dask's default
+    still finds none (or its own)."""
+    from distributed import default_client
+
+    from frictionlab.studies.sweep.executors import Dask
+
+    runs = Dask(cluster).run([{"context": None, "rows": []}])
+    try:
+        assert next(runs) == (0, [])
+        with pytest.raises(ValueError, match="No clients found"):
+            default_client()
+    finally:
+        runs.close()
