@@ -282,3 +282,26 @@ def test_folded_loop_equals_the_step_called_sample_by_sample(stride):
     want = np.array(want)[::s].T
     assert out.shape[0] == want.shape[0] and out.shape[1] >= n_blocks
     np.testing.assert_allclose(out[:, :n_blocks], want, rtol=1e-12, atol=1e-15)
+
+
+def test_loop_function_is_the_loop_simulate_sampled_runs():
+    """``loop_function`` (the whole loop as one CasADi function, for symbolic use) gives, block
+    by block, the outputs ``simulate_sampled`` reports (stride 3, ideal sensor, no noise)."""
+    from frictionlab.sampled.parametric import (CARRY_NAMES, OUTPUT_NAMES, loop_function, padded_length,
+                                                reference_rows, sampled_param_vector, sampled_structure)
+
+    case, Ts, N, stride = SC.case("npd_nl_rej"), 1e-3, 60, 3
+    res = simulate_sampled(SC.plant, SC.reference, case, Ts=Ts, horizon=Horizon(t_end=N * Ts, dt_out=stride * Ts),
+                           actuator=SC.actuator, compiled=False)
+    s = sampled_structure(case, Ts=Ts, actuator=SC.actuator)
+    n_blocks = N // stride + 1
+    L = padded_length(n_blocks, stride)
+    f = loop_function(s, n_blocks, stride)
+    out = np.array(f(np.zeros(len(CARRY_NAMES)), reference_rows(SC.reference, Ts, s.nsub, L, False).T,
+                     np.zeros((1, L)), 0.0, sampled_param_vector(SC.plant, case, SC.actuator, s)))
+    assert out.shape[1] >= n_blocks
+    o = dict(zip(OUTPUT_NAMES, out[:, :n_blocks]))
+    for name in ("x", "v", "z", "xhat", "vhat", "Fhat", "F", "xr"):
+        np.testing.assert_allclose(o[name], getattr(res, name), rtol=1e-12, atol=0, err_msg=name)
+    np.testing.assert_allclose(o["u"][:-1], res.u[:-1], rtol=1e-12, atol=0)
+    assert np.ptp(res.u) > 0 and np.ptp(res.xhat) > 0

@@ -64,6 +64,10 @@ def test_study_table_and_figure(rows):
         assert [list(ln.get_xdata()) for ln in solid] == [[1.0, 5.0]] * 2
         assert [ln.get_color() for ln in solid] == [ln.get_color() for ln in dashed] == ["C0", "C1"]
         assert ax.xaxis.get_gridlines()[0].get_alpha() == 0.3
+        assert [ln.get_linewidth() for ln in dashed] == [0.8, 0.8]
+        # the log axes' minor ticks are gridded too (which="both")
+        assert all(t.gridline.get_visible() for t in ax.xaxis.get_minor_ticks()[:3])
+    assert axes[0].get_ylabel() == "RMS tracking error [rad]"
 
 
 def test_continuous_reference_sees_the_actuator_limits():
@@ -83,8 +87,12 @@ def test_unstable_rate_gives_a_row_not_an_exception():
     obs = dataclasses.replace(SC.observers["nonlinear"], l1=500.0, l2=1e5, l3=1e6)
     case = dataclasses.replace(SC.case("npd_nl_rej"), observer=obs)
     sc = dataclasses.replace(SC, cases=(case,))
-    rows = run_sampling_study(sc, rates_hz=(1000,), counts=(2**16,), cases=("npd_nl_rej",), t_end=0.1, continuous=False)
-    assert rows[0]["status"].startswith("unstable") and math.isnan(rows[0]["rms_rad"])
+    rows = run_sampling_study(sc, rates_hz=(20000, 1000), counts=(2**16, None), cases=("npd_nl_rej",), t_end=0.1,
+                              continuous=False)
+    # the stable rate's rows first, then one unstable row per encoder resolution
+    assert [(r["rate_hz"], r["encoder_counts"]) for r in rows] == [(20000, 2**16), (20000, None), (1000, 2**16), (1000, None)]
+    assert [r["status"] for r in rows[:2]] == ["ok", "ok"]
+    assert all(r["status"].startswith("unstable") and math.isnan(r["rms_rad"]) for r in rows[2:])
 
 
 def test_study_bad_input():
