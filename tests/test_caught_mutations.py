@@ -596,3 +596,30 @@ def test_sobol_figure_size_and_bars():
         assert axes[0][0].get_ylabel() == "Sobol index (90 % CI)"
     finally:
         plt.close(fig)
+
+
+def test_codegen_defaults_without_a_rejection_case_float_header_and_casadi_list(paper, tmp_path):
+    """Without a case that rejects the disturbance the default case is the first observer case;
+    a float API's header names HUGE_VALF as "no limit"; the README lists each CasADi file with
+    what it computes; export_casadi makes its folder with the parents; --out naming a file is
+    refused with that path."""
+    import dataclasses
+
+    from frictionlab.codegen import export_casadi, generate
+    from frictionlab.errors import ConfigError
+
+    sc = dataclasses.replace(paper, cases=tuple(paper.case(n) for n in ("pd_true", "pd_lin", "pd_nl")))
+    info = generate(sc, tmp_path / "c", Ts=1e-3, real="float", prefix="axis")
+    assert info["default_case"] == "pd_lin"
+    assert "(HUGE_VALF: no limit)" in (tmp_path / "c" / "axis.h").read_text()
+    readme = (tmp_path / "c" / "README.md").read_text()
+    for line in ("- `casadi/plant.casadi`: plant(t, x, u) -> (xdot, F), x = (x, v, z)",
+                 "- `casadi/control.casadi`: control(ref, est, p) -> u (unsaturated)",
+                 "- `casadi/closed_loop_pd_lin.casadi`: case pd_lin: continuous closed loop (t, X) -> "
+                 "(Xdot, quad = (e^2, u^2), outputs)"):
+        assert line in readme
+    made = export_casadi(dataclasses.replace(sc, cases=(sc.case("pd_lin"),)), tmp_path / "new" / "casadi", "axis", 1e-3)
+    assert sorted(p.name for p in (tmp_path / "new" / "casadi").iterdir()) == sorted(made)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match=re.escape(f"codegen --out = {str(tmp_path / 'file')!r} is a file")):
+        generate(sc, tmp_path / "file")
