@@ -623,3 +623,67 @@ def test_codegen_defaults_without_a_rejection_case_float_header_and_casadi_list(
     (tmp_path / "file").write_text("x")
     with pytest.raises(ConfigError, match=re.escape(f"codegen --out = {str(tmp_path / 'file')!r} is a file")):
         generate(sc, tmp_path / "file")
+
+
+def test_report_section_names_an_unconstrained_best_only_when_it_differs(paper, monkeypatch):
+    """The section names the sweep's unconstrained best beside the best feasible point only when
+    the two differ (an infeasible point with a lower RMS)."""
+    from frictionlab.tuning import report
+
+    case = paper.case("npd_nl_rej")
+    row = {"case": case, "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1e-3, "rms_draws_worst_rad": 1e-3,
+           "rms_sampled_rad": 1e-3, "rms_draws": [1e-3]}
+    monkeypatch.setattr(report, "compare", lambda sc, variants, **kw: [{**row, "gains": g} for g in variants])
+    feasible = {"w_o": 10.0, "w_c": 1.0, "rms_rad": 2e-3, "feasible": True, "case": case}
+    for sweep, named in (([feasible], False), ([feasible, {**feasible, "w_o": 20.0, "rms_rad": 1e-3, "feasible": False}], True)):
+        monkeypatch.setattr(report, "bandwidth_sweep", lambda sc, name, workers: sweep)
+        text, _, _ = report.report_section(paper, "npd_nl_rej", {})
+        assert ("(unconstrained best: ω_o = 20, ω_c = 1 rad/s)" in text) is named, text
+        assert "Best bandwidth: ω_o = 10, ω_c = 1 rad/s" in text
+
+
+def test_comparison_map_is_viridis_whatever_the_style():
+    """The bandwidth map's colour map is viridis also under a style whose default is another."""
+    import matplotlib
+
+    from frictionlab.tuning.report import plot_comparison
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [2.5e-3, 3.5e-3]}]
+    sweep = [{"w_o": wo, "w_c": wc, "rms_rad": 1e-3 * wo * wc, "feasible": wc < 2} for wo in (10.0, 20.0)
+             for wc in (1.0, 2.0)]
+    with matplotlib.rc_context({"image.cmap": "gray"}):
+        fig, axes = plot_comparison(rows, sweep)
+    assert axes[1].images[0].get_cmap().name == "viridis"
+    assert sorted(t.get_text() for t in axes[1].texts) == ["10", "20", "20*", "40*"]    # mrad, * infeasible
+
+
+def test_loop_gains_of_a_case_without_observer_hold_placeholders(paper):
+    """Without an observer the observer vector is the placeholders 1.0; the controller's gains
+    are exp(θ)."""
+    import tomllib
+
+    from frictionlab.tuning.space import OBS_ORDER, loop_gains, make_space
+
+    case = paper.case("pd_true")
+    space = make_space(tomllib.loads(paper.source), case, "pd_true", None, bandwidth=False)
+    import casadi as ca
+
+    assert list(space.names) == ["controllers.pd.kp", "controllers.pd.kd"]
+    obs, ctrl = (np.array(ca.DM(v)).ravel().tolist() for v in loop_gains(space, case, np.log([3.0, 0.5])))
+    assert obs == [1.0] * len(OBS_ORDER)
+    assert ctrl[:2] == pytest.approx([3.0, 0.5], rel=1e-15)
+
+
+def test_held_out_sampled_rms_is_at_10_khz_with_a_2_16_encoder(paper):
+    """The comparison's sampled column: the sampled loop at 10 kHz with a 2^16-count encoder."""
+    from frictionlab import scenario
+    from frictionlab.sampled import simulate_sampled
+    from frictionlab.tuning.report import _rms
+
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.3"))
+    case = sc.case("npd_nl_rej")
+    want = simulate_sampled(sc.plant, sc.reference, case, Ts=1e-4, horizon=sc.horizon, encoder_counts=2**16,
+                            actuator=sc.actuator).metrics["rms_rad"]
+    ideal = simulate_sampled(sc.plant, sc.reference, case, Ts=1e-4, horizon=sc.horizon,
+                             actuator=sc.actuator).metrics["rms_rad"]
+    assert _rms((sc, case, "sampled")) == want and abs(want / ideal - 1) > 1e-6

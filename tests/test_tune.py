@@ -210,6 +210,7 @@ def test_cli_tune_writes_a_scenario_simulate_reproduces(tmp_path, capsys, paper)
     assert set(s["params"]) >= {"observers.nonlinear.l1", "controllers.npd.kd"}
     assert all(set(v) == {"before", "after"} for v in s["validation"].values())
     assert s["rms_after_rad"] <= s["rms_before_rad"] * (1 + 1e-9)   # the start is among the candidates
+    assert "case 'npd_nl_rej', nominal plant." in out.read_text()      # the header: no friction draws
     assert main(["simulate", str(out), "--case", "npd_nl_rej", "--json"]) == 0
     rms = json.loads(capsys.readouterr().out.splitlines()[-1])["rms_rad"]
     assert rms == pytest.approx(s["rms_after_rad"], rel=1e-12)
