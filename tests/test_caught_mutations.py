@@ -687,3 +687,19 @@ def test_held_out_sampled_rms_is_at_10_khz_with_a_2_16_encoder(paper):
     ideal = simulate_sampled(sc.plant, sc.reference, case, Ts=1e-4, horizon=sc.horizon,
                              actuator=sc.actuator).metrics["rms_rad"]
     assert _rms((sc, case, "sampled")) == want and abs(want / ideal - 1) > 1e-6
+
+
+def test_bandwidth_sweep_feasibility_follows_the_sample_time(paper, monkeypatch):
+    """The sweep's feasible flags are the tuner's constraints at the scenario's sampling.Ts (the
+    validation Ts without one): a longer sample time leaves a subset of the points feasible
+    (the Euler margins shrink), here 30 -> 24 -> 12 of 36 (the runs are stubbed)."""
+    from frictionlab import scenario
+    from frictionlab.tuning import report
+
+    monkeypatch.setattr(report, "_map", lambda tasks, workers: [1.0] * len(tasks))
+    feasible = []
+    for extra in ("", "\n[sampling]\nTs = 2e-4\n", "\n[sampling]\nTs = 1e-3\n"):
+        rows = report.bandwidth_sweep(scenario.parse(paper.source + extra), "npd_nl_rej", workers=1)
+        feasible.append({(r["w_o"], r["w_c"]) for r in rows if r["feasible"]})
+    assert [len(f) for f in feasible] == [30, 24, 12]
+    assert feasible[0] > feasible[1] > feasible[2]
