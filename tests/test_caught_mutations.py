@@ -703,3 +703,39 @@ def test_bandwidth_sweep_feasibility_follows_the_sample_time(paper, monkeypatch)
         feasible.append({(r["w_o"], r["w_c"]) for r in rows if r["feasible"]})
     assert [len(f) for f in feasible] == [30, 24, 12]
     assert feasible[0] > feasible[1] > feasible[2]
+
+
+def test_bandwidth_tune_starts_from_the_best_feasible_candidate(paper, monkeypatch):
+    """tune(bandwidth=True) hands the multistart the best feasible candidate of the bandwidth
+    rule, not the geometric-mean match θ0: on the paper preset over 1 s a candidate whose loop
+    (simulated here) tracks better than θ0's (the optimisation itself is stubbed)."""
+    import importlib
+
+    from frictionlab import scenario
+    from frictionlab.loop import simulate
+    from frictionlab.tuning import space as sp
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    class Captured(Exception):
+        pass
+
+    def multistart(ev, space, *args, first=None, **kw):
+        raise Captured(first, space)
+
+    monkeypatch.setattr(tune_mod.op, "multistart", multistart)
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 1.0"))
+    case = sc.case("npd_nl_rej")
+    lines = []
+    with pytest.raises(Captured) as got:
+        tune_mod.tune(sc, "npd_nl_rej", bandwidth=True, progress=lines.append)
+    first, space = got.value.args
+    candidates = [np.clip(np.log(w), space.lower, space.upper) for w in sp.bandwidth_candidates(case)]
+    assert any(np.array_equal(first, c) for c in candidates) and not np.array_equal(first, space.theta0)
+
+    def rms(th):
+        return simulate(sc.plant, sc.reference, sp.apply(case, space, th), horizon=sc.horizon, tol=sc.tolerances,
+                        actuator=sc.actuator).metrics["rms_rad"]
+
+    said = float(re.search(r"bandwidth start: .*rms ([0-9.e-]+) rad", "\n".join(lines)).group(1))
+    assert rms(first) == pytest.approx(said, rel=1e-4) and rms(first) < rms(space.theta0)
