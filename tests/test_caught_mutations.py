@@ -739,3 +739,19 @@ def test_bandwidth_tune_starts_from_the_best_feasible_candidate(paper, monkeypat
 
     said = float(re.search(r"bandwidth start: .*rms ([0-9.e-]+) rad", "\n".join(lines)).group(1))
     assert rms(first) == pytest.approx(said, rel=1e-4) and rms(first) < rms(space.theta0)
+
+
+def test_a_failing_friction_draw_names_the_case_the_draw_the_gains_and_cvodes_flag(paper):
+    """Gains e^80 times the scenario's make CVODES fail on the draw: the IntegrationError names
+    the case, the draw, every gain and CVODES' own line (its flag)."""
+    from frictionlab.errors import IntegrationError
+    from frictionlab.tuning.objective import Problem, built, evaluate_draw
+
+    problem = Problem(paper.source.replace("t_end = 20.0", "t_end = 0.05"), "npd_nl_rej")
+    space = built(problem)[2]
+    with pytest.raises(IntegrationError) as got:
+        evaluate_draw(problem, 0, np.asarray(space.theta0) + 80, False)
+    text = str(got.value)
+    assert text.startswith("case 'npd_nl_rej', friction draw 0: CVODES failed at observers.nonlinear.l1 = ")
+    assert all(f"{n} = " in text for n in space.names) and re.search(r'CVode returned "CV_\w+"', text)
+    assert got.value.case == "npd_nl_rej"
