@@ -755,3 +755,38 @@ def test_a_failing_friction_draw_names_the_case_the_draw_the_gains_and_cvodes_fl
     assert text.startswith("case 'npd_nl_rej', friction draw 0: CVODES failed at observers.nonlinear.l1 = ")
     assert all(f"{n} = " in text for n in space.names) and re.search(r'CVode returned "CV_\w+"', text)
     assert got.value.case == "npd_nl_rej"
+
+
+def test_bound_notes_back_off_sentence_only_with_a_replay():
+    """The back-off sentence appears when the back-off check has a replay, and not when it only
+    says why it did not run (no rms_replay_rad)."""
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+    from frictionlab.ocp.solve import notes_for
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    bo = {"margin": 0.05, "limits_backed_off": ["u_max"], "rms_optimiser_rad": 1e-3, "rms_replay_rad": 1.1e-3,
+          "ratio": 1.1, "peak_torque_Nm": 0.3, "peak_rate_Nm_per_s": 12.0}
+    notes = notes_for(_bound_stub(replay_backoff=bo), plant)
+    assert notes[1:] == ["back-off check (u_max x 0.95): the optimiser reaches 0.001 rad and its stabilised replay on "
+                         "the exact plant under the full limits 0.0011 rad (ratio 1.1; peak 0.3 N·m, 12 N·m/s)"]
+    assert len(notes_for(_bound_stub(replay_backoff={"skipped": "no binding limit"}), plant)) == 1
+
+
+def test_replay_limits_hold_to_the_slack_and_no_further():
+    """within_limits: both peaks at most 0.1 % over their limits; a rate 1.5 times its limit fails."""
+    from frictionlab.ocp.replay import within_limits
+
+    assert within_limits(0.3, 5.0, 0.3, 5.0) and within_limits(0.3 * 1.0009, 5.0 * 1.0009, 0.3, 5.0)
+    assert not within_limits(0.3, 7.5, 0.3, 5.0) and not within_limits(0.3 * 1.0011, 5.0, 0.3, 5.0)
+    assert not within_limits(0.3, 5.0 * 1.0011, 0.3, 5.0) and within_limits(1e9, 1e9, math.inf, math.inf)
+
+
+def test_frontier_and_ladder_share_the_collocation_degree():
+    """The frontier's bounds are comparable with the ladder's: the same default collocation degree (3)."""
+    import inspect
+
+    from frictionlab.ocp.ladder import run_frontier, run_ladder
+
+    degrees = {inspect.signature(f).parameters["degree"].default for f in (run_frontier, run_ladder)}
+    assert degrees == {3}
