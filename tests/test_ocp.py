@@ -275,6 +275,23 @@ def test_replay_rate_limited_actuator_against_an_explicit_slew():
     assert rp["x"][-1] == pytest.approx(xT, rel=3e-3)
 
 
+def test_replay_correction_rms_is_that_of_the_pd_correction_around_the_optimum():
+    """rms_correction_Nm is the RMS of u - u*: on a frictionless plant pushed by a constant U0
+    from rest, with the optimiser's states held at zero, the correction is -(kp x + kd v); its
+    RMS from the replayed states (trapezoid on the 200-interval grid) matches to 1e-3."""
+    from frictionlab.ocp.collocation import Mesh
+    from frictionlab.ocp.replay import replay
+
+    plant, T, N, U0, kp, kd = Plant(m=M, friction=FRICTIONLESS), 0.2, 200, 0.01, 0.5, 0.05
+    mesh = Mesh(t_end=T, N=N, d=3, per=1, linear=True)
+    u = np.full(N, U0)
+    rp = replay(plant, Expression("0*t"), mesh, np.zeros((3, N, 4)), (u, u), u_max=1.0, kp=kp, kd=kd,
+                tol=Tolerances(rtol=1e-10, atol=1e-12))
+    t, corr = np.asarray(rp["t"]), kp * np.asarray(rp["x"]) + kd * np.asarray(rp["v"])
+    assert t.size == N + 1 and np.ptp(corr) > 1e-3
+    assert rp["rms_correction_Nm"] == pytest.approx(math.sqrt(np.trapezoid(corr**2, t) / T), rel=1e-3)
+
+
 def test_backoff_replay_where_the_torque_limit_binds(paper):
     """Below Fs (0.3 N·m) the optimum rides the limit, so the stabilised replay has no authority
     left; the back-off replay (optimum at 0.9·u_max replayed within u_max) reproduces its RMS."""
