@@ -790,3 +790,18 @@ def test_frontier_and_ladder_share_the_collocation_degree():
 
     degrees = {inspect.signature(f).parameters["degree"].default for f in (run_frontier, run_ladder)}
     assert degrees == {3}
+
+
+def test_loop_start_without_a_loop_case_is_recorded_as_skipped(paper):
+    """The "loop" start with neither a loop case nor a loop result is skipped with its record
+    (named, on the mesh's N, no solution), not an error."""
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import transcribe
+    from frictionlab.ocp.starts import run_starts
+
+    opts = BoundOptions(N=20, u_max=1.0)
+    records, sols = run_starts(transcribe(paper.plant, paper.reference, opts, 0.2), paper.plant, paper.reference, opts,
+                               starts=("loop",), tol=paper.tolerances)
+    assert sols == [] and records == [{"name": "loop", "N": 20, "status": "skipped: no loop case", "success": False,
+                                       "rms_rad": None, "iterations": 0, "wall_s": 0.0, "build_wall_s": 0.0,
+                                       "stopped": None}]
