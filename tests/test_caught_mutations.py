@@ -782,14 +782,25 @@ def test_replay_limits_hold_to_the_slack_and_no_further():
     assert not within_limits(0.3, 5.0 * 1.0011, 0.3, 5.0) and within_limits(1e9, 1e9, math.inf, math.inf)
 
 
-def test_frontier_and_ladder_share_the_collocation_degree():
-    """The frontier's bounds are comparable with the ladder's: the same default collocation degree (3)."""
+def test_frontier_and_ladder_share_the_collocation_degree(paper, monkeypatch):
+    """The frontier's bounds are comparable with the ladder's: by default both are solved at
+    collocation degree 3 (the frontier's BoundOptions captured; the loops and solves stubbed)."""
     import inspect
 
-    from frictionlab.ocp.ladder import run_frontier, run_ladder
+    from frictionlab.ocp import ladder
 
-    degrees = {inspect.signature(f).parameters["degree"].default for f in (run_frontier, run_ladder)}
-    assert degrees == {3}
+    class Captured(Exception):
+        pass
+
+    def options(**kw):
+        raise Captured(kw["degree"])
+
+    monkeypatch.setattr(ladder, "closed_loop_rows", lambda *a, **kw: [])
+    monkeypatch.setattr(ladder, "_best_loop", lambda loops: None)
+    monkeypatch.setattr(ladder, "BoundOptions", options)
+    with pytest.raises(Captured) as got:
+        ladder.run_frontier(paper, [0.5])
+    assert got.value.args[0] == 3 == inspect.signature(ladder.run_ladder).parameters["degree"].default
 
 
 def test_loop_start_without_a_loop_case_is_recorded_as_skipped(paper):
