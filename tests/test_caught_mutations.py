@@ -816,3 +816,24 @@ def test_loop_start_without_a_loop_case_is_recorded_as_skipped(paper):
     assert sols == [] and records == [{"name": "loop", "N": 20, "status": "skipped: no loop case", "success": False,
                                        "rms_rad": None, "iterations": 0, "wall_s": 0.0, "build_wall_s": 0.0,
                                        "stopped": None}]
+
+
+def test_homotopy_start_is_stopped_at_the_target_eps_only(paper):
+    """The early-stop rule applies to the homotopy's solve at the target ε_v, not to its blunt
+    solves: against an unbeatable best (1e-30) the blunt solves run to their end and the target
+    solve stops after its first iteration; without a best nothing stops."""
+    from types import SimpleNamespace
+
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import transcribe
+    from frictionlab.ocp.starts import solve_start
+
+    opts = BoundOptions(N=20, u_max=1.0, stop_after=1, stop_margin=0.01)
+    tr = transcribe(paper.plant, paper.reference, opts, 0.2)
+    task = {"name": "homotopy", "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": 0.2,
+            "mesh": tr.mesh, "tol": paper.tolerances, "loop_case": None, "loop_result": None}
+    stopped = solve_start(task, SimpleNamespace(value=1e-30))["record"]
+    assert stopped["status"] == "User_Requested_Stop" and stopped["stopped"]["iteration"] == 1
+    assert stopped["iterations"] > 1                        # the blunt solves were not stopped
+    free = solve_start(task, None)["record"]
+    assert free["success"] and free["stopped"] is None
