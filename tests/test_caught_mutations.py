@@ -523,3 +523,317 @@ def test_a_log_of_exactly_the_minimum_length_can_hold_a_breakaway():
     check_breakaway([log])
     with pytest.raises(ConfigError, match="ramp: too short or too still"):
         check_breakaway([Log(t=t[:-1], y=log.y[:-1], u=log.u[:-1], name="ramp")])
+
+
+def _sweep_table(runs, axis="friction.Fc"):
+    """A results table as the sweep stores it, from (sample_id, case, status, rms_rad) tuples."""
+    import pandas as pd
+
+    return pd.DataFrame([{"run_id": f"{c}-{s}", "sample_id": s, "case": c, "status": st,
+                          "rms_rad": v if st == "ok" else np.nan, "error": "" if st == "ok" else "boom",
+                          "adjusted": False, axis: 0.1 + 0.01 * s} for s, c, st, v in runs])
+
+
+def _sweep_spec(cases, axis="friction.Fc"):
+    return {"name": "t", "description": "d", "scenario": "s.toml", "design": "lhs", "draws": 4, "seed": 0,
+            "axes": [{"path": axis}], "hash": "0" * 64, "cases": list(cases), "on_invariant": "clip"}
+
+
+def test_generic_summary_lists_each_case_and_one_whose_runs_all_failed(tmp_path):
+    """The default summary: the per-case table (a case without an ok run: NaN statistics, shown
+    as "-", its runs counted as failed), the ECDF figure, and the failed runs listed."""
+    from frictionlab.studies.sweep.summaries.generic import case_stats, summarise
+
+    table = _sweep_table([(0, "a", "ok", 1e-3), (1, "a", "ok", 3e-3), (0, "b", "failed", 0), (1, "b", "failed", 0)])
+    st = case_stats(table, ["a", "b"]).set_index("case")
+    assert st.loc["a", "median"] == pytest.approx(2e-3) and st.loc["a", "worst"] == 3e-3
+    assert st.loc["b", ["runs", "ok", "failed", "diverged"]].tolist() == [2, 0, 2, 0]
+    assert st.loc["b", ["median", "p90", "p99", "worst"]].isna().all()
+    text = summarise(table, _sweep_spec(["a", "b"]), tmp_path, {"metric": "rms_rad"}).read_text()
+    assert "## `rms_rad` per case" in text and "| `a` | 2 | 2 | 0 | 2 |" in text
+    assert "| `b` | 2 | 0 | 2 | - | - | - | - | 0 |" in text
+    assert "![ECDF](ecdf.png)" in text and (tmp_path / "ecdf.png").stat().st_size > 0
+    assert "- sample 0, `b` (`b-0`): boom" in text
+
+
+def test_robustness_summary_without_baseline_runs_losing_cases_and_runaways(tmp_path):
+    """beats() with no baseline run left (every one failed): no pairs, NaN ratio, not a KeyError;
+    a case beating the baseline in a quarter of the draws "loses"; runaway runs are listed
+    by their sample ids."""
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import beats, findings, summarise
+
+    wide = pd.DataFrame({"pd_true": [1.0, 2.0], "mb_true": [0.5, 0.5]})
+    row = beats(wide, ["pd_true", "mb_nominal", "mb_true"], "mb_nominal", "mb_true").iloc[0]
+    assert row["n (mb_nominal)"] == 0 and np.isnan(row["median ratio to mb_nominal"])
+    assert row["beats mb_true"] == 0.0 and row["n (mb_true)"] == 2
+    stats = pd.DataFrame({"case": ["mb_nominal"], "median": [np.nan]})
+    beat = pd.DataFrame({"case": ["pd_true"], "beats mb_nominal": [0.25], "median ratio to mb_nominal": [1.5]})
+    assert findings(stats, beat, "mb_nominal", "rms_rad") == [
+        "- `pd_true` has a lower rms_rad than `mb_nominal` in 25.0 % of the draws: it loses in most draws "
+        "(median ratio 1.5)."]
+    runs = [(s, "mb_nominal", "ok", 1e-2) for s in range(6)] + [(s, "mb_true", "ok", 1e-7) for s in range(6)]
+    runs += [(s, "pd_true", "ok", 2.0 if s in (3, 5) else 1e-3) for s in range(6)]
+    text = summarise(_sweep_table(runs), _sweep_spec(["pd_true", "mb_nominal", "mb_true"]), tmp_path,
+                     {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 1.0}).read_text()
+    assert "- `pd_true`: 2 run(s) finished with rms_rad > 1 (the loop ran away; samples 3, 5)." in text
+
+
+def test_sobol_figure_size_and_bars():
+    """plot_indices: one 4.2 x 4 in panel per case, S1 and ST bars 0.4 wide either side of each input."""
+    from frictionlab.plotting import plt
+    from frictionlab.studies.sweep.summaries.sensitivity import plot_indices
+
+    rows = [{"case": c, "input": f"plant.{i}", "S1": 0.3, "S1_conf": 0.01, "ST": 0.4, "ST_conf": 0.02}
+            for c in ("a", "b") for i in ("m", "k")]
+    fig, axes = plot_indices(rows, conf_level=0.9)
+    try:
+        assert tuple(fig.get_size_inches()) == pytest.approx((8.4, 4.0))
+        bars = axes[0][0].patches
+        assert [b.get_width() for b in bars] == pytest.approx([0.4] * 4)
+        assert [b.get_x() for b in bars] == pytest.approx([-0.4, 0.6, 0.0, 1.0])
+        assert axes[0][0].get_ylabel() == "Sobol index (90 % CI)"
+    finally:
+        plt.close(fig)
+
+
+def test_codegen_defaults_without_a_rejection_case_float_header_and_casadi_list(paper, tmp_path):
+    """Without a case that rejects the disturbance the default case is the first observer case;
+    a float API's header names HUGE_VALF as "no limit"; the README lists each CasADi file with
+    what it computes; export_casadi makes its folder with the parents; --out naming a file is
+    refused with that path."""
+    import dataclasses
+
+    from frictionlab.codegen import export_casadi, generate
+    from frictionlab.errors import ConfigError
+
+    sc = dataclasses.replace(paper, cases=tuple(paper.case(n) for n in ("pd_true", "pd_lin", "pd_nl")))
+    info = generate(sc, tmp_path / "c", Ts=1e-3, real="float", prefix="axis")
+    assert info["default_case"] == "pd_lin"
+    assert "(HUGE_VALF: no limit)" in (tmp_path / "c" / "axis.h").read_text()
+    readme = (tmp_path / "c" / "README.md").read_text()
+    for line in ("- `casadi/plant.casadi`: plant(t, x, u) -> (xdot, F), x = (x, v, z)",
+                 "- `casadi/control.casadi`: control(ref, est, p) -> u (unsaturated)",
+                 "- `casadi/closed_loop_pd_lin.casadi`: case pd_lin: continuous closed loop (t, X) -> "
+                 "(Xdot, quad = (e^2, u^2), outputs)"):
+        assert line in readme
+    made = export_casadi(dataclasses.replace(sc, cases=(sc.case("pd_lin"),)), tmp_path / "new" / "casadi", "axis", 1e-3)
+    assert sorted(p.name for p in (tmp_path / "new" / "casadi").iterdir()) == sorted(made)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match=re.escape(f"codegen --out = {str(tmp_path / 'file')!r} is a file")):
+        generate(sc, tmp_path / "file")
+
+
+def test_report_section_names_an_unconstrained_best_only_when_it_differs(paper, monkeypatch):
+    """The section names the sweep's unconstrained best beside the best feasible point only when
+    the two differ (an infeasible point with a lower RMS)."""
+    from frictionlab.tuning import report
+
+    case = paper.case("npd_nl_rej")
+    row = {"case": case, "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 1e-3, "rms_draws_worst_rad": 1e-3,
+           "rms_sampled_rad": 1e-3, "rms_draws": [1e-3]}
+    monkeypatch.setattr(report, "compare", lambda sc, variants, **kw: [{**row, "gains": g} for g in variants])
+    feasible = {"w_o": 10.0, "w_c": 1.0, "rms_rad": 2e-3, "feasible": True, "case": case}
+    for sweep, named in (([feasible], False), ([feasible, {**feasible, "w_o": 20.0, "rms_rad": 1e-3, "feasible": False}], True)):
+        monkeypatch.setattr(report, "bandwidth_sweep", lambda sc, name, workers: sweep)
+        text, _, _ = report.report_section(paper, "npd_nl_rej", {})
+        assert ("(unconstrained best: ω_o = 20, ω_c = 1 rad/s)" in text) is named, text
+        assert "Best bandwidth: ω_o = 10, ω_c = 1 rad/s" in text
+
+
+def test_comparison_map_is_viridis_whatever_the_style():
+    """The bandwidth map's colour map is viridis also under a style whose default is another."""
+    import matplotlib
+
+    from frictionlab.tuning.report import plot_comparison
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [2.5e-3, 3.5e-3]}]
+    sweep = [{"w_o": wo, "w_c": wc, "rms_rad": 1e-3 * wo * wc, "feasible": wc < 2} for wo in (10.0, 20.0)
+             for wc in (1.0, 2.0)]
+    with matplotlib.rc_context({"image.cmap": "gray"}):
+        fig, axes = plot_comparison(rows, sweep)
+    assert axes[1].images[0].get_cmap().name == "viridis"
+    assert sorted(t.get_text() for t in axes[1].texts) == ["10", "20", "20*", "40*"]    # mrad, * infeasible
+
+
+def test_loop_gains_of_a_case_without_observer_hold_placeholders(paper):
+    """Without an observer the observer vector is the placeholders 1.0; the controller's gains
+    are exp(θ)."""
+    import tomllib
+
+    from frictionlab.tuning.space import OBS_ORDER, loop_gains, make_space
+
+    case = paper.case("pd_true")
+    space = make_space(tomllib.loads(paper.source), case, "pd_true", None, bandwidth=False)
+    import casadi as ca
+
+    assert list(space.names) == ["controllers.pd.kp", "controllers.pd.kd"]
+    obs, ctrl = (np.array(ca.DM(v)).ravel().tolist() for v in loop_gains(space, case, np.log([3.0, 0.5])))
+    assert obs == [1.0] * len(OBS_ORDER)
+    assert ctrl[:2] == pytest.approx([3.0, 0.5], rel=1e-15)
+
+
+def test_held_out_sampled_rms_is_at_10_khz_with_a_2_16_encoder(paper):
+    """The comparison's sampled column: the sampled loop at 10 kHz with a 2^16-count encoder."""
+    from frictionlab import scenario
+    from frictionlab.sampled import simulate_sampled
+    from frictionlab.tuning.report import _rms
+
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.3"))
+    case = sc.case("npd_nl_rej")
+    want = simulate_sampled(sc.plant, sc.reference, case, Ts=1e-4, horizon=sc.horizon, encoder_counts=2**16,
+                            actuator=sc.actuator).metrics["rms_rad"]
+    ideal = simulate_sampled(sc.plant, sc.reference, case, Ts=1e-4, horizon=sc.horizon,
+                             actuator=sc.actuator).metrics["rms_rad"]
+    assert _rms((sc, case, "sampled")) == want and abs(want / ideal - 1) > 1e-6
+
+
+def test_bandwidth_sweep_feasibility_follows_the_sample_time(paper, monkeypatch):
+    """The sweep's feasible flags are the tuner's constraints at the scenario's sampling.Ts (the
+    validation Ts without one): a longer sample time leaves a subset of the points feasible
+    (the Euler margins shrink), here 30 -> 24 -> 12 of 36 (the runs are stubbed)."""
+    from frictionlab import scenario
+    from frictionlab.tuning import report
+
+    monkeypatch.setattr(report, "_map", lambda tasks, workers: [1.0] * len(tasks))
+    feasible = []
+    for extra in ("", "\n[sampling]\nTs = 2e-4\n", "\n[sampling]\nTs = 1e-3\n"):
+        rows = report.bandwidth_sweep(scenario.parse(paper.source + extra), "npd_nl_rej", workers=1)
+        feasible.append({(r["w_o"], r["w_c"]) for r in rows if r["feasible"]})
+    assert [len(f) for f in feasible] == [30, 24, 12]
+    assert feasible[0] > feasible[1] > feasible[2]
+
+
+def test_bandwidth_tune_starts_from_the_best_feasible_candidate(paper, monkeypatch):
+    """tune(bandwidth=True) hands the multistart the best feasible candidate of the bandwidth
+    rule, not the geometric-mean match θ0: on the paper preset over 1 s a candidate whose loop
+    (simulated here) tracks better than θ0's (the optimisation itself is stubbed)."""
+    import importlib
+
+    from frictionlab import scenario
+    from frictionlab.loop import simulate
+    from frictionlab.tuning import space as sp
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")
+
+    class Captured(Exception):
+        pass
+
+    def multistart(ev, space, *args, first=None, **kw):
+        raise Captured(first, space)
+
+    monkeypatch.setattr(tune_mod.op, "multistart", multistart)
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 1.0"))
+    case = sc.case("npd_nl_rej")
+    lines = []
+    with pytest.raises(Captured) as got:
+        tune_mod.tune(sc, "npd_nl_rej", bandwidth=True, progress=lines.append)
+    first, space = got.value.args
+    candidates = [np.clip(np.log(w), space.lower, space.upper) for w in sp.bandwidth_candidates(case)]
+    assert any(np.array_equal(first, c) for c in candidates) and not np.array_equal(first, space.theta0)
+
+    def rms(th):
+        return simulate(sc.plant, sc.reference, sp.apply(case, space, th), horizon=sc.horizon, tol=sc.tolerances,
+                        actuator=sc.actuator).metrics["rms_rad"]
+
+    said = float(re.search(r"bandwidth start: .*rms ([0-9.e-]+) rad", "\n".join(lines)).group(1))
+    assert rms(first) == pytest.approx(said, rel=1e-4) and rms(first) < rms(space.theta0)
+
+
+def test_a_failing_friction_draw_names_the_case_the_draw_the_gains_and_cvodes_flag(paper):
+    """Gains e^80 times the scenario's make CVODES fail on the draw: the IntegrationError names
+    the case, the draw, every gain and CVODES' own line (its flag)."""
+    from frictionlab.errors import IntegrationError
+    from frictionlab.tuning.objective import Problem, built, evaluate_draw
+
+    problem = Problem(paper.source.replace("t_end = 20.0", "t_end = 0.05"), "npd_nl_rej")
+    space = built(problem)[2]
+    with pytest.raises(IntegrationError) as got:
+        evaluate_draw(problem, 0, np.asarray(space.theta0) + 80, False)
+    text = str(got.value)
+    assert text.startswith("case 'npd_nl_rej', friction draw 0: CVODES failed at observers.nonlinear.l1 = ")
+    assert all(f"{n} = " in text for n in space.names) and re.search(r'CVode returned "CV_\w+"', text)
+    assert got.value.case == "npd_nl_rej"
+
+
+def test_bound_notes_back_off_sentence_only_with_a_replay():
+    """The back-off sentence appears when the back-off check has a replay, and not when it only
+    says why it did not run (no rms_replay_rad)."""
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+    from frictionlab.ocp.solve import notes_for
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    bo = {"margin": 0.05, "limits_backed_off": ["u_max"], "rms_optimiser_rad": 1e-3, "rms_replay_rad": 1.1e-3,
+          "ratio": 1.1, "peak_torque_Nm": 0.3, "peak_rate_Nm_per_s": 12.0}
+    notes = notes_for(_bound_stub(replay_backoff=bo), plant)
+    assert notes[1:] == ["back-off check (u_max x 0.95): the optimiser reaches 0.001 rad and its stabilised replay on "
+                         "the exact plant under the full limits 0.0011 rad (ratio 1.1; peak 0.3 N·m, 12 N·m/s)"]
+    assert len(notes_for(_bound_stub(replay_backoff={"skipped": "no binding limit"}), plant)) == 1
+
+
+def test_replay_limits_hold_to_the_slack_and_no_further():
+    """within_limits: both peaks at most 0.1 % over their limits; a rate 1.5 times its limit fails."""
+    from frictionlab.ocp.replay import within_limits
+
+    assert within_limits(0.3, 5.0, 0.3, 5.0) and within_limits(0.3 * 1.0009, 5.0 * 1.0009, 0.3, 5.0)
+    assert not within_limits(0.3, 7.5, 0.3, 5.0) and not within_limits(0.3 * 1.0011, 5.0, 0.3, 5.0)
+    assert not within_limits(0.3, 5.0 * 1.0011, 0.3, 5.0) and within_limits(1e9, 1e9, math.inf, math.inf)
+
+
+def test_frontier_and_ladder_share_the_collocation_degree(paper, monkeypatch):
+    """The frontier's bounds are comparable with the ladder's: by default both are solved at
+    collocation degree 3 (the frontier's BoundOptions captured; the loops and solves stubbed)."""
+    import inspect
+
+    from frictionlab.ocp import ladder
+
+    class Captured(Exception):
+        pass
+
+    def options(**kw):
+        raise Captured(kw["degree"])
+
+    monkeypatch.setattr(ladder, "closed_loop_rows", lambda *a, **kw: [])
+    monkeypatch.setattr(ladder, "_best_loop", lambda loops: None)
+    monkeypatch.setattr(ladder, "BoundOptions", options)
+    with pytest.raises(Captured) as got:
+        ladder.run_frontier(paper, [0.5])
+    assert got.value.args[0] == 3 == inspect.signature(ladder.run_ladder).parameters["degree"].default
+
+
+def test_loop_start_without_a_loop_case_is_recorded_as_skipped(paper):
+    """The "loop" start with neither a loop case nor a loop result is skipped with its record
+    (named, on the mesh's N, no solution), not an error."""
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import transcribe
+    from frictionlab.ocp.starts import run_starts
+
+    opts = BoundOptions(N=20, u_max=1.0)
+    records, sols = run_starts(transcribe(paper.plant, paper.reference, opts, 0.2), paper.plant, paper.reference, opts,
+                               starts=("loop",), tol=paper.tolerances)
+    assert sols == [] and records == [{"name": "loop", "N": 20, "status": "skipped: no loop case", "success": False,
+                                       "rms_rad": None, "iterations": 0, "wall_s": 0.0, "build_wall_s": 0.0,
+                                       "stopped": None}]
+
+
+def test_homotopy_start_is_stopped_at_the_target_eps_only(paper):
+    """The early-stop rule applies to the homotopy's solve at the target ε_v, not to its blunt
+    solves: against an unbeatable best (1e-30) the blunt solves run to their end and the target
+    solve stops after its first iteration; without a best nothing stops."""
+    from types import SimpleNamespace
+
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import transcribe
+    from frictionlab.ocp.starts import solve_start
+
+    opts = BoundOptions(N=20, u_max=1.0, stop_after=1, stop_margin=0.01)
+    tr = transcribe(paper.plant, paper.reference, opts, 0.2)
+    task = {"name": "homotopy", "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": 0.2,
+            "mesh": tr.mesh, "tol": paper.tolerances, "loop_case": None, "loop_result": None}
+    stopped = solve_start(task, SimpleNamespace(value=1e-30))["record"]
+    assert stopped["status"] == "User_Requested_Stop" and stopped["stopped"]["iteration"] == 1
+    assert stopped["iterations"] > 1                        # the blunt solves were not stopped
+    free = solve_start(task, None)["record"]
+    assert free["success"] and free["stopped"] is None
