@@ -837,3 +837,16 @@ def test_homotopy_start_is_stopped_at_the_target_eps_only(paper):
     assert stopped["iterations"] > 1                        # the blunt solves were not stopped
     free = solve_start(task, None)["record"]
     assert free["success"] and free["stopped"] is None
+
+
+def test_fix_of_a_coulomb_level_above_one_and_a_half_times_the_largest_torque_is_refused():
+    """The axis slid, so some logged torque exceeded Fc: the bound is 1.5x max|u| (a factor 2 of
+    it is refused, 1.4x accepted); the message names the option and the bound."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.params import check_fix_physical
+
+    p = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.0, "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
+    check_fix_physical({"Fc": 1.4}, p, m_data=0.0025, u_max=1.0)
+    with pytest.raises(ConfigError, match=r"--fix Fc=2 is outside the physical bounds \(0, 1.5\]"):
+        check_fix_physical({"Fc": 2.0}, p, m_data=0.0025, u_max=1.0)
+
