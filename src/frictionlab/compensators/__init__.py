@@ -1,0 +1,1 @@
+"""Compensator kinds: the interface every observer and controller implements, and their registry."""
