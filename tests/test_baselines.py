@@ -63,24 +63,42 @@ def test_each_kind_declares_names_units_bounds_and_vector_in_agreement(kind):
     assert dataclasses.replace(kind) == kind and hash(kind) == hash(dataclasses.replace(kind))
 
 
+@pytest.mark.parametrize("sym", [ca.SX, ca.MX], ids=["SX", "MX"])
 @pytest.mark.parametrize("kind", [k for k in KINDS if isinstance(k, ObserverKind)], ids=lambda k: type(k).__name__)
-def test_observer_methods_take_symbolic_or_numeric_parameters(kind):
-    """The same rhs/step/estimates for p as symbols (tuning, codegen) and as numbers (a run)."""
-    xh, y, u = ca.SX.sym("xh", kind.nx()), ca.SX.sym("y"), ca.SX.sym("u")
-    sig = _sig(**{k: ca.SX.sym(k) for k in SIGNAL_NAMES})
+def test_observer_methods_take_symbolic_or_numeric_parameters(kind, sym):
+    """The same rhs/step/estimates for p as symbols (tuning, codegen) and as numbers (a run), in
+    an SX or an MX loop, each output concatenating with the loop's own expressions."""
+    xh, y, u = sym.sym("xh", kind.nx()), sym.sym("y"), sym.sym("u")
+    sig = _sig(**{k: sym.sym(k) for k in SIGNAL_NAMES})
     assert set(kind.SIGNALS) <= set(SIGNAL_NAMES)
-    ps = ca.SX.sym("p", len(kind.param_names()))
+    ps = sym.sym("p", len(kind.param_names()))
     outs = []
     for p in (ps, ca.DM(kind.vector())):
         r = kind.rhs(xh, y, u, p, sig)
         s = kind.step(xh, y, u, p, 1e-4, sig)
         e = ca.vertcat(*kind.estimates(xh, y, p, sig))
         assert r.shape == (kind.nx(), 1) and s.shape == (kind.nx(), 1) and e.shape == (3, 1)
-        outs.append(ca.vertcat(r, s, e))
+        outs.append(ca.vertcat(y, r, s, e))
     inputs = [xh, y, u, *(getattr(sig, k) for k in SIGNAL_NAMES)]
     f_sym = ca.Function("f", [*inputs, ps], [outs[0]])
     f_num = ca.Function("f", inputs, [outs[1]])
     vals = [np.linspace(0.1, 0.3, kind.nx()), 0.05, 0.2, 0.4, 0.3, -0.2, 1.5]
+    np.testing.assert_allclose(np.array(f_sym(*vals, kind.vector())), np.array(f_num(*vals)), rtol=1e-14)
+
+
+@pytest.mark.parametrize("sym", [ca.SX, ca.MX], ids=["SX", "MX"])
+@pytest.mark.parametrize("kind", [k for k in KINDS if isinstance(k, ControllerKind)], ids=lambda k: type(k).__name__)
+def test_controller_methods_take_symbolic_or_numeric_parameters(kind, sym):
+    ref, est, xc = sym.sym("ref", 3), sym.sym("est", 3), sym.sym("xc", kind.nx())
+    ps = sym.sym("p", len(kind.param_names()))
+    outs = []
+    for p in (ps, ca.DM(kind.vector())):
+        u, r, s = kind.law(ref, est, p, xc), kind.rhs(xc, ref, est, p), kind.step(xc, ref, est, p, 1e-4)
+        assert u.shape == (1, 1) and r.shape == s.shape == (kind.nx(), 1)
+        outs.append(ca.vertcat(ref[0], u, r, s))
+    f_sym = ca.Function("f", [ref, est, xc, ps], [outs[0]])
+    f_num = ca.Function("f", [ref, est, xc], [outs[1]])
+    vals = [[0.3, 0.2, -1.0], [0.25, 0.1, 0.2], [0.01] * kind.nx()]
     np.testing.assert_allclose(np.array(f_sym(*vals, kind.vector())), np.array(f_num(*vals)), rtol=1e-14)
 
 
@@ -237,8 +255,15 @@ def test_smo_converges_within_the_lyapunov_time_bound():
     P = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(2))
     e0, ev0 = 0.02, -3.0
     zeta0 = np.array([np.sqrt(e0), ev0])
-    T = 2 * np.sqrt(zeta0 @ P @ zeta0) * np.sqrt(np.linalg.eigvalsh(P).max())
-    e, ev, _ = _smo_error_run(smo, 0.0, e0, ev0, np.array([0.0, T]))
+    gamma = 1 / np.sqrt(np.linalg.eigvalsh(P).max())
+    T = 2 * np.sqrt(zeta0 @ P @ zeta0) / gamma
+    # the bound is conservative (T ~ 13 s here, the errors vanish in ~0.05 s), so check the
+    # integrated inequality V(t)^½ <= V(0)^½ − γt/2 along the way as well as the end point
+    tg = np.linspace(0.0, T, 4001)
+    e, ev, _ = _smo_error_run(smo, 0.0, e0, ev0, tg)
+    zeta = np.vstack([np.sqrt(np.abs(e)) * np.sign(e), ev])
+    root_V = np.sqrt(np.einsum("it,ij,jt->t", zeta, P, zeta))
+    assert np.all(root_V <= np.maximum(root_V[0] - gamma * tg / 2, 0) + 1e-6)
     assert abs(e[-1]) < 1e-11 and abs(ev[-1]) < 1e-5
 
 

@@ -58,7 +58,7 @@ class StribeckFeedforward(ObserverKind):
         return cls(Fc=fr.Fc, Fs=fr.Fs, vs=fr.vs, sigma2=fr.sigma2)
 
     def rhs(self, xhat, y, u, p, sig):
-        return ca.SX(0, 1)
+        return ca.DM(0, 1)      # DM: concatenates with an SX or an MX loop alike
 
     def estimates(self, xhat, y, p, sig):
         vr = sig.vr if isinstance(sig.vr, (ca.SX, ca.MX, ca.DM)) else ca.DM(sig.vr)

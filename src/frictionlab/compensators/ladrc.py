@@ -98,6 +98,9 @@ class LADRCController(ControllerKind):
         u0 = ff * ref[2] + wc ** 2 * (ref[0] - est[0]) + 2 * wc * (ref[1] - est[1])
         return m * u0 + est[2]
 
+    def rhs(self, xc, ref, est, p):
+        return ca.DM(0, 1)      # stateless; DM, unlike the default SX(0, 1), also joins an MX loop
+
     def stability(self, Ts: float = 0.0) -> str | None:
         """The nominal loop (rigid body m, exact states): see ``rigid_loop_stability``."""
         return rigid_loop_stability(self.m * self.wc ** 2, 0.0, 2 * self.m * self.wc, self.m, Ts)
