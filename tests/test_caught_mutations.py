@@ -850,3 +850,207 @@ def test_fix_of_a_coulomb_level_above_one_and_a_half_times_the_largest_torque_is
     with pytest.raises(ConfigError, match=r"--fix Fc=2 is outside the physical bounds \(0, 1.5\]"):
         check_fix_physical({"Fc": 2.0}, p, m_data=0.0025, u_max=1.0)
 
+
+
+# ident: the survivors of the seeded sample on the final code (docs/mutation.md, issue 23).
+
+def _paper_experiment(kind: str, n: int | None = None):
+    """The paper axis's synthetic ``kind`` experiment (2^16 counts, seed 0): the log, cut to its
+    first ``n`` samples, and the truth with the true states."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    log, truth = ex.make_experiment(Plant(m=0.0025, friction=LuGre(sigma2=0.005)), kind, seed=0, states=True)
+    n = n or len(log.t)
+    return Log(t=log.t[:n], y=log.y[:n], u=log.u[:n], kind=kind, name=f"{kind}{n}"), truth
+
+
+def test_encoder_check_calls_two_to_ten_counts_coarse_and_under_two_blind():
+    """Presliding range Fs/σ0 of 12, 2.5 and 1.5 encoder quanta: fine; coarse (resolved by few
+    counts, still fitted); too coarse (σ0 and σ1 blind)."""
+    q = 1e-4
+    t = np.arange(400) * 1e-3
+    log = Log(t=t, y=q * np.floor(np.arange(400) / 4), u=np.zeros(400), name="grid")
+    assert log.quantum == pytest.approx(q, rel=1e-9)
+    seen = {}
+    for counts in (12.0, 2.5, 1.5):
+        p = {**PAPER_AXIS, "sigma0": PAPER_AXIS["Fs"] / (counts * q)}
+        c = next(c for c in data_checks([log], p) if c["check"] == "encoder_vs_presliding")
+        assert f"{counts:.3g} counts" in c["sentence"], c["sentence"]
+        seen[counts] = (c["ok"], c["blind"], "too coarse to see presliding" in c["sentence"],
+                        "resolved by few counts" in c["sentence"])
+    assert seen == {12.0: (True, [], False, False), 2.5: (False, [], False, True),
+                    1.5: (False, ["sigma0", "sigma1"], True, False)}
+
+
+def test_exact_stage_with_a_free_coulomb_level_converges_to_the_truth():
+    """Fc free (so the constraint Fs >= Fc is in the NLP next to the continuity defects), the
+    rest fixed at the truth, from 1.1x the true Fc on 0.4 s of the noise-free excitation log: the
+    exact-continuity stage converges and recovers Fc to 0.01 %."""
+    from frictionlab.ident.fit import fit
+
+    log, truth = _paper_experiment("excitation", 400)
+    p = truth["params"]
+    res = fit([log], {**p, "Fc": 1.1 * p["Fc"]}, fixed={k: v for k, v in p.items() if k != "Fc"})
+    assert res.free == ("Fc",) and res.continuity == "exact"
+    assert [s["W"] for s in res.jac["stages"]] == [1.0, None]
+    assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-4)
+
+
+def test_identify_reports_the_rms_of_the_position_residuals():
+    """Evaluated at the true parameters and states of a noise-free log, the residual is the
+    encoder's rounding: identify's residual_rms_rad is the RMS of true position minus logged
+    position (to the fit model's RK4 error, 1 %), about q/√12."""
+    from frictionlab.ident.identify import identify
+
+    log, truth = _paper_experiment("excitation", 2000)
+    X = truth["states"][:, :2000]
+    out = identify([log], fit_options={"optimise": False}, start=(truth["params"], [X]))
+    ref = float(np.sqrt(np.mean((X[0] - log.y) ** 2)))
+    assert ref == pytest.approx(log.quantum / math.sqrt(12), rel=0.1)
+    assert out["residual_rms_rad"] == pytest.approx(ref, rel=0.01)
+
+
+def test_presliding_starts_say_where_m_came_from_and_damp_a_slow_log_at_half_critical():
+    """The chirp log drives the resonance: m is taken from it, and the note of the presliding
+    response (not another) says so. Its first 2.2 s (the triangle alone) do not: m stays the
+    windows' and σ1 starts at a damping ratio of 0.5, σ1 = 2·0.5·√(σ0·m), within the bounds."""
+    from frictionlab.ident.initial import initial_estimates
+
+    logs = [_paper_experiment(k)[0] for k in ("stribeck", "presliding", "excitation")]
+    p0, notes = initial_estimates(logs)
+    assert p0["_evidence"]["excited"] is True
+    assert [n for n in notes if "m from its resonance" in n] == [
+        "sigma0, sigma1 from the presliding response of presliding4400, m from its resonance"]
+    slow = Log(t=logs[1].t[:2200], y=logs[1].y[:2200], u=logs[1].u[:2200], kind="presliding", name="triangle")
+    p1, notes = initial_estimates([logs[0], slow, logs[2]])
+    assert p1["_evidence"]["excited"] is False and p1["m"] == p1["_m_dynamic"]
+    assert p1["sigma1"] / (2 * math.sqrt(p1["sigma0"] * p1["m"])) == pytest.approx(0.5, rel=1e-12)
+    assert not [n for n in notes if n.startswith("start out of bounds")], notes
+
+
+def test_logs_without_acceleration_or_presliding_cannot_start_m():
+    """One log at a constant 0.5 rad/s under a constant torque: no accelerating window, no
+    presliding response; the error says m cannot be started and what to give."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.initial import initial_estimates
+
+    t = np.arange(1000) * 1e-3
+    log = Log(t=t, y=0.5 * t, u=np.full(1000, 0.3), kind="stribeck", name="steady")
+    with pytest.raises(ConfigError, match=r"neither accelerating motion nor a presliding response: m cannot be "
+                                          r"started; give --fix m=VALUE or add an excitation log"):
+        initial_estimates([log])
+
+
+def test_presliding_travel_counts_the_rise_up_to_and_including_half_Fs():
+    """A torque ramp of Fs/100 per sample reaches 0.5·Fs exactly at sample 50, where the encoder
+    reads its 10th count (one count per 5 samples): the rise to 0.5·Fs spans 10 counts, the
+    samples after it are not part of it."""
+    from frictionlab.ident.initial import presliding_travel
+
+    q, k = 1e-4, np.arange(200)
+    log = Log(t=k * 1e-3, y=q * (k // 5), u=k / 100, kind="presliding", name="ramp")
+    assert log.u[50] - log.u[0] == 0.5
+    k_sec, counts = presliding_travel(log, 1.0)
+    assert counts == pytest.approx(10.0, rel=1e-9)
+    # 0.01 N·m per 0.2 count; 10 % for the rounding down's lag of half a count over 10
+    assert k_sec == pytest.approx(1 / (100 * q / 5), rel=0.1)
+
+
+def test_a_read_error_after_the_open_names_the_log(tmp_path):
+    """/proc/self/mem opens but its first read fails (EIO): the error names the file and the
+    system's reason, as for a file that cannot be opened."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.logs import read_log
+
+    try:
+        with open("/proc/self/mem", "rb") as fh:
+            fh.read(1)
+        pytest.skip("no /proc/self/mem that fails to read here")
+    except OSError:
+        pass
+    with pytest.raises(ConfigError, match=r"^/proc/self/mem: cannot read the log \(Input/output error\)$"):
+        read_log("/proc/self/mem")
+
+
+def test_jacobians_with_empty_trailing_columns_keep_their_shape():
+    """A last log of one shooting interval (15 samples) has no continuity link: the columns of its
+    initial state are empty in the continuity Jacobian, which must still span every decision
+    variable; the uncertainty then counts that log's initial state (dof = n − 7 − 2·3)."""
+    import casadi as ca
+
+    from frictionlab.ident.fit import fit
+    from frictionlab.ident.uncertainty import _sparse
+
+    M = ca.DM(ca.Sparsity.triplet(3, 5, [0, 1], [0, 2]), [1.0, 2.0])
+    S = _sparse(M)
+    assert S.shape == (3, 5)
+    np.testing.assert_array_equal(S.toarray(), np.array(M))
+    log, truth = _paper_experiment("excitation")
+    X = truth["states"]
+    logs = [Log(t=log.t[:400], y=log.y[:400], u=log.u[:400], name="a"),
+            Log(t=log.t[400:415], y=log.y[400:415], u=log.u[400:415], name="b")]
+    res = fit(logs, truth["params"], optimise=False, states=[X[:, :400], X[:, 400:415]])
+    assert res.jac["Jg"].shape == (3 * 19, 7 + 3 * 21)
+    u = uncertainty(res)
+    assert u["dof"] == 415 - 7 - 6
+    assert all(math.isfinite(u["params"][k]["estimate"]) for k in res.free)
+
+
+def test_weak_direction_names_the_parameters_it_mixes_and_its_spread():
+    """A linear problem whose m and σ0 columns are nearly the same: the covariance (closed form,
+    numpy) has one direction of large variance, along (1, −1)/√2 in (m, σ0). It is reported as
+    the one weak direction: its components (>= 0.3), its log std √λ and a sentence naming both
+    parameters, the 95 % spread e^(t·√λ) and what would pin each."""
+    rng = np.random.default_rng(11)
+    n, nf = 40, 3
+    J = rng.normal(size=(n, nf + 3))
+    J[:, 1] = J[:, 0] + 0.01 * rng.normal(size=n)
+    sig_r = 1e-3
+    res, N, r = _linear_fit(J, np.zeros((0, nf + 3)), sig_r, noise=30 * sig_r, seed=12)
+    u = uncertainty(res)
+    dof = n - (nf + 3)
+    cov = float(r @ r) / dof * np.linalg.inv(J.T @ J)[:nf, :nf]
+    lam, V = np.linalg.eigh(cov)
+    t = st.t.ppf(0.975, dof)
+    assert t * math.sqrt(lam[-1]) > 1 > t * math.sqrt(lam[-2])          # one weak direction
+    assert len(u["weak"]) == 1
+    w = u["weak"][0]
+    v = V[:, -1] * np.sign(V[0, -1])
+    assert set(w["direction"]) == {"m", "sigma0"} and abs(v[2]) < 0.3
+    sign = math.copysign(1.0, w["direction"]["m"])
+    assert [sign * w["direction"][k] for k in ("m", "sigma0")] == pytest.approx(v[:2], rel=1e-6)
+    assert v[:2] == pytest.approx([1 / math.sqrt(2), -1 / math.sqrt(2)], abs=0.01)
+    assert w["log_std"] == pytest.approx(math.sqrt(lam[-1]), rel=1e-6)
+    first, second = sorted(("m", "sigma0"), key=lambda k: -abs(w["direction"][k]))
+    assert w["sentence"].startswith(f"the data barely see {first} and {second} (95 % spread a factor "
+                                    f"{math.exp(t * math.sqrt(lam[-1])):.3g} along this direction")
+    assert "m: an excitation log" in w["sentence"] and "sigma0: a presliding log" in w["sentence"]
+
+
+def test_static_map_fit_starts_on_the_line_through_the_fast_points(monkeypatch):
+    """Exact points of the paper axis's static map at the stribeck levels, both directions: every
+    grid start of the robust fit has Fc and σ2 from the line through the faster half of the
+    points (numpy's polyfit of |F| on |v|; the Stribeck term is under 1e-4 of Fc there, so it is
+    the truth's Fc + σ2·v) and Fs the largest torque of the slowest quarter. A start elsewhere
+    (Fc at 1/|F|, say) still converges on exact points but, on noisy ones with stick-slip
+    outliers, can end in another minimum (docs/mutation.md). The fit returns the truth."""
+    from frictionlab.ident import initial as ini
+
+    Fc, Fs, vs, s2 = 0.22, 0.39, 0.1, 0.005
+    lv = np.geomspace(0.5 * vs, 2.0, 10)
+    v = np.r_[lv, -lv]
+    F = np.sign(v) * (Fc + (Fs - Fc) * np.exp(-(v / vs) ** 2)) + s2 * v
+    starts, least_squares = [], ini.so.least_squares
+    monkeypatch.setattr(ini.so, "least_squares", lambda f, x0, **kw: (starts.append(x0), least_squares(f, x0, **kw))[1])
+    got = ini.fit_static_map(v, F)
+    fast = np.abs(v) >= np.median(np.abs(v))
+    slope, icpt = np.polyfit(np.abs(v[fast]), np.abs(F[fast]), 1)
+    assert (icpt, slope) == pytest.approx((Fc, s2), rel=1e-3)
+    assert len(starts) == 12
+    for th in starts:
+        assert (math.exp(th[0]), th[3]) == pytest.approx((icpt, slope), rel=1e-9)
+        assert math.exp(th[0]) + math.exp(th[1]) == pytest.approx(np.max(np.abs(F)[np.abs(v) <= np.percentile(np.abs(v), 25)]),
+                                                                   rel=1e-9)
+    assert got == pytest.approx((Fc, Fs, vs, s2), rel=1e-6)
