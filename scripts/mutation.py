@@ -125,7 +125,13 @@ def package_tree(name: str, workdir: Path) -> Path:
 
 def mutmut(tree: Path, *args: str, check: bool = False) -> subprocess.CompletedProcess:
     # Subprocesses the tests start (the CLI, sweep workers) import the mutated tree too.
-    env = {**os.environ, "PYTHONPATH": str(tree / "mutants" / "src")}
+    src = tree / "mutants" / "src"
+    # The folder must exist when mutmut starts: Python caches a sys.path entry that does not exist
+    # yet as "nothing here" (sys.path_importer_cache), so mutmut's own sys.path.insert of the same
+    # folder, once it has copied the tree there, would be skipped, and the first run of a fresh tree
+    # would import frictionlab from wherever else it is installed (an editable install's src/).
+    src.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": str(src)}
     return subprocess.run(["nice", sys.executable, "-m", "mutmut", *args], cwd=tree, env=env, check=check)
 
 

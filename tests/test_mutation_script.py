@@ -73,3 +73,27 @@ def test_package_tree_mutates_the_package_with_its_tests(tmp_path):
     assert cfg["tool"]["pytest"]["ini_options"]["addopts"] == "-ra -m 'not slow'"
     for path in [p for _, ts in M["PACKAGES"].values() for p in ts]:
         assert (ROOT / path).is_file(), path
+
+
+def test_mutmut_of_a_fresh_tree_imports_the_mutated_copy(tmp_path, monkeypatch):
+    """A fresh scratch tree has no mutants/ yet. ``mutmut`` copies the tree to mutants/src and then
+    inserts that folder in sys.path; the script's PYTHONPATH names the same folder, and Python
+    caches a PYTHONPATH folder that did not exist at start-up as empty. The stand-in for mutmut
+    here does what mutmut does (copies a package there, inserts the path, imports it) in a real
+    process started with the script's environment: the package must be found."""
+    import subprocess
+    import sys
+
+    probe = ("import pathlib, sys; d = pathlib.Path('mutants/src/probe_pkg'); d.mkdir(parents=True, exist_ok=True); "
+             "(d / '__init__.py').write_text(''); sys.path.insert(0, str(d.parent.resolve())); "
+             "import probe_pkg; print(probe_pkg.__file__)")
+    run = subprocess.run
+
+    def stand_in(cmd, cwd, env, check):
+        assert cmd[:4] == ["nice", sys.executable, "-m", "mutmut"]
+        return run([sys.executable, "-c", probe], cwd=cwd, env=env, capture_output=True, text=True)
+
+    monkeypatch.setattr(subprocess, "run", stand_in)
+    r = M["mutmut"](tmp_path, "run")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(tmp_path / "mutants" / "src" / "probe_pkg" / "__init__.py")
