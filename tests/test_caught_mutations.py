@@ -965,12 +965,17 @@ def test_a_read_error_after_the_open_names_the_log(tmp_path):
     from frictionlab.ident.logs import read_log
 
     try:
-        with open("/proc/self/mem", "rb") as fh:
-            fh.read(1)
-        pytest.skip("no /proc/self/mem that fails to read here")
+        fh = open("/proc/self/mem", "rb")
     except OSError:
-        pass
-    with pytest.raises(ConfigError, match=r"^/proc/self/mem: cannot read the log \(Input/output error\)$"):
+        pytest.skip("no /proc/self/mem to open here")
+    with fh:
+        try:
+            fh.read(1)
+        except OSError as exc:
+            reason = exc.strerror
+        else:
+            pytest.skip("/proc/self/mem reads here")
+    with pytest.raises(ConfigError, match=rf"^/proc/self/mem: cannot read the log \({re.escape(reason)}\)$"):
         read_log("/proc/self/mem")
 
 
