@@ -197,8 +197,10 @@ def hand_loop(t, X, *, m, fr, obs, ctl, A=0.5, f=0.3, u_max=math.inf, rate_max=m
         xh, vh, dh = x, v, 0.0
     else:
         xh, vh, dh = X[3:6]
+    # rejection adds the observer's friction estimate F̂ = −m_o·δ̂ (its own inertia, issue 20's
+    # interface: est = (x̂, v̂, F̂)); with m_o = m_c it is the paper's −m·δ̂
     u_c = (ctl["m"] * ar + ctl["kp"] * fal_ref(xr - xh, ctl["a"], ctl["eps"]) + ctl["kd"] * (vr - vh)
-           - ctl["rej"] * ctl["m"] * dh)
+           - ctl["rej"] * (ctl["m"] if obs is None else obs["m"]) * dh)
     u_c = min(max(u_c, -u_max), u_max)
     u = X[-1] if math.isfinite(rate_max) else u_c
     xdot = [v, (u - F) / m, zdot]

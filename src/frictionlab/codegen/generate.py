@@ -21,6 +21,7 @@ from ..model.plant import plant_function
 from ..observers.eso import eso_function
 from ..sampled.discrete import check_discrete_stability, check_ts, observer_step_function
 from ..sampled.loop import sample_step_function
+from ..sampled.parametric import check_sampled_kinds
 from ..scenario import Scenario
 from . import templates
 from .falc import check_fal, check_real, fal_header, gain_code, lit, specialised_exponents
@@ -37,7 +38,10 @@ def c_prefix(name: str) -> str:
 
 
 def observer_cases(sc: Scenario) -> list:
-    """The scenario's cases that have an observer (the C API is observer-based)."""
+    """The scenario's cases that have an observer (the C API is observer-based). The C kernels
+    are the ESO's and the PD/NPD's so far: a case with another kind is refused."""
+    for c in sc.cases:
+        check_sampled_kinds(c, what="codegen")
     cases = [c for c in sc.cases if c.observer is not None]
     if not cases:
         raise ConfigError(f"scenario {sc.name!r}: codegen needs at least one case with an observer")

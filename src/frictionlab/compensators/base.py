@@ -23,7 +23,8 @@ Controller kinds::
     rhs(xc, ref, est, p)             dxc/dt of the controller's states (stateless: empty)
 
 ``sig`` is a namespace with the declared signals: ``v`` the measured velocity [rad/s] (a
-tachometer: the model-based observer's input), ``xr, vr, ar`` the reference. ``p`` is a CasADi
+tachometer: the model-based observer's input), ``x`` the true position [rad] (what "none", the
+true-states kind, reports), ``xr, vr, ar`` the reference. ``p`` is a CasADi
 vector ordered as ``param_names()``; its entries may be numbers or symbols, so every method must
 be written in CasADi operations (``ca.fabs``, ``ca.if_else``...), never Python branches on p.
 """
@@ -38,8 +39,9 @@ import numpy as np
 
 from ..errors import ConfigError
 
-#: Signals a kind may read besides y (measured position) and u (applied torque).
-SIGNAL_NAMES = ("v", "xr", "vr", "ar")
+#: Signals a kind may read besides y (measured position) and u (applied torque): the measured
+#: velocity v, the true position x (the "true states" kind only), the reference xr, vr, ar.
+SIGNAL_NAMES = ("v", "x", "xr", "vr", "ar")
 
 
 class _Kind:
@@ -126,6 +128,8 @@ class ControllerKind(_Kind):
         return xc + Ts * self.rhs(xc, ref, est, p)
 
 
-#: Members a user's observer / controller class must have, checked when it is resolved.
-OBSERVER_MEMBERS = ("STATES", "rhs", "estimates", "param_names", "vector")
-CONTROLLER_MEMBERS = ("law", "param_names", "vector")
+#: Members a user's observer / controller class must have, checked when it is resolved (a
+#: subclass of ObserverKind / ControllerKind inherits all but rhs, estimates and law).
+OBSERVER_MEMBERS = ("STATES", "SIGNALS", "rhs", "step", "estimates", "stability", "state_scale", "param_names",
+                    "vector", "nx")
+CONTROLLER_MEMBERS = ("STATES", "law", "rhs", "param_names", "vector", "nx")

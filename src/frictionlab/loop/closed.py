@@ -1,7 +1,7 @@
 """Plant + observer + controller composed into one symbolic ODE and integrated by CVODES.
 
-Closed-loop state X = (x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true
-(x, v) and X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so
+Closed-loop state X = (x, v, z, observer states, controller states): with the paper's ESO
+(x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true (x, v) and X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so
 the RMS of eq. (8) is a quadrature, not a sum over output samples. They ride along as two extra
 states rather than CVODES quadratures: one right-hand-side call per Newton iteration instead of a
 separate quadrature call per step, which cut the 20 s NPD integration by ~25 % (measured,
@@ -13,27 +13,36 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..controllers.pd import PD
+from ..compensators.base import ControllerKind, ObserverKind
+from ..compensators.registry import check_kind_class
 from ..errors import ConfigError
 from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
 from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference
 from ..observers.eso import ESO
+from ..observers.true_states import TrueStates
 from .parametric import build, evaluate, loop_model, param_vector, structure_of
 from .result import SimResult, tracking_metrics
 
 
 @dataclass(frozen=True)
 class Case:
-    """One closed loop to simulate: a controller and, optionally, an observer feeding it."""
+    """One closed loop to simulate: a controller kind and, optionally, an observer kind feeding it
+    (``compensators.base``). observer None (or the "none" kind, ``TrueStates``, which is stored
+    as None): the controller reads the true states."""
 
     name: str
-    controller: PD
-    observer: ESO | None = None
+    controller: ControllerKind
+    observer: ObserverKind | None = None
 
     def __post_init__(self):
-        if self.controller.rejection and self.observer is None:
+        if isinstance(self.observer, TrueStates):
+            object.__setattr__(self, "observer", None)   # one spelling of "no observer"
+        check_kind_class(type(self.controller), "controller", f"case {self.name!r}: controller")
+        if self.observer is not None:
+            check_kind_class(type(self.observer), "observer", f"case {self.name!r}: observer")
+        if getattr(self.controller, "rejection", False) and self.observer is None:
             raise ConfigError(f"case {self.name!r}: controller.rejection = true needs an observer "
                               f"(observer = \"none\" means the controller reads the true states)")
 
@@ -41,7 +50,9 @@ class Case:
     def observer_label(self) -> str:
         if self.observer is None:
             return "none"
-        return "linear" if self.observer.linear else "nonlinear"
+        if isinstance(self.observer, ESO):
+            return "linear" if self.observer.linear else "nonlinear"
+        return self.observer.label
 
 
 def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuator = Actuator()):
@@ -50,7 +61,8 @@ def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuat
     The parametric loop (``loop.parametric``) with p fixed; outputs = (x_r, ẋ_r, u, F, x̂, v̂, F̂)
     as expressions of (t, X).
     """
-    m = loop_model(case.observer is not None, ref, actuator.saturates, actuator.rate_limited)
+    s = structure_of(case, ref, Horizon(), Tolerances(), actuator)
+    m = loop_model(s.observer, s.controller, ref, actuator.saturates, actuator.rate_limited)
     p = ca.DM(param_vector(plant, case, actuator))
     fixed = [ca.substitute(m[k], m["p"], p) for k in ("xdot", "quad", "outputs")]
     scale = np.asarray(ca.evalf(ca.substitute(m["scale"], m["p"], p))).ravel()

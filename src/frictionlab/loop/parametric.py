@@ -1,18 +1,23 @@
 """The closed loop built once per structure, with every physical parameter a symbol.
 
-A case's *structure* (has it an observer, which reference, which actuator limits are active, the
-horizon, output grid and tolerances) fixes the symbolic graph and the CVODES integrator; its
-*parameters* (plant, friction, observer, controller, actuator) are one numeric vector p, ordered
-as ``PARAM_NAMES``. ``loop_function(structure)`` builds the integrator once per process and
-returns ``Function(x0, p) -> metrics``: a sweep, a tuner or an identifier calls it thousands of
-times with new p and never rebuilds. Since p is the integrator's parameter, ``ca.jacobian`` or
-``ca.gradient`` of its outputs with respect to p are CVODES forward or adjoint sensitivities.
+A case's *structure* (its observer and controller kinds, which reference, which actuator limits
+are active, the horizon, output grid and tolerances) fixes the symbolic graph and the CVODES
+integrator; its *parameters* (plant, friction, observer, controller, actuator) are one numeric
+vector p, ordered as ``param_names(structure)``: plant.m, friction.*, observer.<the kind's
+parameters>, controller.<the kind's parameters>, actuator.u_max, actuator.rate_max. For the
+paper's ESO + PD that is ``PARAM_NAMES``. ``loop_function(structure)`` builds the integrator once
+per process and returns ``Function(x0, p) -> metrics``: a sweep, a tuner or an identifier calls
+it thousands of times with new p and never rebuilds. Since p is the integrator's parameter,
+``ca.jacobian`` or ``ca.gradient`` of its outputs with respect to p are CVODES forward or adjoint
+sensitivities.
 
-Closed-loop state X = (x, v, z[, x̂, v̂, δ̂][, u_a]): the observer's states when the case has one,
-and the applied torque u_a when the actuator is rate limited (``model.actuator``). The
-quadratures ∫e² dt and ∫u² dt ride along as two more states (see ``loop.closed``).
+The loop reads only the kinds' interface (``compensators.base``): closed-loop state
+X = (x, v, z, observer states, controller states[, u_a]), the applied torque u_a a state when the
+actuator is rate limited (``model.actuator``). The quadratures ∫e² dt and ∫u² dt ride along as
+two more states (see ``loop.closed``).
 """
 
+import dataclasses
 import functools
 import math
 import time
@@ -22,8 +27,8 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from ..controllers.pd import PARAM_NAMES as PD_PARAMS
-from ..controllers.pd import control_law
+from ..compensators.base import SIGNAL_NAMES
+from ..controllers.pd import PD
 from ..compiled import compiled as compile_function
 from ..errors import ConfigError
 from ..integrate import Horizon, Tolerances, cvodes, cvodes_stats, failure, fixed_failure, fixed_stats, rk4_grid
@@ -31,28 +36,38 @@ from ..model.actuator import Actuator, rate_limited_rhs, saturate
 from ..model.friction import FRICTION_PARAMS
 from ..model.plant import plant_rhs
 from ..model.reference import Reference, derivatives, reference_function
-from ..observers.eso import ESO, eso_rhs, estimates
-from ..observers.eso import PARAM_NAMES as ESO_PARAMS
+from ..observers.eso import ESO
+from ..observers.true_states import TrueStates
 
-PARAM_NAMES = (("plant.m",) + tuple(f"friction.{n}" for n in FRICTION_PARAMS)
-               + tuple(f"observer.{n}" for n in ESO_PARAMS) + tuple(f"controller.{n}" for n in PD_PARAMS)
-               + ("actuator.u_max", "actuator.rate_max"))
 OUTPUT_NAMES = ("xr", "vr", "u", "F", "xhat", "vhat", "Fhat")
-#: Placeholder observer for cases without one: its entries of p are unused by their graph.
-_NO_OBSERVER = ESO()
+
+
+def kind_key(kind) -> tuple:
+    """What of a kind instance fixes the graph: its class and its non-parameter fields."""
+    params = kind.param_names()
+    return (type(kind), tuple((f.name, getattr(kind, f.name)) for f in dataclasses.fields(kind)
+                              if f.name not in params))
+
+
+def _template(key: tuple):
+    """A kind instance to call the interface's methods on (they read parameters from p only)."""
+    cls, fixed = key
+    return cls(**dict(fixed))
 
 
 @dataclass(frozen=True)
 class LoopStructure:
     """Everything that fixes the symbolic loop and its integrator: the cache key.
 
-    observer: the case has an ESO; reference: x_r(t); saturates / rate_limited: a finite u_max /
-    rate_max (the rate limit adds the applied torque as a state); t_end, dt_out [s]: horizon and
-    output grid; tol: CVODES tolerances; outputs: return the state and output series on the grid
-    (False: metrics only, reduced inside CasADi, so no series crosses into numpy).
+    observer, controller: ``kind_key`` of the case's observer and controller kinds; reference:
+    x_r(t); saturates / rate_limited: a finite u_max / rate_max (the rate limit adds the applied
+    torque as a state); t_end, dt_out [s]: horizon and output grid; tol: CVODES tolerances;
+    outputs: return the state and output series on the grid (False: metrics only, reduced inside
+    CasADi, so no series crosses into numpy).
     """
 
-    observer: bool
+    observer: tuple
+    controller: tuple
     reference: Reference
     saturates: bool
     rate_limited: bool
@@ -63,67 +78,93 @@ class LoopStructure:
 
     @property
     def nx(self) -> int:
-        return 3 + 3 * self.observer + self.rate_limited
+        return 3 + self.observer[0].nx() + self.controller[0].nx() + self.rate_limited
 
     def grid(self) -> np.ndarray:
         return Horizon(t_end=self.t_end, dt_out=self.dt_out).grid()
 
 
+def names_for(observer_cls, controller_cls) -> tuple:
+    """p's entry names for an observer and a controller kind class."""
+    return (("plant.m",) + tuple(f"friction.{n}" for n in FRICTION_PARAMS)
+            + tuple(f"observer.{n}" for n in observer_cls.param_names())
+            + tuple(f"controller.{n}" for n in controller_cls.param_names())
+            + ("actuator.u_max", "actuator.rate_max"))
+
+
+def param_names(structure: LoopStructure) -> tuple:
+    """The names of p's entries for ``structure``, in order."""
+    return names_for(structure.observer[0], structure.controller[0])
+
+
+#: p's names for the paper's ESO + PD (NPD) loops: what sweeps and tuning of those cases index.
+PARAM_NAMES = names_for(ESO, PD)
+
+
+def observer_of(case):
+    """The case's observer kind instance (a case without one reads the true states)."""
+    return case.observer if case.observer is not None else TrueStates()
+
+
 def structure_of(case, reference: Reference, horizon: Horizon, tol: Tolerances, actuator: Actuator = Actuator(),
                  *, outputs: bool = True) -> LoopStructure:
     """The structure of ``case`` (a ``loop.closed.Case``) run on this reference, horizon and actuator."""
-    return LoopStructure(observer=case.observer is not None, reference=reference, saturates=actuator.saturates,
-                         rate_limited=actuator.rate_limited, t_end=float(horizon.t_end),
-                         dt_out=float(horizon.dt_out), tol=tol, outputs=outputs)
+    return LoopStructure(observer=kind_key(observer_of(case)), controller=kind_key(case.controller),
+                         reference=reference, saturates=actuator.saturates, rate_limited=actuator.rate_limited,
+                         t_end=float(horizon.t_end), dt_out=float(horizon.dt_out), tol=tol, outputs=outputs)
 
 
 def param_vector(plant, case, actuator: Actuator = Actuator()) -> np.ndarray:
-    """The numeric parameter vector p of ``case`` on ``plant`` with ``actuator``, ordered as PARAM_NAMES."""
+    """The numeric parameter vector p of ``case`` on ``plant`` with ``actuator``, ordered as
+    ``param_names`` of the case's structure."""
     fr = plant.friction
-    obs = case.observer if case.observer is not None else _NO_OBSERVER
-    return np.array([plant.m, *(getattr(fr, n) for n in FRICTION_PARAMS), *obs.vector(),
+    return np.array([plant.m, *(getattr(fr, n) for n in FRICTION_PARAMS), *observer_of(case).vector(),
                      *case.controller.vector(), actuator.u_max, actuator.rate_max], dtype=float)
 
 
 @functools.lru_cache(maxsize=None)
-def loop_model(observer: bool, reference: Reference, saturates: bool, rate_limited: bool) -> dict:
-    """Symbolic loop: dict of SX t, X, p, xdot, quad (e², u²), outputs (OUTPUT_NAMES) and scale,
-    the typical magnitude of each state as an expression of p."""
-    t, p = ca.SX.sym("t"), ca.SX.sym("p", len(PARAM_NAMES))
-    P = dict(zip(PARAM_NAMES, ca.vertsplit(p)))
+def loop_model(observer: tuple, controller: tuple, reference: Reference, saturates: bool, rate_limited: bool) -> dict:
+    """Symbolic loop of an observer and a controller kind (``kind_key``s): dict of SX t, X, p, xdot,
+    quad (e², u²), outputs (OUTPUT_NAMES), scale (the typical magnitude of each state as an
+    expression of p) and names (of p's entries)."""
+    obs, ctrl = _template(observer), _template(controller)
+    names = names_for(observer[0], controller[0])
+    t, p = ca.SX.sym("t"), ca.SX.sym("p", len(names))
+    P = dict(zip(names, ca.vertsplit(p)))
     # The physics functions read attributes: give them namespaces of symbols in the dataclasses' shape.
     friction = SimpleNamespace(**{n: P[f"friction.{n}"] for n in FRICTION_PARAMS})
     plant = SimpleNamespace(m=P["plant.m"], friction=friction)
-    po = ca.vertcat(*(P[f"observer.{n}"] for n in ESO_PARAMS))
-    pc = ca.vertcat(*(P[f"controller.{n}"] for n in PD_PARAMS))
+    po = ca.vertcat(*(P[f"observer.{n}"] for n in obs.param_names()))
+    pc = ca.vertcat(*(P[f"controller.{n}"] for n in ctrl.param_names()))
 
-    nx = 3 + 3 * observer + rate_limited
+    no, nc = obs.nx(), ctrl.nx()
+    nx = 3 + no + nc + rate_limited
     X = ca.SX.sym("X", nx)
     xr, vr, ar = derivatives(reference, t)
-    xp = X[:3]
-    if observer:
-        xo = X[3:6]
-        est = xo
-        xh, vh, Fh = estimates(xo, po)
-    else:  # the controller reads the true position and velocity
-        est = ca.vertcat(xp[0], xp[1], 0)
-        xh, vh, Fh = xp[0], xp[1], ca.SX(0)
-    u_cmd = control_law(ca.vertcat(xr, vr, ar), est, pc)
+    ref = ca.vertcat(xr, vr, ar)
+    xp, xo, xc = X[:3], X[3:3 + no], X[3 + no:3 + no + nc]
+    y = xp[0]   # the measured position: the continuous loop's sensor is ideal
+    sig = SimpleNamespace(**dict(zip(SIGNAL_NAMES, (xp[1], xp[0], xr, vr, ar))))
+    xh, vh, Fh = obs.estimates(xo, y, po, sig)
+    est = ca.vertcat(xh, vh, Fh)
+    u_cmd = ctrl.law(ref, est, pc, xc)
     if saturates:
         u_cmd = saturate(u_cmd, P["actuator.u_max"])
     # Plant and observer both receive the torque actually applied (after saturation and slew).
     u = X[nx - 1] if rate_limited else u_cmd
     xdot, force = plant_rhs(plant, xp, u)
-    z_scale = friction.Fs / friction.sigma0
-    scale = [1.0, 1.0, z_scale]
-    if observer:
-        xdot = ca.vertcat(xdot, eso_rhs(xo, xp[0], u, po))
-        scale += [1.0, 1.0, friction.Fs / plant.m]
+    scale = [1.0, 1.0, friction.Fs / friction.sigma0]
+    if no:
+        xdot = ca.vertcat(xdot, obs.rhs(xo, y, u, po, sig))
+        scale += list(obs.state_scale(plant))
+    if nc:
+        xdot = ca.vertcat(xdot, ctrl.rhs(xc, ref, est, pc))
+        scale += [1.0] * nc
     if rate_limited:
         xdot = ca.vertcat(xdot, rate_limited_rhs(u_cmd, u, P["actuator.rate_max"]))
         scale += [friction.Fs]
     return {"t": t, "X": X, "p": p, "xdot": xdot, "quad": ca.vertcat((xr - xp[0]) ** 2, u**2),
-            "outputs": ca.vertcat(xr, vr, u, force, xh, vh, Fh), "scale": ca.vertcat(*scale)}
+            "outputs": ca.vertcat(xr, vr, u, force, xh, vh, Fh), "scale": ca.vertcat(*scale), "names": names}
 
 
 @dataclass(frozen=True)
@@ -155,7 +196,7 @@ def _built(structure: LoopStructure, compiled: bool = False) -> _Built:
     integrator is the RK4 loop of ``rk4_grid``, compiled as a whole.
     """
     s = structure
-    m = loop_model(s.observer, s.reference, s.saturates, s.rate_limited)
+    m = loop_model(s.observer, s.controller, s.reference, s.saturates, s.rate_limited)
     t, X, p, nx, nq = m["t"], m["X"], m["p"], s.nx, 2
     # Integrate ξ = X/S(p) with the two quadratures appended (scale 1), so one scalar atol
     # resolves every state (see integrate.py).
@@ -204,7 +245,7 @@ def loop_function(structure: LoopStructure, *, compiled: bool = False) -> ca.Fun
     """``Function(x0, p) -> (ise, effort, max_abs_e, xf[, X, Y])`` of one loop structure, built
     once per process.
 
-    x0: initial state [nx] in physical units; p: parameters ordered as PARAM_NAMES. ise = ∫e² dt
+    x0: initial state [nx] in physical units; p: parameters ordered as ``param_names(structure)``. ise = ∫e² dt
     and effort = ∫u² dt over [0, t_end] (CVODES-integrated, so the RMS of eq. (8) is
     sqrt(ise / t_end)); max_abs_e: max |x_r − x| on the output grid; xf: state at t_end; with
     ``structure.outputs``: X (nx × grid) and Y (OUTPUT_NAMES × grid).
@@ -242,8 +283,9 @@ def evaluate(structure: LoopStructure, p, x0=None, *, case: str = "", compiled: 
     """
     b = _built(structure, compiled)
     p = np.asarray(p, dtype=float)
-    if p.shape != (len(PARAM_NAMES),):
-        raise ConfigError(f"case {case!r}: p must have {len(PARAM_NAMES)} entries (PARAM_NAMES), got shape {p.shape}")
+    n = len(param_names(structure))
+    if p.shape != (n,):
+        raise ConfigError(f"case {case!r}: p must have {n} entries (param_names of its structure), got shape {p.shape}")
     x0 = np.zeros(structure.nx) if x0 is None else np.asarray(x0, dtype=float)
     if x0.shape != (structure.nx,):
         raise ConfigError(f"case {case!r}: x0 must have {structure.nx} entries, got {x0.shape}")

@@ -11,12 +11,15 @@ For a = 1 the error dynamics have the characteristic polynomial s³ + l1 s² + l
 The friction-torque estimate is F̂ = −m·δ̂.
 """
 
+import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
 
 from .._validate import check_fields, in_range, positive
+from ..compensators.base import ObserverKind
 from .fal import fal
 
 PARAM_NAMES = ("l1", "l2", "l3", "a", "eps", "m")
@@ -24,9 +27,19 @@ STATE_NAMES = ("xhat", "vhat", "dhat")
 
 
 @dataclass(frozen=True)
-class ESO:
+class ESO(ObserverKind):
     """Observer gains l1 [1/s], l2 [1/s²], l3 [1/s³]; exponent a in (0, 1]; linear zone eps [rad];
-    m: the inertia the observer assumes [kg·m²]."""
+    m: the inertia the observer assumes [kg·m²]. Observer kind "eso"."""
+
+    kind: ClassVar[str] = "eso"
+    STATES: ClassVar[tuple] = STATE_NAMES
+    UNITS: ClassVar[dict] = {"l1": "1/s", "l2": "1/s^2", "l3": "1/s^3", "a": "1", "eps": "rad", "m": "kg*m^2"}
+    #: The tunable parameters' absolute limits (the tuner also stays within 100x of the start):
+    #: the gains any positive number, a and eps tuning/space.py's limits; m is the plant's.
+    BOUNDS: ClassVar[dict] = {"l1": (0.0, math.inf), "l2": (0.0, math.inf), "l3": (0.0, math.inf),
+                              "a": (0.1, 1.0), "eps": (1e-5, 0.5)}
+    REFERENCE: ClassVar[str] = ("Han, 'From PID to active disturbance rejection control', IEEE TIE 56(3), 2009; "
+                                "the paper's eqs. (4)-(5)")
 
     l1: float = 5.0
     l2: float = 500.0
@@ -47,9 +60,17 @@ class ESO:
         """Numeric parameter vector p, ordered as PARAM_NAMES."""
         return np.array([getattr(self, n) for n in PARAM_NAMES], dtype=float)
 
-    def state_scale(self, disturbance_scale: float) -> tuple[float, float, float]:
-        """Typical magnitudes of (x̂, v̂, δ̂); δ̂ ~ F/m so pass e.g. Fs/m."""
+    def state_scale(self, plant) -> tuple:
+        """Typical magnitudes of (x̂, v̂, δ̂): δ̂ ~ F/m, so (1, 1, Fs/m) of ``plant`` (numbers or
+        symbols); a number instead of a plant is taken as δ̂'s scale itself."""
+        disturbance_scale = plant.friction.Fs / plant.m if hasattr(plant, "friction") else plant
         return (1.0, 1.0, disturbance_scale)
+
+    def rhs(self, xhat, y, u, p, sig):
+        return eso_rhs(xhat, y, u, p)
+
+    def estimates(self, xhat, y, p, sig):
+        return estimates(xhat, p)
 
     def linear_poles(self, gain_multiplier: float = 1.0) -> np.ndarray:
         """Poles of the error dynamics with every gain multiplied by ``gain_multiplier``

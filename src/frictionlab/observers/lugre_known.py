@@ -11,11 +11,14 @@ k > 0 is the paper's term that makes the observer-plus-PD loop passive. Inputs (
 """
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import ClassVar
 
 import casadi as ca
 
 from .._validate import check_fields, nonnegative
-from ..model.friction import LuGre, bristle_rate, friction_force
+from ..compensators.base import ObserverKind
+from ..model.friction import FRICTION_PARAMS, LuGre, bristle_rate, friction_force
 
 
 @dataclass(frozen=True)
@@ -41,3 +44,72 @@ def lugre_observer_function(obs: LuGreObserver) -> ca.Function:
     zh, v, e = ca.SX.sym("zhat"), ca.SX.sym("v"), ca.SX.sym("e")
     zdot, fh = lugre_observer_rhs(obs, zh, v, e)
     return ca.Function("lugre_observer", [zh, v, e], [zdot, fh], ["zhat", "v", "e"], ["zhat_dot", "Fhat"])
+
+
+@dataclass(frozen=True)
+class LuGreKnown(ObserverKind):
+    """Observer kind "lugre": ``LuGreObserver`` as a kind. k: error-injection gain [1/s]; the
+    LuGre fields (sigma0 ... vs, as ``model.friction.LuGre``) are the friction model it knows,
+    defaulting in a scenario to its [friction]. State ẑ [rad]; it reads the measured velocity v
+    and the reference x_r (e = y − x_r); estimates (y, v, F̂)."""
+
+    k: float = 1.0
+    sigma0: float = LuGre.sigma0
+    sigma1: float = LuGre.sigma1
+    sigma2: float = LuGre.sigma2
+    Fc: float = LuGre.Fc
+    Fs: float = LuGre.Fs
+    vs: float = LuGre.vs
+
+    kind: ClassVar[str] = "lugre"
+    STATES: ClassVar[tuple] = ("zhat",)
+    SIGNALS: ClassVar[tuple] = ("v", "xr")
+    UNITS: ClassVar[dict] = {"k": "1/s", "sigma0": "N*m/rad", "sigma1": "N*m*s/rad", "sigma2": "N*m*s/rad",
+                             "Fc": "N*m", "Fs": "N*m", "vs": "rad/s"}
+    #: Only the injection gain is a tuning knob; the friction fields are the model it knows.
+    BOUNDS: ClassVar[dict] = {"k": (0.0, 1e4)}
+    REFERENCE: ClassVar[str] = ("Canudas de Wit, Olsson, Åström, Lischinsky, 'A new model for control of systems "
+                                "with friction', IEEE TAC 40(3), 1995, Section V")
+    #: Velocity up to which ``stability(Ts)`` checks the sampled step [rad/s] (the paper's
+    #: reference peaks near 2 rad/s).
+    V_CHECK: ClassVar[float] = 2.0
+
+    def __post_init__(self):
+        check_fields(self, {"k": nonnegative})
+        LuGre(**{n: getattr(self, n) for n in FRICTION_PARAMS})   # the friction fields' own rules
+
+    @property
+    def friction(self) -> LuGre:
+        return LuGre(**{n: getattr(self, n) for n in FRICTION_PARAMS})
+
+    @classmethod
+    def of(cls, obs: LuGreObserver) -> "LuGreKnown":
+        return cls(k=obs.k, **{n: getattr(obs.friction, n) for n in FRICTION_PARAMS})
+
+    @staticmethod
+    def _split(p):
+        return p[0], SimpleNamespace(**{n: p[1 + i] for i, n in enumerate(FRICTION_PARAMS)})
+
+    def rhs(self, xhat, y, u, p, sig):
+        k, fr = self._split(p)
+        return bristle_rate(fr, xhat[0], sig.v) - k * (y - sig.xr)
+
+    def estimates(self, xhat, y, p, sig):
+        _, fr = self._split(p)
+        return y, sig.v, friction_force(fr, xhat[0], self.rhs(xhat, y, 0, p, sig), sig.v)
+
+    def state_scale(self, plant) -> tuple:
+        return (plant.friction.Fs / plant.friction.sigma0,)
+
+    def stability(self, Ts: float = 0.0) -> str | None:
+        """The error ẑ − z obeys d/dt(ẑ − z) = −σ0|v|/g(v)·(ẑ − z) − k·e: dissipative at every
+        velocity with k >= 0 (the passivity argument of Canudas de Wit et al.), marginal at rest,
+        so Ts = 0 is always stable. Sampled, forward Euler multiplies the error by
+        1 − Ts·σ0|v|/g(v), inside the unit circle while Ts·σ0|v|/Fc < 2: checked at V_CHECK."""
+        if Ts == 0:
+            return None
+        rate = self.sigma0 * self.V_CHECK / self.Fc
+        if Ts * rate < 2:
+            return None
+        return (f"at Ts = {Ts:g} s the Euler step of the bristle copy is unstable at |v| = {self.V_CHECK:g} rad/s "
+                f"(Ts·σ0|v|/Fc = {Ts * rate:.3g} >= 2)")

@@ -32,7 +32,9 @@ from ..compiled import compiled
 from ..controllers.pd import PARAM_NAMES as PD_PARAMS
 from ..controllers.pd import control_law
 from ..errors import ConfigError
-from ..loop.parametric import FRICTION_PARAMS, PARAM_NAMES, param_vector
+from ..controllers.pd import PD
+from ..loop.parametric import FRICTION_PARAMS, PARAM_NAMES
+from ..observers.eso import ESO
 from ..model.actuator import Actuator, rate_limit_step, saturate
 from ..model.friction import lugre
 from ..model.reference import Reference, derivatives
@@ -85,17 +87,35 @@ def sampled_structure(case, *, Ts: float, discretisation: str = "euler", delay: 
         raise ConfigError(f"sampling.discretisation = {discretisation!r} is invalid: must be one of {list(DISCRETISATIONS)}")
     if not isinstance(delay, bool):
         raise ConfigError(f"sampling.delay = {delay!r} is invalid: must be true or false")
+    check_sampled_kinds(case)
     has_obs = case.observer is not None
     return SampledStructure(observer=has_obs, discretisation=discretisation if has_obs else "euler",
                             saturates=actuator.saturates, rate_limited=actuator.rate_limited, delay=delay,
                             Ts=Ts, nsub=substeps(Ts, h_max))
 
 
+def check_sampled_kinds(case, *, what: str = "the sampled loop") -> None:
+    """The sampled loop (and codegen, ``what``) is wired to the ESO (or the true states) and the
+    PD/NPD so far: any other kind is refused before anything is built."""
+    if case.observer is not None and not isinstance(case.observer, ESO):
+        raise ConfigError(f"case {case.name!r}: {what} supports observer kinds eso and none so far "
+                          f"(this case's observer is {type(case.observer).__name__})")
+    if not isinstance(case.controller, PD):
+        raise ConfigError(f"case {case.name!r}: {what} supports controller kinds pd and npd so far "
+                          f"(this case's controller is {type(case.controller).__name__})")
+
+
 def sampled_param_vector(plant, case, actuator: Actuator, structure: SampledStructure) -> np.ndarray:
-    """p of ``case`` for ``structure``, ordered as SAMPLED_PARAM_NAMES (the ZOH gains from numpy)."""
+    """p of ``case`` for ``structure``, ordered as SAMPLED_PARAM_NAMES (the ZOH gains from numpy).
+    A case without an observer fills the observer's entries with an ESO's defaults, which its
+    graph never reads (this loop's layout is the ESO's for every case)."""
+    check_sampled_kinds(case)
     lc = (zoh_gains(case.observer, structure.Ts) if structure.observer and structure.discretisation == "zoh"
           else np.zeros(3))
-    return np.r_[param_vector(plant, case, actuator), lc]
+    obs = case.observer if case.observer is not None else ESO()
+    fr = plant.friction
+    return np.r_[plant.m, [getattr(fr, n) for n in FRICTION_PARAMS], obs.vector(), case.controller.vector(),
+                 actuator.u_max, actuator.rate_max, lc]
 
 
 def quantise(x, qstep):

@@ -25,15 +25,21 @@ import numpy as np
 from .. import scenario as scen
 from ..errors import IntegrationError
 from ..integrate import Horizon
-from ..loop.parametric import PARAM_NAMES, loop_integrator, param_vector, structure_of
+from ..loop.parametric import loop_integrator, param_names, param_vector, structure_of
 from ..model.plant import Plant
 from ..workers import process_pool
 from . import noise
 from . import space as sp
 
 MAX_STEPS = 2_000_000
-_OBS = [PARAM_NAMES.index(f"observer.{k}") for k in sp.OBS_ORDER]
-_CTRL = [PARAM_NAMES.index(f"controller.{k}") for k in sp.CTRL_ORDER]
+
+
+def _slots(structure) -> tuple[list, list]:
+    """Where the tuned observer (OBS_ORDER) and controller (CTRL_ORDER) entries sit in p of
+    ``structure``; no observer slots for a case without one (its p has none)."""
+    names = param_names(structure)
+    obs = [names.index(f"observer.{k}") for k in sp.OBS_ORDER] if f"observer.{sp.OBS_ORDER[0]}" in names else []
+    return obs, [names.index(f"controller.{k}") for k in sp.CTRL_ORDER]
 
 
 @dataclass(frozen=True)
@@ -88,9 +94,10 @@ def built(problem: Problem) -> Built:
     for k, plant in enumerate(problem.draws(sc)):
         p_num = param_vector(plant, case, sc.actuator)
         entries = [ca.MX(v) for v in p_num]
-        for i, j in enumerate(_OBS):
+        slots_o, slots_c = _slots(structure)
+        for i, j in enumerate(slots_o):
             entries[j] = po[i]
-        for i, j in enumerate(_CTRL):
+        for i, j in enumerate(slots_c):
             entries[j] = pc[i]
         xf = integrator(x0=ca.DM.zeros(nx + 2), p=ca.vertcat(*entries))["xf"]
         J = (xf[nx, -1] + problem.effort_weight * xf[nx + 1, -1]) / T
