@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 
 from ._validate import check_table
-from .controllers.pd import PD
+from .compensators.registry import controller_kind, kind_name, observer_kind
 from .errors import ConfigError
 from .integrate import Horizon, Tolerances, fixed_steps
 from .loop.closed import Case
@@ -20,7 +20,6 @@ from .model.actuator import Actuator
 from .model.friction import LuGre
 from .model.plant import Plant
 from .model.reference import Expression, PaperReference, Reference, Sine, Step, check_finite
-from .observers.eso import ESO
 from .sampled.discrete import check_ts
 from .sampled.loop import check_noise_std, encoder_step
 from .sampled.plant_step import substeps
@@ -134,6 +133,26 @@ def _within(where: str, check, *args) -> None:
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def plant_defaults(plant: Plant) -> dict:
+    """Values a kind's field takes from the plant when its table leaves it out: the inertia m and
+    the LuGre fields (a kind that knows the friction model, e.g. "lugre", knows the scenario's)."""
+    return {"m": plant.m, **{f.name: getattr(plant.friction, f.name) for f in dataclasses.fields(plant.friction)}}
+
+
+def table_kind(resolve, default: str, root: str, key: str, tab: dict):
+    """The kind class of table ``[root.key]`` (its ``kind``, else ``default``)."""
+    return resolve(tab.get("kind", default), f"[{root}.{key}]")
+
+
+def _kind_table(resolve, default: str, root: str, key: str, tab, shared: dict, *, skip=()):
+    tab = dict(_table({key: tab}, key, f"{root}."))
+    cls = table_kind(resolve, default, root, key, tab)
+    tab.pop("kind", None)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    return _build(cls, tab, f"[{root}.{key}]", defaults={k: v for k, v in shared.items() if k in fields},
+                  skip=tuple(k for k in skip if k in fields))
+
+
 def parse(text: str) -> Scenario:
     """Parse scenario TOML text."""
     try:
@@ -171,14 +190,13 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
     actuator = _build(Actuator, _table(data, "actuator", ""), "[actuator]")
     sampling = _build(Sampling, data["sampling"], "[sampling]") if "sampling" in data else None
 
+    shared = plant_defaults(plant)
     observers = {}
     for key, tab in _table(data, "observers", "").items():
-        observers[key] = _build(ESO, _table({key: tab}, key, "observers."), f"[observers.{key}]",
-                                defaults={"m": plant.m})
+        observers[key] = _kind_table(observer_kind, "eso", "observers", key, tab, shared)
     controllers = {}
     for key, tab in _table(data, "controllers", "").items():
-        controllers[key] = _build(PD, _table({key: tab}, key, "controllers."), f"[controllers.{key}]",
-                                  defaults={"m": plant.m}, skip=("rejection",))
+        controllers[key] = _kind_table(controller_kind, "pd", "controllers", key, tab, shared, skip=("rejection",))
 
     raw_cases = data.get("cases", [])
     if not isinstance(raw_cases, list) or not raw_cases:
@@ -201,8 +219,13 @@ def parse_data(data: dict, *, source: str = "") -> Scenario:
         rej = c.get("rejection", False)
         if not isinstance(rej, bool):
             raise ConfigError(f"case {cname!r}: rejection = {rej!r} is invalid: must be true or false")
-        cases.append(Case(cname, dataclasses.replace(controllers[ctrl], rejection=rej),
-                          None if obs == "none" else observers[obs]))
+        controller = controllers[ctrl]
+        if "rejection" in {f.name for f in dataclasses.fields(controller)}:
+            controller = dataclasses.replace(controller, rejection=rej)
+        elif rej:
+            raise ConfigError(f"case {cname!r}: rejection = true is invalid: controller {ctrl!r} "
+                              f"(kind {kind_name(controller)!r}) has no rejection term")
+        cases.append(Case(cname, controller, None if obs == "none" else observers[obs]))
     return Scenario(name=name, description=description, plant=plant, reference=reference, horizon=horizon,
                     tolerances=tolerances, actuator=actuator, observers=observers, controllers=controllers,
                     cases=tuple(cases), sampling=sampling, source=source)

@@ -42,17 +42,21 @@ _ROLES = {
 }
 
 
+def _a(role: str) -> str:
+    return f"an {role}" if role == "observer" else f"a {role}"
+
+
 def check_kind_class(cls, role: str, where: str):
     """``cls`` as a usable kind class of ``role``; ConfigError naming ``where`` and what is missing."""
     members = _ROLES[role][2]
     if not isinstance(cls, type):
-        raise ConfigError(f"{where}: {cls!r} is not a class; an {role} kind is a frozen dataclass "
+        raise ConfigError(f"{where}: {cls!r} is not a class; {_a(role)} kind is a frozen dataclass "
                           f"subclassing frictionlab.compensators.base.{_ROLES[role][3].__name__}")
     missing = [m for m in members if not hasattr(cls, m)]
     if not dataclasses.is_dataclass(cls):
         missing.append("dataclass fields (decorate it with @dataclass(frozen=True))")
     if missing:
-        raise ConfigError(f"{where}: class {cls.__module__}.{cls.__qualname__} is not an {role} kind: "
+        raise ConfigError(f"{where}: class {cls.__module__}.{cls.__qualname__} is not {_a(role)} kind: "
                           f"it lacks {', '.join(missing)} (required: {list(members)})")
     return cls
 
@@ -68,7 +72,8 @@ def _register(cls, role: str, name: str | None):
 
 
 def register_observer(cls, name: str | None = None):
-    """Register an observer kind class under ``name`` (default: its ``kind``); usable as a decorator."""
+    """Register an observer kind class under ``name`` (default: its ``kind``); usable as a decorator
+    (a decorator with a name: ``functools.partial(register_observer, name="mine")``)."""
     return _register(cls, "observer", name)
 
 

@@ -83,8 +83,13 @@ class LuGreKnown(ObserverKind):
         return LuGre(**{n: getattr(self, n) for n in FRICTION_PARAMS})
 
     @classmethod
+    def known(cls, friction: LuGre, k: float = 1.0) -> "LuGreKnown":
+        """The kind knowing ``friction``, with injection gain k."""
+        return cls(k=k, **{n: getattr(friction, n) for n in FRICTION_PARAMS})
+
+    @classmethod
     def of(cls, obs: LuGreObserver) -> "LuGreKnown":
-        return cls(k=obs.k, **{n: getattr(obs.friction, n) for n in FRICTION_PARAMS})
+        return cls.known(obs.friction, obs.k)
 
     @staticmethod
     def _split(p):

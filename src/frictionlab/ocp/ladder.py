@@ -14,11 +14,11 @@ import math
 
 import numpy as np
 
+from ..controllers.pd import PD
 from ..integrate import Horizon
-from ..loop.closed import simulate
-from ..loop.model_based import ModelBasedCase, simulate_model_based
+from ..loop.closed import Case, simulate
 from ..model.actuator import Actuator
-from ..observers.lugre_known import LuGreObserver
+from ..observers.lugre_known import LuGreKnown
 from .ipopt import SolveError
 from .problem import BoundOptions
 from .solve import bound, warm_resolve, rms_of
@@ -54,9 +54,10 @@ def closed_loop_rows(scenario, *, u_max: float, rate_max: float | None = None, t
     pd = next((c.controller for c in scenario.cases if c.name == "pd_true"), None)
     kp, kd = (pd.kp, pd.kd) if pd is not None else (2.0, 0.015)
     best = None
-    for k in observer_k:
-        case = ModelBasedCase("model_based", LuGreObserver(scenario.plant.friction, k=k), kp=kp, kd=kd, m=scenario.plant.m)
-        res = simulate_model_based(scenario.plant, scenario.reference, case, horizon=hz, tol=scenario.tolerances, actuator=act)
+    for k in observer_k:   # an ordinary case: the "lugre" observer kind + linear PD with rejection
+        case = Case("model_based", PD(kp=kp, kd=kd, a=1.0, m=scenario.plant.m, feedforward=True, rejection=True),
+                    LuGreKnown.known(scenario.plant.friction, k=k))
+        res = simulate(scenario.plant, scenario.reference, case, horizon=hz, tol=scenario.tolerances, actuator=act)
         if best is None or res.metrics["rms_rad"] < best[1].metrics["rms_rad"]:
             best = (k, res)
     k, res = best

@@ -14,6 +14,7 @@ with its metrics and the reason.
 """
 
 import copy
+import dataclasses
 import functools
 import json
 import math
@@ -22,14 +23,14 @@ import tomllib
 import numpy as np
 
 from ... import scenario as scen
+from ...compensators.registry import controller_kind, observer_kind
+from ...controllers.pd import PD
 from ...errors import ConfigError, IntegrationError
-from ...loop.closed import simulate
-from ...loop.model_based import ModelBasedCase, simulate_model_based
+from ...loop.closed import Case, simulate
 from ...loop.parametric import evaluate, param_vector, structure_of
 from ...loop.result import divergence, travel
 from ...model.reference import reference_function
-from ...model.plant import Plant
-from ...observers.lugre_known import LuGreObserver
+from ...observers.lugre_known import LuGreKnown
 
 METRICS = ("rms_rad", "max_abs_error_rad", "rms_torque_Nm", "sim_wall_s")
 
@@ -37,11 +38,15 @@ METRICS = ("rms_rad", "max_abs_error_rad", "rms_torque_Nm", "sim_wall_s")
 @functools.lru_cache(maxsize=8)
 def _base_data(text: str, pin_nominal: bool) -> dict:
     data = tomllib.loads(text)
-    if pin_nominal:  # scenario.parse defaults observer/controller m to plant.m: fix them at the nominal m
-        m = data.get("plant", {}).get("m", Plant.m)
-        for root in ("observers", "controllers"):
-            for tab in data.get(root, {}).values():
-                tab.setdefault("m", m)
+    if pin_nominal:
+        # scenario.parse defaults a kind's m (and a model-knowing kind's friction fields) to the
+        # run's plant: fix them at the nominal plant's, so a draw changes the plant only
+        shared = scen.plant_defaults(scen.parse_data(copy.deepcopy(data)).plant)
+        for root, resolve, default in (("observers", observer_kind, "eso"), ("controllers", controller_kind, "pd")):
+            for key, tab in data.get(root, {}).items():
+                fields = {f.name for f in dataclasses.fields(scen.table_kind(resolve, default, root, key, tab))}
+                for k in fields & set(shared):
+                    tab.setdefault(k, shared[k])
     return data
 
 
@@ -64,12 +69,14 @@ def scenario_data(ctx: dict, overrides: dict, seed: int) -> dict:
     return data
 
 
-def _model_based_case(ctx: dict, name: str, sc):
+def _model_based_case(ctx: dict, name: str, sc) -> Case:
+    """A spec-level [model_based.<name>] case as an ordinary case: the "lugre" observer kind
+    knowing the nominal (or the run's own) friction, and a linear PD with rejection."""
     mb = ctx["model_based"][name]
     known = _nominal(ctx["scenario_text"], ctx["pin_nominal"]) if mb["parameters"] == "nominal" else sc
     ctrl = sc.controllers[mb["controller"]]
-    return ModelBasedCase(name, LuGreObserver(known.plant.friction, k=float(mb["k"])), kp=ctrl.kp, kd=ctrl.kd,
-                          m=known.plant.m, feedforward=mb["feedforward"])
+    return Case(name, PD(kp=ctrl.kp, kd=ctrl.kd, a=1.0, m=known.plant.m, feedforward=mb["feedforward"],
+                         rejection=True), LuGreKnown.known(known.plant.friction, k=float(mb["k"])))
 
 
 @functools.lru_cache(maxsize=32)
@@ -86,16 +93,15 @@ def simulate_row(ctx: dict, row: dict, *, series: bool = False):
     sc = scen.parse_data(scenario_data(ctx, json.loads(row["overrides"]), row["seed"]))
     name = row["case"]
     kw = {"horizon": sc.horizon, "tol": sc.tolerances, "actuator": sc.actuator}
-    if name in ctx["model_based"]:
-        res = simulate_model_based(sc.plant, sc.reference, _model_based_case(ctx, name, sc), **kw)
-    elif sc.sampling is not None:
+    model_based = name in ctx["model_based"]   # continuous even in a sampled scenario, as before
+    case = _model_based_case(ctx, name, sc) if model_based else sc.case(name)
+    if sc.sampling is not None and not model_based:
         from ...sampled.loop import simulate_scenario_case
 
-        res = simulate_scenario_case(sc, sc.case(name))
+        res = simulate_scenario_case(sc, case)
     elif series:
-        res = simulate(sc.plant, sc.reference, sc.case(name), **kw)
+        res = simulate(sc.plant, sc.reference, case, **kw)
     else:
-        case = sc.case(name)
         structure = structure_of(case, sc.reference, sc.horizon, sc.tolerances, sc.actuator, outputs=False)
         out, wall, _ = evaluate(structure, param_vector(sc.plant, case, sc.actuator), case=name)
         T = sc.horizon.grid()[-1]  # as tracking_metrics: RMS over the output grid's span
