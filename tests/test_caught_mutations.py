@@ -657,12 +657,12 @@ def test_comparison_map_is_viridis_whatever_the_style():
     assert sorted(t.get_text() for t in axes[1].texts) == ["10", "20", "20*", "40*"]    # mrad, * infeasible
 
 
-def test_loop_gains_of_a_case_without_observer_hold_placeholders(paper):
-    """Without an observer the observer vector is the placeholders 1.0; the controller's gains
-    are exp(θ)."""
+def test_loop_gains_of_a_case_without_observer_have_no_observer_entries(paper):
+    """Without an observer the observer vector is empty (the loop's p has no observer entries
+    since issue 20; it held placeholders 1.0 before); the controller's gains are exp(θ)."""
     import tomllib
 
-    from frictionlab.tuning.space import OBS_ORDER, loop_gains, make_space
+    from frictionlab.tuning.space import loop_gains, make_space
 
     case = paper.case("pd_true")
     space = make_space(tomllib.loads(paper.source), case, "pd_true", None, bandwidth=False)
@@ -670,7 +670,7 @@ def test_loop_gains_of_a_case_without_observer_hold_placeholders(paper):
 
     assert list(space.names) == ["controllers.pd.kp", "controllers.pd.kd"]
     obs, ctrl = (np.array(ca.DM(v)).ravel().tolist() for v in loop_gains(space, case, np.log([3.0, 0.5])))
-    assert obs == [1.0] * len(OBS_ORDER)
+    assert obs == []
     assert ctrl[:2] == pytest.approx([3.0, 0.5], rel=1e-15)
 
 

@@ -310,3 +310,19 @@ def test_the_user_example_passes_the_observer_conformance(monkeypatch):
     assert res.metrics["rms_rad"] < RMS_BOUND
     with pytest.raises(ConfigError, match=r"GaussMarkov.w = -1.0 is invalid: must be a finite number > 0"):
         cls(w=-1.0)
+
+
+def test_user_observer_example_tunes_through_the_cli(tmp_path):
+    """``tune`` reads the user kind's BOUNDS (w, tau) and the PD's (kp, kd) as the default gains,
+    and writes a scenario that keeps the import path. One Ipopt iteration: measured 0.0282 ->
+    0.0030 rad (~5 s); the sampled validation run is NaN (JSON null): that loop is ESO-only so far."""
+    out_toml = tmp_path / "tuned.toml"
+    out = subprocess.run([*_cli(), "tune", str(EXAMPLE / "scenario.toml"), "--case", "user", "--json", "--starts", "1",
+                          "--max-iter", "1", "--out", str(out_toml), "--force"],
+                         env=_env(EXAMPLE), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert list(s["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
+    assert s["rms_after_rad"] < s["rms_before_rad"]
+    assert s["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet
+    assert 'kind = "observer:GaussMarkov"' in out_toml.read_text()

@@ -35,11 +35,11 @@ MAX_STEPS = 2_000_000
 
 
 def _slots(structure) -> tuple[list, list]:
-    """Where the tuned observer (OBS_ORDER) and controller (CTRL_ORDER) entries sit in p of
-    ``structure``; no observer slots for a case without one (its p has none)."""
+    """Where ``space.loop_gains``' observer and controller entries sit in p of ``structure``."""
     names = param_names(structure)
-    obs = [names.index(f"observer.{k}") for k in sp.OBS_ORDER] if f"observer.{sp.OBS_ORDER[0]}" in names else []
-    return obs, [names.index(f"controller.{k}") for k in sp.CTRL_ORDER]
+    obs, ctrl = structure.observer[0], structure.controller[0]
+    return ([names.index(f"observer.{k}") for k in obs.param_names()],
+            [names.index(f"controller.{k}") for k in ctrl.param_names()])
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..controllers.pd import PD
 from ..errors import IntegrationError
+from ..observers.eso import ESO
 from . import constraints as cons
 from . import space as sp
 
@@ -114,8 +116,10 @@ def constraint_function(space: sp.Space, case, Ts) -> ca.Function:
     """g(θ) >= 0: the observer's stability margins and, with a sample time, the controller's."""
     th = ca.SX.sym("theta", len(space.names))
     po, pc = sp.loop_gains(space, case, th)
-    g = cons.observer_constraints(po, Ts) if case.observer is not None else ca.SX(0, 1)
-    if Ts is not None:
+    # The smooth margins are written for the ESO and the PD; another kind gets none here (an
+    # unstable trial point shows up as a large J or a failed run, which the evaluator handles).
+    g = cons.observer_constraints(po, Ts) if isinstance(case.observer, ESO) else ca.SX(0, 1)
+    if Ts is not None and isinstance(case.controller, PD):
         g = ca.vertcat(g, cons.controller_margin(pc, Ts))
     return ca.Function("g", [th], [g], ["theta"], ["g"])
 

@@ -1,9 +1,11 @@
 """The tuning space: which gains move, by dotted path, in log-parameter space, within bounds.
 
 A gain is named by its scenario path, ``observers.<key>.<field>`` or ``controllers.<key>.<field>``
-(``observers.nonlinear.l1``, ``controllers.npd.kp``, ``controllers.npd.eps``). The optimiser's
-variable is θ = log(gain): every gain here is positive, spans decades, and a step in θ is a
-relative change, so one trust scale fits l3 ~ 1e3 and kd ~ 1e-2 alike.
+(``observers.nonlinear.l1``, ``controllers.npd.kp``, ``controllers.npd.eps``). The tunable fields
+of a kind are the keys of its ``BOUNDS`` (``compensators.base``), which are also the absolute
+limits; the start ±100x is the other. The optimiser's variable is θ = log(gain): every gain here
+is positive, spans decades, and a step in θ is a relative change, so one trust scale fits
+l3 ~ 1e3 and kd ~ 1e-2 alike.
 
 ``--bandwidth`` tunes Gao's two knobs instead (Gao, "Scaling and bandwidth-parameterization
 based controller tuning", ACC 2003), one per loop:
@@ -20,7 +22,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..controllers.pd import PD
 from ..errors import ConfigError
+from ..loop.parametric import observer_of
+from ..observers.eso import ESO
 
 OBSERVER_FIELDS = ("l1", "l2", "l3", "a", "eps")
 CONTROLLER_FIELDS = ("kp", "kd", "a", "eps")
@@ -35,6 +40,15 @@ ABSOLUTE = {"a": (0.1, 1.0), "eps": (1e-5, 0.5)}
 #: Observer/controller parameter order of the loop's p (observers.eso / controllers.pd PARAM_NAMES).
 OBS_ORDER = ("l1", "l2", "l3", "a", "eps", "m")
 CTRL_ORDER = ("kp", "kd", "a", "eps", "m", "feedforward", "rejection")
+
+
+def tunable(kind) -> tuple:
+    """The tunable fields of a kind (instance or None): its BOUNDS' keys, in parameter order."""
+    return () if kind is None else tuple(n for n in kind.param_names() if n in kind.BOUNDS)
+
+
+def _kind_of(case, table: str):
+    return case.observer if table == "observers" else case.controller
 
 
 @dataclass(frozen=True)
@@ -65,9 +79,18 @@ def case_keys(raw: dict, case_name: str) -> tuple[str | None, str]:
     raise ConfigError(f"--case = {case_name!r} is not in the scenario; available: {', '.join(map(str, names))}")
 
 
+def _default_fields(case) -> tuple[tuple, tuple]:
+    """(observer fields, controller fields) tuned by default: the ESO's l1, l2, l3 and the PD's
+    kp, kd; another kind's tunable fields."""
+    o, c = case.observer, case.controller
+    obs = ("l1", "l2", "l3") if isinstance(o, ESO) else tunable(o)
+    return obs, (("kp", "kd") if isinstance(c, PD) else tunable(c))
+
+
 def default_paths(case) -> list[str]:
-    """Observer l1, l2, l3 (if the case has one) and controller kp, kd."""
-    return ["l1", "l2", "l3", "kp", "kd"] if case.observer is not None else ["kp", "kd"]
+    """Observer l1, l2, l3 (if the case has one) and controller kp, kd (another kind: its tunable fields)."""
+    obs, ctrl = _default_fields(case)
+    return [*obs, *ctrl]
 
 
 def parse_paths(text: str | None, raw: dict, case, case_name: str) -> list[str]:
@@ -77,11 +100,11 @@ def parse_paths(text: str | None, raw: dict, case, case_name: str) -> list[str]:
     not a gain, or a table the case does not use.
     """
     okey, ckey = case_keys(raw, case_name)
-    allowed = ([f"observers.{okey}.{f}" for f in OBSERVER_FIELDS] if okey else []) + \
-              [f"controllers.{ckey}.{f}" for f in CONTROLLER_FIELDS]
+    allowed = ([f"observers.{okey}.{f}" for f in tunable(case.observer)] if okey else []) + \
+              [f"controllers.{ckey}.{f}" for f in tunable(case.controller)]
     if text is None:
-        fields = default_paths(case)
-        return [f"observers.{okey}.{f}" if f.startswith("l") else f"controllers.{ckey}.{f}" for f in fields]
+        obs, ctrl = _default_fields(case)
+        return [f"observers.{okey}.{f}" for f in obs] + [f"controllers.{ckey}.{f}" for f in ctrl]
     paths = [p.strip() for p in text.split(",") if p.strip()]
     if not paths:
         raise ConfigError(f"--params = {text!r} is invalid: give comma-separated dotted paths, allowed: {allowed}")
@@ -95,11 +118,12 @@ def parse_paths(text: str | None, raw: dict, case, case_name: str) -> list[str]:
         if table in ("plant", "friction", "reference", "actuator", "horizon", "tolerances", "sampling"):
             raise ConfigError(f"--params: {path!r} cannot be tuned (a property of the {table}, not a gain); "
                               f"allowed: {allowed}")
-        fields = {"observers": OBSERVER_FIELDS, "controllers": CONTROLLER_FIELDS}.get(table)
-        if fields is None or key not in raw.get(table, {}) or fld not in fields:
+        if table not in ("observers", "controllers") or key not in raw.get(table, {}):
             raise ConfigError(f"--params: unknown parameter path {path!r}; allowed: {allowed}")
         if (table == "observers" and key != okey) or (table == "controllers" and key != ckey):
             raise ConfigError(f"--params: {path!r} is not used by case {case_name!r}; allowed: {allowed}")
+        if fld not in tunable(_kind_of(case, table)):
+            raise ConfigError(f"--params: unknown parameter path {path!r}; allowed: {allowed}")
     if len(set(paths)) != len(paths):
         raise ConfigError(f"--params = {text!r} names a parameter twice")
     return paths
@@ -107,8 +131,7 @@ def parse_paths(text: str | None, raw: dict, case, case_name: str) -> list[str]:
 
 def current_value(case, path: str) -> float:
     table, _, fld = path.split(".")
-    obj = case.observer if table == "observers" else case.controller
-    return float(getattr(obj, fld))
+    return float(getattr(_kind_of(case, table), fld))
 
 
 def bandwidth_start(case) -> list[float]:
@@ -143,6 +166,9 @@ def make_space(raw: dict, case, case_name: str, params: str | None, *, bandwidth
     if bandwidth:
         if params is not None:
             raise ConfigError("--bandwidth tunes (w_o, w_c) and cannot be combined with --params")
+        if not (case.observer is None or isinstance(case.observer, ESO)) or not isinstance(case.controller, PD):
+            raise ConfigError(f"--bandwidth: case {case_name!r}: Gao's bandwidths apply to the eso observer and the "
+                              f"pd/npd controller kinds only; tune this case's gains with --params")
         names = BANDWIDTH if okey else BANDWIDTH[1:]
         start = bandwidth_start(case)
         lo = [np.log(s / BOUND_FACTOR) for s in start]
@@ -152,8 +178,11 @@ def make_space(raw: dict, case, case_name: str, params: str | None, *, bandwidth
     start, lo, hi = [], [], []
     for p in paths:
         v = current_value(case, p)
-        fld = p.rsplit(".", 1)[1]
-        lmin, lmax = ABSOLUTE.get(fld, (0.0, np.inf))
+        table, _, fld = p.split(".")
+        if not v > 0:
+            raise ConfigError(f"--params: {p!r} = {v!r} cannot be tuned: the tuner works on log(value), "
+                              f"so the scenario's value must be > 0")
+        lmin, lmax = _kind_of(case, table).BOUNDS[fld]
         start.append(v)
         lo.append(np.log(max(v / BOUND_FACTOR, lmin)))
         hi.append(np.log(min(v * BOUND_FACTOR, lmax)))
@@ -161,14 +190,15 @@ def make_space(raw: dict, case, case_name: str, params: str | None, *, bandwidth
 
 
 def loop_gains(space: Space, case, theta):
-    """Observer and controller parameter vectors (OBS_ORDER, CTRL_ORDER) as functions of θ.
+    """Observer and controller parameter vectors (ordered as the kinds' ``param_names``: for the
+    ESO and PD, OBS_ORDER and CTRL_ORDER) as functions of θ.
 
     θ may be a CasADi symbol (the tuner differentiates through this) or numbers. Without an
-    observer the observer vector holds placeholders the loop ignores.
+    observer the observer vector is empty.
     """
-    c, o = case.controller, case.observer
-    obs = {k: (getattr(o, k) if o is not None else 1.0) for k in OBS_ORDER}
-    ctrl = {k: float(getattr(c, k)) for k in CTRL_ORDER}
+    c, o = case.controller, observer_of(case)
+    obs = {k: getattr(o, k) for k in o.param_names()}
+    ctrl = {k: float(getattr(c, k)) for k in c.param_names()}
     val = [ca.exp(theta[i]) for i in range(len(space.names))]
     if space.bandwidth:
         named = dict(zip(space.names, val))
@@ -181,16 +211,20 @@ def loop_gains(space: Space, case, theta):
         for name, v in zip(space.names, val):
             table, _, fld = name.split(".")
             (obs if table == "observers" else ctrl)[fld] = v
-    return ca.vertcat(*(obs[k] for k in OBS_ORDER)), ca.vertcat(*(ctrl[k] for k in CTRL_ORDER))
+    return ca.vertcat(*obs.values()), ca.vertcat(*ctrl.values())
+
+
+def _replaced(kind, values):
+    """``kind`` with its tunable fields from ``values`` (ordered as its param_names)."""
+    names = kind.param_names()
+    return dataclasses.replace(kind, **{k: float(values[names.index(k)]) for k in tunable(kind)})
 
 
 def apply(case, space: Space, theta):
     """The case with the gains of θ (numbers)."""
     po, pc = (np.asarray(ca.DM(v)).ravel() for v in loop_gains(space, case, ca.DM(np.asarray(theta, float))))
-    obs = None if case.observer is None else dataclasses.replace(
-        case.observer, **{k: float(po[i]) for i, k in enumerate(OBS_ORDER[:5])})
-    ctrl = dataclasses.replace(case.controller, **{k: float(pc[i]) for i, k in enumerate(CTRL_ORDER[:4])})
-    return dataclasses.replace(case, observer=obs, controller=ctrl)
+    obs = None if case.observer is None else _replaced(case.observer, po)
+    return dataclasses.replace(case, observer=obs, controller=_replaced(case.controller, pc))
 
 
 def changed_entries(case, space: Space, theta) -> dict:
@@ -198,10 +232,10 @@ def changed_entries(case, space: Space, theta) -> dict:
     new = apply(case, space, theta)
     out = {}
     if space.observer_key is not None:
-        for f in OBSERVER_FIELDS:
+        for f in tunable(case.observer):
             if getattr(new.observer, f) != getattr(case.observer, f) or f"observers.{space.observer_key}.{f}" in space.names:
                 out[f"observers.{space.observer_key}.{f}"] = float(getattr(new.observer, f))
-    for f in CONTROLLER_FIELDS:
+    for f in tunable(case.controller):
         if getattr(new.controller, f) != getattr(case.controller, f) or f"controllers.{space.controller_key}.{f}" in space.names:
             out[f"controllers.{space.controller_key}.{f}"] = float(getattr(new.controller, f))
     return out
