@@ -217,16 +217,6 @@ def test_rejection_needs_a_controller_that_has_it(user_module):
 # ---------------------------------------------------------------------------------------------
 # The worked example: a user's observer kind in one file, used by import path
 # ---------------------------------------------------------------------------------------------
-def test_user_observer_example_runs_through_the_cli():
-    out = subprocess.run([*_cli(), "simulate", str(EXAMPLE / "scenario.toml"), "--case", "user", "--json"],
-                         env=_env(EXAMPLE), capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    row = json.loads(out.stdout.strip().splitlines()[-1])
-    # measured 0.0282 rad over the paper's 20 s, against 0.106 for the same PD on true states
-    assert row["case"] == "user" and row["observer"] == "gauss_markov" and row["status"] == "ok"
-    assert row["rms_rad"] < 0.05
-
-
 def test_user_observer_without_its_folder_on_the_path_is_one_line_exit_2():
     out = subprocess.run([*_cli(), "simulate", str(EXAMPLE / "scenario.toml"), "--case", "user"],
                          env=_env(), capture_output=True, text=True, timeout=120)
@@ -312,17 +302,33 @@ def test_the_user_example_passes_the_observer_conformance(monkeypatch):
         cls(w=-1.0)
 
 
-def test_user_observer_example_tunes_through_the_cli(tmp_path):
-    """``tune`` reads the user kind's BOUNDS (w, tau) and the PD's (kp, kd) as the default gains,
-    and writes a scenario that keeps the import path. One Ipopt iteration: measured 0.0282 ->
-    0.0030 rad (~5 s); the sampled validation run is NaN (JSON null): that loop is ESO-only so far."""
-    out_toml = tmp_path / "tuned.toml"
-    out = subprocess.run([*_cli(), "tune", str(EXAMPLE / "scenario.toml"), "--case", "user", "--json", "--starts", "1",
-                          "--max-iter", "1", "--out", str(out_toml), "--force"],
-                         env=_env(EXAMPLE), capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    s = json.loads(out.stdout)
-    assert list(s["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
-    assert s["rms_after_rad"] < s["rms_before_rad"]
-    assert s["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet
-    assert 'kind = "observer:GaussMarkov"' in out_toml.read_text()
+def _doc_blocks(lang: str) -> list[str]:
+    import re
+
+    text = (ROOT / "docs" / "compensators.md").read_text()
+    return re.findall(r"```%s\n(.*?)```" % lang, text, re.S)
+
+
+def test_the_docs_worked_example_is_the_files_and_runs_as_written():
+    """docs/compensators.md quotes examples/user_observer/{observer.py, scenario.toml} whole and
+    its commands run from the repository's root as printed."""
+    assert (EXAMPLE / "observer.py").read_text() in _doc_blocks("python")
+    assert (EXAMPLE / "scenario.toml").read_text() in _doc_blocks("toml")
+    commands = [c for block in _doc_blocks("bash") for c in block.splitlines() if "examples/user_observer" in c]
+    assert [c.split()[2] for c in commands] == ["simulate", "tune"]
+    for line in commands:
+        env_part, _, rest = line.partition(" frictionlab ")
+        assert env_part == "PYTHONPATH=examples/user_observer"
+        env = _env(ROOT / env_part.split("=", 1)[1])
+        out = subprocess.run([*_cli(), *rest.split()], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, (line, out.stderr)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        # the numbers the page states: 0.028 rad at the start (the same PD on the true states:
+        # 0.106), about 3e-3 after two iterations (measured 2.7e-3)
+        if rest.startswith("simulate"):
+            assert row["case"] == "user" and row["observer"] == "markov" and row["status"] == "ok"
+            assert row["rms_rad"] == pytest.approx(0.028, abs=5e-4)
+        else:   # tune moves the kind's BOUNDS (w, tau) and the PD's kp, kd
+            assert list(row["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
+            assert row["rms_before_rad"] == pytest.approx(0.028, abs=5e-4) and row["rms_after_rad"] < 4e-3
+            assert row["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet

@@ -35,7 +35,7 @@ class GaussMarkov(ObserverKind):
     tau: float = 0.5
     m: float = 0.0025
 
-    kind: ClassVar[str] = "gauss_markov"
+    kind: ClassVar[str] = "markov"
     STATES: ClassVar[tuple] = ("xhat", "vhat", "dhat")
     UNITS: ClassVar[dict] = {"w": "rad/s", "tau": "s", "m": "kg*m^2"}
     BOUNDS: ClassVar[dict] = {"w": (1.0, 1e4), "tau": (1e-3, 100.0)}

@@ -44,12 +44,12 @@ def run(args):
             res = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances, actuator=sc.actuator)
         why = res.divergence()
         if args.json:
-            print(json.dumps({"case": case.name, "observer": case.observer_label, "controller": case.controller.kind,
-                              "rejection": case.controller.rejection, **res.summary(),
+            print(json.dumps({"case": case.name, "observer": case.observer_label, "controller": case.controller_label,
+                              "rejection": case.rejection, **res.summary(),
                               "status": "diverged" if why else "ok", "divergence": why}), flush=True)
         else:
             m = res.metrics
-            print(f"{case.name:<16}{case.observer_label:<11}{case.controller.kind:<11}{str(case.controller.rejection):<10}"
+            print(f"{case.name:<16}{case.observer_label:<11}{case.controller_label:<11}{str(case.rejection):<10}"
                   f"{m['rms_rad']:>12.5g}{m['max_abs_error_rad']:>12.4g}{res.sim_wall_s:>8.3f}{res.build_wall_s:>8.3f}", flush=True)
         if args.out is not None:
             from ..plotting import plot_result

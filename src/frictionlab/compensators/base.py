@@ -68,7 +68,12 @@ class _Kind:
 
     @property
     def label(self) -> str:
-        return self.kind
+        """The kind's name in tables and JSON: ``kind``, else its registry name or import path."""
+        if self.kind:
+            return self.kind
+        from .registry import kind_name   # the registry imports this module
+
+        return kind_name(self)
 
     def check(self) -> None:
         """Every parameter a finite real number; kinds add their own rules in __post_init__."""

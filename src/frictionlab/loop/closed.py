@@ -42,7 +42,7 @@ class Case:
         check_kind_class(type(self.controller), "controller", f"case {self.name!r}: controller")
         if self.observer is not None:
             check_kind_class(type(self.observer), "observer", f"case {self.name!r}: observer")
-        if getattr(self.controller, "rejection", False) and self.observer is None:
+        if self.rejection and self.observer is None:
             raise ConfigError(f"case {self.name!r}: controller.rejection = true needs an observer "
                               f"(observer = \"none\" means the controller reads the true states)")
 
@@ -53,6 +53,15 @@ class Case:
         if isinstance(self.observer, ESO):
             return "linear" if self.observer.linear else "nonlinear"
         return self.observer.label
+
+    @property
+    def controller_label(self) -> str:
+        return self.controller.label
+
+    @property
+    def rejection(self) -> bool:
+        """The controller adds the observer's F̂ (a controller kind without the flag: False)."""
+        return bool(getattr(self.controller, "rejection", False))
 
 
 def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuator = Actuator()):

@@ -21,8 +21,8 @@ BANDWIDTH_FACTORS = (0.5, 2.0)
 
 def table_row(case: Case, rms: float) -> dict:
     paper = PAPER_RMS.get(case.name)
-    return {"case": case.name, "observer": case.observer_label, "controller": case.controller.kind,
-            "rejection": case.controller.rejection, "rms_rad": rms,
+    return {"case": case.name, "observer": case.observer_label, "controller": case.controller_label,
+            "rejection": case.rejection, "rms_rad": rms,
             "paper_rms_rad": "" if paper is None else paper, "ratio": "" if paper is None else rms / paper}
 
 

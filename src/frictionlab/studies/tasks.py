@@ -220,7 +220,7 @@ def study_rows(sc, rows: list[dict], continuous: dict) -> list[dict]:
         status = "ok" if r["status"] == "ok" else (
             "unstable: " + r["error"].removeprefix("invalid draw: ") if r["error"].startswith("invalid draw:")
             else "diverged: " + r["error"])
-        out.append({"case": r["case"], "observer": case.observer_label, "controller": case.controller.kind,
+        out.append({"case": r["case"], "observer": case.observer_label, "controller": case.controller_label,
                     "discretisation": r["discretisation"], "rate_hz": r["rate_hz"], "Ts_s": 1.0 / r["rate_hz"],
                     "encoder_counts": r["encoder_counts"], "encoder_step_rad": encoder_step(r["encoder_counts"]),
                     "delay": r["delay"], "noise_std_rad": r["noise_std"], "noise_seed": r["noise_seed"], "rms_rad": r["rms_rad"], "max_abs_error_rad": r["max_abs_error_rad"],
