@@ -192,6 +192,33 @@ def test_model_based_is_an_ordinary_case_from_the_scenario():
         simulate_sampled(sc.plant, sc.reference, case, Ts=1e-3, horizon=Horizon(0.01, 0.001))
 
 
+MB_TEXT = scenario.preset_text("paper") + ('\n[observers.mb]\nkind = "lugre"\nk = 10.0\n'
+                                           '[[cases]]\nname = "mb"\nobserver = "mb"\ncontroller = "pd"\nrejection = true\n')
+
+
+def test_codegen_refuses_a_kind_it_has_no_kernel_for(tmp_path):
+    from frictionlab.codegen.generate import generate
+
+    with pytest.raises(ConfigError, match=r"case 'mb': codegen supports observer kinds eso and none so far "
+                                          r"\(this case's observer is LuGreKnown\)"):
+        generate(scenario.parse(MB_TEXT), tmp_path / "c")
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_sweep_pins_a_model_knowing_kind_to_the_nominal_friction():
+    """pin_nominal: a draw moves the plant only; the lugre kind's friction fields (defaulting to
+    [friction]) and the ESO's m stay at the nominal plant's, as the model_based "nominal" case."""
+    from frictionlab.studies.sweep import execute
+
+    ctx = {"scenario_text": MB_TEXT, "pin_nominal": True, "model_based": {}, "trajectories": []}
+    sc = scenario.parse_data(execute.scenario_data(ctx, {"friction.Fc": 0.3, "plant.m": 0.003}, 0))
+    assert sc.plant.friction.Fc == 0.3 and sc.plant.m == 0.003
+    assert sc.case("mb").observer == LuGreKnown.known(PAPER.plant.friction, k=10.0)
+    assert sc.case("pd_lin_rej").observer.m == PAPER.plant.m and sc.case("mb").controller.m == PAPER.plant.m
+    free = scenario.parse_data(execute.scenario_data({**ctx, "pin_nominal": False}, {"friction.Fc": 0.3}, 0))
+    assert free.case("mb").observer.Fc == 0.3
+
+
 def test_presets_parse_unchanged_with_the_default_kinds():
     text = scenario.preset_text("paper")
     explicit = text.replace("[observers.linear]", '[observers.linear]\nkind = "eso"').replace(
@@ -309,26 +336,37 @@ def _doc_blocks(lang: str) -> list[str]:
     return re.findall(r"```%s\n(.*?)```" % lang, text, re.S)
 
 
-def test_the_docs_worked_example_is_the_files_and_runs_as_written():
-    """docs/compensators.md quotes examples/user_observer/{observer.py, scenario.toml} whole and
-    its commands run from the repository's root as printed."""
+def test_the_docs_worked_example_quotes_the_files():
+    """docs/compensators.md quotes examples/user_observer/{observer.py, scenario.toml} whole."""
     assert (EXAMPLE / "observer.py").read_text() in _doc_blocks("python")
     assert (EXAMPLE / "scenario.toml").read_text() in _doc_blocks("toml")
-    commands = [c for block in _doc_blocks("bash") for c in block.splitlines() if "examples/user_observer" in c]
-    assert [c.split()[2] for c in commands] == ["simulate", "tune"]
-    for line in commands:
-        env_part, _, rest = line.partition(" frictionlab ")
-        assert env_part == "PYTHONPATH=examples/user_observer"
-        env = _env(ROOT / env_part.split("=", 1)[1])
-        out = subprocess.run([*_cli(), *rest.split()], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-        assert out.returncode == 0, (line, out.stderr)
-        row = json.loads(out.stdout.strip().splitlines()[-1])
-        # the numbers the page states: 0.028 rad at the start (the same PD on the true states:
-        # 0.106), about 3e-3 after two iterations (measured 2.7e-3)
-        if rest.startswith("simulate"):
-            assert row["case"] == "user" and row["observer"] == "markov" and row["status"] == "ok"
-            assert row["rms_rad"] == pytest.approx(0.028, abs=5e-4)
-        else:   # tune moves the kind's BOUNDS (w, tau) and the PD's kp, kd
-            assert list(row["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
-            assert row["rms_before_rad"] == pytest.approx(0.028, abs=5e-4) and row["rms_after_rad"] < 4e-3
-            assert row["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet
+
+
+@pytest.mark.parametrize("command", ["simulate", "tune", pytest.param("sweep", marks=pytest.mark.slow)])
+def test_the_docs_worked_example_runs_as_written(command, tmp_path):
+    """Each command of the worked example runs from the repository's root as printed (the
+    sweep's --out in tmp_path): simulate ~1 s, tune ~5 s, sweep ~10 s."""
+    lines = [c for block in _doc_blocks("bash") for c in block.splitlines() if "examples/user_observer" in c]
+    assert [c.split()[2] for c in lines] == ["simulate", "tune", "sweep"]
+    line = lines[["simulate", "tune", "sweep"].index(command)]
+    env_part, _, rest = line.partition(" frictionlab ")
+    assert env_part == "PYTHONPATH=examples/user_observer"
+    args = rest.split()
+    if "--out" in args:
+        args[args.index("--out") + 1] = str(tmp_path / "sweep")
+    out = subprocess.run([*_cli(), *args], cwd=ROOT, env=_env(ROOT / env_part.split("=", 1)[1]),
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, (line, out.stderr)
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    # the numbers the page states: 0.028 rad at the start (the same PD on the true states:
+    # 0.106), about 3e-3 after two iterations (measured 2.7e-3)
+    if command == "simulate":
+        assert row["case"] == "user" and row["observer"] == "markov" and row["status"] == "ok"
+        assert row["rms_rad"] == pytest.approx(0.028, abs=5e-4)
+    elif command == "sweep":   # 10 draws x 2 cases, every run ok
+        assert row["runs"] == row["done"] == 20 and row["failed"] == row["diverged"] == 0
+        assert "| `user` | 10 | 10 | 0 |" in (tmp_path / "sweep" / "summary.md").read_text()
+    else:   # tune moves the kind's BOUNDS (w, tau) and the PD's kp, kd
+        assert list(row["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
+        assert row["rms_before_rad"] == pytest.approx(0.028, abs=5e-4) and row["rms_after_rad"] < 4e-3
+        assert row["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet
