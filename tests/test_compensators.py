@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -99,7 +100,7 @@ def test_a_class_missing_a_member_is_named(user_module):
 @pytest.mark.parametrize("table, message", [
     ('[observers.o]\nkind = "eso"\nl1 = -5.0', r"\[observers.o\]: ESO.l1 = -5.0 is invalid: must be > 0"),
     ('[observers.o]\nkind = "lugre"\nk = -1.0', r"\[observers.o\]: LuGreKnown.k = -1.0 is invalid: must be >= 0"),
-    ('[observers.o]\nkind = "lugre"\nl1 = 3.0', r"\[observers.o\]: unknown key\(s\) \['l1'\]"),
+    ('[observers.o]\nkind = "lugre"\nl1 = 3.0', r"\[observers.o\]: unknown key\(s\) \['l1'\]; allowed: \['kind', 'k', 'sigma0',"),
     ('[controllers.c]\nkind = "npd"\nkp = 0.0', r"\[controllers.c\]: NPD.kp = 0.0 is invalid: must be > 0"),
     ('[controllers.c]\nkind = "pdq"', r"\[controllers.c\]: kind = 'pdq' is not a known controller kind; known: \['npd', 'pd'"),
 ])
@@ -299,6 +300,52 @@ def test_observer_kind_conformance(name):
     assert res.metrics["rms_rad"] < RMS_BOUND and np.all(np.isfinite(res.Fhat))
 
 
+def _signals(t):
+    """Smooth test signals: y = x = 0.5 sin t, v its derivative, u = 0.1 sin 2t, a reference near x."""
+    x, v = 0.5 * ca.sin(t), 0.5 * ca.cos(t)
+    return x, 0.1 * ca.sin(2 * t), SimpleNamespace(v=v, x=x, xr=x + 0.01 * ca.cos(3 * t), vr=v, ar=-x)
+
+
+def _step_errors(obs, steps, T=1.0) -> np.ndarray:
+    """Relative error of the estimates (x̂, v̂, F̂) at T after iterating ``obs.step`` at each Ts
+    (inputs held from the sample's start) against CVODES on ``obs.rhs`` at rtol 1e-11."""
+    n, p = obs.nx(), ca.DM(obs.vector())
+    t, xh, k = ca.SX.sym("t"), ca.SX.sym("xh", n), ca.SX.sym("k")
+    y, u, sig = _signals(t)
+    est = ca.Function("est", [t, xh], [ca.vertcat(*obs.estimates(xh, y, p, sig))])
+    ref = ca.integrator("ref", "cvodes", {"t": t, "x": xh, "ode": obs.rhs(xh, y, u, p, sig)}, 0, T,
+                        {"abstol": 1e-12, "reltol": 1e-11, "max_num_steps": 10**6})
+    e_ref = np.asarray(est(T, ref(x0=ca.DM.zeros(n))["xf"])).ravel()
+    errs = []
+    for Ts in steps:
+        N = int(round(T / Ts))
+        yk, uk, sk = _signals(k * Ts)
+        step = ca.Function("step", [xh, k], [obs.step(xh, yk, uk, p, Ts, sk)]).mapaccum(N)
+        xs = step(ca.DM.zeros(n), ca.DM(np.arange(N)).T)
+        e = np.asarray(est(T, xs[:, -1])).ravel()
+        errs.append(float(np.max(np.abs(e - e_ref) / np.maximum(1.0, np.abs(e_ref)))))
+    return np.array(errs)
+
+
+#: Sample times of the step's convergence test and the least order it must show: forward Euler
+#: (the default step) is order 1, measured 1.00-1.03 for eso, lugre and the user example; 0.5
+#: leaves room for a non-smooth (sliding-mode) injection.
+STEPS, MIN_ORDER = (4e-4, 2e-4, 1e-4), 0.5
+
+
+def _check_step_converges(obs):
+    if obs.nx() == 0:
+        return
+    errs = _step_errors(obs, STEPS)
+    assert np.all(np.isfinite(errs)) and np.all(np.diff(errs) < 0), errs
+    assert np.polyfit(np.log(STEPS), np.log(errs), 1)[0] >= MIN_ORDER, errs
+
+
+@pytest.mark.parametrize("name", OBSERVERS)
+def test_observer_step_converges_to_the_continuous_observer(name):
+    _check_step_converges(_default(registry.observer_kind(name), PAPER.plant))
+
+
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_controller_kind_conformance(name):
     cls = registry.controller_kind(name)
@@ -325,6 +372,7 @@ def test_the_user_example_passes_the_observer_conformance(monkeypatch):
     case = Case("user", dataclasses.replace(PAPER.controllers["pd"], rejection=True), obs)
     res = simulate(PAPER.plant, PAPER.reference, case, horizon=HORIZON, tol=PAPER.tolerances)
     assert res.metrics["rms_rad"] < RMS_BOUND
+    _check_step_converges(obs)
     with pytest.raises(ConfigError, match=r"GaussMarkov.w = -1.0 is invalid: must be a finite number > 0"):
         cls(w=-1.0)
 

@@ -111,11 +111,11 @@ def _table(data: dict, key: str, where: str) -> dict:
     return value
 
 
-def _build(cls, values: dict, where: str, *, defaults: dict | None = None, skip=()):
+def _build(cls, values: dict, where: str, *, defaults: dict | None = None, skip=(), also=()):
     names = [f.name for f in dataclasses.fields(cls) if f.name not in skip]
     unknown = sorted(set(values) - set(names))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {names}")
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {[*also, *names]}")
     kwargs = {**(defaults or {}), **values}
     try:
         return cls(**kwargs)
@@ -150,7 +150,7 @@ def _kind_table(resolve, default: str, root: str, key: str, tab, shared: dict, *
     tab.pop("kind", None)
     fields = {f.name for f in dataclasses.fields(cls)}
     return _build(cls, tab, f"[{root}.{key}]", defaults={k: v for k, v in shared.items() if k in fields},
-                  skip=tuple(k for k in skip if k in fields))
+                  skip=tuple(k for k in skip if k in fields), also=("kind",))
 
 
 def parse(text: str) -> Scenario:

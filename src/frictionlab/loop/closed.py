@@ -16,7 +16,7 @@ import numpy as np
 from ..compensators.base import ControllerKind, ObserverKind
 from ..compensators.registry import check_kind_class
 from ..errors import ConfigError
-from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
+from ..integrate import Horizon, Tolerances
 from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference
@@ -76,23 +76,6 @@ def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuat
     fixed = [ca.substitute(m[k], m["p"], p) for k in ("xdot", "quad", "outputs")]
     scale = np.asarray(ca.evalf(ca.substitute(m["scale"], m["p"], p))).ravel()
     return (m["t"], m["X"], *fixed, scale)
-
-
-def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarray, tol: Tolerances, x0=None):
-    """Integrate a symbolic loop (t, X, Ẋ) on ``tgrid`` with its integrals ∫quad dt carried as
-    extra states. Returns (X on the grid, outputs on the grid, final integrals, wall s, stats);
-    x0 in physical units, zeros by default."""
-    nx, nq = X.numel(), quad.numel()
-    Xa = ca.SX.sym("Xa", nx + nq)
-    dae, _ = scaled_dae(t, Xa, ca.substitute(ca.vertcat(xdot, quad), X, Xa[:nx]), np.r_[scale, np.ones(nq)])
-    F = cvodes(name, dae, tgrid, tol)
-    x0 = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (nx,):
-        raise ConfigError(f"case {name!r}: x0 must have {nx} entries, got {x0.shape}")
-    out, wall, stats = run(F, case=name, x0=np.r_[x0 / scale, np.zeros(nq)])
-    Xg = out["xf"][:nx] * scale[:, None]
-    Y = np.asarray(ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)(tgrid[None, :], Xg))
-    return Xg, Y, out["xf"][nx:, -1], wall, stats
 
 
 def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Horizon(),
