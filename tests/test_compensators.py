@@ -64,7 +64,7 @@ def test_the_baseline_table_names_its_modules_and_a_missing_module_is_an_unknown
 
 
 @pytest.mark.parametrize("kind, message", [
-    ("nope", r"kind = 'nope' is not a known observer kind; known: \['eso', .*'lugre', 'none'"),
+    ("nope", r"kind = 'nope' is not a known observer kind; known: \[.*'eso', .*'lugre', 'none'"),
     ("no_such_module_x:Obs", r"kind = 'no_such_module_x:Obs' does not import: ModuleNotFoundError"),
     ("frictionlab.observers.eso:Nope", r"does not import: module 'frictionlab.observers.eso' has no 'Nope'"),
     ("frictionlab.observers.eso:", r"an import path is \"package.module:Class\""),
@@ -102,7 +102,7 @@ def test_a_class_missing_a_member_is_named(user_module):
     ('[observers.o]\nkind = "lugre"\nk = -1.0', r"\[observers.o\]: LuGreKnown.k = -1.0 is invalid: must be >= 0"),
     ('[observers.o]\nkind = "lugre"\nl1 = 3.0', r"\[observers.o\]: unknown key\(s\) \['l1'\]; allowed: \['kind', 'k', 'sigma0',"),
     ('[controllers.c]\nkind = "npd"\nkp = 0.0', r"\[controllers.c\]: NPD.kp = 0.0 is invalid: must be > 0"),
-    ('[controllers.c]\nkind = "pdq"', r"\[controllers.c\]: kind = 'pdq' is not a known controller kind; known: \['npd', 'pd'"),
+    ('[controllers.c]\nkind = "pdq"', r"\[controllers.c\]: kind = 'pdq' is not a known controller kind; known: \[.*'npd', 'pd'"),
 ])
 def test_bad_parameters_are_refused_before_any_run(table, message):
     with pytest.raises(ConfigError, match=message):
@@ -301,9 +301,9 @@ def test_observer_kind_conformance(name):
 
 
 def _signals(t):
-    """Smooth test signals: y = x = 0.5 sin t, v its derivative, u = 0.1 sin 2t, a reference near x."""
-    x, v = 0.5 * ca.sin(t), 0.5 * ca.cos(t)
-    return x, 0.1 * ca.sin(2 * t), SimpleNamespace(v=v, x=x, xr=x + 0.01 * ca.cos(3 * t), vr=v, ar=-x)
+    """Smooth test signals: y = 0.5 sin t, v its derivative, u = 0.1 sin 2t, a reference near y."""
+    y, v = 0.5 * ca.sin(t), 0.5 * ca.cos(t)
+    return y, 0.1 * ca.sin(2 * t), SimpleNamespace(v=v, xr=y + 0.01 * ca.cos(3 * t), vr=v, ar=-y)
 
 
 def _step_errors(obs, steps, T=1.0) -> np.ndarray:
@@ -327,18 +327,22 @@ def _step_errors(obs, steps, T=1.0) -> np.ndarray:
     return np.array(errs)
 
 
-#: Sample times of the step's convergence test and the least order it must show: forward Euler
+#: The step's convergence test starts at the largest of these sample times at which the kind's
+#: own stability(Ts) passes and halves it twice; the least order it must show: forward Euler
 #: (the default step) is order 1, measured 1.00-1.03 for eso, lugre and the user example; 0.5
 #: leaves room for a non-smooth (sliding-mode) injection.
-STEPS, MIN_ORDER = (4e-4, 2e-4, 1e-4), 0.5
+TS_LADDER, MIN_ORDER = (4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5), 0.5
 
 
 def _check_step_converges(obs):
     if obs.nx() == 0:
         return
-    errs = _step_errors(obs, STEPS)
+    Ts0 = next((Ts for Ts in TS_LADDER if obs.stability(Ts) is None), None)
+    assert Ts0 is not None, f"{obs!r}: unstable at every Ts in {TS_LADDER}"
+    steps = (Ts0, Ts0 / 2, Ts0 / 4)
+    errs = _step_errors(obs, steps)
     assert np.all(np.isfinite(errs)) and np.all(np.diff(errs) < 0), errs
-    assert np.polyfit(np.log(STEPS), np.log(errs), 1)[0] >= MIN_ORDER, errs
+    assert np.polyfit(np.log(steps), np.log(errs), 1)[0] >= MIN_ORDER, errs
 
 
 @pytest.mark.parametrize("name", OBSERVERS)

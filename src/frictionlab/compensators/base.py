@@ -23,8 +23,7 @@ Controller kinds::
     rhs(xc, ref, est, p)             dxc/dt of the controller's states (stateless: empty)
 
 ``sig`` is a namespace with the declared signals: ``v`` the measured velocity [rad/s] (a
-tachometer: the model-based observer's input), ``x`` the true position [rad] (what "none", the
-true-states kind, reports), ``xr, vr, ar`` the reference. ``p`` is a CasADi
+tachometer: the model-based observer's input), ``xr, vr, ar`` the reference. ``p`` is a CasADi
 vector ordered as ``param_names()``; its entries may be numbers or symbols, so every method must
 be written in CasADi operations (``ca.fabs``, ``ca.if_else``...), never Python branches on p.
 """
@@ -39,9 +38,8 @@ import numpy as np
 
 from ..errors import ConfigError
 
-#: Signals a kind may read besides y (measured position) and u (applied torque): the measured
-#: velocity v, the true position x (the "true states" kind only), the reference xr, vr, ar.
-SIGNAL_NAMES = ("v", "x", "xr", "vr", "ar")
+#: Signals a kind may read besides y (measured position) and u (applied torque).
+SIGNAL_NAMES = ("v", "xr", "vr", "ar")
 
 
 class _Kind:

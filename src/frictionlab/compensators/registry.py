@@ -31,6 +31,7 @@ CONTROLLER_TABLE = {
     "pd": "frictionlab.controllers.pd:PD",
     "npd": "frictionlab.controllers.pd:NPD",
     "pid": "frictionlab.compensators.feedforward:PID",
+    "ladrc": "frictionlab.compensators.ladrc:LADRCController",
 }
 #: Kinds registered in this process (by ``register_*`` or resolved from a table): name -> class.
 OBSERVER_KINDS: dict = {}

@@ -27,7 +27,6 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from ..compensators.base import SIGNAL_NAMES
 from ..controllers.pd import PD
 from ..compiled import compiled as compile_function
 from ..errors import ConfigError
@@ -144,7 +143,7 @@ def loop_model(observer: tuple, controller: tuple, reference: Reference, saturat
     ref = ca.vertcat(xr, vr, ar)
     xp, xo, xc = X[:3], X[3:3 + no], X[3 + no:3 + no + nc]
     y = xp[0]   # the measured position: the continuous loop's sensor is ideal
-    sig = SimpleNamespace(**dict(zip(SIGNAL_NAMES, (xp[1], xp[0], xr, vr, ar))))
+    sig = SimpleNamespace(v=xp[1], xr=xr, vr=vr, ar=ar)   # compensators.base.SIGNAL_NAMES
     xh, vh, Fh = obs.estimates(xo, y, po, sig)
     est = ca.vertcat(xh, vh, Fh)
     u_cmd = ctrl.law(ref, est, pc, xc)

@@ -1,5 +1,8 @@
 """The "true states" observer kind: no observer, the controller reads the true (x, v) and no
-friction estimate. Kind "none", today's cases without an observer (the paper's pd_true)."""
+friction estimate. Kind "none", the cases without an observer (the paper's pd_true).
+
+x is the measured position y, which the continuous loop's ideal sensor makes the true position;
+v the measured velocity (signal "v")."""
 
 from dataclasses import dataclass
 from typing import ClassVar
@@ -11,17 +14,18 @@ from ..compensators.base import ObserverKind
 
 @dataclass(frozen=True)
 class TrueStates(ObserverKind):
-    """No states, no parameters: estimates (x, v, 0) from the plant's true position and velocity."""
+    """No states, no parameters: estimates (y, v, 0) from the plant's position and velocity."""
 
     kind: ClassVar[str] = "none"
-    SIGNALS: ClassVar[tuple] = ("x", "v")
+    SIGNALS: ClassVar[tuple] = ("v",)
     REFERENCE: ClassVar[str] = "full-state feedback (the ideal sensor), the paper's PD with true states"
 
+    # DM: an empty state and a zero estimate that join an SX or an MX loop alike
     def rhs(self, xhat, y, u, p, sig):
-        return ca.SX(0, 1)
+        return ca.DM(0, 1)
 
     def step(self, xhat, y, u, p, Ts, sig):
-        return ca.SX(0, 1)
+        return ca.DM(0, 1)
 
     def estimates(self, xhat, y, p, sig):
-        return sig.x, sig.v, ca.SX(0)
+        return y, sig.v, ca.DM(0)
