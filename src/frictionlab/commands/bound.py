@@ -90,7 +90,7 @@ def run(args):
     if isinstance(workers, bool) or workers < 1:
         raise ConfigError(f"--workers = {workers!r} is invalid: must be an integer >= 1")
     loop_case = next((c for c in sc.cases if c.name == "npd_nl_rej"), None) or \
-        next((c for c in sc.cases if c.controller.a < 1 and c.observer is not None), None)
+        next((c for c in sc.cases if getattr(c.controller, "a", 1.0) < 1 and c.observer is not None), None)
     try:
         res = bound(sc.plant, sc.reference, t_end=t_end, opts=opts, starts=starts, loop_case=loop_case,
                     mesh_check=args.mesh_check and not args.no_mesh_check, tol=sc.tolerances, workers=workers)
