@@ -1,9 +1,10 @@
 """Plant + observer + controller composed into one symbolic ODE and integrated by CVODES.
 
 Closed-loop state X = (x, v, z, observer states, controller states): with the paper's ESO
-(x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true (x, v) and X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so
-the RMS of eq. (8) is a quadrature, not a sum over output samples. They ride along as two extra
-states rather than CVODES quadratures: one right-hand-side call per Newton iteration instead of a
+(x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true (x, v) and
+X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so the RMS
+of eq. (8) is a quadrature, not a sum over output samples. They ride along as two extra states
+rather than CVODES quadratures: one right-hand-side call per Newton iteration instead of a
 separate quadrature call per step, which cut the 20 s NPD integration by ~25 % (measured,
 scripts/bench_simulate.py); in the error test they are only resolved more tightly.
 """
@@ -22,7 +23,7 @@ from ..model.plant import Plant
 from ..model.reference import Reference
 from ..observers.eso import ESO
 from ..observers.true_states import TrueStates
-from .parametric import build, evaluate, loop_model, param_vector, structure_of
+from .parametric import build, evaluate, kind_key, loop_model, observer_of, param_vector, structure_of
 from .result import SimResult, tracking_metrics
 
 
@@ -70,8 +71,8 @@ def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuat
     The parametric loop (``loop.parametric``) with p fixed; outputs = (x_r, ẋ_r, u, F, x̂, v̂, F̂)
     as expressions of (t, X).
     """
-    s = structure_of(case, ref, Horizon(), Tolerances(), actuator)
-    m = loop_model(s.observer, s.controller, ref, actuator.saturates, actuator.rate_limited)
+    m = loop_model(kind_key(observer_of(case)), kind_key(case.controller), ref, actuator.saturates,
+                   actuator.rate_limited)
     p = ca.DM(param_vector(plant, case, actuator))
     fixed = [ca.substitute(m[k], m["p"], p) for k in ("xdot", "quad", "outputs")]
     scale = np.asarray(ca.evalf(ca.substitute(m["scale"], m["p"], p))).ravel()
