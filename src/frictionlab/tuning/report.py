@@ -10,7 +10,9 @@ import math
 import numpy as np
 
 from .. import scenario as scen
+from ..controllers.pd import PD
 from ..loop.closed import simulate
+from ..observers.eso import ESO
 from ..sampled.loop import simulate_sampled
 from ..tables import markdown_table
 from ..workers import process_pool
@@ -93,8 +95,15 @@ def _mrad(v: float) -> str:
 
 def _gains_text(case) -> str:
     o, c = case.observer, case.controller
-    obs = f"l = ({o.l1:.3g}, {o.l2:.3g}, {o.l3:.3g})" if o is not None else "no observer"
-    return f"{obs}; kp = {c.kp:.3g}, kd = {c.kd:.3g}"
+    if o is None:
+        obs = "no observer"
+    elif isinstance(o, ESO):
+        obs = f"l = ({o.l1:.3g}, {o.l2:.3g}, {o.l3:.3g})"
+    else:   # another kind: its tunable fields
+        obs = ", ".join(f"{k} = {getattr(o, k):.3g}" for k in sp.tunable(o))
+    ctrl = (f"kp = {c.kp:.3g}, kd = {c.kd:.3g}" if isinstance(c, PD)
+            else ", ".join(f"{k} = {getattr(c, k):.3g}" for k in sp.tunable(c)))
+    return f"{obs}; {ctrl}"
 
 
 def report_section(sc, case_name: str, tuned: dict, *, bound_rms: float | None = None, draws: int = COMPARE_DRAWS,
