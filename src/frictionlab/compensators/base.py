@@ -66,7 +66,12 @@ class _Kind:
 
     @property
     def label(self) -> str:
-        return self.kind
+        """The kind's name in tables and JSON: ``kind``, else its registry name or import path."""
+        if self.kind:
+            return self.kind
+        from .registry import kind_name   # the registry imports this module
+
+        return kind_name(self)
 
     def check(self) -> None:
         """Every parameter a finite real number; kinds add their own rules in __post_init__."""
@@ -126,6 +131,8 @@ class ControllerKind(_Kind):
         return xc + Ts * self.rhs(xc, ref, est, p)
 
 
-#: Members a user's observer / controller class must have, checked when it is resolved.
-OBSERVER_MEMBERS = ("STATES", "rhs", "estimates", "param_names", "vector")
-CONTROLLER_MEMBERS = ("law", "param_names", "vector")
+#: Members a user's observer / controller class must have, checked when it is resolved (a
+#: subclass of ObserverKind / ControllerKind inherits all but rhs, estimates and law).
+OBSERVER_MEMBERS = ("STATES", "SIGNALS", "rhs", "step", "estimates", "stability", "state_scale", "param_names",
+                    "vector", "nx")
+CONTROLLER_MEMBERS = ("STATES", "law", "rhs", "param_names", "vector", "nx")

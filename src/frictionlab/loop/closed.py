@@ -1,9 +1,10 @@
 """Plant + observer + controller composed into one symbolic ODE and integrated by CVODES.
 
-Closed-loop state X = (x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true
-(x, v) and X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so
-the RMS of eq. (8) is a quadrature, not a sum over output samples. They ride along as two extra
-states rather than CVODES quadratures: one right-hand-side call per Newton iteration instead of a
+Closed-loop state X = (x, v, z, observer states, controller states): with the paper's ESO
+(x, v, z, x̂, v̂, δ̂); without an observer the controller reads the true (x, v) and
+X = (x, v, z). Quadratures ∫e² dt and ∫u² dt are integrated by CVODES alongside, so the RMS
+of eq. (8) is a quadrature, not a sum over output samples. They ride along as two extra states
+rather than CVODES quadratures: one right-hand-side call per Newton iteration instead of a
 separate quadrature call per step, which cut the 20 s NPD integration by ~25 % (measured,
 scripts/bench_simulate.py); in the error test they are only resolved more tightly.
 """
@@ -13,27 +14,36 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..controllers.pd import PD
+from ..compensators.base import ControllerKind, ObserverKind
+from ..compensators.registry import check_kind_class
 from ..errors import ConfigError
-from ..integrate import Horizon, Tolerances, cvodes, run, scaled_dae
+from ..integrate import Horizon, Tolerances
 from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference
 from ..observers.eso import ESO
-from .parametric import build, evaluate, loop_model, param_vector, structure_of
+from ..observers.true_states import TrueStates
+from .parametric import build, evaluate, kind_key, loop_model, observer_of, param_vector, structure_of
 from .result import SimResult, tracking_metrics
 
 
 @dataclass(frozen=True)
 class Case:
-    """One closed loop to simulate: a controller and, optionally, an observer feeding it."""
+    """One closed loop to simulate: a controller kind and, optionally, an observer kind feeding it
+    (``compensators.base``). observer None (or the "none" kind, ``TrueStates``, which is stored
+    as None): the controller reads the true states."""
 
     name: str
-    controller: PD
-    observer: ESO | None = None
+    controller: ControllerKind
+    observer: ObserverKind | None = None
 
     def __post_init__(self):
-        if self.controller.rejection and self.observer is None:
+        if isinstance(self.observer, TrueStates):
+            object.__setattr__(self, "observer", None)   # one spelling of "no observer"
+        check_kind_class(type(self.controller), "controller", f"case {self.name!r}: controller")
+        if self.observer is not None:
+            check_kind_class(type(self.observer), "observer", f"case {self.name!r}: observer")
+        if self.rejection and self.observer is None:
             raise ConfigError(f"case {self.name!r}: controller.rejection = true needs an observer "
                               f"(observer = \"none\" means the controller reads the true states)")
 
@@ -41,7 +51,18 @@ class Case:
     def observer_label(self) -> str:
         if self.observer is None:
             return "none"
-        return "linear" if self.observer.linear else "nonlinear"
+        if isinstance(self.observer, ESO):
+            return "linear" if self.observer.linear else "nonlinear"
+        return self.observer.label
+
+    @property
+    def controller_label(self) -> str:
+        return self.controller.label
+
+    @property
+    def rejection(self) -> bool:
+        """The controller adds the observer's F̂ (a controller kind without the flag: False)."""
+        return bool(getattr(self.controller, "rejection", False))
 
 
 def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuator = Actuator()):
@@ -50,28 +71,12 @@ def closed_loop_model(plant: Plant, ref: Reference, case: Case, actuator: Actuat
     The parametric loop (``loop.parametric``) with p fixed; outputs = (x_r, ẋ_r, u, F, x̂, v̂, F̂)
     as expressions of (t, X).
     """
-    m = loop_model(case.observer is not None, ref, actuator.saturates, actuator.rate_limited)
+    m = loop_model(kind_key(observer_of(case)), kind_key(case.controller), ref, actuator.saturates,
+                   actuator.rate_limited)
     p = ca.DM(param_vector(plant, case, actuator))
     fixed = [ca.substitute(m[k], m["p"], p) for k in ("xdot", "quad", "outputs")]
     scale = np.asarray(ca.evalf(ca.substitute(m["scale"], m["p"], p))).ravel()
     return (m["t"], m["X"], *fixed, scale)
-
-
-def integrate_loop(name: str, t, X, xdot, quad, outputs, scale, tgrid: np.ndarray, tol: Tolerances, x0=None):
-    """Integrate a symbolic loop (t, X, Ẋ) on ``tgrid`` with its integrals ∫quad dt carried as
-    extra states. Returns (X on the grid, outputs on the grid, final integrals, wall s, stats);
-    x0 in physical units, zeros by default."""
-    nx, nq = X.numel(), quad.numel()
-    Xa = ca.SX.sym("Xa", nx + nq)
-    dae, _ = scaled_dae(t, Xa, ca.substitute(ca.vertcat(xdot, quad), X, Xa[:nx]), np.r_[scale, np.ones(nq)])
-    F = cvodes(name, dae, tgrid, tol)
-    x0 = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float)
-    if x0.shape != (nx,):
-        raise ConfigError(f"case {name!r}: x0 must have {nx} entries, got {x0.shape}")
-    out, wall, stats = run(F, case=name, x0=np.r_[x0 / scale, np.zeros(nq)])
-    Xg = out["xf"][:nx] * scale[:, None]
-    Y = np.asarray(ca.Function("outputs", [t, X], [outputs]).map(tgrid.size)(tgrid[None, :], Xg))
-    return Xg, Y, out["xf"][nx:, -1], wall, stats
 
 
 def simulate(plant: Plant, ref: Reference, case: Case, *, horizon: Horizon = Horizon(),
