@@ -1,4 +1,5 @@
-"""``frictionlab tune SCENARIO --case NAME``: tune a case's gains by gradients through CVODES."""
+"""``frictionlab tune SCENARIO --case NAME``: tune a case's gains (CVODES adjoint gradients, or CMA-ES / DE on
+the sampled loop)."""
 
 import json
 import math
@@ -7,7 +8,7 @@ from pathlib import Path
 
 from ..errors import EXIT_NOT_IMPROVED, ConfigError
 from ..files import atomic_write
-from ..tuning import tune
+from ..tuning import noisy, search, tune
 
 
 def register(sub):
@@ -32,6 +33,21 @@ def register(sub):
                                             f"exit status {EXIT_NOT_IMPROVED}; --force writes it anyway)")
     p.add_argument("--force", action="store_true", help="write --out even when the status is not_improved")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--method", default="auto", metavar="auto|gradient|cmaes|de",
+                   help="optimiser: gradient (Ipopt on CVODES adjoints, the continuous objective), cmaes (CMA-ES) or de "
+                        "(differential evolution), derivative-free on the sampled objective; auto (default): gradient "
+                        "without [sampling] or with --noise-weight, else cmaes")
+    p.add_argument("--noise-seeds", metavar="K", help="with [sampling]: the sampled objective is the mean over K seeded "
+                                                      "noise realisations of the scenario's own loop (default "
+                                                      f"{noisy.DEFAULT_NOISE_SEEDS}, measured: docs/tune.md)")
+    p.add_argument("--max-torque-rate", metavar="R", help="with [sampling]: limit on the tuned loop's RMS torque rate "
+                                                          "[N m/s] (default: 2x the starting gains' on the same loop)")
+    p.add_argument("--max-evals", metavar="N", help="derivative-free budget in objective evaluations "
+                                                    f"(default {search.DEFAULT_EVALS})")
+    p.add_argument("--workers", metavar="N", help="worker processes: the population members (cmaes, de) or the friction "
+                                                  "draws (gradient) in parallel (default 1; gradient: one per draw)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address for the population "
+                                                          "(cmaes, de), e.g. tcp://host:8786")
     p.set_defaults(func=run)
 
 
@@ -46,7 +62,30 @@ def _finite(obj):
     return obj
 
 
+def _number(args, name: str, kind, allowed: str):
+    """The option's value as ``kind`` (None if not given); a ConfigError naming it otherwise."""
+    text = getattr(args, name)
+    if text is None:
+        return None
+    try:
+        v = kind(text)
+    except ValueError:
+        raise ConfigError(f"--{name.replace('_', '-')} = {text!r} is invalid: must be {allowed}") from None
+    return v
+
+
 def run(args):
+    noise_seeds = _number(args, "noise_seeds", int, f"an integer from 1 to {noisy.MAX_NOISE_SEEDS}")
+    if noise_seeds is not None:
+        noisy.check_seeds(noise_seeds)
+    rate = _number(args, "max_torque_rate", float, "a finite number > 0 [N·m/s]")
+    if rate is not None:
+        search.check_rate(rate)
+    max_evals = _number(args, "max_evals", int, "an integer >= 2")
+    workers = _number(args, "workers", int, "an integer >= 1")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers = {workers!r} is invalid: must be an integer >= 1")
+    search.choose(args.method, sampled=False, noise_weight=0.0)   # an unknown --method, before any work
     for name in ("starts", "max_iter"):
         v = getattr(args, name)
         if v < 1:
@@ -56,7 +95,8 @@ def run(args):
     progress = None if args.json else print
     res = tune(args.scenario, args.case, params=args.params, bandwidth=args.bandwidth, robust=args.robust,
                seed=args.seed, effort_weight=args.effort_weight, noise_weight=args.noise_weight,
-               starts=args.starts, max_iter=args.max_iter,
+               starts=args.starts, max_iter=args.max_iter, method=args.method, noise_seeds=noise_seeds,
+               max_torque_rate=rate, max_evals=max_evals, workers=workers, scheduler=args.scheduler,
                progress=progress)
     s = res.summary()
     refused = s["status"] == "not_improved" and not args.force
@@ -68,12 +108,18 @@ def run(args):
     print(f"{'parameter':<32}{'before':>14}{'after':>14}")
     for k, v in s["params"].items():
         print(f"{k:<32}{v['before']:>14.6g}{v['after']:>14.6g}")
+    check = "" if s["gradient_check"] is None else f"; gradient check {s['gradient_check']:.3g}"
     print(f"rms {s['rms_before_rad']:.6g} -> {s['rms_after_rad']:.6g} rad; status {s['status']} "
-          f"({s['method']}: Ipopt {s['optimiser_status']}), {s['iterations']} iterations, {s['evaluations']} "
-          f"evaluations, {s['wall_s']:.1f} s; gradient check {s['gradient_check']:.3g}")
+          f"({s['method']}: {'Ipopt ' if s['method'] == 'gradient' else ''}{s['optimiser_status']}), {s['iterations']} "
+          f"iterations, {s['evaluations']} evaluations, {s['wall_s']:.1f} s{check}")
+    print(f"RMS torque rate {s['torque_rate_rms_before_Nm_per_s']:.4g} -> {s['torque_rate_rms_after_Nm_per_s']:.4g} "
+          f"N·m/s; saturated {100 * s['saturated_fraction_after']:.3g} % of the time"
+          + (f"; limit {s['max_torque_rate']['value']:.4g} N·m/s ({s['max_torque_rate']['source']})"
+             if s["max_torque_rate"] else ""))
     print(f"{'held-out run':<24}{'before':>12}{'after':>12}")
     for k, v in s["validation"].items():
-        print(f"{k:<24}{v['before']:>12.5g}{v['after']:>12.5g}{'  rises' if k in s['overfitting'] else ''}")
+        print(f"{k:<24}{v['before']:>12.5g}{v['after']:>12.5g}{'  rises' if k in s['overfitting'] else ''}"
+              f"{'  overfit' if v.get('overfit') else ''}")
     if refused:
         return _refused(args, s)
     if args.out is not None:

@@ -12,11 +12,12 @@ from ..errors import ConfigError
 from ..loop.closed import simulate
 from . import constraints as cons
 from . import optimise as op
+from . import noisy, search
 from . import space as sp
 from .draws import check_count, distribution, plant_draws
 from .objective import Evaluator, Problem, built, default_workers, evaluate_draw
 from .toml_out import tuned_toml
-from .validate import overfitting, validate
+from .validate import flag_overfit, overfitting, validate
 
 #: Central finite-difference step in θ = log(gain) for the gradient check.
 FD_STEP = 1e-4
@@ -33,7 +34,7 @@ class TuneResult:
     objective_before: float       # J (mean over draws) at the start and at the optimum [rad²]
     objective_after: float
     validation: dict
-    gradient_check: float
+    gradient_check: float | None  # None: a derivative-free method (no gradient)
     gradient_detail: dict
     starts: list
     status: str                   # converged | budget_exhausted | not_improved (``optimise.outcome``)
@@ -45,7 +46,15 @@ class TuneResult:
     toml: str = field(repr=False, default="")
     costs: dict = field(default_factory=dict)
     evaluations: int = 0          # objective evaluations (values and gradients)
-    method: str = "gradient"      # Ipopt on CVODES adjoint gradients (the only method yet)
+    method: str = "gradient"      # gradient (Ipopt on CVODES adjoints) | cmaes | de (``search``)
+    objective: str = "continuous"  # continuous (CVODES J) | sampled (``noisy``: the [sampling] loop)
+    noise_seeds: int = 0          # K of the sampled objective (0: continuous)
+    max_torque_rate: dict | None = None  # {"value": R [N·m/s], "source": why}, sampled objective only
+    overfit_reference_rad: float = math.nan  # the RMS a held-out noise seed is judged against
+    torque_rate_before: float = math.nan    # RMS torque rate [N·m/s] of the run `simulate` makes
+    torque_rate_after: float = math.nan
+    saturated_before: float = math.nan      # fraction of the time the command is beyond u_max
+    saturated_after: float = math.nan
 
     def summary(self) -> dict:
         params = {n: {"before": self.before[n], "after": self.after[n]} for n in self.after}
@@ -54,10 +63,20 @@ class TuneResult:
                 "rms_after_rad": self.rms_after_rad, "validation": self.validation,
                 "gradient_check": self.gradient_check, "iterations": self.iterations, "wall_s": self.wall_s,
                 "case": self.case, "robust_draws": self.robust, "bandwidth": self.bandwidth,
-                "objective_rms_before_rad": math.sqrt(self.objective_before),
-                "objective_rms_after_rad": math.sqrt(self.objective_after),
+                "objective_rms_before_rad": _sqrt(self.objective_before),
+                "objective_rms_after_rad": _sqrt(self.objective_after),
                 "overfitting": overfitting(self.validation), "draw_distribution": distribution()[1], "gradient_detail": self.gradient_detail,
-                "starts": self.starts, "costs": self.costs}
+                "starts": self.starts, "costs": self.costs, "objective": self.objective,
+                "noise_seeds": self.noise_seeds, "max_torque_rate": self.max_torque_rate,
+                "torque_rate_rms_before_Nm_per_s": self.torque_rate_before,
+                "torque_rate_rms_after_Nm_per_s": self.torque_rate_after,
+                "saturated_fraction_before": self.saturated_before, "saturated_fraction_after": self.saturated_after,
+                "overfit": any(v.get("overfit", False) for v in self.validation.values()),
+                "overfit_reference_rad": self.overfit_reference_rad}
+
+
+def _sqrt(v: float) -> float:
+    return math.sqrt(v) if v >= 0 else math.nan
 
 
 def cli_result(sc, case):
@@ -94,8 +113,9 @@ def gradient_check(problem: Problem, theta, *, h: float = FD_STEP, draw: int = 0
 
 def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = False, robust: int | None = None,
          seed: int = 0, effort_weight: float = 0.0, noise_weight: float = 0.0, starts: int = 3,
-         max_iter: int = 15,
-         workers: int | None = None, progress=None) -> TuneResult:
+         max_iter: int = 15, method: str = "auto", noise_seeds: int | None = None,
+         max_torque_rate: float | None = None, max_evals: int | None = None,
+         workers: int | None = None, scheduler: str | None = None, progress=None) -> TuneResult:
     """Tune one case of a scenario (preset name, path or Scenario).
 
     Parameters
@@ -103,11 +123,20 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     params : comma-separated dotted paths of the gains to tune (default: the observer's l1, l2,
         l3 and the controller's kp, kd); bandwidth: tune Gao's (ω_o, ω_c) instead.
     robust : minimise the mean of J over this many seeded friction draws (None: nominal plant).
-    seed : seeds the friction draws and the extra Ipopt starts.
+    seed : seeds the friction draws and the extra Ipopt starts (the optimiser's seed).
     effort_weight : w_u on ∫u² dt [rad²/(N·m)²].
     noise_weight : W on the mean square error of the sampled loop with the scenario's
-        [sampling] noise and encoder (``tuning.noise``; needs [sampling]).
-    starts, max_iter : Ipopt multi-start settings.
+        [sampling] noise and encoder (``tuning.noise``; needs [sampling]; the gradient path).
+    starts, max_iter : Ipopt multi-start settings (the gradient path).
+    method : "auto" | "gradient" | "cmaes" | "de" (``search.choose``): auto is the adjoint
+        gradient on the continuous objective and CMA-ES on the sampled one ([sampling]).
+    noise_seeds : K, the sampled objective's noise realisations (``noisy``; default
+        ``noisy.DEFAULT_NOISE_SEEDS``); derivative-free path with [sampling] only.
+    max_torque_rate : the limit on the tuned loop's RMS torque rate [N·m/s] (default: twice the
+        starting gains' on the same loop); sampled objective only.
+    max_evals : the derivative-free budget in objective evaluations (default ``search.DEFAULT_EVALS``).
+    workers, scheduler : worker processes (draws for the gradient path, population members for the
+        derivative-free one), or a Dask scheduler address (derivative-free path).
     """
     t_start, cpu_start = time.perf_counter(), time.process_time()
     sc = spec if isinstance(spec, scen.Scenario) else scen.load(spec)
@@ -115,6 +144,11 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         check_count(robust)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"--seed = {seed!r} is invalid: must be an integer >= 0")
+    from . import noise
+
+    noise_weight = noise.check(sc, noise_weight)
+    method = search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight)
+    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler)
     case = sc.case(case_name)
     start_run = cli_result(sc, case)
     why = start_run.divergence()
@@ -122,15 +156,78 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         raise ConfigError(f"tune: case {case_name!r} at the scenario's gains {why}; tuning needs a start "
                           f"that tracks (lower the gains, or fix the scenario)")
     plants = tuple(plant_draws(sc.plant, robust, seed)) if robust else ()
-    from . import noise
-
-    problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight),
-                      noise.check(sc, noise_weight))
-    _, case, space, _, _ = built(problem)
     say = progress or (lambda s: None)
-
-    n_workers = workers or (default_workers(len(plants)) if plants else 1)
     Ts = sc.sampling.Ts if sc.sampling is not None else cons.VALIDATION_TS
+    if method == "gradient":
+        problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight), noise_weight)
+        run = _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, say)
+    else:
+        run = search.derivative_free_run(sc, method, case_name, params, bandwidth, plants, float(effort_weight), Ts,
+                                   noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed, say)
+    space, theta = run["space"], run["theta"]
+    case = run["case"]
+    tuned_case = sp.apply(case, space, theta)
+    after = {**dict(zip(space.names, map(float, np.exp(theta)))), **sp.changed_entries(case, space, theta)}
+    # Before: the scenario's own values (with --bandwidth, the start ω's map to other gains).
+    before = {k: (sp.current_value(case, k) if not k.startswith("bandwidth.") else float(v))
+              for k, v in zip(after, [*space.start, *[None] * (len(after) - len(space.start))])}
+    header = (f"Tuned by `frictionlab tune` ({method}) from scenario {sc.name!r}, case {case_name!r}"
+              f"{f', robust over {robust} friction draws (seed {seed})' if robust else ', nominal plant'}.\n"
+              + "\n".join(f"{k}: {before[k]:.6g} -> {after[k]:.6g}" for k in after))
+    entries = {k: v for k, v in after.items() if not k.startswith("bandwidth.")}
+    text = tuned_toml(sc.source, case_name, entries, header)
+    sc_after = scen.parse(text)
+    after_run = cli_result(sc_after, sc_after.case(case_name))
+    rms_before, rms_after = start_run.metrics["rms_rad"], after_run.metrics["rms_rad"]
+    say(f"  rms {rms_before:.5g} -> {rms_after:.5g} rad; validating on held-out runs")
+    val = validate(sc, case, sc_after.case(case_name), seed=seed)
+    # The tuned value a held-out noise seed is judged against: the sampled objective's RMS, or
+    # (continuous objective) the scenario's own sampled run with the tuned gains.
+    reference = run.get("objective_rms_rad", rms_after)
+    flag_overfit(val, reference)
+    costs = run["costs"]
+    costs["cpu_s_main_process"] = time.process_time() - cpu_start
+    m0, m1 = start_run.metrics, after_run.metrics
+    return TuneResult(case=case_name, names=space.names, before=before, after=after, rms_before_rad=rms_before,
+                      rms_after_rad=rms_after, objective_before=run["J_start"], objective_after=run["J_after"],
+                      validation=val, gradient_check=run["check"]["max_relative"] if run["check"] else None,
+                      gradient_detail=run["check"] or {}, starts=run["starts"], status=run["status"],
+                      optimiser_status=run["optimiser_status"], evaluations=run["evaluations"],
+                      iterations=run["iterations"], wall_s=time.perf_counter() - t_start,
+                      robust=robust or 0, bandwidth=bandwidth, toml=text, costs=costs, method=method,
+                      objective=run["objective"], noise_seeds=run.get("noise_seeds", 0),
+                      max_torque_rate=run.get("max_torque_rate"), overfit_reference_rad=reference,
+                      torque_rate_before=m0["rms_torque_rate_Nm_per_s"], torque_rate_after=m1["rms_torque_rate_Nm_per_s"],
+                      saturated_before=m0["saturated_fraction"], saturated_after=m1["saturated_fraction"])
+
+
+def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler):
+    """Options that only one path reads are refused on the other, naming why."""
+    sampled_dfo = method in search.DERIVATIVE_FREE and sc.sampling is not None
+    if noise_seeds is not None:
+        noisy.check_seeds(noise_seeds)
+        if not sampled_dfo:
+            raise ConfigError(f"--noise-seeds = {noise_seeds!r} needs the sampled objective: a scenario with [sampling] "
+                              f"and --method cmaes, de or auto (this run: --method {method}"
+                              f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
+    if max_torque_rate is not None:
+        search.check_rate(max_torque_rate)
+        if not sampled_dfo:
+            raise ConfigError(f"--max-torque-rate = {max_torque_rate!r} needs the sampled objective: a scenario with "
+                              f"[sampling] and --method cmaes, de or auto (this run: --method {method})")
+    if method == "gradient":
+        for name, v in (("--max-evals", max_evals), ("--scheduler", scheduler)):
+            if v is not None:
+                raise ConfigError(f"{name} = {v!r} is for the derivative-free methods (--method cmaes or de); "
+                                  f"this run is --method gradient")
+    elif max_evals is not None:
+        search.check_budget(max_evals)
+
+
+def _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, say) -> dict:
+    """Multi-start Ipopt on CVODES adjoint gradients (the continuous objective)."""
+    _, case, space, _, _ = built(problem)
+    n_workers = workers or (default_workers(len(plants)) if plants else 1)
     opts = op.Options(starts=starts, max_iter=max_iter, seed=seed, Ts=Ts)
     with Evaluator(problem, workers=n_workers) as ev:
         t0 = time.perf_counter()
@@ -139,7 +236,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         t0 = time.perf_counter()
         ev.gradient(space.theta0)      # what the optimiser pays per gradient (J it already has)
         t_grad = time.perf_counter() - t0
-        say(f"tune {case_name}: {len(space.names)} gains, {ev.n_draws} draw(s), J0 rms {math.sqrt(J0):.5g} rad; "
+        say(f"tune {problem.case}: {len(space.names)} gains, {ev.n_draws} draw(s), J0 rms {math.sqrt(J0):.5g} rad; "
             f"forward {t_fwd:.2f} s, gradient {t_grad:.2f} s")
         check = gradient_check(problem, space.theta0)
         say(f"  gradient check at the start: max relative difference {check['max_relative']:.3g}")
@@ -155,30 +252,11 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                  "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise,
                  "optimiser_wall_s": sum(s.wall_s for s in runs)}
     top = op.best(runs)
-    status = op.outcome(top, J_start)
-    tuned_case = sp.apply(case, space, top.theta)
-    after = {**dict(zip(space.names, map(float, np.exp(top.theta)))), **sp.changed_entries(case, space, top.theta)}
-    # Before: the scenario's own values (with --bandwidth, the start ω's map to other gains).
-    before = {k: (sp.current_value(case, k) if not k.startswith("bandwidth.") else float(v))
-              for k, v in zip(after, [*space.start, *[None] * (len(after) - len(space.start))])}
-    header = (f"Tuned by `frictionlab tune` from scenario {sc.name!r}, case {case_name!r}"
-              f"{f', robust over {robust} friction draws (seed {seed})' if robust else ', nominal plant'}.\n"
-              + "\n".join(f"{k}: {before[k]:.6g} -> {after[k]:.6g}" for k in after))
-    entries = {k: v for k, v in after.items() if not k.startswith("bandwidth.")}
-    text = tuned_toml(sc.source, case_name, entries, header)
-    sc_after = scen.parse(text)
-    rms_before = start_run.metrics["rms_rad"]
-    rms_after = cli_rms(sc_after, sc_after.case(case_name))
-    say(f"  rms {rms_before:.5g} -> {rms_after:.5g} rad; validating on held-out runs")
-    val = validate(sc, case, sc_after.case(case_name), seed=seed)
-    costs["cpu_s_main_process"] = time.process_time() - cpu_start
-    return TuneResult(case=case_name, names=space.names, before=before, after=after, rms_before_rad=rms_before,
-                      rms_after_rad=rms_after, objective_before=J_start, objective_after=top.objective, validation=val,
-                      gradient_check=check["max_relative"], gradient_detail=check,
-                      starts=[s.summary(space.names) for s in runs], status=status, optimiser_status=top.status,
-                      evaluations=costs["value_evaluations"] + costs["gradient_evaluations"],
-                      iterations=sum(s.iterations for s in runs), wall_s=time.perf_counter() - t_start,
-                      robust=robust or 0, bandwidth=bandwidth, toml=text, costs=costs)
+    return {"space": space, "case": case, "theta": top.theta, "J_start": J_start, "J_after": top.objective,
+            "status": op.outcome(top, J_start), "optimiser_status": top.status, "check": check,
+            "starts": [s.summary(space.names) for s in runs], "iterations": sum(s.iterations for s in runs),
+            "evaluations": costs["value_evaluations"] + costs["gradient_evaluations"], "costs": costs,
+            "objective": "continuous"}
 
 
 def _bandwidth_first(ev, problem: Problem, space, case, Ts, workers: int):

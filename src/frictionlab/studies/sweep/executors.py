@@ -24,6 +24,9 @@ class Serial:
     label = "serial"
     requeued = 0
 
+    def close(self):
+        pass
+
     def __init__(self, *, fn=run_batch):
         self.fn = fn  # the job function: run_batch, or a module-level function over plain jobs
 
@@ -36,16 +39,26 @@ class Pool:
     """A local process pool; a worker killed mid-batch breaks the pool, which is rebuilt with
     every batch not yet returned (up to ``max_restarts`` times)."""
 
-    def __init__(self, workers: int, *, start_method: str | None = None, max_restarts: int = 3, fn=run_batch):
+    def __init__(self, workers: int, *, start_method: str | None = None, max_restarts: int = 3, fn=run_batch,
+                 keep: bool = False):
         self.workers, self.max_restarts, self.fn = workers, max_restarts, fn
         self.start_method = start_method or DEFAULT_START_METHOD
         self.label = f"process pool ({workers} workers, {self.start_method})"
         self.restarts = self.requeued = 0
+        # keep: one pool serves every run() until close() (a tuner's generations: starting the
+        # workers and loading the compiled loop again per generation would cost more than one).
+        self.keep, self._ex = keep, None
+
+    def close(self):
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None
 
     def run(self, jobs):
         pending = dict(enumerate(jobs))
         while pending:
-            ex = process_pool(self.workers, mp_context=mp.get_context(self.start_method))
+            ex = self._ex or process_pool(self.workers, mp_context=mp.get_context(self.start_method))
+            self._ex = ex if self.keep else None
             futures = {ex.submit(self.fn, job): i for i, job in pending.items()}
             try:
                 for fut in as_completed(futures):
@@ -57,6 +70,7 @@ class Pool:
                     if i in pending and fut.done() and not fut.cancelled() and fut.exception() is None:
                         yield i, fut.result()
                         del pending[i]
+                self._ex = None
                 self.restarts += 1
                 self.requeued += len(pending)
                 if self.restarts > self.max_restarts:
@@ -64,7 +78,8 @@ class Pool:
                                        f"not run (rerun the same command to resume, or --workers 1 to find the run "
                                        f"that kills its process)") from None
             finally:
-                ex.shutdown(wait=True, cancel_futures=True)
+                if ex is not self._ex:
+                    ex.shutdown(wait=True, cancel_futures=True)
 
 
 class Dask:
@@ -72,10 +87,13 @@ class Dask:
     pure=False; the scheduler moves a dead worker's tasks elsewhere, and a batch that still ends
     in KilledWorker is resubmitted under a new key (up to ``max_resubmits`` times)."""
 
-    def __init__(self, address: str, *, max_resubmits: int = 3):
-        self.address, self.max_resubmits = address, max_resubmits
+    def __init__(self, address: str, *, max_resubmits: int = 3, fn=run_batch):
+        self.address, self.max_resubmits, self.fn = address, max_resubmits, fn
         self.label = f"dask ({address})"
         self.requeued = 0
+
+    def close(self):
+        pass
 
     def run(self, jobs):
         from distributed import Client, as_completed as dask_completed
@@ -89,7 +107,7 @@ class Dask:
             tries = [0] * len(jobs)
 
             def submit(i):
-                return client.submit(run_batch, jobs[i], key=f"frictionlab-sweep-{token}-{i}-try{tries[i]}",
+                return client.submit(self.fn, jobs[i], key=f"frictionlab-sweep-{token}-{i}-try{tries[i]}",
                                      pure=False)
 
             futures = {submit(i): i for i in range(len(jobs))}
