@@ -160,7 +160,7 @@ def test_population_on_a_kept_pool_equals_serial(short):
         assert par(X) == a and par(X[::-1]) == a[::-1]
     finally:
         pool.close()
-    assert serial.points[0].result["failed"] == "violates the stability constraints"   # the paper's kd at 2 ms
+    assert serial.points[0].result["failed"] == search.UNSTABLE   # the paper's kd at 2 ms
     assert serial.points[0].f >= search.FAIL
 
 
@@ -226,3 +226,35 @@ def test_noise_seeds_without_sampling_is_refused(tmp_path, capsys):
     code = cli.main(["tune", "paper", "--case", CASE, "--noise-seeds", "4", "--out", str(tmp_path / "t.toml")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "no [sampling]" in err and "--noise-seeds" in err and not (tmp_path / "t.toml").exists()
+
+
+def test_frontier_files_hold_eight_tuned_points_and_the_three_marks(tmp_path, capsys):
+    """--frontier over 3 s of the drive case at a tiny budget: frontier.csv beside --out has a row
+    per limit (8), each found point within its limit, then the start, the bandwidth rule and the
+    chosen point; frontier.png is a PNG."""
+    import csv
+
+    path = tmp_path / "drive.toml"
+    path.write_text(drive(3.0))
+    out = tmp_path / "tuned" / "t.toml"
+    out.parent.mkdir()
+    code = cli.main(["tune", str(path), "--case", CASE, "--noise-seeds", "1", "--max-evals", "24", "--frontier",
+                     "--out", str(out), "--force", "--json"])
+    assert code == 0
+    rows = list(csv.DictReader(open(out.parent / "frontier.csv")))
+    kinds = [r["kind"] for r in rows]
+    assert kinds == ["frontier"] * 8 + ["start", "bandwidth_rule", "chosen"]
+    found = [r for r in rows[:8] if not r["status"].startswith("no feasible")]
+    assert len(found) >= 6
+    assert all(float(r["torque_rate_rms_Nm_per_s"]) <= float(r["limit_Nm_per_s"]) * (1 + 1e-5) for r in found)
+    assert (out.parent / "frontier.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    s = json.loads(capsys.readouterr().out)
+    assert len(s["frontier"]) == 11 and out.exists()
+
+
+def test_frontier_without_out_is_refused(capsys, short, tmp_path):
+    path = tmp_path / "drive.toml"
+    path.write_text(short)
+    code = cli.main(["tune", str(path), "--case", CASE, "--frontier"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--frontier needs --out" in err

@@ -48,6 +48,9 @@ def register(sub):
                                                   "draws (gradient) in parallel (default 1; gradient: one per draw)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address for the population "
                                                           "(cmaes, de), e.g. tcp://host:8786")
+    p.add_argument("--frontier", action="store_true",
+                   help="with [sampling]: also tune under 8 torque-rate limits and write the trade-off (tracking RMS "
+                        "against RMS torque rate) as frontier.csv and frontier.png beside --out (needs --out)")
     p.set_defaults(func=run)
 
 
@@ -75,6 +78,8 @@ def _number(args, name: str, kind, allowed: str):
 
 
 def run(args):
+    if args.frontier and args.out is None:
+        raise ConfigError("--frontier needs --out: frontier.csv and frontier.png are written beside the tuned scenario")
     noise_seeds = _number(args, "noise_seeds", int, f"an integer from 1 to {noisy.MAX_NOISE_SEEDS}")
     if noise_seeds is not None:
         noisy.check_seeds(noise_seeds)
@@ -97,10 +102,14 @@ def run(args):
                seed=args.seed, effort_weight=args.effort_weight, noise_weight=args.noise_weight,
                starts=args.starts, max_iter=args.max_iter, method=args.method, noise_seeds=noise_seeds,
                max_torque_rate=rate, max_evals=max_evals, workers=workers, scheduler=args.scheduler,
-               progress=progress)
+               frontier=args.frontier, progress=progress)
     s = res.summary()
     refused = s["status"] == "not_improved" and not args.force
     if args.out is not None and not refused:
+        if res.frontier:
+            from ..tuning import frontier
+
+            frontier.write(res.frontier, args.out)
         atomic_write(args.out, res.toml)
     if args.json:
         print(json.dumps(_finite(s)))
@@ -124,6 +133,10 @@ def run(args):
         return _refused(args, s)
     if args.out is not None:
         print(f"wrote {args.out}", file=sys.stderr)
+        if res.frontier:
+            from ..tuning.frontier import paths
+
+            print(f"wrote {', '.join(map(str, paths(args.out)))}", file=sys.stderr)
     return 0
 
 

@@ -38,6 +38,10 @@ SIGMA0 = 0.7
 DEFAULT_EVALS = 240
 #: DE's population: this many members per tuned gain (scipy's popsize).
 DE_POPSIZE = 4
+#: How far inside the (normalised) stability constraints ``feasible_start`` places the start.
+INSIDE_MARGIN = 1e-2
+#: ``failed`` of a point outside the stability constraints (scored, not simulated).
+UNSTABLE = "violates the stability constraints"
 #: Relative change of a violated constraint that counts as met (normalised g, as optimise.FEAS_TOL).
 FEAS_TOL = 1e-6
 
@@ -130,7 +134,7 @@ class Population:
         F = []
         for i, x in enumerate(X):
             if i not in res:
-                r, f, ok = {"J": math.nan, "failed": "violates the stability constraints"}, FAIL + viol[i], False
+                r, f, ok = {"J": math.nan, "failed": UNSTABLE}, FAIL + viol[i], False
             else:
                 r = res[i]
                 ok = not r["failed"] and math.isfinite(r["J"])
@@ -155,6 +159,22 @@ class Outcome:
     status: str              # "converged" | "budget_exhausted" (judged against the start later)
     optimiser_status: str    # the optimiser's own words
     generations: int
+
+
+def feasible_start(g, x0, lo, hi):
+    """The point nearest x0 (in θ) that meets the stability constraints with a margin, or x0 if
+    it meets them already (or no such point is found). A symbolic NLP, no simulation: the
+    scenario's own gains may violate the Euler margins (the paper's NPD at 1 kHz: its linear zone
+    is underdamped at 2·Ts), and a population started there spends its budget getting out."""
+    if g.numel_out(0) == 0 or np.all(np.asarray(g(x0)).ravel() >= 0):
+        return x0
+    import casadi as ca
+
+    th = ca.MX.sym("theta", len(x0))
+    solver = ca.nlpsol("inside", "ipopt", {"x": th, "f": ca.sumsqr(th - x0), "g": g(th)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200})
+    x = np.asarray(solver(x0=x0, lbx=lo, ubx=hi, lbg=INSIDE_MARGIN, ubg=np.inf)["x"]).ravel()
+    return x if np.all(np.asarray(g(x)).ravel() >= 0) else x0
 
 
 def cmaes(pop: Population, x0, lower, upper, *, budget: int, seed: int, sigma0: float = SIGMA0) -> Outcome:
@@ -196,10 +216,12 @@ def minimise(method: str, pop: Population, x0, lower, upper, *, budget: int, see
 
 
 def derivative_free_run(sc, method: str, case_name: str, params, bandwidth: bool, plants: tuple, effort_weight: float,
-                        Ts: float, noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed: int, say) -> dict:
+                        Ts: float, noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed: int, say,
+                        x0=None) -> dict:
     """One derivative-free tune (``tune.tune``'s other path): the sampled objective with
     [sampling] (K noise seeds × the draws, the torque-rate limit), else the continuous one;
-    judged against the scenario's own gains on the same objective."""
+    judged against the scenario's own gains on the same objective. ``x0``: start there (θ)
+    instead of at the scenario's gains (the frontier's warm starts)."""
     from .optimise import constraint_function
 
     t0 = time.perf_counter()
@@ -237,8 +259,10 @@ def derivative_free_run(sc, method: str, case_name: str, params, bandwidth: bool
     pop = Population(problem, g, J_start, rate["value"] if rate else None, ex, 64 if scheduler else n_workers)
     lo, hi = np.array(space.lower), np.array(space.upper)
     try:
-        x0 = np.clip(space.theta0, lo, hi)
-        pop([x0])       # the start is a candidate result too (it may violate the constraints)
+        x0 = np.clip(space.theta0 if x0 is None else x0, lo, hi)
+        inside = feasible_start(g, x0, lo, hi)
+        pop([x0] if inside is x0 else [x0, inside])   # the start is a candidate result too
+        x0 = inside
         if bandwidth:   # start from the best of the bandwidth rule's candidates (as the gradient path)
             from .space import bandwidth_candidates
 
@@ -264,9 +288,11 @@ def derivative_free_run(sc, method: str, case_name: str, params, bandwidth: bool
     if rate:
         rate["tuned_Nm_per_s"] = top.result["rate_rms_Nm_per_s"]
     costs = {"population_wall_s": pop.wall_s, "failed_evaluations": sum(1 for p in pop.points if not p.feasible),
+             "simulated_evaluations": sum(1 for p in pop.points if p.result["failed"] != UNSTABLE),
              "workers": n_workers, "executor": ex.label, "optimiser_wall_s": wall,
              "runs_per_evaluation": (K if sampled else 1) * (len(plants) or 1)}
     return {"space": space, "case": case, "theta": top.theta, "J_start": J_start, "J_after": top.result["J"],
+            "result_after": top.result, "problem": problem,
             "status": status, "optimiser_status": out.optimiser_status, "check": None, "starts": [start],
             "iterations": out.generations, "evaluations": len(pop.points), "costs": costs,
             "objective": "sampled" if sampled else "continuous", "noise_seeds": K if sampled else 0,

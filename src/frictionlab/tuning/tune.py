@@ -55,6 +55,7 @@ class TuneResult:
     torque_rate_after: float = math.nan
     saturated_before: float = math.nan      # fraction of the time the command is beyond u_max
     saturated_after: float = math.nan
+    frontier: list = field(default_factory=list)   # ``tuning.frontier`` rows (--frontier)
 
     def summary(self) -> dict:
         params = {n: {"before": self.before[n], "after": self.after[n]} for n in self.after}
@@ -72,7 +73,8 @@ class TuneResult:
                 "torque_rate_rms_after_Nm_per_s": self.torque_rate_after,
                 "saturated_fraction_before": self.saturated_before, "saturated_fraction_after": self.saturated_after,
                 "overfit": any(v.get("overfit", False) for v in self.validation.values()),
-                "overfit_reference_rad": self.overfit_reference_rad}
+                "overfit_reference_rad": self.overfit_reference_rad,
+                **({"frontier": self.frontier} if self.frontier else {})}
 
 
 def _sqrt(v: float) -> float:
@@ -115,7 +117,8 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
          seed: int = 0, effort_weight: float = 0.0, noise_weight: float = 0.0, starts: int = 3,
          max_iter: int = 15, method: str = "auto", noise_seeds: int | None = None,
          max_torque_rate: float | None = None, max_evals: int | None = None,
-         workers: int | None = None, scheduler: str | None = None, progress=None) -> TuneResult:
+         workers: int | None = None, scheduler: str | None = None, frontier: bool = False,
+         progress=None) -> TuneResult:
     """Tune one case of a scenario (preset name, path or Scenario).
 
     Parameters
@@ -137,6 +140,8 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     max_evals : the derivative-free budget in objective evaluations (default ``search.DEFAULT_EVALS``).
     workers, scheduler : worker processes (draws for the gradient path, population members for the
         derivative-free one), or a Dask scheduler address (derivative-free path).
+    frontier : also tune under a ladder of torque-rate limits (``tuning.frontier``; the sampled
+        objective only); the rows are ``TuneResult.frontier``.
     """
     t_start, cpu_start = time.perf_counter(), time.process_time()
     sc = spec if isinstance(spec, scen.Scenario) else scen.load(spec)
@@ -148,7 +153,7 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
 
     noise_weight = noise.check(sc, noise_weight)
     method = search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight)
-    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler)
+    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier)
     case = sc.case(case_name)
     start_run = cli_result(sc, case)
     why = start_run.divergence()
@@ -163,7 +168,13 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         run = _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, say)
     else:
         run = search.derivative_free_run(sc, method, case_name, params, bandwidth, plants, float(effort_weight), Ts,
-                                   noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed, say)
+                                         noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed, say)
+        if frontier:
+            from . import frontier as fr
+
+            run["frontier"] = fr.trace(sc, case_name, run, method=method, plants=plants, effort_weight=float(effort_weight),
+                                       Ts=Ts, noise_seeds=noise_seeds, max_evals=max_evals, workers=workers,
+                                       scheduler=scheduler, seed=seed, say=say)
     space, theta = run["space"], run["theta"]
     case = run["case"]
     tuned_case = sp.apply(case, space, theta)
@@ -198,12 +209,17 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                       objective=run["objective"], noise_seeds=run.get("noise_seeds", 0),
                       max_torque_rate=run.get("max_torque_rate"), overfit_reference_rad=reference,
                       torque_rate_before=m0["rms_torque_rate_Nm_per_s"], torque_rate_after=m1["rms_torque_rate_Nm_per_s"],
-                      saturated_before=m0["saturated_fraction"], saturated_after=m1["saturated_fraction"])
+                      saturated_before=m0["saturated_fraction"], saturated_after=m1["saturated_fraction"],
+                      frontier=run.get("frontier", []))
 
 
-def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler):
+def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier=False):
     """Options that only one path reads are refused on the other, naming why."""
     sampled_dfo = method in search.DERIVATIVE_FREE and sc.sampling is not None
+    if frontier and not sampled_dfo:
+        raise ConfigError(f"--frontier needs the sampled objective (the torque rate of the scenario's own loop): a "
+                          f"scenario with [sampling] and --method cmaes, de or auto (this run: --method {method}"
+                          f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
     if noise_seeds is not None:
         noisy.check_seeds(noise_seeds)
         if not sampled_dfo:
