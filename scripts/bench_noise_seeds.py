@@ -4,7 +4,7 @@ seeded noise, u_max = 1 N·m) and run the tuned gains on fresh seeds (disjoint f
 and the validation seeds). Prints, per K, the tuned objective's RMS, the fresh seeds' mean and
 their largest deviation from the objective, the RMS torque rate and the wall time.
 
-    python scripts/bench_noise_seeds.py --seeds 1,2,4,8 --workers 2
+    python scripts/bench_noise_seeds.py --seeds 1,2,4,8 --workers 2 [--tune-seed 1]
     python scripts/bench_noise_seeds.py --scenario my_drive.toml --fresh 16 --json k.json
 """
 
@@ -29,14 +29,15 @@ def drive_text(t_end: float | None = None) -> str:
     return text if t_end is None else text.replace("t_end = 20.0", f"t_end = {t_end!r}")
 
 
-def measure(sc, case: str, k: int, *, fresh: int, max_evals: int | None, workers: int, method: str) -> dict:
-    r = tune(sc, case, method=method, noise_seeds=k, max_evals=max_evals, workers=workers)
+def measure(sc, case: str, k: int, *, fresh: int, max_evals: int | None, workers: int, method: str,
+            seed: int = 0) -> dict:
+    r = tune(sc, case, method=method, noise_seeds=k, max_evals=max_evals, workers=workers, seed=seed)
     tuned = scenario.parse(r.toml)
     rms = [simulate_scenario_case(dataclasses.replace(tuned, sampling=dataclasses.replace(
         tuned.sampling, seed=tuned.sampling.seed + FRESH_OFFSET + i)), tuned.case(case)).metrics["rms_rad"]
            for i in range(fresh)]
     obj = float(np.sqrt(r.objective_after))
-    return {"noise_seeds": k, "status": r.status, "objective_rms_rad": obj, "fresh_mean_rms_rad": float(np.mean(rms)),
+    return {"noise_seeds": k, "tune_seed": seed, "status": r.status, "objective_rms_rad": obj, "fresh_mean_rms_rad": float(np.mean(rms)),
             "fresh_max_deviation": float(np.max(np.abs(np.array(rms) / obj - 1))), "fresh_rms_rad": rms,
             "torque_rate_Nm_per_s": r.torque_rate_after, "evaluations": r.evaluations, "wall_s": r.wall_s,
             "params": r.after}
@@ -52,13 +53,15 @@ def main(argv=None) -> int:
     ap.add_argument("--max-evals", type=int, help="the tuner's budget (default: tune's)")
     ap.add_argument("--method", default="cmaes")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--tune-seed", type=int, default=0, help="the optimiser's seed (tune --seed)")
     ap.add_argument("--json", help="write the rows to this JSON file")
     a = ap.parse_args(argv)
     sc = scenario.load(a.scenario) if a.scenario else scenario.parse(drive_text(a.t_end))
     rows = []
     print(f"{'K':>3} {'objective':>10} {'fresh mean':>11} {'max dev':>8} {'rate':>8} {'evals':>6} {'wall':>7}")
     for k in (int(s) for s in a.seeds.split(",")):
-        r = measure(sc, a.case, k, fresh=a.fresh, max_evals=a.max_evals, workers=a.workers, method=a.method)
+        r = measure(sc, a.case, k, fresh=a.fresh, max_evals=a.max_evals, workers=a.workers, method=a.method,
+                    seed=a.tune_seed)
         rows.append(r)
         print(f"{k:>3} {1e3 * r['objective_rms_rad']:>8.4f}mr {1e3 * r['fresh_mean_rms_rad']:>9.4f}mr "
               f"{100 * r['fresh_max_deviation']:>7.2f}% {r['torque_rate_Nm_per_s']:>8.3g} {r['evaluations']:>6} "

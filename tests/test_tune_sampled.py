@@ -258,3 +258,20 @@ def test_frontier_without_out_is_refused(capsys, short, tmp_path):
     code = cli.main(["tune", str(path), "--case", CASE, "--frontier"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--frontier needs --out" in err
+
+
+def test_bench_noise_seeds_runs_tiny(tmp_path, capsys):
+    """scripts/bench_noise_seeds.py end to end on 1 s of the drive case, K = 1, 2 fresh seeds."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "scripts" / "bench_noise_seeds.py"
+    spec = importlib.util.spec_from_file_location("bench_noise_seeds", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "k.json"
+    assert mod.main(["--t-end", "1.0", "--seeds", "1", "--fresh", "2", "--max-evals", "8", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert row["noise_seeds"] == 1 and len(row["fresh_rms_rad"]) == 2
+    assert row["fresh_max_deviation"] == pytest.approx(max(abs(r / row["objective_rms_rad"] - 1) for r in row["fresh_rms_rad"]))
+    assert "fresh mean" in capsys.readouterr().out

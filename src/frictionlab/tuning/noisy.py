@@ -31,9 +31,11 @@ from ..sampled.parametric import (CARRY_NAMES, OUTPUT_NAMES, chunk_blocks, padde
                                   run_chunks, runner, sampled_param_vector, sampled_structure)
 from . import space as sp
 
-#: --noise-seeds' default, measured (docs/tune.md, "Noise seeds"): the tuned drive gains' RMS on
-#: fresh seeds stays within 5 % of the objective from this K on.
-DEFAULT_NOISE_SEEDS = 4
+#: --noise-seeds' default, measured (docs/tune.md, "Noise seeds"; scripts/bench_noise_seeds.py):
+#: on the drive case every tune with K >= 2 kept each of 16 fresh seeds within 5 % of its
+#: objective (max 4.7 %); K = 1 missed once (9.8 %, before the start was projected inside the
+#: constraints); K = 4 costs ~1.5x the wall of K = 2 for no measured gain.
+DEFAULT_NOISE_SEEDS = 2
 MAX_NOISE_SEEDS = 1000
 #: The first held-out seed is sampling.seed + this (tuning seeds stay below + MAX_NOISE_SEEDS).
 HELD_OUT_SEED_OFFSET = 1_000_000
