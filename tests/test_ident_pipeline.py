@@ -68,7 +68,7 @@ def test_calibration_pipeline(tmp_path, capsys):
     assert (tmp_path / "c" / "Makefile").exists()
     # Gains for the identified axis, then C from the tuned scenario.
     tuned_path = tmp_path / "tuned.toml"
-    assert main(["tune", str(model), "--case", "npd_nl_rej", "--starts", "1", "--max-iter", "8",
+    assert main(["tune", str(model), "--case", "npd_nl_rej", "--method", "gradient", "--starts", "1", "--max-iter", "8",
                  "--out", str(tuned_path), "--json"]) == 0
     tune_out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     report.append(f"tune: {tune_out}")
