@@ -111,7 +111,8 @@ def plot(rows: list[dict]):
     import matplotlib.pyplot as plt  # the backend is the caller's (the CLI chooses Agg)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
-    fr = sorted((r for r in rows if r["kind"] == "frontier"), key=lambda r: r["limit_Nm_per_s"])
+    fr = sorted((r for r in rows if r["kind"] == "frontier" and math.isfinite(r["rms_rad"])),
+                key=lambda r: r["torque_rate_rms_Nm_per_s"])
     ax.plot([r["torque_rate_rms_Nm_per_s"] for r in fr], [1e3 * r["rms_rad"] for r in fr], "o-", color="C0",
             label="tuned under a torque-rate limit")
     marks = {"start": ("s", "C3", "starting gains"), "bandwidth_rule": ("^", "C2", "bandwidth rule (best candidate)"),
