@@ -275,3 +275,16 @@ def test_bench_noise_seeds_runs_tiny(tmp_path, capsys):
     assert row["noise_seeds"] == 1 and len(row["fresh_rms_rad"]) == 2
     assert row["fresh_max_deviation"] == pytest.approx(max(abs(r / row["objective_rms_rad"] - 1) for r in row["fresh_rms_rad"]))
     assert "fresh mean" in capsys.readouterr().out
+
+
+def test_derivative_free_on_the_continuous_objective_is_judged_on_cvodes_J():
+    """--method de without [sampling]: DE on the continuous J (CVODES), no noise seeds, no
+    torque-rate limit; the result's J is the continuous objective of the written gains."""
+    from frictionlab.tuning.objective import Evaluator, Problem, built
+
+    text = scenario.load("paper").source.replace("t_end = 20.0", "t_end = 1.5")
+    r = tune(scenario.parse(text), CASE, method="de", max_evals=10)
+    s = r.summary()
+    assert (s["method"], s["objective"], s["noise_seeds"], s["max_torque_rate"]) == ("de", "continuous", 0, None)
+    with Evaluator(Problem(r.toml, CASE)) as ev:
+        assert ev.value(built(Problem(r.toml, CASE))[2].theta0) == pytest.approx(r.objective_after, rel=1e-6)
