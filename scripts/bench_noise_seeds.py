@@ -37,7 +37,8 @@ def measure(sc, case: str, k: int, *, fresh: int, max_evals: int | None, workers
         tuned.sampling, seed=tuned.sampling.seed + FRESH_OFFSET + i)), tuned.case(case)).metrics["rms_rad"]
            for i in range(fresh)]
     obj = float(np.sqrt(r.objective_after))
-    return {"noise_seeds": k, "tune_seed": seed, "status": r.status, "objective_rms_rad": obj, "fresh_mean_rms_rad": float(np.mean(rms)),
+    return {"noise_seeds": k, "tune_seed": seed, "status": r.status, "objective_rms_rad": obj,
+            "fresh_mean_rms_rad": float(np.mean(rms)),
             "fresh_max_deviation": float(np.max(np.abs(np.array(rms) / obj - 1))), "fresh_rms_rad": rms,
             "torque_rate_Nm_per_s": r.torque_rate_after, "evaluations": r.evaluations, "wall_s": r.wall_s,
             "params": r.after}

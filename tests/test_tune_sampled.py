@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from frictionlab import cli, scenario
-from frictionlab.errors import ConfigError
 from frictionlab.sampled.loop import simulate_sampled, simulate_scenario_case
 from frictionlab.studies.sweep import executors
 from frictionlab.tuning import noisy, search
@@ -273,7 +272,8 @@ def test_bench_noise_seeds_runs_tiny(tmp_path, capsys):
     assert mod.main(["--t-end", "1.0", "--seeds", "1", "--fresh", "2", "--max-evals", "8", "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())
     assert row["noise_seeds"] == 1 and len(row["fresh_rms_rad"]) == 2
-    assert row["fresh_max_deviation"] == pytest.approx(max(abs(r / row["objective_rms_rad"] - 1) for r in row["fresh_rms_rad"]))
+    dev = max(abs(r / row["objective_rms_rad"] - 1) for r in row["fresh_rms_rad"])
+    assert row["fresh_max_deviation"] == pytest.approx(dev)
     assert "fresh mean" in capsys.readouterr().out
 
 

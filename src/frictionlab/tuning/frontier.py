@@ -44,9 +44,10 @@ def trace(sc, case_name: str, run: dict, *, method: str, plants: tuple, effort_w
         R = f * start_rate
         say(f"  frontier: limit {R:.4g} N·m/s ({f:g} x the start's)")
         try:
-            r = search.derivative_free_run(sc, method, case_name, problem.params, problem.bandwidth, plants,
-                                           effort_weight, Ts, noise_seeds, R, budget, workers, scheduler, seed,
-                                           lambda s: None, x0=x0)
+            r = search.derivative_free_run(sc, method, case_name, params=problem.params, bandwidth=problem.bandwidth,
+                                           plants=plants, effort_weight=effort_weight, Ts=Ts, noise_seeds=noise_seeds,
+                                           max_torque_rate=R, max_evals=budget, workers=workers, scheduler=scheduler,
+                                           seed=seed, say=lambda s: None, x0=x0)
         except IntegrationError as exc:   # nothing within this limit found: a row that says so
             rows.append(_row("frontier", R, NO_RESULT, f"no feasible point: {exc}", {}))
             continue
@@ -120,7 +121,8 @@ def plot(rows: list[dict]):
     for r in rows:
         if r["kind"] in marks and math.isfinite(r["rms_rad"]):
             m, c, label = marks[r["kind"]]
-            ax.plot(r["torque_rate_rms_Nm_per_s"], 1e3 * r["rms_rad"], m, color=c, ms=12 if m == "*" else 9, label=label)
+            ax.plot(r["torque_rate_rms_Nm_per_s"], 1e3 * r["rms_rad"], m, color=c, ms=12 if m == "*" else 9,
+                    label=label)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("RMS torque rate [N·m/s]")

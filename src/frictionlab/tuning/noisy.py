@@ -123,8 +123,9 @@ def evaluate_case(problem: SampledProblem, case) -> dict:
     failed = next((r["diverged"] for r in runs if r["diverged"]), "")
     mse = np.array([r["ise"] / T for r in runs])
     J = float(np.mean(mse + problem.effort_weight * np.array([r["effort"] / T for r in runs])))
+    rate = math.sqrt(max(np.mean([r["rate_sq"] for r in runs]), 0.0) / T)
     return {"J": J if not failed else math.nan, "rms_rad": math.sqrt(np.mean(mse)) if not failed else math.nan,
-            "rate_rms_Nm_per_s": math.sqrt(max(np.mean([r["rate_sq"] for r in runs]), 0.0) / T) if not failed else math.nan,
+            "rate_rms_Nm_per_s": rate if not failed else math.nan,
             "saturated_fraction": float(np.mean([r["t_sat"] for r in runs]) / T), "mse_runs": mse.tolist(),
             "failed": failed}
 

@@ -215,9 +215,9 @@ def minimise(method: str, pop: Population, x0, lower, upper, *, budget: int, see
     return {"cmaes": cmaes, "de": de}[method](pop, x0, lower, upper, budget=check_budget(budget), seed=seed)
 
 
-def derivative_free_run(sc, method: str, case_name: str, params, bandwidth: bool, plants: tuple, effort_weight: float,
-                        Ts: float, noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed: int, say,
-                        x0=None) -> dict:
+def derivative_free_run(sc, method: str, case_name: str, *, params, bandwidth: bool, plants: tuple,
+                        effort_weight: float, Ts: float, noise_seeds, max_torque_rate, max_evals, workers, scheduler,
+                        seed: int, say, x0=None) -> dict:
     """One derivative-free tune (``tune.tune``'s other path): the sampled objective with
     [sampling] (K noise seeds × the draws, the torque-rate limit), else the continuous one;
     judged against the scenario's own gains on the same objective. ``x0``: start there (θ)
@@ -246,7 +246,8 @@ def derivative_free_run(sc, method: str, case_name: str, params, bandwidth: bool
     if sampled:
         given = max_torque_rate is not None
         rate = {"value": float(max_torque_rate) if given else 2.0 * own["rate_rms_Nm_per_s"],
-                "source": "--max-torque-rate" if given else "2 x the starting gains' RMS torque rate on the objective's loop",
+                "source": ("--max-torque-rate" if given
+                           else "2 x the starting gains' RMS torque rate on the objective's loop"),
                 "start_Nm_per_s": own["rate_rms_Nm_per_s"]}
     budget = check_budget(max_evals if max_evals is not None else DEFAULT_EVALS)
     n_workers = max(1, workers or 1)

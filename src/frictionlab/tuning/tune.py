@@ -167,14 +167,16 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
         problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight), noise_weight)
         run = _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, say)
     else:
-        run = search.derivative_free_run(sc, method, case_name, params, bandwidth, plants, float(effort_weight), Ts,
-                                         noise_seeds, max_torque_rate, max_evals, workers, scheduler, seed, say)
+        run = search.derivative_free_run(sc, method, case_name, params=params, bandwidth=bandwidth, plants=plants,
+                                         effort_weight=float(effort_weight), Ts=Ts, noise_seeds=noise_seeds,
+                                         max_torque_rate=max_torque_rate, max_evals=max_evals, workers=workers,
+                                         scheduler=scheduler, seed=seed, say=say)
         if frontier:
             from . import frontier as fr
 
-            run["frontier"] = fr.trace(sc, case_name, run, method=method, plants=plants, effort_weight=float(effort_weight),
-                                       Ts=Ts, noise_seeds=noise_seeds, max_evals=max_evals, workers=workers,
-                                       scheduler=scheduler, seed=seed, say=say)
+            run["frontier"] = fr.trace(sc, case_name, run, method=method, plants=plants,
+                                       effort_weight=float(effort_weight), Ts=Ts, noise_seeds=noise_seeds,
+                                       max_evals=max_evals, workers=workers, scheduler=scheduler, seed=seed, say=say)
     space, theta = run["space"], run["theta"]
     case = run["case"]
     tuned_case = sp.apply(case, space, theta)
@@ -208,7 +210,8 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                       robust=robust or 0, bandwidth=bandwidth, toml=text, costs=costs, method=method,
                       objective=run["objective"], noise_seeds=run.get("noise_seeds", 0),
                       max_torque_rate=run.get("max_torque_rate"), overfit_reference_rad=reference,
-                      torque_rate_before=m0["rms_torque_rate_Nm_per_s"], torque_rate_after=m1["rms_torque_rate_Nm_per_s"],
+                      torque_rate_before=m0["rms_torque_rate_Nm_per_s"],
+                      torque_rate_after=m1["rms_torque_rate_Nm_per_s"],
                       saturated_before=m0["saturated_fraction"], saturated_after=m1["saturated_fraction"],
                       frontier=run.get("frontier", []))
 
@@ -223,8 +226,8 @@ def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, s
     if noise_seeds is not None:
         noisy.check_seeds(noise_seeds)
         if not sampled_dfo:
-            raise ConfigError(f"--noise-seeds = {noise_seeds!r} needs the sampled objective: a scenario with [sampling] "
-                              f"and --method cmaes, de or auto (this run: --method {method}"
+            raise ConfigError(f"--noise-seeds = {noise_seeds!r} needs the sampled objective: a scenario with "
+                              f"[sampling] and --method cmaes, de or auto (this run: --method {method}"
                               f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
     if max_torque_rate is not None:
         search.check_rate(max_torque_rate)
