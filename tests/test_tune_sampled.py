@@ -288,3 +288,15 @@ def test_derivative_free_on_the_continuous_objective_is_judged_on_cvodes_J():
     assert (s["method"], s["objective"], s["noise_seeds"], s["max_torque_rate"]) == ("de", "continuous", 0, None)
     with Evaluator(Problem(r.toml, CASE)) as ev:
         assert ev.value(built(Problem(r.toml, CASE))[2].theta0) == pytest.approx(r.objective_after, rel=1e-6)
+
+
+def test_scheduler_runs_the_population_on_dask_as_serial(short):
+    """--scheduler: the generations go to a Dask cluster (in-process here) through the sweep's
+    Dask executor, and the tune ends where the serial one does, bit for bit."""
+    distributed = pytest.importorskip("distributed")
+    sc = scenario.parse(short)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
+        on_dask = tune(sc, CASE, noise_seeds=1, max_evals=12, scheduler=cl.scheduler_address)
+    serial = tune(sc, CASE, noise_seeds=1, max_evals=12)
+    assert on_dask.costs["executor"].startswith("dask") and serial.costs["executor"] == "serial"
+    assert on_dask.after == serial.after and on_dask.objective_after == serial.objective_after
