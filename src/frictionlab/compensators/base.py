@@ -23,7 +23,10 @@ Controller kinds::
     rhs(xc, ref, est, p)             dxc/dt of the controller's states (stateless: empty)
 
 ``sig`` is a namespace with the declared signals: ``v`` the measured velocity [rad/s] (a
-tachometer: the model-based observer's input), ``xr, vr, ar`` the reference. ``p`` is a CasADi
+tachometer: the model-based observer's input), ``x`` the true position [rad] (an ideal sensor:
+the "none" kind's; in the continuous loop the same as y), ``xr, vr, ar`` the reference. In the
+sampled loop y is the sample (quantised, noisy), x and v the plant's at the sample instant and
+xr, vr, ar the reference's. ``p`` is a CasADi
 vector ordered as ``param_names()``; its entries may be numbers or symbols, so every method must
 be written in CasADi operations (``ca.fabs``, ``ca.if_else``...), never Python branches on p.
 """
@@ -39,7 +42,7 @@ import numpy as np
 from ..errors import ConfigError
 
 #: Signals a kind may read besides y (measured position) and u (applied torque).
-SIGNAL_NAMES = ("v", "xr", "vr", "ar")
+SIGNAL_NAMES = ("v", "xr", "vr", "ar", "x")
 
 
 class _Kind:

@@ -143,7 +143,7 @@ def loop_model(observer: tuple, controller: tuple, reference: Reference, saturat
     ref = ca.vertcat(xr, vr, ar)
     xp, xo, xc = X[:3], X[3:3 + no], X[3 + no:3 + no + nc]
     y = xp[0]   # the measured position: the continuous loop's sensor is ideal
-    sig = SimpleNamespace(v=xp[1], xr=xr, vr=vr, ar=ar)   # compensators.base.SIGNAL_NAMES
+    sig = SimpleNamespace(v=xp[1], xr=xr, vr=vr, ar=ar, x=xp[0])   # compensators.base.SIGNAL_NAMES
     xh, vh, Fh = obs.estimates(xo, y, po, sig)
     est = ca.vertcat(xh, vh, Fh)
     u_cmd = ctrl.law(ref, est, pc, xc)

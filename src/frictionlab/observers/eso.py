@@ -69,6 +69,11 @@ class ESO(ObserverKind):
     def rhs(self, xhat, y, u, p, sig):
         return eso_rhs(xhat, y, u, p)
 
+    def step(self, xhat, y, u, p, Ts, sig):
+        """Forward Euler, grouped as ``euler_step_folded`` (bit for bit the loop with the numbers
+        baked in). A subclass that overrides ``rhs`` must override this too."""
+        return euler_step_folded(xhat, y, u, ca.vertcat(p, Ts))
+
     def estimates(self, xhat, y, p, sig):
         return estimates(xhat, p)
 
@@ -85,6 +90,16 @@ def eso_rhs(xhat, y, u, p):
     e = xhat[0] - y
     g = fal(e, a, eps)
     return ca.vertcat(xhat[1] - l1 * g, u / m + xhat[2] - l2 * g, -l3 * g)
+
+
+def euler_step_folded(xhat, y, u, p):
+    """x̂ + Ts·eso_rhs with δ̂'s increment grouped as (Ts·l3)·fal(e): the grouping CasADi's
+    constant folding gives when the parameters are numbers, so the step rounds the same whether
+    p holds numbers or symbols, and the parametric sampled loop reproduces the loop with its
+    numbers baked in bit for bit (with an encoder, that loop amplifies a last-bit difference to
+    percent of the RMS). p ordered as PARAM_NAMES + ("Ts",) (``sampled.EULER_PARAM_NAMES``)."""
+    d = p[6] * eso_rhs(xhat, y, u, p[:6])
+    return ca.vertcat(xhat[0] + d[0], xhat[1] + d[1], xhat[2] - (p[6] * p[2]) * fal(xhat[0] - y, p[3], p[4]))
 
 
 def estimates(xhat, p):

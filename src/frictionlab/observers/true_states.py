@@ -1,8 +1,9 @@
 """The "true states" observer kind: no observer, the controller reads the true (x, v) and no
 friction estimate. Kind "none", the cases without an observer (the paper's pd_true).
 
-x is the measured position y, which the continuous loop's ideal sensor makes the true position;
-v the measured velocity (signal "v")."""
+x and v are the true position and velocity (signals "x" and "v"): in the continuous loop x is
+the measured y (its sensor is ideal), in the sampled loop the sampled plant position before the
+encoder and the noise: the idealised baseline."""
 
 from dataclasses import dataclass
 from typing import ClassVar
@@ -14,10 +15,10 @@ from ..compensators.base import ObserverKind
 
 @dataclass(frozen=True)
 class TrueStates(ObserverKind):
-    """No states, no parameters: estimates (y, v, 0) from the plant's position and velocity."""
+    """No states, no parameters: estimates (x, v, 0) from the plant's position and velocity."""
 
     kind: ClassVar[str] = "none"
-    SIGNALS: ClassVar[tuple] = ("v",)
+    SIGNALS: ClassVar[tuple] = ("x", "v")
     REFERENCE: ClassVar[str] = "full-state feedback (the ideal sensor), the paper's PD with true states"
 
     # DM: an empty state and a zero estimate that join an SX or an MX loop alike
@@ -28,4 +29,4 @@ class TrueStates(ObserverKind):
         return ca.DM(0, 1)
 
     def estimates(self, xhat, y, p, sig):
-        return y, sig.v, ca.DM(0)
+        return sig.x, sig.v, ca.DM(0)

@@ -157,6 +157,19 @@ def check_discrete_stability(eso: ESO, Ts: float, discretisation: str) -> float:
     return rho
 
 
+def check_step_stability(observer, Ts: float, discretisation: str = "euler") -> None:
+    """ConfigError if the observer kind's discrete step is unstable at Ts: the ESO's
+    ``check_discrete_stability``, any other kind's own ``stability(Ts)`` (None: no observer)."""
+    if observer is None:
+        return
+    if isinstance(observer, ESO):
+        check_discrete_stability(observer, Ts, discretisation)
+        return
+    why = observer.stability(check_ts(Ts))
+    if why is not None:
+        raise ConfigError(f"sampling.Ts = {Ts!r} s: observer kind {observer.label!r} is unstable: {why}")
+
+
 def _round_down(x: float) -> float:
     """A round number <= x (1, 2 or 5 times a power of ten)."""
     e = math.floor(math.log10(x))

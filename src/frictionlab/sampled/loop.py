@@ -14,7 +14,15 @@ Per sample k at t[k] = k·Ts, in this order (the order a drive's interrupt runs)
    arrives late is then slewed); the plant integrates over [t[k], t[k+1]] with u_a[k] held
    (``plant_step``).
 
-The carried state is c = (x, v, z, ∫e², ∫u², x̂, v̂, δ̂, u_a[k−1], u_c[k−1]). No Python runs per
+Per sample, the observer kind's ``step`` (the ESO's Euler or ZOH step of ``discrete``) gives
+x̂[k]; the controller kind's ``law`` reads its estimates and its own state xc[k], which its
+``step`` (forward Euler of its ``rhs`` by default) advances to xc[k+1] from the same estimates.
+The observer reads y[k] and the signals it declares (``compensators.base.SIGNALS``) at t[k]:
+``v`` the plant's velocity (a tachometer), ``x`` its true position (the "none" kind's ideal
+sensor), ``xr, vr, ar`` the reference.
+
+The carried state is c = (x, v, z, ∫e², ∫u², the observer's states (x̂, v̂, δ̂ for the ESO), the
+controller's, u_a[k−1], u_c[k−1], ∫u̇² dt, t_sat) (``parametric.carry_names``). No Python runs per
 sample: numpy only prepares the noise row and reads the outputs. The loop is built once per
 structure with the parameters as an input (``sampled.parametric``) and compiled by default.
 """
@@ -32,9 +40,9 @@ from ..loop.result import SimResult, tracking_metrics
 from ..model.actuator import Actuator
 from ..model.plant import Plant
 from ..model.reference import Reference, derivatives
-from .discrete import check_discrete_stability, check_ts
-from .parametric import (CARRY_NAMES, MAX_ROW_NUMBERS, OUTPUT_NAMES, chunk_blocks, chunk_function, compile_function,
-                         fold, run_chunks, padded_length, quantise, reference_rows,
+from .discrete import check_step_stability, check_ts
+from .parametric import (CARRY_NAMES, MAX_ROW_NUMBERS, OUTPUT_NAMES, carry_names, chunk_blocks, chunk_function,
+                         compile_function, fold, run_chunks, padded_length, quantise, reference_rows,
                          runner, sample_expressions, sampled_param_vector, sampled_structure)
 from .plant_step import H_MAX, substeps
 
@@ -64,15 +72,14 @@ def sample_step_function(plant: Plant, ref: Reference, case: Case, *, Ts: float,
     with this case's parameters as constants and the reference inside (for export and replay;
     the simulation runs the parametric step of ``sampled.parametric``, the same expressions).
 
-    c: carried state (CARRY_NAMES); t: sample time [s]; n: measurement noise [rad];
+    c: carried state (``parametric.carry_names`` of the case's structure); t: sample time [s]; n: measurement noise [rad];
     qstep: encoder quantum [rad] (0: ideal). out is ordered as OUTPUT_NAMES at t[k]
     (out's u is the torque applied over [t[k], t[k+1]]; ise, effort the quadratures up to t[k]).
     """
     s = sampled_structure(case, Ts=Ts, discretisation=discretisation, delay=delay, actuator=actuator, h_max=h_max)
-    if case.observer is not None:
-        check_discrete_stability(case.observer, s.Ts, discretisation)
+    check_step_stability(case.observer, s.Ts, discretisation)
     p = sampled_param_vector(plant, case, actuator, s)
-    c, t, n, qstep = ca.SX.sym("c", len(CARRY_NAMES)), ca.SX.sym("t"), ca.SX.sym("n"), ca.SX.sym("qstep")
+    c, t, n, qstep = ca.SX.sym("c", len(carry_names(s))), ca.SX.sym("t"), ca.SX.sym("n"), ca.SX.sym("qstep")
     xr, vr, ar = derivatives(ref, t)
     h = s.Ts / s.nsub
     nodes = [xr] + [ref.expr(t + (j // 2) * h) if j % 2 == 0 else ref.expr(t + (j // 2 + 0.5) * h)
@@ -137,15 +144,14 @@ def simulate_sampled(plant: Plant, ref: Reference, case: Case, *, Ts: float, hor
     qstep = encoder_step(encoder_counts)
     noise_std = check_noise_std(noise_std)
     N = check_samples(horizon.t_end, Ts, substeps(Ts, h_max))
-    c0 = np.zeros(len(CARRY_NAMES))
+    s = sampled_structure(case, Ts=Ts, discretisation=discretisation, delay=delay, actuator=actuator, h_max=h_max)
+    c0 = np.zeros(len(carry_names(s)))
     if x0 is not None:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (3,):
             raise ConfigError(f"case {case.name!r}: x0 must have 3 entries (x, v, z), got {x0.shape}")
         c0[:3] = x0
-    s = sampled_structure(case, Ts=Ts, discretisation=discretisation, delay=delay, actuator=actuator, h_max=h_max)
-    if case.observer is not None:
-        check_discrete_stability(case.observer, Ts, discretisation)   # per parameter set: cheap numpy
+    check_step_stability(case.observer, Ts, discretisation)   # per parameter set: cheap numpy
     # Outputs every `stride` samples (the horizon's dt_out when it is a multiple of Ts), and one
     # block past the horizon so that the last column holds the plant state and quadratures at t[N].
     stride = math.gcd(N, max(1, int(round(horizon.dt_out / Ts)))) if every_sample is False else 1

@@ -1,11 +1,15 @@
 """The sampled loop built once per structure, with every physical parameter a symbol.
 
-A sampled case's *structure* (an observer or not, its discretisation, which actuator limits are
-active, the computation delay, the sample time Ts and the RK4 substeps) fixes the symbolic graph;
-its *parameters* are one numeric vector p ordered as ``SAMPLED_PARAM_NAMES``: the continuous
-loop's ``loop.parametric.PARAM_NAMES`` (plant, friction, observer, controller, actuator) plus the
-ZOH observer's discrete gains Lc, which numpy derives from the observer gains and Ts (Ackermann's
-formula needs the roots of a polynomial: not a graph operation; zeros for the Euler step).
+A sampled case's *structure* (its observer and controller kinds, the ESO's discretisation,
+which actuator limits are active, the computation delay, the sample time Ts and the RK4
+substeps) fixes the symbolic graph; its *parameters* are one numeric vector p ordered as
+``sampled_param_names(structure)``: the continuous loop's ``loop.parametric.param_names`` for the
+same kinds (plant, friction, observer, controller, actuator), and for the ESO its ZOH step's
+discrete gains Lc, which numpy derives from the observer gains and Ts (Ackermann's formula needs
+the roots of a polynomial: not a graph operation; zeros for the Euler step). For the paper's
+ESO + PD that is ``SAMPLED_PARAM_NAMES``. The loop reads only the kinds' interface
+(``compensators.base``): the observer's ``step``, ``estimates`` and ``SIGNALS``, the controller's
+``law`` and ``step``.
 
 The reference x_r(t) is not in the graph either: it is the same for every parameter set, so its
 values at every sample and RK4 node are computed once per (reference, Ts, samples) and process
@@ -29,43 +33,63 @@ import casadi as ca
 import numpy as np
 
 from ..compiled import compiled
-from ..controllers.pd import PARAM_NAMES as PD_PARAMS
-from ..controllers.pd import control_law
-from ..errors import ConfigError
 from ..controllers.pd import PD
-from ..loop.parametric import FRICTION_PARAMS, PARAM_NAMES
-from ..observers.eso import ESO
+from ..errors import ConfigError
+from ..loop.parametric import FRICTION_PARAMS, _template, kind_key, names_for, observer_of
 from ..model.actuator import Actuator, rate_limit_step, saturate
 from ..model.friction import lugre
 from ..model.reference import Reference, derivatives
-from ..observers.eso import PARAM_NAMES as ESO_PARAMS
-from ..observers.eso import estimates
-from ..observers.eso import eso_rhs
-from ..observers.fal import fal
+from ..observers.eso import ESO, euler_step_folded  # noqa: F401  (euler_step_folded: this module's name for it)
 from .discrete import DISCRETISATIONS, check_ts, zoh_gains, zoh_step
 from .plant_step import H_MAX, rk4_step, substeps
 
-#: Order of the sampled loop's parameter vector: the loop's PARAM_NAMES and the ZOH gains Lc.
-SAMPLED_PARAM_NAMES = PARAM_NAMES + ("observer.lc1", "observer.lc2", "observer.lc3")
+#: The ZOH current observer's discrete gains: the ESO's extra entries of p (zeros for Euler).
+ZOH_GAIN_NAMES = ("observer.lc1", "observer.lc2", "observer.lc3")
 #: rate_sq: ∫(du/dt)² dt of the applied torque, per-sample differences over Ts (from rest);
 #: t_sat: the time [s] the command spent beyond u_max. Both accumulate like the quadratures.
-CARRY_NAMES = ("x", "v", "z", "ise", "effort", "xhat", "vhat", "dhat", "u_applied", "u_pending", "rate_sq", "t_sat")
+CARRY_HEAD = ("x", "v", "z", "ise", "effort")
+CARRY_TAIL = ("u_applied", "u_pending", "rate_sq", "t_sat")
 OUTPUT_NAMES = ("xr", "vr", "x", "v", "z", "y", "xhat", "vhat", "Fhat", "u", "F", "ise", "effort", "rate_sq", "t_sat")
 #: Most numbers the rows of one run may hold (reference, noise and outputs: 2·nsub + 17 per
 #: sample at most), 1.6 GB: 9.5 million samples at 10 kHz (16 min), 3.5 million at 1 kHz (58 min).
 MAX_ROW_NUMBERS = 200_000_000
 
 
+def _is_eso(observer_cls) -> bool:
+    return issubclass(observer_cls, ESO)
+
+
+def sampled_names(observer_cls, controller_cls) -> tuple:
+    """p's entry names for an observer and a controller kind class: the continuous loop's, and
+    for the ESO the ZOH gains."""
+    return names_for(observer_cls, controller_cls) + (ZOH_GAIN_NAMES if _is_eso(observer_cls) else ())
+
+
+def carry_names_for(observer_cls, controller_cls) -> tuple:
+    """The carried state's names: the plant (x, v, z), the quadratures, the observer's states, the
+    controller's (prefixed "controller."), the applied and pending torque, rate_sq, t_sat."""
+    return (CARRY_HEAD + tuple(observer_cls.STATES) + tuple(f"controller.{n}" for n in controller_cls.STATES)
+            + CARRY_TAIL)
+
+
+#: Order of the sampled loop's parameter vector and of its carry for the paper's ESO + PD (NPD).
+SAMPLED_PARAM_NAMES = sampled_names(ESO, PD)
+CARRY_NAMES = carry_names_for(ESO, PD)
+
+
 @dataclass(frozen=True)
 class SampledStructure:
     """Everything that fixes the symbolic sampled loop: the cache key.
 
-    observer: the case has an ESO; discretisation: its discrete step ("euler" or "zoh"; "euler"
-    without an observer); saturates / rate_limited: a finite u_max / rate_max; delay: one-sample
-    computation delay; Ts: sample time [s]; nsub: RK4 substeps per sample.
+    observer, controller: ``loop.parametric.kind_key`` of the case's kinds (``TrueStates`` for a
+    case without an observer); discretisation: the ESO's discrete step ("euler" or "zoh"), "euler"
+    for every other kind (its own ``step``, forward Euler unless it declares one);
+    saturates / rate_limited: a finite u_max / rate_max; delay: one-sample computation delay;
+    Ts: sample time [s]; nsub: RK4 substeps per sample.
     """
 
-    observer: bool
+    observer: tuple
+    controller: tuple
     discretisation: str
     saturates: bool
     rate_limited: bool
@@ -78,6 +102,24 @@ class SampledStructure:
         """Reference values per sample: x_r at the 2·nsub + 1 RK4 nodes of [t, t + Ts], ẋ_r(t), ẍ_r(t)."""
         return 2 * self.nsub + 3
 
+    @property
+    def nx_observer(self) -> int:
+        return self.observer[0].nx()
+
+    @property
+    def nx_controller(self) -> int:
+        return self.controller[0].nx()
+
+
+def sampled_param_names(structure: SampledStructure) -> tuple:
+    """The names of p's entries for ``structure``, in order."""
+    return sampled_names(structure.observer[0], structure.controller[0])
+
+
+def carry_names(structure: SampledStructure) -> tuple:
+    """The names of the carried state c of ``structure``, in order (``CARRY_NAMES`` for ESO + PD)."""
+    return carry_names_for(structure.observer[0], structure.controller[0])
+
 
 def sampled_structure(case, *, Ts: float, discretisation: str = "euler", delay: bool = False,
                       actuator: Actuator = Actuator(), h_max: float = H_MAX) -> SampledStructure:
@@ -87,16 +129,22 @@ def sampled_structure(case, *, Ts: float, discretisation: str = "euler", delay: 
         raise ConfigError(f"sampling.discretisation = {discretisation!r} is invalid: must be one of {list(DISCRETISATIONS)}")
     if not isinstance(delay, bool):
         raise ConfigError(f"sampling.delay = {delay!r} is invalid: must be true or false")
-    check_sampled_kinds(case)
-    has_obs = case.observer is not None
-    return SampledStructure(observer=has_obs, discretisation=discretisation if has_obs else "euler",
+    obs = observer_of(case)
+    if discretisation == "zoh" and not _is_eso(type(obs)) and obs.nx():
+        raise ConfigError(f"case {case.name!r}: sampling.discretisation = 'zoh' is the ESO's current observer; "
+                          f"observer kind {obs.label!r} steps with its own step: use discretisation = 'euler'")
+    return SampledStructure(observer=kind_key(obs), controller=kind_key(case.controller),
+                            discretisation=discretisation if _is_eso(type(obs)) else "euler",
                             saturates=actuator.saturates, rate_limited=actuator.rate_limited, delay=delay,
                             Ts=Ts, nsub=substeps(Ts, h_max))
 
 
 def check_sampled_kinds(case, *, what: str = "the sampled loop") -> None:
-    """The sampled loop (and codegen, ``what``) is wired to the ESO (or the true states) and the
-    PD/NPD so far: any other kind is refused before anything is built."""
+    """The sampled loop takes every kind (it reads only the interface); ``what`` names another
+    consumer still wired to the ESO (or the true states) and the PD/NPD (codegen, until it reads
+    the interface), which refuses any other kind before anything is built."""
+    if what == "the sampled loop":
+        return
     if case.observer is not None and not isinstance(case.observer, ESO):
         raise ConfigError(f"case {case.name!r}: {what} supports observer kinds eso and none so far "
                           f"(this case's observer is {type(case.observer).__name__})")
@@ -106,16 +154,16 @@ def check_sampled_kinds(case, *, what: str = "the sampled loop") -> None:
 
 
 def sampled_param_vector(plant, case, actuator: Actuator, structure: SampledStructure) -> np.ndarray:
-    """p of ``case`` for ``structure``, ordered as SAMPLED_PARAM_NAMES (the ZOH gains from numpy).
-    A case without an observer fills the observer's entries with an ESO's defaults, which its
-    graph never reads (this loop's layout is the ESO's for every case)."""
-    check_sampled_kinds(case)
-    lc = (zoh_gains(case.observer, structure.Ts) if structure.observer and structure.discretisation == "zoh"
-          else np.zeros(3))
-    obs = case.observer if case.observer is not None else ESO()
+    """p of ``case`` for ``structure``, ordered as ``sampled_param_names(structure)`` (the ESO's
+    ZOH gains from numpy)."""
+    obs = observer_of(case)
     fr = plant.friction
-    return np.r_[plant.m, [getattr(fr, n) for n in FRICTION_PARAMS], obs.vector(), case.controller.vector(),
-                 actuator.u_max, actuator.rate_max, lc]
+    p = np.r_[plant.m, [getattr(fr, n) for n in FRICTION_PARAMS], obs.vector(), case.controller.vector(),
+              actuator.u_max, actuator.rate_max]
+    if not _is_eso(structure.observer[0]):
+        return p
+    lc = zoh_gains(obs, structure.Ts) if structure.discretisation == "zoh" else np.zeros(3)
+    return np.r_[p, lc]
 
 
 def quantise(x, qstep):
@@ -125,46 +173,41 @@ def quantise(x, qstep):
     return ca.if_else(qstep > 0, safe * ca.floor(x / safe + 0.5), x)
 
 
-def euler_step_folded(xhat, y, u, p):
-    """``discrete.euler_step`` (x̂ + Ts·eso_rhs) with δ̂'s increment grouped as (Ts·l3)·fal(e):
-    the grouping CasADi's constant folding gives when the parameters are numbers, so the step
-    rounds the same whether p holds numbers or symbols, and the parametric loop reproduces the
-    loop with its numbers baked in bit for bit (with an encoder, this loop amplifies a last-bit
-    difference to percent of the RMS). p ordered as EULER_PARAM_NAMES."""
-    d = p[6] * eso_rhs(xhat, y, u, p[:6])
-    return ca.vertcat(xhat[0] + d[0], xhat[1] + d[1], xhat[2] - (p[6] * p[2]) * fal(xhat[0] - y, p[3], p[4]))
-
-
 def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
-    """(c_next, out) of one sample as expressions of the carry c, the reference values r
-    (``n_ref``: x_r at t + j·h/2, j = 0..2·nsub, then ẋ_r(t), ẍ_r(t)), noise n, quantum qstep and
-    parameters p (SAMPLED_PARAM_NAMES; numbers or symbols). The order of one sample is documented
-    in ``sampled.loop``."""
-    P = dict(zip(SAMPLED_PARAM_NAMES, [p[i] for i in range(len(SAMPLED_PARAM_NAMES))]))
+    """(c_next, out) of one sample as expressions of the carry c (``carry_names(s)``), the
+    reference values r (``n_ref``: x_r at t + j·h/2, j = 0..2·nsub, then ẋ_r(t), ẍ_r(t)), noise n,
+    quantum qstep and parameters p (``sampled_param_names(s)``; numbers or symbols). The order of
+    one sample is documented in ``sampled.loop``."""
+    obs, ctrl = _template(s.observer), _template(s.controller)
+    names = sampled_param_names(s)
+    P = dict(zip(names, [p[i] for i in range(len(names))]))
     friction = SimpleNamespace(**{k: P[f"friction.{k}"] for k in FRICTION_PARAMS})
     plant = SimpleNamespace(m=P["plant.m"], friction=friction)
-    po = ca.vertcat(*(P[f"observer.{k}"] for k in ESO_PARAMS))
-    pc = ca.vertcat(*(P[f"controller.{k}"] for k in PD_PARAMS))
+    po = ca.vertcat(*(P[f"observer.{k}"] for k in obs.param_names()))
+    pc = ca.vertcat(*(P[f"controller.{k}"] for k in ctrl.param_names()))
     Ts, h = s.Ts, s.Ts / s.nsub
-    xp, q, xo, u_prev, u_pend = c[0:3], c[3:5], c[5:8], c[8], c[9]
+    no, nc = s.nx_observer, s.nx_controller
+    xp, q, xo, xc = c[0:3], c[3:5], c[5:5 + no], c[5 + no:5 + no + nc]
+    k = 5 + no + nc   # u_applied, u_pending, rate_sq, t_sat
+    u_prev, u_pend = c[k], c[k + 1]
     nodes = [r[j] for j in range(2 * s.nsub + 1)]
     xr, vr, ar = nodes[0], r[2 * s.nsub + 1], r[2 * s.nsub + 2]
+    ref = ca.vertcat(xr, vr, ar)
     y = quantise(xp[0] + n, qstep)
-    if s.observer:
-        if s.discretisation == "euler":
-            xo_new = euler_step_folded(xo, y, u_prev, ca.vertcat(po, Ts))
-        else:
-            xo_new = zoh_step(xo, y, u_prev, ca.vertcat(P["observer.lc1"], P["observer.lc2"], P["observer.lc3"],
-                                                        P["observer.m"], Ts))
-        est = xo_new
-        xh, vh, Fh = estimates(xo_new, po)
+    # The signals at the sample (compensators.base.SIGNAL_NAMES): the plant's true x and v (an
+    # ideal sensor, a tachometer) and the reference.
+    sig = SimpleNamespace(x=xp[0], v=xp[1], xr=xr, vr=vr, ar=ar)
+    if s.discretisation == "zoh":
+        xo_new = zoh_step(xo, y, u_prev, ca.vertcat(*(P[g] for g in ZOH_GAIN_NAMES), P["observer.m"], Ts))
+    elif no:
+        xo_new = obs.step(xo, y, u_prev, po, Ts, sig)
     else:
-        # No observer: the idealised baseline reads the sampled true position and velocity.
-        xo_new = xo
-        est = ca.vertcat(xp[0], xp[1], 0)
-        xh, vh, Fh = xp[0], xp[1], 0
-    u_cmd = control_law(ca.vertcat(xr, vr, ar), est, pc)
-    t_sat = c[11]
+        xo_new = ca.SX(0, 1)
+    xh, vh, Fh = obs.estimates(xo_new, y, po, sig)
+    est = ca.vertcat(xh, vh, Fh)
+    u_cmd = ctrl.law(ref, est, pc, xc)
+    xc_new = ctrl.step(xc, ref, est, pc, Ts) if nc else ca.SX(0, 1)
+    t_sat = c[k + 3]
     if s.saturates:
         t_sat = t_sat + Ts * (ca.fabs(u_cmd) > P["actuator.u_max"])
         u_cmd = saturate(u_cmd, P["actuator.u_max"])
@@ -173,17 +216,17 @@ def sample_expressions(s: SampledStructure, c, r, n, qstep, p):
     u_apply = rate_limit_step(target, u_prev, P["actuator.rate_max"] * Ts) if s.rate_limited else target
     xp_next, q_next = rk4_step(plant, xp, q, u_apply, nodes, h, s.nsub)
     _, force = lugre(friction, xp[2], xp[1])
-    rate_sq = c[10] + (u_apply - u_prev) ** 2 / Ts
-    c_next = ca.vertcat(xp_next, q_next, xo_new, u_apply, u_cmd, rate_sq, t_sat)
-    out = ca.vertcat(xr, vr, xp[0], xp[1], xp[2], y, xh, vh, Fh, u_apply, force, q[0], q[1], c[10], c[11])
+    rate_sq = c[k + 2] + (u_apply - u_prev) ** 2 / Ts
+    c_next = ca.vertcat(xp_next, q_next, xo_new, xc_new, u_apply, u_cmd, rate_sq, t_sat)
+    out = ca.vertcat(xr, vr, xp[0], xp[1], xp[2], y, xh, vh, Fh, u_apply, force, q[0], q[1], c[k + 2], c[k + 3])
     return c_next, out
 
 
 @functools.lru_cache(maxsize=None)
 def step_function(s: SampledStructure) -> ca.Function:
     """Named SX function ``sample_step(c, r, n, qstep, p) -> (c_next, out)``, once per structure."""
-    c, r = ca.SX.sym("c", len(CARRY_NAMES)), ca.SX.sym("r", s.n_ref)
-    n, qstep, p = ca.SX.sym("n"), ca.SX.sym("qstep"), ca.SX.sym("p", len(SAMPLED_PARAM_NAMES))
+    c, r = ca.SX.sym("c", len(carry_names(s))), ca.SX.sym("r", s.n_ref)
+    n, qstep, p = ca.SX.sym("n"), ca.SX.sym("qstep"), ca.SX.sym("p", len(sampled_param_names(s)))
     c_next, out = sample_expressions(s, c, r, n, qstep, p)
     return ca.Function("sample_step", [c, r, n, qstep, p], [c_next, out], ["c", "r", "n", "qstep", "p"],
                        ["c_next", "out"], {"cse": True})
@@ -379,10 +422,10 @@ def runner(s: SampledStructure, n_blocks: int, stride: int, *, compiled: bool = 
     return f, time.perf_counter() - t0
 
 
-def _offsets(s: SampledStructure) -> list[float]:
+def _offsets(Ts: float, nsub: int) -> list[float]:
     # The same numbers the RK4 nodes had as t + offset in the symbolic plant step.
-    h = s.Ts / s.nsub
-    return [(j // 2) * h if j % 2 == 0 else (j // 2 + 0.5) * h for j in range(2 * s.nsub + 1)]
+    h = Ts / nsub
+    return [(j // 2) * h if j % 2 == 0 else (j // 2 + 0.5) * h for j in range(2 * nsub + 1)]
 
 
 @functools.lru_cache(maxsize=8)
@@ -390,10 +433,9 @@ def reference_rows(ref: Reference, Ts: float, nsub: int, n_pad: int, compiled: b
     """(n_pad, 2·nsub + 3) array, row k: x_r at t[k] + j·h/2 (j = 0..2·nsub), ẋ_r(t[k]), ẍ_r(t[k])
     with t[k] = k·Ts and h = Ts/nsub; computed (compiled) once per process, the 8 latest kept.
     Read-only: every run shares it."""
-    s = SampledStructure(False, "euler", False, False, False, Ts, nsub)
     t = ca.SX.sym("t")
     xr, vr, ar = derivatives(ref, t)
-    col = ca.vertcat(*(ref.expr(t + o) if o else xr for o in _offsets(s)), vr, ar)
+    col = ca.vertcat(*(ref.expr(t + o) if o else xr for o in _offsets(Ts, nsub)), vr, ar)
     f = ca.Function("reference_rows", [t], [col], {"cse": True})
     # Mapped in compiled chunks of CHUNK_SAMPLES (the key then does not depend on n_pad).
     k = min(CHUNK_SAMPLES, n_pad)

@@ -9,7 +9,8 @@ from ..errors import ConfigError, IntegrationError
 from ..integrate import Horizon
 from ..loop.closed import simulate
 from ..tables import markdown_table
-from .discrete import check_discrete_stability
+from ..observers.eso import ESO
+from .discrete import check_step_stability
 from .loop import encoder_step, simulate_sampled
 
 STUDY_CASES = ("pd_lin_rej", "pd_nl_rej", "npd_nl_rej", "npd_lin_rej")
@@ -27,8 +28,9 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
         Plant, reference, horizon, actuator (u_max) and cases; its ``[sampling]`` section, if
         any, supplies delay, noise_std and seed unless given here.
     rates_hz : sample rates [Hz]; counts : encoder counts per revolution (None: ideal sensor).
-    discretisation : "euler" (every observer) or "zoh" (linear observers; nonlinear ones use
-        Euler, and the row says which).
+    discretisation : "euler" (every observer: the ESO's forward Euler, another kind's own
+        ``step``) or "zoh" (linear ESOs; every other observer uses its Euler step, and the row
+        says which).
     t_end : horizon [s] (default: the scenario's).
     continuous : add each case's continuous-loop RMS (CVODES) as ``rms_continuous_rad``.
     compiled : run the compiled loop (built once per rate: every case shares its structure).
@@ -54,7 +56,8 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
         case = sc.case(name)
         if case.observer is None:
             raise ConfigError(f"case {name!r} has no observer; the sampling study compares observers")
-        disc = discretisation if (discretisation == "euler" or case.observer.linear) else "euler"
+        zoh_ok = isinstance(case.observer, ESO) and case.observer.linear
+        disc = discretisation if (discretisation == "euler" or zoh_ok) else "euler"
         rms_c = (simulate(sc.plant, sc.reference, case, horizon=horizon, tol=sc.tolerances,
                           actuator=sc.actuator).metrics["rms_rad"] if continuous else math.nan)
         for rate in rates_hz:
@@ -62,7 +65,7 @@ def run_sampling_study(scenario, *, rates_hz=(1000, 2000, 5000, 10000), counts=(
             base = {"case": name, "observer": case.observer_label, "controller": case.controller.kind,
                     "discretisation": disc, "rate_hz": rate, "Ts_s": Ts, "rms_continuous_rad": rms_c}
             try:
-                check_discrete_stability(case.observer, Ts, disc)
+                check_step_stability(case.observer, Ts, disc)
             except ConfigError as exc:
                 rows += [_failed(base, n, f"unstable: {exc}") for n in counts]
                 continue

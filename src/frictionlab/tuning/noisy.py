@@ -3,8 +3,8 @@ discretisation, delay, encoder, noise, saturation and rate limit), as the expect
 seeded noise realisations (and, with ``--robust``, over friction draws too).
 
 J_s(θ) = mean over the runs (seed × draw) of (∫e² dt + w_u·∫u² dt) / T, each run the compiled
-parametric loop of ``sampled.parametric`` (one function over SAMPLED_PARAM_NAMES, built and
-compiled once per structure) evaluated with the gains of θ: the same chunk, reference rows and
+parametric loop of ``sampled.parametric`` (one function over ``sampled_param_names`` of the
+case's structure, any observer and controller kind, built and compiled once per structure) evaluated with the gains of θ: the same chunk, reference rows and
 noise rows ``frictionlab simulate`` uses, so a run with the scenario's own seed is the run
 ``simulate`` makes. The tuning seeds are the scenario's ``sampling.seed`` + 0..K−1; the held-out
 seeds of ``validate`` start at ``sampling.seed + HELD_OUT_SEED_OFFSET``, disjoint for every
@@ -27,7 +27,7 @@ from .. import scenario as scen
 from ..errors import ConfigError
 from ..loop.result import divergence, travel
 from ..sampled.loop import check_samples, encoder_step
-from ..sampled.parametric import (CARRY_NAMES, OUTPUT_NAMES, chunk_blocks, padded_length, reference_rows,
+from ..sampled.parametric import (OUTPUT_NAMES, carry_names, chunk_blocks, padded_length, reference_rows,
                                   run_chunks, runner, sampled_param_vector, sampled_structure)
 from . import space as sp
 
@@ -102,7 +102,7 @@ def prepared(problem: SampledProblem) -> SimpleNamespace:
 def run_once(prep, plant, case, seed: int) -> dict:
     """One run's quadratures at the horizon and whether it diverged (``loop.result.divergence``)."""
     p = sampled_param_vector(plant, case, prep.sc.actuator, prep.structure)
-    out = run_chunks(prep.chunk, prep.n_chunks, np.zeros(len(CARRY_NAMES)), (prep.ref, prep.noise[seed]),
+    out = run_chunks(prep.chunk, prep.n_chunks, np.zeros(len(carry_names(prep.structure))), (prep.ref, prep.noise[seed]),
                      (prep.qstep, p))[:, :prep.n_blocks]
     o = dict(zip(OUTPUT_NAMES, out))
     finite = bool(np.all(np.isfinite(out)))
