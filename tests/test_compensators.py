@@ -187,10 +187,14 @@ def test_model_based_is_an_ordinary_case_from_the_scenario():
     assert res.metrics["rms_rad"] == old.metrics["rms_rad"]
     assert res.metrics["rms_rad"] == pytest.approx(2.5675e-3, rel=0.05)
     np.testing.assert_array_equal(res.vhat, res.v)
-    with pytest.raises(ConfigError, match="the sampled loop supports observer kinds eso and none so far"):
-        from frictionlab.sampled.loop import simulate_sampled
+    # the sampled loop runs it too (tests/test_sampled_kinds.py: its order as Ts -> 0)
+    from frictionlab.sampled.loop import simulate_sampled
 
-        simulate_sampled(sc.plant, sc.reference, case, Ts=1e-3, horizon=Horizon(0.01, 0.001))
+    # (over 2 s: the first 0.5 s is 30x apart between rtol 1e-7 and 1e-10, a near-stiction start)
+    hz2, tight = Horizon(2.0, 1e-3), dataclasses.replace(sc.tolerances, rtol=1e-10, atol=1e-12)
+    sampled = simulate_sampled(sc.plant, sc.reference, case, Ts=2.5e-5, horizon=hz2, compiled=False)
+    cont = simulate(sc.plant, sc.reference, case, horizon=hz2, tol=tight)
+    assert sampled.metrics["rms_rad"] == pytest.approx(cont.metrics["rms_rad"], rel=0.05)   # measured 3.6 %
 
 
 MB_TEXT = scenario.preset_text("paper") + ('\n[observers.mb]\nkind = "lugre"\nk = 10.0\n'
@@ -421,4 +425,6 @@ def test_the_docs_worked_example_runs_as_written(command, tmp_path):
     else:   # tune moves the kind's BOUNDS (w, tau) and the PD's kp, kd
         assert list(row["params"]) == ["observers.gm.w", "observers.gm.tau", "controllers.pd.kp", "controllers.pd.kd"]
         assert row["rms_before_rad"] == pytest.approx(0.028, abs=5e-4) and row["rms_after_rad"] < 4e-3
-        assert row["validation"]["sampled_10kHz_2^16"] == {"before": None, "after": None}   # not ported yet
+        # the held-out sampled run of the user's kind (null before the sampled loop read the interface)
+        assert row["validation"]["sampled_10kHz_2^16"]["before"] == pytest.approx(row["rms_before_rad"], rel=0.02)
+        assert row["validation"]["sampled_10kHz_2^16"]["after"] < 4e-3

@@ -39,7 +39,7 @@ from ..loop.parametric import FRICTION_PARAMS, _template, kind_key, names_for, o
 from ..model.actuator import Actuator, rate_limit_step, saturate
 from ..model.friction import lugre
 from ..model.reference import Reference, derivatives
-from ..observers.eso import ESO, euler_step_folded  # noqa: F401  (euler_step_folded: this module's name for it)
+from ..observers.eso import ESO, euler_step_folded  # noqa: F401  (euler_step_folded lived here: kept importable)
 from .discrete import DISCRETISATIONS, check_ts, zoh_gains, zoh_step
 from .plant_step import H_MAX, rk4_step, substeps
 
