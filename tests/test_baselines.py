@@ -82,7 +82,7 @@ def test_observer_methods_take_symbolic_or_numeric_parameters(kind, sym):
     inputs = [xh, y, u, *(getattr(sig, k) for k in SIGNAL_NAMES)]
     f_sym = ca.Function("f", [*inputs, ps], [outs[0]])
     f_num = ca.Function("f", inputs, [outs[1]])
-    vals = [np.linspace(0.1, 0.3, kind.nx()), 0.05, 0.2, 0.4, 0.3, -0.2, 1.5]
+    vals = [np.linspace(0.1, 0.3, kind.nx()), 0.05, 0.2, 0.4, 0.3, -0.2, 1.5, 0.06]   # xh, y, u, SIGNAL_NAMES
     np.testing.assert_allclose(np.array(f_sym(*vals, kind.vector())), np.array(f_num(*vals)), rtol=1e-14)
 
 
