@@ -6,7 +6,8 @@ Per sample k at t[k] = k·Ts, in this order (the order a drive's interrupt runs)
    Gaussian noise;
 2. observer update x̂[k] from x̂[k−1], y[k] and the torque actually applied over the last
    sample u_a[k−1] (saturated, rate limited, and delayed if ``delay``), see ``discrete``;
-3. control u_c[k] = sat(control(ref(t[k]), x̂[k]));
+3. control u_c[k] = sat(law(ref(t[k]), estimates(x̂[k]), xc[k])), and the controller's own
+   state (a PID's integral) steps to xc[k+1];
 4. apply: the torque the actuator is asked for is u_c[k], or u_c[k−1] with a one-sample
    computation delay; with a finite rate_max the actuator slews towards it by at most
    rate_max·Ts per sample, u_a[k] = u_a[k−1] + clip(target − u_a[k−1], ±rate_max·Ts)
@@ -14,9 +15,9 @@ Per sample k at t[k] = k·Ts, in this order (the order a drive's interrupt runs)
    arrives late is then slewed); the plant integrates over [t[k], t[k+1]] with u_a[k] held
    (``plant_step``).
 
-Per sample, the observer kind's ``step`` (the ESO's Euler or ZOH step of ``discrete``) gives
-x̂[k]; the controller kind's ``law`` reads its estimates and its own state xc[k], which its
-``step`` (forward Euler of its ``rhs`` by default) advances to xc[k+1] from the same estimates.
+The observer kind's ``step`` (the ESO's Euler or ZOH step of ``discrete``) gives x̂[k]; the
+controller kind's ``law`` reads its estimates and its own state xc[k], which its ``step``
+(forward Euler of its ``rhs`` by default) advances to xc[k+1] from the same estimates.
 The observer reads y[k] and the signals it declares (``compensators.base.SIGNALS``) at t[k]:
 ``v`` the plant's velocity (a tachometer), ``x`` its true position (the "none" kind's ideal
 sensor), ``xr, vr, ar`` the reference.
