@@ -213,3 +213,19 @@ def test_tune_runs_the_user_examples_sampled_loop(tmp_path):
         assert isinstance(v["before"], float) and isinstance(v["after"], float) and v["before"] > 0, (name, v)
     # the scenario's own loop (10 kHz, 2^16 counts, 1e-5 rad noise) and the noise-free 10 kHz run agree
     assert row["validation"]["sampled_10kHz_2^16"]["before"] == pytest.approx(row["rms_before_rad"], rel=0.01)
+
+
+def test_the_sampling_study_takes_any_observer_kind():
+    """A dob case in the sampling study: zoh asked, the row says its own (Euler) step ran; a rate
+    its stability(Ts) refuses is an "unstable" row, not an exception."""
+    from frictionlab.sampled.study import run_sampling_study
+
+    sc = scenario.parse(scenario.preset_text("paper") + '\n[observers.d]\nkind = "dob"\ng = 1500.0\n'
+                        '[[cases]]\nname = "dob"\nobserver = "d"\ncontroller = "pd"\nrejection = true\n')
+    rows = run_sampling_study(sc, rates_hz=(10000, 500), counts=(None,), cases=("dob", "pd_lin_rej"),
+                              discretisation="zoh", t_end=0.05, continuous=False, compiled=False)
+    by = {(r["case"], r["rate_hz"]): r for r in rows}
+    assert by["dob", 10000]["status"] == "ok" and by["dob", 10000]["discretisation"] == "euler"
+    assert by["dob", 10000]["observer"] == "dob" and np.isfinite(by["dob", 10000]["rms_rad"])
+    assert by["dob", 500]["status"].startswith("unstable: sampling.Ts = 0.002 s: observer kind 'dob'")
+    assert by["pd_lin_rej", 10000]["discretisation"] == "zoh"
