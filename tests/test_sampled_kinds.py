@@ -149,8 +149,8 @@ def test_the_user_example_converges_in_the_sampled_loop(monkeypatch):
 
 @pytest.mark.xfail(strict=True, reason="measured: with rejection the super-twisting F̂ (a boundary layer of eps = 2e-6 "
                                        "rad, stiffness m·1.1·L/eps on the plant) saturates at m·1.1·L in the sampled "
-                                       "loop down to Ts = 5e-6 s; eps = 1e-3 converges. Its stability(Ts) checks the "
-                                       "observer alone")
+                                       "loop down to Ts = 5e-6 s (bounded from 1e-6 s on, over 0.1 s); eps = 1e-3 "
+                                       "converges. Its stability(Ts) checks the observer alone")
 def test_smo_with_rejection_converges_in_the_sampled_loop():
     _check_converges(_observer_case("smo", _default(SuperTwisting)), 1e-4)
 
