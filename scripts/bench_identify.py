@@ -19,7 +19,7 @@ import numpy as np
 
 from frictionlab.errors import ConfigError
 from frictionlab.ident.experiments import TORQUE_NOISE_FRACTION, Setup, make_experiment
-from frictionlab.ident.identify import identify
+from frictionlab.ident.identify import TORQUE_NOISE, identify
 from frictionlab.ident.params import PARAM_NAMES, parse_fix, plant_vector
 from frictionlab.model.friction import LuGre
 from frictionlab.model.plant import Plant
@@ -42,18 +42,18 @@ def scipy_truth(name):
     return G, {"paper": G.ISSUE_AXIS, "olsson": G.OLSSON_AXIS}[name]
 
 
-def one_scipy(name, seed, counts, Ts, noise, fixed=None):
+def one_scipy(name, seed, counts, Ts, noise, fixed=None, noise_frac=0.005, **identify_kw):
     G, axis = scipy_truth(name)
-    logs = G.logs(axis, noise=noise, counts=counts, seed=seed, Ts=Ts)
-    return identify(logs, m_ref=axis.m, fixed=fixed)
+    logs = G.logs(axis, noise=noise, counts=counts, seed=seed, Ts=Ts, noise_frac=noise_frac)
+    return identify(logs, m_ref=axis.m, fixed=fixed, **identify_kw)
 
 
-def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False):
+def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False, torque_noise="applied"):
     setup = Setup(Ts=Ts, encoder_counts=counts, torque_noise_std=TORQUE_NOISE_FRACTION * plant.friction.Fs)
     runs = [make_experiment(plant, k, setup, seed=seed, states=start_at_truth) for k in KINDS]
     logs = [lg for lg, _ in runs]
     if not start_at_truth:
-        return identify(logs, m_ref=plant.m, fixed=fixed)
+        return identify(logs, m_ref=plant.m, fixed=fixed, torque_noise=torque_noise)
     # Local identifiability at the truth: no fit, the information at the true parameters and
     # node states (what the data can see, whether or not a fit from the data's own starts
     # converges); its estimates are the truth, so only the intervals and flags mean anything.
@@ -80,7 +80,11 @@ def main(argv=None):
                     help="frictionlab experiment's three logs, or the tests' independent scipy generator "
                          "(constant velocities under a PID, ramps + 5 Hz sine, multi-sine)")
     ap.add_argument("--noise", choices=("applied", "measured"), default="measured",
-                    help="scipy generator: torque noise (0.5 %% of Fs) in the applied torque, or in its measurement")
+                    help="scipy generator: torque noise in the applied torque, or in its measurement")
+    ap.add_argument("--noise-frac", type=float, default=0.005,
+                    help="scipy generator: the torque noise's std as a fraction of Fs (default 0.005)")
+    ap.add_argument("--torque-noise", choices=TORQUE_NOISE, default="applied",
+                    help="identify's model of the logged torque (as identify --torque-noise)")
     a = ap.parse_args(argv)
     if a.summarise:
         # A data set (truth, counts, start, seed) stored twice counts once: the later file's row.
@@ -100,20 +104,23 @@ def main(argv=None):
         label = name
         if a.generator == "scipy":
             truth = scipy_truth(name)[1].params()
-            label = f"{name}-scipy-{a.noise}"
+            label = f"{name}-scipy-{a.noise}" + ("" if a.noise_frac == 0.005 else f"-{100 * a.noise_frac:g}%")
         seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else range(a.seed0, a.seed0 + a.datasets)
         for seed in seeds:
             t0 = time.perf_counter()
             try:
-                out = (one_scipy(name, seed, a.counts, a.Ts, a.noise, parse_fix(a.fix)) if a.generator == "scipy"
-                       else one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth))
+                out = (one_scipy(name, seed, a.counts, a.Ts, a.noise, parse_fix(a.fix), a.noise_frac,
+                                 torque_noise=a.torque_noise) if a.generator == "scipy"
+                       else one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth, a.torque_noise))
             except ConfigError as exc:          # a fit that does not converge is a row, not a crash
                 print(f"{label:<7} seed {seed:<3} failed: {exc}", flush=True)
                 rows.append({"truth": label, "seed": seed, "counts": a.counts, "failed": str(exc),
                              "start_at_truth": a.start_at_truth})
                 _store(rows, a.json)
                 continue
+            tn = out.get("torque_noise", {})
             row = {"truth": label, "seed": seed, "counts": a.counts, "start_at_truth": a.start_at_truth,
+                   "torque_noise": a.torque_noise, "torque_noise_std_Nm": tn.get("std_Nm"),
                    "iterations": out["iterations"], "fit_wall_s": out["fit_wall_s"],
                    "total_wall_s": time.perf_counter() - t0, "status": out["status"], "continuity": out["continuity"]}
             for k in PARAM_NAMES:
@@ -128,7 +135,8 @@ def main(argv=None):
                   f"{out['continuity']:<9} "
                   + "  ".join(f"{k} {100 * row[k]['rel_err']:+.2e}%"
                               f"{'' if row[k]['identifiable'] else ' n.i.'}{' in' if row[k]['covered'] else ' out'}"
-                              for k in PARAM_NAMES), flush=True)
+                              for k in PARAM_NAMES)
+                  + ("" if tn.get("std_Nm") is None else f"  s_u {tn['std_Nm']:.3g} N·m"), flush=True)
             _store(rows, a.json)
         summarise([r for r in rows if r["truth"] == label], label, a.counts)
     return 0

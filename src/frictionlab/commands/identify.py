@@ -17,11 +17,14 @@ def register(sub):
                    help="hold a parameter at a known value (repeatable), e.g. --fix m=0.0025")
     p.add_argument("--base", default="paper", help="scenario for everything but plant and friction (default: paper)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--torque-noise", choices=("applied", "measured"), default="applied",
+                   help="what the logged torque is: the applied torque (default; its noise moves the axis) or a "
+                        "measurement of it with white sensor noise, whose std is estimated (docs/calibrate.md)")
     p.set_defaults(func=run)
 
 
 def run(args):
-    from ..ident.identify import PENALISED_NOTE, identify
+    from ..ident.identify import MEASURED_FAILED_NOTE, PENALISED_NOTE, identify
     from ..ident.logs import read_log
     from ..ident.model_toml import model_text
     from ..files import atomic_write
@@ -31,28 +34,35 @@ def run(args):
     base = scen.load(args.base)             # a bad --base fails before the fit, not after
     logs = [read_log(p) for p in args.logs]
     val = [read_log(p) for p in args.validate] if args.validate else None
-    out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m)
+    out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m, torque_noise=args.torque_noise)
     full = out.pop("_full")
     # Starts out of bounds go into the model file too: which source gave a value that was replaced.
     notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
-             + [n for n in out["notes"] if n.startswith("start out of bounds")])
+             + [n for n in out["notes"] if n.startswith(("start out of bounds", MEASURED_FAILED_NOTE))])
     if out["continuity"] != "exact":
         notes.append(PENALISED_NOTE)
+    s_u = (out.get("torque_noise") or {}).get("std_Nm")
+    if s_u is not None:
+        notes.append(f"torque measurement noise: white, std {s_u:.3g} N·m (estimated)")
     text = model_text(full["estimate"], base=args.base, source=", ".join(p.name for p in args.logs), notes=notes)
     atomic_write(args.out, text)
     if args.json:
         keys = ("status", "continuity", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",
-                "iterations", "wall_s")
+                "iterations", "wall_s") + (("torque_noise",) if args.torque_noise == "measured" else ())
         print(json.dumps({k: out[k] for k in keys}))
         return 0
     print(f"identified from {len(logs)} log(s): Ipopt {out['status']}, {out['iterations']} iterations, "
           f"{out['wall_s']:.1f} s; residual RMS {out['residual_rms_rad']:.3g} rad"
           + (f", validation RMS {out['validation_rms_rad']:.3g} rad" if out["validation_rms_rad"] is not None else ""))
     print(f"  multiple shooting, continuity {out['continuity']}; noise s = {out['s_rad']:.3g} rad")
+    if s_u is not None:
+        print(f"  torque measured with white noise of std {s_u:.3g} N·m (estimated)")
     if out["continuity"] != "exact":
         print(f"  note: {PENALISED_NOTE}")
     for n in out["notes"]:
-        if n != PENALISED_NOTE:
+        if n.startswith(MEASURED_FAILED_NOTE):
+            print(f"  note: {n}")
+        elif n != PENALISED_NOTE:
             print(f"  start: {n}")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")

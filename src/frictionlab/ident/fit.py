@@ -16,6 +16,12 @@ Parameters enter as θ = log(p/p0) with bounds (so σ0, σ1, σ2, Fc, Fs, vs, m 
 Fs >= Fc as a linear constraint in θ. Ipopt gets a Gauss-Newton Hessian JᵀJ of the residuals
 (``hess_lag``): the curvature of the continuity constraints is dropped, which is what makes
 output-error least squares converge in few iterations when the residuals are small.
+
+Measured torque (``torque_noise = s_u``): the logged torque is the applied one plus white noise
+of std s_u, an errors-in-variables model. The applied torque u_log − s_u·ε is then unknown; each
+sample's ε is a decision variable priced as a residual of unit variance (c·ε beside c·r), so the
+continuity stays exact and the noise the log does not show is estimated, not replayed as a
+disturbance. s_u itself comes from ``torque_noise.py`` (variance components).
 """
 
 import math
@@ -54,6 +60,13 @@ HOMOTOPY = (1.0,)
 #: converged on 4 of the 8 paper-axis Monte Carlo data sets where the first failed.
 EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
 #: Bounds on log(p/p0): how far the fit may move a parameter from its start.
+#: Samples per torque error of the errors-in-variables fit: the positions see a torque error
+#: through its double integral, so its variation within 5 ms moves them by ~0.1 of the encoder's
+#: rounding noise (Ts²/m·s_u·√(5³/12) at 1 kHz, 1 % of Fs, the paper's axis), and a block of 5
+#: makes a fifth of the variables and of the Jacobian's colours that one per sample would.
+TORQUE_BLOCK = 5
+#: Bound on each torque error ε = w/s_u of the errors-in-variables fit.
+EPS_BOUND = 10.0
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
 
@@ -152,13 +165,19 @@ def state_guess(log: Log, p: dict) -> np.ndarray:
 def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int = INTERVAL, h_max: float = H_FIT,
         max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
         states: list | None = None, damping: float = DAMPING, exact: bool = True,
-        homotopy: tuple = HOMOTOPY, optimise: bool = True) -> FitResult:
+        homotopy: tuple = HOMOTOPY, optimise: bool = True, torque_noise: float | None = None,
+        warm: np.ndarray | None = None) -> FitResult:
     """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
 
     ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
     ``optimise=False``: no Ipopt; the result is evaluated at the start, as if continuity were exact
     there (an identifiability study at a known truth: its intervals are the information's at the
     truth, status "evaluated").
+    ``torque_noise``: std s_u [N·m] of white noise between the logged and the applied torque (the
+    errors-in-variables model, module docstring); None: the log is the applied torque.
+    ``warm``: the decision vector of an earlier fit with the same logs, ``p0`` and ``interval``
+    (``jac["w"]``; its torque errors in that fit's units of s_u, rescaled by the caller; an
+    applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
     """
     t_wall = time.perf_counter()
     fixed = dict(fixed or {})
@@ -200,16 +219,29 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
 
     th = ca.MX.sym("theta", nf)
     Xs = ca.MX.sym("X", 3, K)
-    w = ca.vertcat(th, ca.vec(Xs))
+    n_res = int(mask.sum())
+    keep = np.flatnonzero(mask[0])
+    # Torque errors per block of TORQUE_BLOCK logged samples of one interval: block j's mean
+    # error is s_u·ε_j/√n_j (n_j its samples), ε_j ~ N(0, 1).
+    blk = keep // M * M + keep % M // TORQUE_BLOCK * TORQUE_BLOCK if torque_noise else keep[:0]
+    block_of = np.unique(blk, return_inverse=True)[1] if blk.size else blk
+    n_eps = int(block_of.max()) + 1 if block_of.size else 0
+    E = ca.MX.sym("eps", n_eps)
+    w = ca.vertcat(th, ca.vec(Xs), E)
     pvec = []
     for name in PARAM_NAMES:
         pvec.append(fixed[name] if name in fixed else p0[name] * ca.exp(th[free.index(name)]))
     P = ca.vertcat(*pvec)
     Xphys = Xs * ca.DM(scale) @ ca.DM.ones(1, K) if False else ca.diag(ca.DM(scale)) @ Xs
     Fm = F.map(K, "thread", threads) if threads > 1 else F.map(K)
-    Xend, Y = Fm(Xphys, ca.repmat(P, 1, K), ca.DM(U), ca.DM(Tsrow))
-    n_res = int(mask.sum())
-    keep = np.flatnonzero(mask[0])
+    if n_eps:
+        # the applied torque: logged minus its block's error at every logged sample (padding stays 0)
+        n_j = np.bincount(block_of, minlength=n_eps)
+        S = ca.DM.triplet(keep.tolist(), block_of.tolist(), ca.DM(1.0 / np.sqrt(n_j[block_of])), M * K, n_eps)
+        U_in = ca.DM(U) - float(torque_noise) * ca.mtimes(S, E).T
+    else:
+        U_in = ca.DM(U)
+    Xend, Y = Fm(Xphys, ca.repmat(P, 1, K), U_in, ca.DM(Tsrow))
     r = (Y[0, keep.tolist()].T - ca.DM(Ymeas[0, keep])) / sig_r
     c = 1.0 / math.sqrt(n_res)
     # Each defect priced as the position error it causes over one interval: δx itself, δv·M·Ts,
@@ -220,7 +252,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         g_cont = ca.vec(gc)
     else:
         g_cont = ca.MX(0, 1)
-    rs = c * r
+    rs = c * ca.vertcat(r, E)
     if "Fc" in free or "Fs" in free:       # Fs >= Fc, linear in θ
         g_ineq, lbi, ubi = ca.log(P[5]) - ca.log(P[4]), [0.0], [np.inf]
     else:
@@ -231,9 +263,14 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     vmax = 2.0 * max(np.max(np.abs(X0[1])), 0.1)
     node_lb = np.vstack([X0[0] - 0.1, np.full(K, -vmax), np.full(K, -2.0)])
     node_ub = np.vstack([X0[0] + 0.1, np.full(K, vmax), np.full(K, 2.0)])
-    lbx = np.r_[[-LOG_BOUND[k] for k in free], node_lb.T.ravel()]
-    ubx = np.r_[[LOG_BOUND[k] for k in free], node_ub.T.ravel()]
-    wk = np.r_[np.zeros(nf), X0.T.ravel()]
+    # |ε| <= EPS_BOUND: a trust region on the torque errors (a 10σ sample of 24,000 has p ~ 1e-19)
+    lbx = np.r_[[-LOG_BOUND[k] for k in free], node_lb.T.ravel(), np.full(n_eps, -EPS_BOUND)]
+    ubx = np.r_[[LOG_BOUND[k] for k in free], node_ub.T.ravel(), np.full(n_eps, EPS_BOUND)]
+    wk = np.r_[np.zeros(nf), X0.T.ravel(), np.zeros(n_eps)] if warm is None else np.asarray(warm, float).copy()
+    if warm is not None and wk.size == nf + 3 * K:        # an applied-torque fit's: no torque errors yet
+        wk = np.r_[wk, np.zeros(n_eps)]
+    if wk.shape != lbx.shape:
+        raise ValueError(f"warm start of {wk.size} values for {lbx.size} decision variables")
     W = ca.MX.sym("W")
     history = []
 
@@ -284,28 +321,32 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                 status = st["return_status"]
             break
         wk, status, final_W = wtry, st["return_status"], weight
-    for cap, extra in EXACT_ATTEMPTS if exact and optimise and final_W is not None else ():
+    # A warm start without a homotopy goes straight to the exact stage.
+    warm_exact = optimise and warm is not None and not homotopy
+    for cap, extra in EXACT_ATTEMPTS if exact and optimise and (final_W is not None or warm_exact) else ():
         wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
         if st["return_status"] in ok:
             wk, status, final_W = wtry, st["return_status"], math.inf
             break
+        status = status or st["return_status"]
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
     if final_W is None:
         raise FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
                        f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history}); "
-                       f"failed in the penalised-continuity stage (weight {history[-1]['W'] if history else None}) "
-                       f"from the start {_fmt_params(p0)}; {FIT_HELP}",
+                       + ("failed in the exact-continuity stage from the warm start " if warm_exact else
+                          f"failed in the penalised-continuity stage (weight {history[-1]['W'] if history else None}) ")
+                       + f"from the start {_fmt_params(p0)}; {FIT_HELP}",
                        status=status, iterations=iters)
     wopt = sol_w
     popt = dict(p0)
     for i, name in enumerate(free):
         popt[name] = p0[name] * math.exp(wopt[i])
     popt.update(fixed)
-    jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r])
-    Jr, Jg, rv = jf(wopt)
+    jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r, g_cont])
+    Jr, Jg, rv, gv = jf(wopt)
     rv = np.asarray(rv).ravel() * sig_r
-    Xo = wopt[nf:].reshape(K, 3).T * scale[:, None]
+    Xo = wopt[nf:nf + 3 * K].reshape(K, 3).T * scale[:, None]
     residuals, starts, pos = [], [], 0
     for lg, f0 in zip(logs, first):
         N = len(lg.t)
@@ -314,7 +355,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         pos += N
     # Derivatives with respect to θ = log(p/p0) and to the physical node states.
     jac = {"Jr": Jr.sparse() if hasattr(Jr, "sparse") else Jr, "Jg": Jg, "nf": nf, "K": K, "first": first,
-           "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel()}
+           "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel(),
+           "n_eps": n_eps, "s_u": torque_noise, "eps": np.asarray(wopt[nf + 3 * K:], float), "w": np.asarray(wopt),
+           "g": np.asarray(gv).ravel()}
     jac["stages"] = history
     jac["W"] = final_W
     continuity = "exact" if math.isinf(final_W) else "penalised"

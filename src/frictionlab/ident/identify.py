@@ -12,19 +12,31 @@ from .fit import FitError, fit, simulate_log
 from .initial import initial_estimates
 from .logs import UNIT_FACTOR, Log, check_sample_rates, check_torque_magnitudes, check_torque_sign, check_torque_unit
 from .params import PARAM_NAMES, check_fix_physical
+from .torque_noise import fit_measured
 from .uncertainty import PINNED_BY, passivity, uncertainty
 
 PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooting stage did not converge, so the "
                   "estimates carry the penalty's bias and the intervals do not include it (docs/calibrate.md)")
+MEASURED_FAILED_NOTE = ("the measured-torque (errors-in-variables) fit did not converge; the estimate is the "
+                        "applied-torque model's, which replays the sensor noise as a disturbance (biased, its intervals "
+                        "without the noise: docs/calibrate.md)")
+#: What the logged torque is: "applied" (the torque the axis got; noise in it moves the axis) or
+#: "measured" (a current measurement: the applied torque plus white sensor noise, estimated).
+TORQUE_NOISE = ("applied", "measured")
 
 
 def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] | None = None,
-             m_ref: float | None = None, fit_options: dict | None = None, start: tuple | None = None) -> dict:
+             m_ref: float | None = None, fit_options: dict | None = None, start: tuple | None = None,
+             torque_noise: str = "applied") -> dict:
     """Estimate PARAM_NAMES from ``logs``; returns the ``--json`` object plus "notes", "checks",
     "weak", "initial" and "stages". ``m_ref``: a reference inertia [kg·m²] for the torque-unit check
     (the fixed m if given). ``start``: (parameters, per-log 3×N states) replacing the two-step
-    initial values and the data's state guesses (an identifiability study at a known truth)."""
+    initial values and the data's state guesses (an identifiability study at a known truth).
+    ``torque_noise``: one of TORQUE_NOISE; "measured" fits the errors-in-variables model and
+    estimates the sensor noise's std (docs/calibrate.md, "Torque measurement noise")."""
     t0 = time.perf_counter()
+    if torque_noise not in TORQUE_NOISE:
+        raise ConfigError(f"torque_noise: {torque_noise!r} is not one of {', '.join(TORQUE_NOISE)}")
     fixed = dict(fixed or {})
     if not logs:
         raise ConfigError("identify needs at least one log")
@@ -59,7 +71,8 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
                            u_max=max(float(np.max(np.abs(lg.u))) for lg in logs))
     checks = data_checks(logs, p0, evidence)
     try:
-        res = fit(logs, p0, fixed=fixed, states=states, **(fit_options or {}))
+        fitter = fit_measured if torque_noise == "measured" else fit
+        res = fitter(logs, p0, fixed=fixed, states=states, **(fit_options or {}))
     except FitError as exc:
         raise ConfigError(str(exc)) from None
     unc = uncertainty(res)
@@ -97,6 +110,13 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     out["stages"] = res.jac.get("stages", [])
     out["s_rad"] = unc["s_rad"]
     out["fit_wall_s"] = res.wall_s
+    vc = res.jac.get("vce")
+    if res.jac.get("torque_noise_failed"):
+        notes.append(f"{MEASURED_FAILED_NOTE}: {res.jac['torque_noise_failed']}")
+    out["torque_noise"] = {"model": torque_noise, "std_Nm": vc["s_u"] if vc else None,
+                           "redundancy": vc["redundancy"] if vc else None,
+                           "fits": res.jac.get("torque_noise_fits", []),
+                           "converged": torque_noise == "applied" or bool(vc)}
     out["_full"] = {"estimate": {k: {**unc["params"][k]} for k in PARAM_NAMES}}
     if not all(math.isfinite(params[k]["estimate"]) for k in PARAM_NAMES):
         raise ConfigError("identify: the fit returned a non-finite estimate")

@@ -67,8 +67,8 @@ def reduced_jacobian(res: FitResult) -> tuple[np.ndarray, int]:
     return J_ind + Jr[:, dep] @ S, nf
 
 
-def _theta_block_of_inverse(A, nf: int) -> np.ndarray:
-    """The leading nf×nf block of A⁻¹ (A sparse, square, symmetric), symmetrised.
+def solver(A):
+    """X = A⁻¹B for a sparse, square, symmetric A, as a function of B (2-D).
 
     A is equilibrated (rows and columns by √ of their largest entry) before the LU, and the
     solve refined twice: the parameter variances span ten decades (Fc to σ1), and the smallest
@@ -77,13 +77,45 @@ def _theta_block_of_inverse(A, nf: int) -> np.ndarray:
     d = np.where(d > 0, d, 1.0)
     D = sp.diags(1.0 / d)
     lu = spla.splu((D @ A @ D).tocsc())
+
+    def solve(B):
+        X = D @ lu.solve(D @ B)
+        for _ in range(2):
+            X = X + D @ lu.solve(D @ (B - A @ X))
+        return X
+    return solve
+
+
+def _theta_block_of_inverse(A, nf: int) -> np.ndarray:
+    """The leading nf×nf block of A⁻¹ (A sparse, square, symmetric), symmetrised."""
     E = np.zeros((A.shape[0], nf))
     E[np.arange(nf), np.arange(nf)] = 1.0
-    X = D @ lu.solve(D @ E)
-    for _ in range(2):
-        X = X + D @ lu.solve(D @ (E - A @ X))
-    C = X[:nf, :]
+    C = solver(A)(E)[:nf, :]
     return 0.5 * (C + C.T)
+
+
+def normal_matrix(res: FitResult, a_r: float = 1.0, a_e: float = 1.0):
+    """The linearised least squares' matrix over every decision variable: the KKT matrix
+    [[H, Gᵀ], [G, 0]] (exact continuity) or H + W·GᵀG (penalised, weight W), with
+    H = a_r·JᵀJ + a_e·I on the torque errors ε of the errors-in-variables fit (none otherwise):
+    a_r, a_e are the inverse variances of the position residuals and of ε relative to the fit's.
+    Both add 1e-12 of the largest diagonal entry, so an unobservable direction gets a huge, not
+    a singular, variance (and is flagged)."""
+    j = res.jac
+    W = j.get("W")
+    Jr, Jg = _sparse(j["Jr"]), _sparse(j["Jg"])
+    n_e, nw = j.get("n_eps", 0), Jr.shape[1]
+    H = a_r * (Jr.T @ Jr)
+    if W is not None and math.isfinite(W):
+        H = H + W * (Jg.T @ Jg)
+    # the ridge from the data's information: a near-zero sensor noise (a_e huge) must not set it
+    H = H + 1e-12 * float(H.diagonal().max()) * sp.identity(nw)
+    if n_e:
+        H = H + sp.diags(np.r_[np.zeros(nw - n_e), np.full(n_e, a_e)])
+    H = H.tocsc()
+    if (W is None or not math.isfinite(W)) and Jg.shape[0]:
+        return sp.bmat([[H, Jg.T], [Jg, None]], format="csc")
+    return H
 
 
 def theta_covariance(res: FitResult) -> tuple[np.ndarray, int, int]:
@@ -92,22 +124,14 @@ def theta_covariance(res: FitResult) -> tuple[np.ndarray, int, int]:
 
     Exact continuity: the parameter block of the KKT inverse (module docstring). Penalised
     continuity (weight W): the parameter block of the inverse of [J_r; √W·J_g]ᵀ[J_r; √W·J_g].
-    Both add 1e-12 of the largest diagonal entry to JᵀJ, so an unobservable direction gets a
-    huge, not a singular, variance (and is flagged).
+    The errors-in-variables fit adds its torque errors' prior, weighted by the variance
+    components of ``torque_noise.variance_components`` (``jac["vce"]``) where present.
     """
     j = res.jac
     nf, n_logs = j["nf"], len(j["first"])
-    W = j.get("W")
-    Jr, Jg = _sparse(j["Jr"]), _sparse(j["Jg"])
-    if W is None or not math.isfinite(W):
-        H = (Jr.T @ Jr).tocsc()
-        H = H + 1e-12 * float(H.diagonal().max()) * sp.identity(H.shape[0], format="csc")
-        A = sp.bmat([[H, Jg.T], [Jg, None]], format="csc") if Jg.shape[0] else H
-    else:
-        Ja = sp.vstack([Jr, math.sqrt(W) * Jg]).tocsc()
-        A = (Ja.T @ Ja).tocsc()
-        A = A + 1e-12 * float(A.diagonal().max()) * sp.identity(A.shape[0], format="csc")
-    return _theta_block_of_inverse(A, nf), Jr.shape[0], nf + 3 * n_logs
+    vc = j.get("vce") or {}
+    A = normal_matrix(res, vc.get("a_r", 1.0), vc.get("a_e", 1.0))
+    return _theta_block_of_inverse(A, nf), _sparse(j["Jr"]).shape[0], nf + 3 * n_logs
 
 
 def uncertainty(res: FitResult, *, level: float = 0.95) -> dict:
@@ -115,8 +139,15 @@ def uncertainty(res: FitResult, *, level: float = 0.95) -> dict:
     Cth, n, p = theta_covariance(res)
     nf = Cth.shape[0]
     r = np.concatenate(res.residuals) / res.jac["sig_r"]
-    dof = max(n - p, 1)
-    s2 = float(r @ r / dof)
+    vc = res.jac.get("vce")
+    if vc:
+        # two variance components, both estimated; Cth is already weighted by them
+        dof = max(int(round(n - p - vc["redundancy"])), 1)
+        s2 = 1.0 / vc["a_r"]
+        Cth = Cth / s2
+    else:
+        dof = max(n - p, 1)
+        s2 = float(r @ r / dof)
     # Eigen-decomposition of the covariance (the inverse information's): a direction of huge
     # variance is a weakly observed one; round-off below zero is a zero variance.
     mu, V = np.linalg.eigh(Cth) if nf else (np.zeros(0), np.zeros((0, 0)))
