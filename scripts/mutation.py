@@ -86,7 +86,7 @@ PACKAGES = {
                "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py"]),
     "ident": (["src/frictionlab/ident/*"],
               ["tests/test_ident.py", "tests/test_ident_logs.py", "tests/test_ident_generator.py",
-               "tests/test_ident_pipeline.py", "tests/test_caught_mutations.py"]),
+               "tests/test_ident_pipeline.py", "tests/test_ident_torque_noise.py", "tests/test_caught_mutations.py"]),
     "tuning": (["src/frictionlab/tuning/*"],
                ["tests/test_tune.py", "tests/test_tune_noise.py", "tests/test_tune_outcome.py",
                 "tests/test_caught_mutations.py"]),

@@ -18,10 +18,10 @@ Fs >= Fc as a linear constraint in θ. Ipopt gets a Gauss-Newton Hessian JᵀJ o
 output-error least squares converge in few iterations when the residuals are small.
 
 Measured torque (``torque_noise = s_u``): the logged torque is the applied one plus white noise
-of std s_u, an errors-in-variables model. The applied torque u_log − s_u·ε is then unknown; each
-sample's ε is a decision variable priced as a residual of unit variance (c·ε beside c·r), so the
-continuity stays exact and the noise the log does not show is estimated, not replayed as a
-disturbance. s_u itself comes from ``torque_noise.py`` (variance components).
+of std s_u, an errors-in-variables model. The applied torque u_log − s_u·ε/√n is then unknown
+(one ε per block of n = TORQUE_BLOCK samples); each ε is a decision variable priced as a residual
+of unit variance (c·ε beside c·r), so the continuity stays exact and the noise the log does not
+show is estimated, not replayed as a disturbance. s_u itself comes from ``torque_noise.py`` (variance components).
 """
 
 import math
@@ -59,7 +59,6 @@ HOMOTOPY = (1.0,)
 #: shrinks continuity rows whose derivatives reach 1e5, and so its view of their violation)
 #: converged on 4 of the 8 paper-axis Monte Carlo data sets where the first failed.
 EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
-#: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 #: Samples per torque error of the errors-in-variables fit: the positions see a torque error
 #: through its double integral, so its variation within 5 ms moves them by ~0.1 of the encoder's
 #: rounding noise (Ts²/m·s_u·√(5³/12) at 1 kHz, 1 % of Fs, the paper's axis), and a block of 5
@@ -67,6 +66,7 @@ EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
 TORQUE_BLOCK = 5
 #: Bound on each torque error ε = w/s_u of the errors-in-variables fit.
 EPS_BOUND = 10.0
+#: Bounds on log(p/p0): how far the fit may move a parameter from its start.
 LOG_BOUND = {"m": math.log(10), "sigma0": math.log(100), "sigma1": math.log(1e4), "sigma2": math.log(1e4),
              "Fc": math.log(10), "Fs": math.log(10), "vs": math.log(100)}
 

@@ -116,7 +116,7 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     out["torque_noise"] = {"model": torque_noise, "std_Nm": vc["s_u"] if vc else None,
                            "redundancy": vc["redundancy"] if vc else None,
                            "fits": res.jac.get("torque_noise_fits", []),
-                           "converged": torque_noise == "applied" or bool(vc)}
+                           "converged": None if torque_noise == "applied" else bool(vc)}
     out["_full"] = {"estimate": {k: {**unc["params"][k]} for k in PARAM_NAMES}}
     if not all(math.isfinite(params[k]["estimate"]) for k in PARAM_NAMES):
         raise ConfigError("identify: the fit returned a non-finite estimate")

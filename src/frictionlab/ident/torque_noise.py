@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .fit import FitError, FitResult, fit
+from .fit import EPS_BOUND, FitError, FitResult, fit
 from .logs import Log
 from .uncertainty import _sparse, normal_matrix, solver
 
@@ -122,11 +122,15 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
             break
         warm = res.jac["w"].copy()
         n_e = res.jac["n_eps"]
-        warm[warm.size - n_e:] = np.clip(warm[warm.size - n_e:] * s_u / vc["s_u"], -9.0, 9.0)
+        # the same applied torques at the new s_u, inside the bounds
+        warm[warm.size - n_e:] = np.clip(warm[warm.size - n_e:] * s_u / vc["s_u"], -0.9 * EPS_BOUND, 0.9 * EPS_BOUND)
+        try:
+            refit = fit(logs, p0, torque_noise=vc["s_u"], warm=warm, homotopy=(), **fit_kw)
+        except FitError:
+            break           # the last converged fit stands, with its variance components
         s_u = vc["s_u"]
-        prev = res.iterations
-        res = fit(logs, p0, torque_noise=s_u, warm=warm, homotopy=(), **fit_kw)
-        res.iterations += prev
+        refit.iterations += res.iterations
+        res = refit
     res.jac["vce"] = vc
     res.jac["torque_noise_fits"] = history
     return res
