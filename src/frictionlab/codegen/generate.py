@@ -13,12 +13,13 @@ import casadi as ca
 
 from .. import __version__
 from ..compiled import STALE_S
-from ..controllers.pd import control_function
+from ..controllers.pd import PD, control_function
 from ..errors import ConfigError
 from ..files import remove_stale
 from ..loop.closed import closed_loop_model
 from ..model.plant import plant_function
-from ..observers.eso import eso_function
+from ..observers.eso import ESO, eso_function
+from ..observers.true_states import TrueStates
 from ..sampled.discrete import check_discrete_stability, check_ts, observer_step_function
 from ..sampled.loop import sample_step_function
 from ..sampled.parametric import check_sampled_kinds
@@ -26,6 +27,8 @@ from ..scenario import Scenario
 from . import templates
 from .falc import check_fal, check_real, fal_header, gain_code, lit, specialised_exponents
 from .kernels import control_kernel, generate_kernels, observer_kernel
+from .kind_templates import check_code, client, header, readme, source
+from .kinds import KindLayout, kernel_functions, law_owner, layout, sign_rules
 
 API_VERSION = 1
 DEFAULT_TS = 1e-4   # 10 kHz when the scenario has no [sampling] section
@@ -37,15 +40,45 @@ def c_prefix(name: str) -> str:
     return p if not p[0].isdigit() else f"fl_{p}"
 
 
-def observer_cases(sc: Scenario) -> list:
-    """The scenario's cases that have an observer (the C API is observer-based). The C kernels
-    are the ESO's and the PD/NPD's so far: a case with another kind is refused."""
-    for c in sc.cases:
-        check_sampled_kinds(c, what="codegen")
-    cases = [c for c in sc.cases if c.observer is not None]
-    if not cases:
-        raise ConfigError(f"scenario {sc.name!r}: codegen needs at least one case with an observer")
-    return cases
+def _eso_pd(case) -> bool:
+    """The ESO with the PD/NPD law: the hand-written API of ``templates.py``."""
+    return isinstance(case.observer, ESO) and law_owner(type(case.controller)) is PD
+
+
+def _kinds_key(case) -> tuple:
+    return type(case.observer), law_owner(type(case.controller))
+
+
+def _kinds_label(case) -> str:
+    return f"({'none' if case.observer is None else case.observer.label}, {case.controller.label})"
+
+
+def codegen_cases(sc: Scenario, default_case: str | None) -> tuple[list, str, KindLayout | None]:
+    """(the cases the folder holds, the default case, the kinds' C layout or None for the ESO with
+    PD/NPD). The cases with an observer (all cases when none has one); one folder holds one
+    observer kind and one controller law, so a scenario mixing kinds needs ``default_case``,
+    whose kinds' cases are then generated."""
+    pool = [c for c in sc.cases if c.observer is not None] or list(sc.cases)
+    names = [c.name for c in pool]
+    what = "cases with an observer" if pool[0].observer is not None else "cases"
+    if default_case is not None and default_case not in names:
+        raise ConfigError(f"codegen --case = {default_case!r} is invalid: must be one of {names} ({what})")
+    groups = {}
+    for c in pool:
+        groups.setdefault(_kinds_key(c), []).append(c)
+    if default_case is None:
+        if len(groups) > 1:
+            listing = "; ".join(f"{_kinds_label(g[0])}: {', '.join(c.name for c in g)}" for g in groups.values())
+            raise ConfigError(f"scenario {sc.name!r}: codegen writes one observer kind and one controller kind per "
+                              f"folder, and its cases use several ({listing}); pass --case NAME to generate the "
+                              f"kinds of case NAME and the cases that share them")
+        cases = pool
+        default_case = next((c.name for c in cases if c.rejection), names[0])
+    else:
+        cases = groups[_kinds_key(sc.case(default_case))]
+    if all(_eso_pd(c) for c in cases):
+        return cases, default_case, None
+    return cases, default_case, layout(cases[0].observer, cases[0].controller)
 
 
 def default_params(sc: Scenario, case, Ts: float) -> tuple[list[float], list[float]]:
@@ -80,12 +113,10 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
         raise ConfigError(f"codegen --prefix = {P!r} is invalid: must be a C identifier")
     check_real(real)
     check_fal(fal)
-    cases = observer_cases(sc)
+    cases, default_case, lay = codegen_cases(sc, default_case)
+    if lay is not None:
+        return _generate_kinds(sc, out, P, cases, default_case, lay, Ts, real, fal)
     names = [c.name for c in cases]
-    if default_case is None:
-        default_case = next((c.name for c in cases if c.controller.rejection), names[0])
-    if default_case not in names:
-        raise ConfigError(f"codegen --case = {default_case!r} is invalid: must be one of {names} (cases with an observer)")
     for c in cases:
         check_discrete_stability(c.observer, Ts, "euler")
 
@@ -107,7 +138,8 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
                 "case_list": ", ".join(names), "real": real, "f": "f" if real == "float" else "", "fal": fal,
                 "huge": "HUGE_VALF" if real == "float" else "HUGE_VAL", "fal_note": note,
                 "obs_gain": gain_code(P, real, "g", "e", "o->a", "o->eps", obs_a),
-                "ctl_gain": gain_code(P, real, "g", "e", "c->a", "c->eps", ctl_a)}
+                "ctl_gain": gain_code(P, real, "g", "e", "c->a", "c->eps", ctl_a),
+                "objs": f"{P}.o", "deps": f"{P}.h {P}_fal.h {P}_kernels.h", "bench_signals": "", "bench_out": ""}
         casadi_files = export_casadi(sc, stage / "casadi", P, Ts)
         subs["casadi_list"] = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
         (stage / f"{P}_fal.h").write_text(fal_header(P, real))
@@ -120,9 +152,75 @@ def generate(sc: Scenario, out: Path, *, force: bool = False, prefix: str | None
             "default_case": default_case, "Ts": Ts, "real": real, "fal": fal, "specialised": spec}
 
 
-def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float) -> dict:
+def _generate_kinds(sc, out: Path, P: str, cases: list, default_case: str, lay: KindLayout, Ts: float,
+                    real: str, fal: str) -> dict:
+    """``generate`` for any kind pair but the ESO with PD/NPD: the API over the kinds' CasADi kernels."""
+    if real != "double":
+        raise ConfigError(f"codegen --real = {real!r} is invalid for observer kind {lay.obs_label!r} with controller "
+                          f"kind {lay.ctl_label!r}: their C is CasADi-generated in double (float is the ESO/PD API's)")
+    for c in cases:
+        for role, kind in (("observer", c.observer or TrueStates()), ("controller", c.controller)):
+            why = kind.stability(Ts) if hasattr(kind, "stability") else None
+            if why is not None:
+                raise ConfigError(f"case {c.name!r}: codegen at Ts = {Ts:g} s: {role} {kind.label!r} is unstable: {why}")
+    k = kernel_functions(P, lay, Ts)
+    obs0 = lay.observer or TrueStates()
+    obs_rules, ctl_rules = sign_rules(obs0), sign_rules(lay.controller)
+    n_margins = k["check"].size1_out(0) if k["check"] is not None else 0
+    shown = lambda rules: ", ".join(f"{n} {r.replace('0', ' 0')}" for n, r in rules.items() if r != "flag")
+    flags = [n for n, r in ctl_rules.items() if r == "flag"]
+    checks = (f"\n *   every field finite (u_max may be HUGE_VAL), Ts > 0, u_max > 0"
+              + (f";\n *   observer: {shown(obs_rules)}" if shown(obs_rules) else "")
+              + (f";\n *   controller: {shown(ctl_rules)}" if shown(ctl_rules) else "")
+              + (f";\n *   flags 0 or 1: {', '.join(flags)}" if flags else "")
+              + (";\n *   the observer's Euler step linearised at rest has every eigenvalue inside the unit\n"
+                 " *   circle at p.observer.Ts (Jury's criterion), else " + f"{P.upper()}_CHECK_UNSTABLE."
+                 if n_margins else
+                 ".\n *   The observer's stability at Ts is not checked here (checked at generation by the kind's\n"
+                 " *   stability(Ts) with the defaults)."))
+    init_doc = ("Observer state at rest at position y0 (its linearisation's rest state), controller states 0,\n"
+                " * estimates (y0, 0, 0)." if k["init_follows"] else
+                "Every observer and controller state 0 (the frictionlab loops' start), estimates (y0, 0, 0).")
+    rows = []
+    for c in cases:
+        o = c.observer or TrueStates()
+        po = ", ".join(lit(v, real) for v in [*o.vector(), Ts])
+        pc = ", ".join(lit(v, real) for v in [*c.controller.vector(), sc.actuator.u_max])
+        rows.append(f'  {{"{c.name}", {{{{{po}}}, {{{pc}}}}}}}')
+    names = [c.name for c in cases]
+    cols = "t,y,u,xr,vr,ar" + (",v" if "v" in lay.signals else "")
+    with _staging(out) as stage:
+        funcs = [k["observer"], k["control"], k["init"]] + ([k["check"]] if k["check"] is not None else [])
+        kc, kh, _ = generate_kernels(P, stage, funcs)
+        casadi_files = export_casadi(sc, stage / "casadi", P, Ts,
+                                     {"observer": k["observer"], "control": k["control"], "init": k["init"]})
+        casadi_list = "\n".join(f"- `casadi/{name}`: {what}" for name, what in casadi_files.items())
+        texts = {
+            f"{P}.h": header(P, lay, version=__version__, scenario=sc.name, api_version=API_VERSION,
+                             default_case=default_case, checks=checks, init_doc=init_doc),
+            f"{P}.c": source(P, lay, cases=",\n".join(rows), name_len=max(map(len, names)) + 1,
+                             default_case=default_case, checks=check_code(P, lay, obs_rules, ctl_rules, n_margins)),
+            "example_client.c": client(P, lay, default_case),
+            "bench.c": templates.BENCH.substitute(P=P, real="double", fal="kernels", default_case=default_case,
+                                                  bench_signals=", 0.1" * len(lay.signals), bench_out=", &s"),
+            "Makefile": templates.MAKEFILE.substitute(
+                P=P, real="double", fal_note=f"kinds {lay.obs_label}/{lay.ctl_label}: the CasADi kernels",
+                scenario=sc.name, objs=f"{P}.o {P}_kernels.o", deps=f"{P}.h {P}_kernels.h"),
+            "README.md": readme(P, lay, scenario=sc.name, version=__version__, default_case=default_case,
+                                case_list=", ".join(names), casadi_list=casadi_list, cols=cols)}
+        for name, text in texts.items():
+            (stage / name).write_text(text)
+        _install(stage, out)
+    return {"prefix": P, "files": sorted([kc, kh, *texts]), "casadi": sorted(casadi_files),
+            "default_case": default_case, "Ts": Ts, "real": real, "fal": fal, "specialised": [],
+            "observer_kind": lay.obs_label, "controller_kind": lay.ctl_label}
+
+
+def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float, kernels: dict | None = None) -> dict:
     """Serialise the model, the observers, the controller and each case's closed loop (continuous
-    and one sample at Ts) with ``casadi.Function.save``; return {file: description}."""
+    and, where the sampled loop runs the case's kinds, one sample at Ts) with
+    ``casadi.Function.save``; return {file: description}. kernels: {role: Function} of a kind
+    pair's C kernels (``codegen.kinds``) instead of the ESO's and the PD/NPD's."""
     folder.mkdir(parents=True, exist_ok=True)
     made = {}
 
@@ -131,19 +229,25 @@ def export_casadi(sc: Scenario, folder: Path, P: str, Ts: float) -> dict:
         made[name] = what
 
     save(plant_function(sc.plant), "plant.casadi", "plant(t, x, u) -> (xdot, F), x = (x, v, z)")
-    save(eso_function(), "eso.casadi", "continuous observer eso(xhat, y, u, p) -> xhat_dot")
-    for disc in ("euler", "zoh"):
-        save(observer_step_function(disc), f"observer_step_{disc}.casadi",
-             f"one {disc} observer sample observer_step(xhat, y, u, p) -> xhat_next")
-    save(control_function(), "control.casadi", "control(ref, est, p) -> u (unsaturated)")
-    save(observer_kernel(P), "observer_kernel.casadi", "the function generated as C observer kernel")
-    save(control_kernel(P), "control_kernel.casadi", "the function generated as C control kernel")
+    if kernels is None:
+        save(eso_function(), "eso.casadi", "continuous observer eso(xhat, y, u, p) -> xhat_dot")
+        for disc in ("euler", "zoh"):
+            save(observer_step_function(disc), f"observer_step_{disc}.casadi",
+                 f"one {disc} observer sample observer_step(xhat, y, u, p) -> xhat_next")
+        save(control_function(), "control.casadi", "control(ref, est, p) -> u (unsaturated)")
+        kernels = {"observer": observer_kernel(P), "control": control_kernel(P)}
+    for role, f in kernels.items():
+        save(f, f"{role}_kernel.casadi", f"the function generated as C {role} kernel")
     for case in sc.cases:
         t, X, xdot, quad, outputs, _ = closed_loop_model(sc.plant, sc.reference, case, sc.actuator)
         f = ca.Function(f"closed_loop_{case.name}", [t, X], [xdot, quad, outputs], ["t", "X"], ["Xdot", "quad", "outputs"])
         save(f, f"closed_loop_{case.name}.casadi",
              f"case {case.name}: continuous closed loop (t, X) -> (Xdot, quad = (e^2, u^2), outputs)")
         s = sc.sampling
+        try:
+            check_sampled_kinds(case)
+        except ConfigError:
+            continue            # the sampled loop does not run this case's kinds (yet)
         step = sample_step_function(sc.plant, sc.reference, case, Ts=Ts,
                                     discretisation=s.discretisation if s is not None and case.observer is not None
                                     and (case.observer.linear or s.discretisation == "euler") else "euler",

@@ -54,14 +54,15 @@ def silence_unused_parameters(source: str) -> str:
     return _DEF.sub(fix, source)
 
 
-def generate_kernels(prefix: str, folder) -> tuple[str, str, dict]:
-    """Write ``<prefix>_kernels.c/.h`` into ``folder``; return their names and the work sizes."""
-    obs, ctl = observer_kernel(prefix), control_kernel(prefix)
+def generate_kernels(prefix: str, folder, functions=None) -> tuple[str, str, dict]:
+    """Write ``<prefix>_kernels.c/.h`` into ``folder`` with ``functions`` (default: the ESO's and the
+    PD/NPD's kernels); return their names and the work sizes of the first two."""
+    obs, ctl = functions[:2] if functions else (observer_kernel(prefix), control_kernel(prefix))
     name = f"{prefix}_kernels"
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long",
                                          "prefix": f"{prefix}_", "indent": 2, "verbose": False})
-    cg.add(obs)
-    cg.add(ctl)
+    for f in functions or (obs, ctl):
+        cg.add(f)
     cg.generate(str(folder) + "/")
     cpath = folder / f"{name}.c"
     cpath.write_text(silence_unused_parameters(cpath.read_text()))

@@ -312,7 +312,7 @@ int main(int argc, char **argv) {
     t0 = cpu_s();
     for (i = b * m; i < (b + 1) * m; ++i) {
       ${real} y = (${real})(1e-3 * (double)(i & 1023));
-      ${P}_step(&s, &p, y, (${real})1e-3 * s.xhat, &s);
+      ${P}_step(&s, &p, y, (${real})1e-3 * s.xhat${bench_signals}, &s);
     }
     t = cpu_s() - t0;
     obs_sum += t;
@@ -322,7 +322,7 @@ int main(int argc, char **argv) {
     t0 = cpu_s();
     for (i = b * m; i < (b + 1) * m; ++i) {
       s.xhat = (${real})(1e-3 * (double)(i & 1023)) + (${real})1e-9 * u;
-      u = ${P}_control(&s, &p, (${real})0.5, (${real})0.1, 0);
+      u = ${P}_control(&s, &p, (${real})0.5, (${real})0.1, 0${bench_out});
       acc += (double)u;
     }
     t = cpu_s() - t0;
@@ -350,7 +350,7 @@ endif
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -Wfloat-conversion
 LDLIBS = -lm
 
-OBJS = $P.o
+OBJS = $objs
 
 all: example_client bench
 
@@ -365,7 +365,7 @@ shared: lib${P}_kernels.so
 lib${P}_kernels.so: ${P}_kernels.c ${P}_kernels.h
 \t$$(CC) $$(CFLAGS) -fPIC -shared -o $$@ ${P}_kernels.c $$(LDLIBS)
 
-%.o: %.c $P.h ${P}_fal.h ${P}_kernels.h
+%.o: %.c $deps
 \t$$(CC) $$(CFLAGS) -c -o $$@ $$<
 
 clean:

@@ -27,8 +27,10 @@ def run(args):
     info = generate(sc, args.out, force=args.force, prefix=args.prefix, default_case=args.case, Ts=args.Ts,
                     real=args.real, fal=args.fal)
     spec = ", ".join("1" if a == 1 else "1/3" for a in info["specialised"]) or "none"
+    what = (f"observer kind {info['observer_kind']}, controller kind {info['controller_kind']} (CasADi kernels)"
+            if "observer_kind" in info else f"fal {info['fal']} (pow-free for a = {spec})")
     print(f"wrote {args.out}: prefix {info['prefix']}, default case {info['default_case']}, Ts = {info['Ts']:g} s, "
-          f"{info['real']}, fal {info['fal']} (pow-free for a = {spec})")
+          f"{info['real']}, {what}")
     for name in info["files"]:
         print(f"  {name}")
     for name in info["casadi"]:
