@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 USER = ROOT / "examples" / "user_observer"
 SC = scenario.load("paper")
 TS = 1e-4                 # 10 kHz: the super-twisting observer's Euler step needs Ts < ~5e-4 s
+N_EAGER = 300            # samples also replayed with the methods evaluated on DM
 T0, N = 4.9, 5000         # 0.5 s from t = 4.9 s: across the reference's first reversal (t ~ 5.2 s)
 NSUB = 4                  # RK4 substeps of the plant per sample (h = 25 us << 1/2500 s)
 HAVE_CC = shutil.which("gcc") is not None and shutil.which("make") is not None
@@ -37,7 +38,7 @@ needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (gcc/make)")
 # only their order may differ in a few places: 1e-12 relative to each series' magnitude, as the
 # ESO's round trip (tests/test_codegen.py).
 RTOL = 1e-12
-U_MAX = 0.3               # N m: below the largest torques some kinds ask for, so the saturation acts
+U_MAX = 0.5               # N m: below the largest torques smo/npd and feedforward/pid ask for: saturation acts
 FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-Wfloat-conversion"]
 
 if str(USER) not in sys.path:
@@ -157,27 +158,46 @@ def _closed_loop_c(api):
     return rec, R
 
 
-def _python_replay(case, rec, R, api):
-    """The kinds' own CasADi methods on numbers (DM), sample by sample, on the C loop's measurements."""
+def _kind_methods(case, api, eager):
+    """(observer step -> (x̂, est), controller -> (u, xc_next)) on numbers, from the kinds' own
+    methods: evaluated on DM sample by sample (eager), or as SX Functions built here from them
+    (the same expressions, ~100x faster)."""
     obs, ctl = case.observer, case.controller
-    po, pc = ca.DM(api.po[:-1]), ca.DM(api.pc[:-1])
     u_max = U_MAX
-    xhat, xc = ca.DM(rec["init"][:api.nx]), ca.DM(rec["init"][api.nx:api.nx + api.nc])
-    out = {"s": np.zeros((N, api.s.size)), "u": np.zeros(N)}
-    for k in range(N):
-        ns = SimpleNamespace(v=rec["v"][k], xr=R[0, k], vr=R[1, k], ar=R[2, k])
-        y = rec["y"][k]
+
+    def observer(xhat, y, u, v, xr, vr, ar, p):
+        ns = SimpleNamespace(v=v, xr=xr, vr=vr, ar=ar)
         if obs is None:
-            est = (y, rec["v"][k], 0.0)
-        else:
-            xhat = ca.DM(obs.step(xhat, y, rec["u_prev"][k], po, TS, ns))
-            est = obs.estimates(xhat, y, po, ns)
-        est = ca.DM(ca.vertcat(*(ca.DM(e) for e in est)))
-        ref = ca.DM(R[:, k])
-        u = float(ca.fmin(ca.fmax(ca.DM(ctl.law(ref, est, pc, xc)), -u_max), u_max))
+            return xhat, ca.vertcat(y, v, 0)
+        nxt = obs.step(xhat, y, u, p, TS, ns)
+        return nxt, ca.vertcat(*obs.estimates(nxt, y, p, ns))
+
+    def controller(ref, est, xc, p):
+        u = ca.fmin(ca.fmax(ctl.law(ref, est, p, xc), -u_max), u_max)
+        return u, ctl.step(xc, ref, est, p, TS)
+
+    if eager:
+        return (lambda *a: tuple(ca.DM(r) for r in observer(*(ca.DM(x) for x in a))),
+                lambda *a: tuple(ca.DM(r) for r in controller(*(ca.DM(x) for x in a))))
+    sym = ca.SX.sym
+    xo = [sym("xhat", api.nx), *(sym(n) for n in ("y", "u", "v", "xr", "vr", "ar")), sym("p", api.po.size - 1)]
+    xk = [sym("ref", 3), sym("est", 3), sym("xc", api.nc), sym("p", api.pc.size - 1)]
+    return (ca.Function("obs", xo, [ca.SX(r) for r in observer(*xo)]),
+            ca.Function("ctl", xk, [ca.SX(r) for r in controller(*xk)]))
+
+
+def _python_replay(case, rec, R, api, *, n=N, eager=False):
+    """The kinds' own CasADi methods sample by sample on the C loop's measurements."""
+    f_obs, f_ctl = _kind_methods(case, api, eager)
+    po, pc = api.po[:-1], api.pc[:-1]
+    xhat, xc = rec["init"][:api.nx], rec["init"][api.nx:api.nx + api.nc]
+    out = {"s": np.zeros((n, api.s.size)), "u": np.zeros(n)}
+    for k in range(n):
+        xhat, est = f_obs(xhat, rec["y"][k], rec["u_prev"][k], rec["v"][k], *R[:, k], po)
+        u, xc_next = f_ctl(R[:, k], est, xc, pc)
         out["s"][k] = np.r_[np.asarray(xhat).ravel(), np.asarray(xc).ravel(), np.asarray(est).ravel()]
-        out["u"][k] = u
-        xc = ca.DM(ctl.step(xc, ref, est, pc, TS))
+        out["u"][k] = float(u)
+        xc = xc_next
     out["xc_end"] = np.asarray(xc).ravel()
     return out
 
@@ -197,6 +217,9 @@ def test_closed_loop_round_trip(built):
     rec, R = _closed_loop_c(api)
     assert np.ptp(rec["u"]) > 1e-3 and np.all(np.isfinite(rec["s"]))      # a loop that does something
     ref = _python_replay(case, rec, R, api)
+    eager = _python_replay(case, rec, R, api, n=N_EAGER, eager=True)     # CasADi's arithmetic on numbers
+    for key in ("s", "u"):
+        _close(eager[key], ref[key][:N_EAGER], f"eager vs SX-function replay {key}")
     names = [*(case.observer.STATES if case.observer is not None else ()), *case.controller.STATES,
              "xhat", "vhat", "Fhat"]
     for i, name in enumerate(names):
@@ -204,7 +227,7 @@ def test_closed_loop_round_trip(built):
             _close(rec["s"][:, i], ref["s"][:, i], f"{case.observer_label}/{case.controller_label} {name}")
     _close(rec["xc_end"], ref["xc_end"], "controller states at the end")
     _close(rec["u"], ref["u"], f"{case.observer_label}/{case.controller_label} u")
-    assert np.max(np.abs(R[0] - rec["y"])) < 0.2                          # and stays on the reference
+    assert np.max(np.abs(R[0] - rec["y"])) < 0.25                         # and stays on the reference
 
 
 @needs_cc

@@ -197,13 +197,17 @@ MB_TEXT = scenario.preset_text("paper") + ('\n[observers.mb]\nkind = "lugre"\nk 
                                            '[[cases]]\nname = "mb"\nobserver = "mb"\ncontroller = "pd"\nrejection = true\n')
 
 
-def test_codegen_refuses_a_kind_it_has_no_kernel_for(tmp_path):
+def test_codegen_of_mixed_kinds_needs_a_case(tmp_path):
+    """Codegen used to refuse every kind but the ESO (and PD/NPD); now one folder holds one kind
+    pair: the paper's ESO cases beside a lugre case need --case, which picks the kinds."""
     from frictionlab.codegen.generate import generate
 
-    with pytest.raises(ConfigError, match=r"case 'mb': codegen supports observer kinds eso and none so far "
-                                          r"\(this case's observer is LuGreKnown\)"):
+    with pytest.raises(ConfigError, match=r"one observer kind and one controller kind per folder.*"
+                                          r"\(lugre, pd\): mb\); pass --case NAME"):
         generate(scenario.parse(MB_TEXT), tmp_path / "c")
     assert not (tmp_path / "c").exists()
+    info = generate(scenario.parse(MB_TEXT), tmp_path / "c", default_case="mb")
+    assert info["observer_kind"] == "lugre" and "double zhat;" in (tmp_path / "c" / "paper.h").read_text()
 
 
 def test_a_sweep_pins_a_model_knowing_kind_to_the_nominal_friction():

@@ -28,10 +28,10 @@ def header(P: str, lay, *, version, scenario, api_version, default_case, checks:
     types = ""
     members = ""
     if lay.obs_states:
-        types += f"/* Observer states of kind \"{lay.obs_label}\". */\n" + _struct(f"{P}_observer_state", _fields(lay.obs_states, {}))
+        types += f"/* Observer states of kind \"{lay.obs_label}\". */\n" + _struct(f"{P}_observer_state", _fields(lay.obs_states, {})) + "\n"
         members += f"  {P}_observer_state observer;\n"
     if lay.ctl_states:
-        types += f"/* Controller states of kind \"{lay.ctl_label}\". */\n" + _struct(f"{P}_controller_state", _fields(lay.ctl_states, {}))
+        types += f"/* Controller states of kind \"{lay.ctl_label}\". */\n" + _struct(f"{P}_controller_state", _fields(lay.ctl_states, {})) + "\n"
         members += f"  {P}_controller_state controller;\n"
     members += ("  double xhat;  /* estimates after the last step: position [rad], */\n"
                 "  double vhat;  /* velocity [rad/s] */\n"
