@@ -244,9 +244,11 @@ def test_check_params(built):
     unstable = int(header.split(f"#define {P.upper()}_CHECK_UNSTABLE ")[1].split()[0])
     assert unstable == api.p.size + 1
     obs = case.observer
-    if obs is None or "Jury" not in header:
+    if obs is None or obs.nx() == 0:
         return
-    for Ts in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2):
+    # every kind with states has a C stability check (Jury at rest, or its declared margins: lugre)
+    assert f"else {P.upper()}_CHECK_UNSTABLE." in header
+    for Ts in (1e-4, 3e-4, 7e-4, 1.5e-3, 3.7e-3, 1.2e-2, 3e-2):     # none on a kind's exact bound
         p = api.p.copy()
         p[api.po.size - 1] = Ts
         assert (api.check(p) == 0) == (obs.stability(Ts) is None), Ts

@@ -173,9 +173,11 @@ def _generate_kinds(sc, out: Path, P: str, cases: list, default_case: str, lay: 
               + (f";\n *   observer: {shown(obs_rules)}" if shown(obs_rules) else "")
               + (f";\n *   controller: {shown(ctl_rules)}" if shown(ctl_rules) else "")
               + (f";\n *   flags 0 or 1: {', '.join(flags)}" if flags else "")
-              + (";\n *   the observer's Euler step linearised at rest has every eigenvalue inside the unit\n"
-                 " *   circle at p.observer.Ts (Jury's criterion), else " + f"{P.upper()}_CHECK_UNSTABLE."
-                 if n_margins else
+              + ((";\n *   the kind's stability margins (its stability(Ts) in closed form) > 0 at p.observer.Ts,\n"
+                  if k["margins_declared"] else
+                  ";\n *   the observer's Euler step linearised at rest has every eigenvalue inside the unit\n"
+                  " *   circle at p.observer.Ts (Jury's criterion),\n")
+                 + f" *   else {P.upper()}_CHECK_UNSTABLE." if n_margins else
                  ".\n *   The observer's stability at Ts is not checked here (checked at generation by the kind's\n"
                  " *   stability(Ts) with the defaults)."))
     init_doc = ("Observer state at rest at position y0 (its linearisation's rest state), controller states 0,\n"

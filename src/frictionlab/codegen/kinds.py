@@ -11,9 +11,9 @@ Kernels (CasADi's calling convention, private to the generated folder), for a fo
 - ``P_init_kernel(y0, p) -> xhat0``: the observer's rest state at y = y0 (u = 0, signals 0) of its
   linearisation at x̂ = 0: x̂0 = −J⁻¹·B·y0, J = ∂rhs/∂x̂, B = ∂rhs/∂y; zero when J is singular at the
   defaults (a kind whose rest state does not follow y, e.g. the bristle copy of "lugre");
-- ``P_check_kernel(p) -> margins``: Jury's criterion for the eigenvalues of ∂step/∂x̂ at rest
-  (the default ``ObserverKind.stability``), every margin > 0 iff they are inside the unit circle
-  (observers with 1 to 3 states).
+- ``P_check_kernel(p) -> margins``: the kind's ``stability_margins(p, Ts)`` if it declares them,
+  else Jury's criterion for the eigenvalues of ∂step/∂x̂ at rest (the default
+  ``ObserverKind.stability``; observers with 1 to 3 states): every margin > 0 iff stable.
 """
 
 import dataclasses
@@ -159,15 +159,18 @@ def jury_margins(A) -> list:
 
 
 def check_kernel(prefix: str, lay: KindLayout) -> ca.Function | None:
-    """``<prefix>_check_kernel(p) -> margins`` (Jury on ∂step/∂x̂ at rest), or None when it does not
-    apply: no state, more than 3, or the kind's own ``stability(Ts)`` passes at its defaults where
-    the linearisation at rest does not (then the rest linearisation is not its criterion, e.g.
-    "lugre", marginal at rest)."""
+    """``<prefix>_check_kernel(p) -> margins``: the kind's ``stability_margins(p, Ts)`` when it
+    declares them, else Jury on ∂step/∂x̂ at rest; None when neither applies: no margins and no
+    state or more than 3 (``check_applies`` also drops a Jury check that fails where the kind's own
+    ``stability(Ts)`` passes: the rest linearisation is then not its criterion)."""
     obs = _obs(lay)
     n = len(lay.obs_states)
+    p = ca.SX.sym("p", len(lay.obs_params))
+    declared = obs.stability_margins(p[:-1], p[-1]) if hasattr(obs, "stability_margins") else None
+    if declared is not None:
+        return ca.Function(f"{prefix}_check_kernel", [p], [ca.vertcat(*declared)], ["p"], ["margins"])
     if not 1 <= n <= 3:
         return None
-    p = ca.SX.sym("p", len(lay.obs_params))
     xh, y = ca.SX.sym("xhat", n), ca.SX.sym("y")
     ns = _sig(lay, ca.SX.zeros(len(lay.signals)))
     f = ca.SX(obs.step(xh, y, ca.SX(0), p[:-1], p[-1], ns))
@@ -211,6 +214,8 @@ def kernel_functions(prefix: str, lay: KindLayout, Ts: float) -> dict:
     chk = check_kernel(prefix, lay)
     if chk is not None and not check_applies(chk, lay, Ts):
         chk = None
+    declared = hasattr(_obs(lay), "stability_margins") and \
+        _obs(lay).stability_margins(ca.SX.sym("p", len(lay.obs_params) - 1), ca.SX.sym("Ts")) is not None
     return {"observer": observer_kind_kernel(prefix, lay), "control": control_kind_kernel(prefix, lay),
-            "init": init, "check": chk, "init_follows": follows}
+            "init": init, "check": chk, "init_follows": follows, "margins_declared": declared}
 

@@ -15,6 +15,9 @@ Observer kinds::
     estimates(xhat, y, p, sig)       (x̂, v̂, F̂): position, velocity, friction torque [N·m]
     stability(Ts)                    None if the observer's linearised error dynamics are stable
                                      at sample time Ts (0: continuous), else why not
+    stability_margins(p, Ts)         optional: CasADi expressions, each > 0 iff ``stability(Ts)``
+                                     passes, for the generated C's check_params (None: codegen
+                                     checks Jury's criterion on the linearised Euler step at rest)
 
 Controller kinds::
 
@@ -118,6 +121,11 @@ class ObserverKind(_Kind):
             return None if worst < 0 else f"an error-dynamics eigenvalue has real part {worst:.3g} >= 0"
         worst = float(np.max(np.abs(ev)))
         return None if worst < 1 else f"at Ts = {Ts:g} s an eigenvalue of the discrete step has |z| = {worst:.4g} >= 1"
+
+    def stability_margins(self, p, Ts):
+        """The sampled check of ``stability(Ts)`` as CasADi expressions of p (symbols) and Ts, each
+        > 0 iff stable, for C; None: the default (codegen's Jury criterion at rest)."""
+        return None
 
 
 class ControllerKind(_Kind):

@@ -118,3 +118,8 @@ class LuGreKnown(ObserverKind):
             return None
         return (f"at Ts = {Ts:g} s the Euler step of the bristle copy is unstable at |v| = {self.V_CHECK:g} rad/s "
                 f"(Ts·σ0|v|/Fc = {Ts * rate:.3g} >= 2)")
+
+    def stability_margins(self, p, Ts):
+        """``stability(Ts)``'s bound as an expression (for the generated C): 2 − Ts·σ0·V_CHECK/Fc > 0."""
+        _, fr = self._split(p)
+        return [2 - Ts * fr.sigma0 * self.V_CHECK / fr.Fc]
