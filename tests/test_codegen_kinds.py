@@ -331,3 +331,20 @@ def test_init_is_the_rest_state(built):
         assert np.any(x0 != 0)
     else:
         np.testing.assert_array_equal(x0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class _PythonBranch(LuGreKnown):
+    """A kind whose step branches in Python on its input: not CasADi-expressible."""
+
+    def rhs(self, xhat, y, u, p, sig):
+        return xhat if float(y) > 0 else -xhat
+
+
+def test_a_kind_that_is_not_casadi_is_a_clear_error(tmp_path):
+    case = Case(name="k", controller=_ctl("pd", True), observer=_PythonBranch.known(SC.plant.friction))
+    sc = dataclasses.replace(SC, cases=(case,), sampling=None)
+    with pytest.raises(ConfigError, match=r"codegen: observer kind 'lugre' with controller kind 'pd' is "
+                                          r"not CasADi-expressible: its step on CasADi symbols differs"):
+        generate(sc, tmp_path / "x")
+    assert not (tmp_path / "x").exists()

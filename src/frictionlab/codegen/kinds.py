@@ -17,6 +17,7 @@ Kernels (CasADi's calling convention, private to the generated folder), for a fo
 """
 
 import dataclasses
+import math
 import re
 from types import SimpleNamespace
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..compensators.base import SIGNAL_NAMES
 from ..errors import ConfigError
+from ..observers.true_states import TrueStates
 
 #: C keywords and the API's own field names: a parameter or state named so cannot be a struct field.
 _RESERVED = {"auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else", "enum",
@@ -68,8 +70,6 @@ class KindLayout:
 
 def layout(observer, controller) -> KindLayout:
     """The C layout of a case's kinds; ConfigError when a name cannot be a C field."""
-    from ..observers.true_states import TrueStates
-
     obs = observer if observer is not None else TrueStates()
     names = lambda kind: [c_field(n, f"{type(kind).__name__} parameter") for n in kind.param_names()]
     op, cp = names(obs), names(controller)
@@ -89,8 +89,6 @@ def _sig(lay: KindLayout, sig):
 
 
 def _obs(lay):
-    from ..observers.true_states import TrueStates
-
     return lay.observer if lay.observer is not None else TrueStates()
 
 
@@ -209,13 +207,53 @@ def sign_rules(kind) -> dict:
 
 
 def kernel_functions(prefix: str, lay: KindLayout, Ts: float) -> dict:
-    """{role: Function} of the kernels of ``lay`` and whether init follows y0 / the check applies."""
+    """{role: Function} of the kernels of ``lay`` and whether init follows y0 / the check applies;
+    ConfigError when a kind's methods are not CasADi (they fail on symbols)."""
+    try:
+        return _kernel_functions(prefix, lay, Ts)
+    except ConfigError:
+        raise
+    except Exception as exc:     # a user's kind may fail in any way on symbols: say which pair
+        raise ConfigError(f"codegen: observer kind {lay.obs_label!r} with controller kind {lay.ctl_label!r} is not "
+                          f"CasADi-expressible (its methods fail on CasADi symbols): {type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+
+
+def _same_on_numbers(lay: KindLayout, obs_k: ca.Function, ctl_k: ca.Function, Ts: float) -> None:
+    """The kernels (built on symbols) against the kinds' methods on numbers at three seeded points
+    near the defaults: a method that branches in Python on its input (``float(sym)`` is NaN, not an
+    error, in CasADi) builds a wrong kernel silently; this makes it an error."""
+    obs, ctl = _obs(lay), lay.controller
+    rng = np.random.default_rng(0)
+    po, pc = obs.vector(), ctl.vector()
+    for _ in range(3):
+        xh, xc = 0.01 * rng.standard_normal(len(lay.obs_states)), 0.01 * rng.standard_normal(len(lay.ctl_states))
+        y, u = 0.05 + 0.1 * rng.random(), 0.1 * rng.standard_normal()
+        sv = dict(zip(SIGNAL_NAMES, 0.05 + 0.1 * rng.random(len(SIGNAL_NAMES))))
+        ns = SimpleNamespace(**{n: ca.DM(v) for n, v in sv.items()})
+        ref = ca.DM([sv["xr"], sv["vr"], sv["ar"]])
+        nxt = ca.DM(obs.step(ca.DM(xh), ca.DM(y), ca.DM(u), ca.DM(po), Ts, ns))
+        est = ca.vertcat(*(ca.DM(e) for e in obs.estimates(nxt, ca.DM(y), ca.DM(po), ns)))
+        law = ca.DM(ctl.law(ref, est, ca.DM(pc), ca.DM(xc)))
+        xcn = ca.DM(ctl.step(ca.DM(xc), ref, est, ca.DM(pc), Ts))
+        got = [*obs_k(xh, y, u, [sv[n] for n in lay.signals], np.r_[po, Ts]),
+               *ctl_k(ref, est, xc, np.r_[pc, math.inf], Ts)]
+        for what, a, b in zip(("step", "estimates", "law", "controller step"), got, (nxt, est, law, xcn)):
+            a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+            if a.shape != b.shape or not np.all(np.abs(a - b) <= 1e-9 * np.maximum(1.0, np.abs(b))):
+                raise ConfigError(f"codegen: observer kind {lay.obs_label!r} with controller kind {lay.ctl_label!r} "
+                                  f"is not CasADi-expressible: its {what} on CasADi symbols differs from its {what} "
+                                  f"on numbers ({a} vs {b}); a Python branch or math.* call on an input?")
+
+
+def _kernel_functions(prefix: str, lay: KindLayout, Ts: float) -> dict:
+    obs_k, ctl_k = observer_kind_kernel(prefix, lay), control_kind_kernel(prefix, lay)
+    _same_on_numbers(lay, obs_k, ctl_k, Ts)
     init, follows = init_kernel(prefix, lay)
     chk = check_kernel(prefix, lay)
     if chk is not None and not check_applies(chk, lay, Ts):
         chk = None
     declared = hasattr(_obs(lay), "stability_margins") and \
         _obs(lay).stability_margins(ca.SX.sym("p", len(lay.obs_params) - 1), ca.SX.sym("Ts")) is not None
-    return {"observer": observer_kind_kernel(prefix, lay), "control": control_kind_kernel(prefix, lay),
-            "init": init, "check": chk, "init_follows": follows, "margins_declared": declared}
+    return {"observer": obs_k, "control": ctl_k, "init": init, "check": chk, "init_follows": follows, "margins_declared": declared}
 

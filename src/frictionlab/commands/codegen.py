@@ -10,7 +10,8 @@ def register(sub):
     p.add_argument("scenario", help="preset name or path to a scenario .toml")
     p.add_argument("--out", type=Path, required=True, help="folder to write (must be empty or absent)")
     p.add_argument("--force", action="store_true", help="overwrite the files of a non-empty folder")
-    p.add_argument("--case", help="case whose parameters are the C defaults (default: first with rejection)")
+    p.add_argument("--case", help="case whose parameters are the C defaults (default: first with rejection); in a "
+                                  "scenario mixing observer/controller kinds, also the kinds the folder is for")
     p.add_argument("--prefix", help="C symbol prefix (default: from the scenario name)")
     p.add_argument("--Ts", type=float, help="default sample time [s] (default: sampling.Ts, else 1e-4)")
     p.add_argument("--real", choices=("double", "float"), default="double",
