@@ -18,7 +18,6 @@ from frictionlab.compensators import registry
 from frictionlab.compensators.dob import DOB
 from frictionlab.compensators.feedforward import PID, StribeckFeedforward
 from frictionlab.compensators.smo import SuperTwisting
-from frictionlab.controllers.pd import PD
 from frictionlab.errors import EXIT_NOT_IMPROVED, ConfigError
 from frictionlab.integrate import Horizon
 from frictionlab.loop.closed import Case, simulate
@@ -175,16 +174,6 @@ def test_an_unstable_step_is_refused_naming_the_kind():
     with pytest.raises(ConfigError, match=r"sampling.Ts = 0.001 s: observer kind 'dob' is unstable: at Ts = 0.001 s "
                                           r"the DOB's Euler step is unstable"):
         simulate_sampled(PAPER.plant, PAPER.reference, case, Ts=1e-3, horizon=SHORT)
-
-
-def test_codegen_keeps_its_refusal_through_check_sampled_kinds():
-    from frictionlab.sampled.parametric import check_sampled_kinds
-
-    case = _observer_case("dob", DOB())
-    check_sampled_kinds(case)   # the sampled loop takes every kind
-    with pytest.raises(ConfigError, match="case 'dob': codegen supports observer kinds eso and none so far"):
-        check_sampled_kinds(case, what="codegen")
-    check_sampled_kinds(Case("pd", PD(), ESO()), what="codegen")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -139,20 +139,6 @@ def sampled_structure(case, *, Ts: float, discretisation: str = "euler", delay: 
                             Ts=Ts, nsub=substeps(Ts, h_max))
 
 
-def check_sampled_kinds(case, *, what: str = "the sampled loop") -> None:
-    """The sampled loop takes every kind (it reads only the interface); ``what`` names another
-    consumer still wired to the ESO (or the true states) and the PD/NPD (codegen, until it reads
-    the interface), which refuses any other kind before anything is built."""
-    if what == "the sampled loop":
-        return
-    if case.observer is not None and not isinstance(case.observer, ESO):
-        raise ConfigError(f"case {case.name!r}: {what} supports observer kinds eso and none so far "
-                          f"(this case's observer is {type(case.observer).__name__})")
-    if not isinstance(case.controller, PD):
-        raise ConfigError(f"case {case.name!r}: {what} supports controller kinds pd and npd so far "
-                          f"(this case's controller is {type(case.controller).__name__})")
-
-
 def sampled_param_vector(plant, case, actuator: Actuator, structure: SampledStructure) -> np.ndarray:
     """p of ``case`` for ``structure``, ordered as ``sampled_param_names(structure)`` (the ESO's
     ZOH gains from numpy)."""
