@@ -1,6 +1,7 @@
 """The paper reproduction: the files it writes, determinism, and the paper's scientific claims."""
 
 import csv
+import json
 import dataclasses
 
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from frictionlab import scenario
 from frictionlab.cli import main
 from frictionlab.studies import reproduce
+from frictionlab.studies.sweep.execute import run_batch
 
 FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
          "rms_table.csv", "sensitivity.csv", "report.md", "sampling.csv", "sampling.png",
@@ -163,3 +165,40 @@ def test_tuned_gains_section_is_wired_in(tmp_path, monkeypatch):
     assert seen == {"case": "npd_nl_rej", "robust": 0, "bound_rms": None}
     report = (tmp_path / "report.md").read_text()
     assert "## Tuned gains" in report and "from the tuner" in report and (tmp_path / "tuned_gains.png").exists()
+
+
+def test_compensator_table_has_every_built_in_kind_and_runs_the_ordinary_loop(tmp_path):
+    """The table "Compensators on the paper's axis": a row per built-in observer and controller kind
+    (named by kind), finite numbers, the draws those of the robustness preview, and a row's nominal
+    RMS that of ``simulate`` on the case built in Python by the stated rule (defaults, the paper's
+    PD with m·ẍ_r and rejection)."""
+    import math
+
+    from frictionlab.compensators.dob import DOB
+    from frictionlab.compensators.registry import known
+    from frictionlab.controllers.pd import PD
+    from frictionlab.loop.closed import Case, simulate
+    from frictionlab.model.actuator import Actuator
+    from frictionlab.studies import sections, tasks
+
+    sc = _short(1.0)
+    _, _, rob_rows = tasks.robustness_plan(sc, 2)
+    ctx, rows = tasks.compensator_plan(sc, rob_rows)
+    assert {json.loads(r["overrides"])["friction.Fc"] for r in rows} == {
+        json.loads(r["overrides"])["friction.Fc"] for r in rob_rows}
+    draws = run_batch({"context": ctx, "rows": rows})
+    nominal = reproduce.run_compensators(sc, {"free": sc.actuator, "limited": Actuator(u_max=0.4)})
+    table = sections.compensator_rows(sc, nominal, draws, bound_rms=1e-3)
+    md = sections.compensators_section(sc, tmp_path, lambda s: None, table, 0.4, 1e-3)
+    assert "## Compensators on the paper's axis" in md and (tmp_path / "compensators.csv").exists()
+    kinds = " ".join(r["kind"] for r in table)
+    for name in known("observer") + known("controller"):
+        assert f"`{name}`" in kinds, name
+    for r in table:
+        assert r["source"] and r["ok_draws"] == "2/2", r["case"]
+        for k in ("nominal_rms_rad", "median_rms_rad", "worst_rms_rad", "limited_rms_rad", "limited_over_bound"):
+            assert math.isfinite(r[k]) and r[k] > 0, (r["case"], k)
+    m = sc.plant.m
+    case = Case("dob", PD(kp=2.0, kd=0.015, a=1.0, m=m, feedforward=True, rejection=True), DOB(m=m))
+    want = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances).metrics["rms_rad"]
+    assert next(r for r in table if r["case"] == "cmp_dob_pd")["nominal_rms_rad"] == want

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..integrate import Horizon
 from ..loop.open_loop import simulate_open_loop
+from ..model.actuator import Actuator
 from ..plotting import plt
 from ..scenario import Scenario
 from ..tables import markdown_table, write_csv
@@ -74,6 +75,7 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     if robustness:
         rob = tasks.robustness_plan(sc, robustness_draws or tasks.ROBUSTNESS_DRAWS)
         jobs += tasks.jobs_of(rob[1], rob[2], "robustness")
+        jobs += tasks.jobs_of(*tasks.compensator_plan(sc, rob[2]), "compensators")
     if sensitivity:
         jobs += tasks.jobs_of(tasks.context(sc.source), tasks.sensitivity_plan(sc), "sensitivity")
     running = tasks.Running(jobs, workers)
@@ -83,6 +85,9 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     results = reproduce.run_cases(sc, progress=progress)
     table = [reproduce.table_row(sc.case(n), r.metrics["rms_rad"]) for n, r in results.items()]
     write_csv(out / "rms_table.csv", table, reproduce.TABLE_COLUMNS)
+    u_max = sections.bound_u_max(sc)
+    acts = {"free": sc.actuator, **({"limited": Actuator(u_max=u_max, rate_max=sc.actuator.rate_max)} if bound else {})}
+    compensators = reproduce.run_compensators(sc, acts)
     stages["cases"] = time.perf_counter() - t
     t = time.perf_counter()
     nl_eps = sc.case("pd_nl_rej").observer.eps
@@ -120,6 +125,10 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     if bound:
         ladder, frontier = (next(done[i] for i, j in enumerate(jobs) if j["tag"] == w) for w in ("ladder", "frontier"))
         extras.append(sections.ladder_section(sc, out, progress, (ladder, frontier)))
+    rows = sections.compensator_rows(sc, compensators, tasks.collect(jobs, done, "compensators") if robustness else None,
+                                     ladder[-1]["rms_rad"] if bound else None)
+    extras.append(sections.compensators_section(sc, out, progress, rows, u_max if bound else None,
+                                                ladder[-1]["rms_rad"] if bound else None))
     if tuned_gains:
         extras.append(_tuned_md(sc, out, progress, ladder[-1]["rms_rad"] if bound else None))
     extras += [section(sc, out, progress) for section in extra_sections]
@@ -132,7 +141,7 @@ def write_reproduction(sc: Scenario, out: Path, *, progress=print, sensitivity: 
     progress("  CPU: cases and figures " + f"{main_cpu:.1f} s; pool " + ", ".join(
         f"{k} {v:.1f} s" for k, v in sorted(running.cpu_s.items(), key=lambda kv: -kv[1])))
     progress(f"reproduce: wrote {out}/report.md in {elapsed:.1f} s")
-    return {"table": table, "sensitivity": sens, "elapsed_s": elapsed, "timing": timing}
+    return {"table": table, "sensitivity": sens, "compensators": rows, "elapsed_s": elapsed, "timing": timing}
 
 
 def _robustness_md(spec, rows, out, progress) -> str:

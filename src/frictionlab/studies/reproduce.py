@@ -5,6 +5,7 @@ import dataclasses
 
 from ..integrate import Horizon
 from ..loop.closed import Case, simulate
+from ..observers.eso import ESO
 from ..scenario import Scenario
 
 # Section 5 of the paper: the only three RMS values it prints [rad].
@@ -104,3 +105,78 @@ def closest_reading(rows: list[dict]) -> dict:
         if r["case"] not in best or score < best[r["case"]][0]:
             best[r["case"]] = (score, r)
     return {k: v[1] for k, v in best.items()}
+
+
+# ----------------------------------------------------------------------------- compensators
+# "Compensators on the paper's axis" (issue 20): one case per built-in kind on the paper's plant
+# and reference, as ordinary scenario cases appended to the scenario's text (so the nominal run is
+# ``simulate`` and the robustness draws are engine rows over the same text). The rule, not tuned
+# for any kind: every kind at its class's defaults, with m (and the friction fields of lugre and
+# feedforward) from the scenario's plant; every observer feeds one PD, the paper's kp, kd with the
+# feedforward m·ẍ_r and rejection (+F̂), as the ladder's model-based rung; feedforward runs with
+# PID and LADRC with its own controller (their defaults). The ESO rows use the paper's observers.
+COMPENSATOR_CASES = (   # (case, observer table or "none", controller table, rejection)
+    ("cmp_none_pd", "none", "cmp_pd", False),
+    ("cmp_eso_pd", "linear", "cmp_pd", True),
+    ("cmp_eso_npd", "nonlinear", "cmp_npd", True),
+    ("cmp_lugre_pd", "cmp_lugre", "cmp_pd", True),
+    ("cmp_dob_pd", "cmp_dob", "cmp_pd", True),
+    ("cmp_smo_pd", "cmp_smo", "cmp_pd", True),
+    ("cmp_feedforward_pid", "cmp_feedforward", "cmp_pid", True),
+    ("cmp_ladrc_ladrc", "cmp_ladrc", "cmp_ladrc", False),   # LADRC's law adds F̂ itself
+)
+COMPENSATOR_RULE = (
+    "Gains: every kind at its defaults (docs/compensators.md), m and the LuGre/Stribeck fields of `lugre` and "
+    "`feedforward` from the nominal plant; every observer feeds one PD, the paper's kp = {kp:g}, kd = {kd:g} with "
+    "the feedforward m·ẍ_r and rejection +F̂ (as the ladder's model-based rung); `feedforward` runs with `pid`, "
+    "`ladrc` with its own controller. The `eso` rows are the paper's observers (`linear`, and `nonlinear` with the "
+    "paper's NPD, the case `npd_nl_rej`). Nothing is tuned for this table.")
+
+
+def compensator_text(sc: Scenario) -> str:
+    """The scenario's text with the observer, controller and case tables of COMPENSATOR_CASES."""
+    from ..controllers.pd import NPD, PD
+
+    pd, npd = sc.controllers.get("pd", PD()), sc.controllers.get("npd", NPD())
+    tables = ["", "# added by reproduce: the table \"Compensators on the paper's axis\"",
+              *(f'[observers.cmp_{k}]\nkind = "{k}"\n' for k in ("lugre", "dob", "smo", "feedforward", "ladrc")),
+              f'[controllers.cmp_pd]\nkind = "pd"\nkp = {pd.kp!r}\nkd = {pd.kd!r}\na = 1.0\nfeedforward = true\n',
+              f'[controllers.cmp_npd]  # the paper\'s NPD\nkind = "npd"\nkp = {npd.kp!r}\nkd = {npd.kd!r}\na = {npd.a!r}\n'
+              f'eps = {npd.eps!r}\nfeedforward = {str(npd.feedforward).lower()}\n',
+              '[controllers.cmp_pid]\nkind = "pid"\n', '[controllers.cmp_ladrc]\nkind = "ladrc"\n',
+              *(f'[[cases]]\nname = "{n}"\nobserver = "{o}"\ncontroller = "{c}"\nrejection = {str(r).lower()}\n'
+                for n, o, c, r in COMPENSATOR_CASES)]
+    return sc.source.rstrip() + "\n" + "\n".join(tables)
+
+
+def compensator_scenario(sc: Scenario) -> Scenario:
+    """``sc`` with the comparison's cases (its horizon and tolerances kept)."""
+    from .. import scenario as scen
+
+    ext = scen.parse(compensator_text(sc))
+    return dataclasses.replace(ext, horizon=sc.horizon, tolerances=sc.tolerances, actuator=sc.actuator)
+
+
+def compensator_label(case: Case) -> tuple[str, str]:
+    """(kind, source) of a comparison case: "observer / controller" by kind name, and the kinds' REFERENCE."""
+    from ..compensators.registry import kind_name
+    from ..observers.true_states import TrueStates
+
+    obs = case.observer if case.observer is not None else TrueStates()
+    variant = f" ({'linear' if obs.linear else 'fal'})" if isinstance(obs, ESO) else ""
+    kind = f"`{kind_name(obs)}`{variant} / `{kind_name(case.controller)}`"
+    ctrl = case.controller   # the paper's PD/NPD is the axis, not a source of its own
+    refs = [obs.REFERENCE] + ([ctrl.REFERENCE] if ctrl.REFERENCE != obs.REFERENCE and kind_name(ctrl) not in ("pd", "npd")
+                              else [])
+    return kind, "; ".join(refs)
+
+
+def run_compensators(sc: Scenario, actuators: dict) -> dict:
+    """{case: {actuator label: RMS [rad]}}: ``simulate`` of every comparison case under each actuator."""
+    ext = compensator_scenario(sc)
+    out = {}
+    for name, *_ in COMPENSATOR_CASES:
+        out[name] = {label: simulate(ext.plant, ext.reference, ext.case(name), horizon=ext.horizon,
+                                     tol=ext.tolerances, actuator=act).metrics["rms_rad"]
+                     for label, act in actuators.items()}
+    return out

@@ -189,13 +189,19 @@ FRONTIER_T_END = 5.0     # [s]: the first rise of eq. (10), breakaway from rest 
 FRONTIER_LIMITS = (0.25, 0.3, 0.35, 0.39, 0.45, float("inf"))
 
 
+def bound_u_max(sc) -> float:
+    """The torque limit of the ladder and its bound: the scenario's, else the bound's default."""
+    from ..ocp.problem import DEFAULT_U_MAX
+
+    return sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
+
+
 def _ladder_task(args):
     from ..ocp.ladder import run_frontier, run_ladder
-    from ..ocp.problem import DEFAULT_U_MAX
 
     sc, which = args
     if which == "ladder":
-        u_max = sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
+        u_max = bound_u_max(sc)
         # The mesh check is on here (and off by default in ``frictionlab bound``): the report's ladder
         # is where the bound's number is read against the loops.
         return run_ladder(sc, u_max=u_max, N=_intervals(sc.horizon.t_end), starts=("inverse_dynamics",), mesh_check=True)
@@ -210,12 +216,11 @@ def _intervals(t_end: float) -> int:
 
 def ladder_section(sc, out, progress, results=None) -> str:
     from ..ocp.ladder import plot_frontier, plot_ladder
-    from ..ocp.problem import DEFAULT_U_MAX
     from ..tables import markdown_table, write_csv
 
     ladder, frontier = results or _pool_map(_ladder_task, [(sc, "ladder"), (sc, "frontier")])
     f_t_end = min(FRONTIER_T_END, sc.horizon.t_end)
-    u_max = sc.actuator.u_max if sc.actuator.saturates else DEFAULT_U_MAX
+    u_max = bound_u_max(sc)
     rate_txt = f" and the same rate limit |du/dt| <= {sc.actuator.rate_max:g} N·m/s" if sc.actuator.rate_limited else ""
     write_csv(out / "ladder.csv", ladder, ("rung", "rms_rad", "max_abs_torque_Nm", "notes"))
     write_csv(out / "frontier.csv", frontier, ("u_max_Nm", "rung", "rms_rad", "notes"))
@@ -286,3 +291,61 @@ def _ladder_reading(ladder) -> str:
     first = "The optimum rides the torque limit." if binds else "The optimum does not ride the torque limit."
     return (f"{first} The observer loops stay {lo:.3g} to {hi:.3g} times above the bound: the price of not knowing "
             "the friction (and, for the model-based rung, what knowing it buys).")
+
+
+# The comparison of every built-in kind (issue 20): reproduce.COMPENSATOR_CASES.
+COMPENSATOR_COLUMNS = ("kind", "nominal [mrad]", "median [mrad]", "worst [mrad]", "ok draws", "limited [mrad]",
+                       "limited / bound", "source")
+
+
+def compensator_rows(sc, nominal: dict, draws: list[dict] | None, bound_rms: float | None) -> list[dict]:
+    """One row per comparison case: nominal RMS (``reproduce.run_compensators``: keys "free" and,
+    with a bound, "limited"), median and worst over the draws' ok runs, the limited RMS over the
+    bound's RMS."""
+    import math
+
+    import numpy as np
+
+    from .reproduce import COMPENSATOR_CASES, compensator_label, compensator_scenario
+
+    ext, rows = compensator_scenario(sc), []
+    for name, *_ in COMPENSATOR_CASES:
+        kind, source = compensator_label(ext.case(name))
+        ok = np.array([r["rms_rad"] for r in draws or () if r["case"] == name and r["status"] == "ok"])
+        lim = nominal[name].get("limited", math.nan)
+        rows.append({"case": name, "kind": kind, "source": source, "nominal_rms_rad": nominal[name]["free"],
+                     "median_rms_rad": float(np.median(ok)) if ok.size else math.nan,
+                     "worst_rms_rad": float(ok.max()) if ok.size else math.nan,
+                     "ok_draws": f"{ok.size}/{sum(r['case'] == name for r in draws)}" if draws else "-",
+                     "limited_rms_rad": lim, "limited_over_bound": lim / bound_rms if bound_rms else math.nan})
+    return rows
+
+
+def compensators_section(sc, out, progress, rows, u_max: float | None, bound_rms: float | None) -> str:
+    from ..tables import markdown_table, write_csv
+    from .reproduce import COMPENSATOR_RULE
+
+    write_csv(out / "compensators.csv", rows, ("case", "kind", "nominal_rms_rad", "median_rms_rad", "worst_rms_rad",
+                                               "ok_draws", "limited_rms_rad", "limited_over_bound", "source"))
+    progress(f"  compensators: {len(rows)} kinds")
+    import math
+
+    mrad = lambda v: "-" if math.isnan(v) else f"{1e3 * v:.4g}"
+    cells = [{"kind": r["kind"], "nominal [mrad]": mrad(r["nominal_rms_rad"]), "median [mrad]": mrad(r["median_rms_rad"]),
+              "worst [mrad]": mrad(r["worst_rms_rad"]), "ok draws": r["ok_draws"],
+              "limited [mrad]": mrad(r["limited_rms_rad"]), "limited / bound": "-" if math.isnan(r["limited_over_bound"]) else f"{r['limited_over_bound']:.3g}",
+              "source": r["source"]} for r in rows]
+    pd = sc.controllers.get("pd")
+    bound_txt = (f"`limited` is the nominal run under the ladder's |u| <= {u_max:g} N·m, the limit of the OCP bound "
+                 f"above, and `limited / bound` its RMS over the bound's {1e3 * bound_rms:.4g} mrad (the Ipopt "
+                 "optimum with full knowledge of friction and future reference, a local optimum)."
+                 if bound_rms is not None else "The OCP bound did not run (`--no-bound`).")
+    return "\n".join([
+        "## Compensators on the paper's axis", "",
+        "Every built-in observer and controller kind on the paper's plant, reference and horizon, run through "
+        "the ordinary loop (`simulate`; the draws as sweep-engine rows). `nominal`: the paper's plant, no torque "
+        "limit (as the RMS table); `median` and `worst`: over the robustness preview's draws above (the same "
+        "draws; observers and controllers keep the nominal values, failed or diverged runs not counted, `ok "
+        f"draws` says how many ran). {bound_txt} Table in `compensators.csv`.", "",
+        markdown_table(cells, COMPENSATOR_COLUMNS, nan="-"), "",
+        COMPENSATOR_RULE.format(kp=pd.kp if pd else 2.0, kd=pd.kd if pd else 0.015), ""])

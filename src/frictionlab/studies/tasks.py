@@ -267,3 +267,21 @@ def robustness_summary(spec, rows: list[dict], out) -> dict:
     beats = summ.beats(wide, d["cases"], opts["baseline"], opts["oracle"])
     return {"stats": stats, "beats": beats, "findings": summ.findings(stats, beats, opts["baseline"], opts["metric"]),
             "failed": int((table["status"] != "ok").sum()), "runs": len(table), "options": opts}
+
+
+# ----------------------------------------------------------------------------- compensators
+def compensator_plan(sc, robustness_rows: list[dict]):
+    """The comparison's cases (``reproduce.COMPENSATOR_CASES``) over the robustness preview's draws:
+    (context, rows). The same draws: each sample's plant values (the preview's overrides, less its
+    horizon) on the comparison's text, under the preset's pin_nominal (the kinds keep the nominal
+    m and friction fields)."""
+    from .reproduce import COMPENSATOR_CASES, compensator_text
+
+    text, hz = compensator_text(sc), horizon_overrides(sc)
+    draws = {}
+    for r in robustness_rows:
+        over = {k: v for k, v in json.loads(r["overrides"]).items() if not k.startswith("horizon.")}
+        draws.setdefault(r["sample_id"], over)
+    runs = [(case, {**over, **hz}, {"draw": sid}) for sid, over in sorted(draws.items())
+            for case, *_ in COMPENSATOR_CASES]
+    return {**context(text), "pin_nominal": True}, plan_rows(text, runs)
