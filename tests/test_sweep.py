@@ -279,7 +279,10 @@ def test_pin_nominal_keeps_the_models_m(tmp_path, pin, expected_m):
     ctx = context(load(write_spec(tmp_path, extra=extra)))
     sc = scenario.parse_data(scenario_data(ctx, {"plant.m": 0.003}, seed=0))
     assert sc.plant.m == 0.003
-    assert {o.m for o in sc.observers.values()} == {c.m for c in sc.controllers.values()} == {expected_m}
+    own = lambda tables: [v for k, v in tables.items() if not k.startswith("_")]   # "_<case>": spec-level cases
+    assert {o.m for o in own(sc.observers)} == {c.m for c in own(sc.controllers)} == {expected_m}
+    # the model_based aliases: "nominal" knows the base plant whatever pin_nominal says, "true" the run's
+    assert sc.case("mb_nominal").controller.m == 0.0025 and sc.case("mb_true").controller.m == 0.003
 
 
 def test_box_plot_of_a_sweep_whose_runs_all_failed_says_so():
@@ -312,3 +315,63 @@ def test_sweep_size_has_a_limit_named_in_the_error(tmp_path, capsys):
         parse(_spec_text(tmp_path, axes, 'kind = "grid"'), base_dir=tmp_path)
     text = _spec_text(tmp_path, axes.replace("1001", "100").replace("1000", "100"), 'kind = "grid"')
     assert len(plan(parse(text, base_dir=tmp_path))) == 100 * 100
+
+
+DEFINE = """
+[define.lugre_k10]   # the mb_true alias spelled as an ordinary case, with its own k
+observer = {kind = "lugre", k = 10.0}
+controller = {kind = "pd", kp = 2.0, kd = 0.015, a = 1.0, feedforward = true}
+rejection = true
+knows = "true"
+[define.dob]
+observer = {kind = "dob", g = 50.0}
+controller = "npd"
+rejection = true
+"""
+
+
+def test_define_runs_ordinary_observer_kinds_as_spec_cases(tmp_path):
+    """[define.NAME] names any observer and controller kind; its runs are the ordinary case built by
+    hand (the drawn plant, the kinds knowing the run's friction under knows = "true" and the
+    nominal m under the default "nominal"), and a spec without [define] keeps its hash."""
+    from frictionlab.compensators.dob import DOB
+    from frictionlab.controllers.pd import PD
+    from frictionlab.loop.closed import Case
+    from frictionlab.observers.lugre_known import LuGreKnown
+
+    plain = load(write_spec(tmp_path, draws=2))
+    spec = load(write_spec(tmp_path, draws=2, cases=("lugre_k10", "dob"), extra=DEFINE))
+    assert "define" not in plain.content() and "define" in spec.content() and spec.hash != plain.hash
+    table = sweep(spec, tmp_path / "out").set_index(["sample_id", "case"])
+    base = scenario.load(tmp_path / "short.toml")
+    row = table.loc[1, "lugre_k10"]
+    fr = dataclasses.replace(base.plant.friction, Fc=row["friction.Fc"], Fs=row["friction.Fs"])
+    plant = dataclasses.replace(base.plant, m=row["plant.m"], friction=fr)
+    kw = {"horizon": base.horizon, "tol": base.tolerances, "actuator": base.actuator}
+    lugre = Case("x", PD(kp=2.0, kd=0.015, a=1.0, m=plant.m, feedforward=True, rejection=True), LuGreKnown.known(fr, k=10.0))
+    dob = Case("y", dataclasses.replace(base.controllers["npd"], rejection=True), DOB(g=50.0, m=base.plant.m))
+    for name, case in (("lugre_k10", lugre), ("dob", dob)):
+        assert table.loc[1, name]["rms_rad"] == simulate(plant, base.reference, case, **kw).metrics["rms_rad"], name
+
+
+@pytest.mark.parametrize("body, message", [
+    ('observer = {kind = "dobb"}\ncontroller = "pd"', "define.bad: [observers._bad]: kind = 'dobb' is not a known observer kind"),
+    ('observer = "linear"', "define.bad.controller: required"),
+    ('observer = "nope"\ncontroller = "pd"', "define.bad.observer = 'nope' is invalid"),
+    ('controller = "pd"\nknows = "both"', "define.bad.knows = 'both' is invalid"),
+    ('observer = {kind = "dob", g = -1.0}\ncontroller = "pd"', "DOB.g = -1.0 is invalid"),
+    ('controller = "pd"\nrejection = true', "needs an observer"),
+    ('controller = "pd"\nwhat = 1', "define.bad: unknown key"),
+])
+def test_define_bad_input_names_the_table(tmp_path, body, message):
+    with pytest.raises(ConfigError) as exc:
+        load(write_spec(tmp_path, draws=2, extra=f"[define.bad]\n{body}\n"))
+    assert message in str(exc.value)
+
+
+def test_adding_define_to_a_stored_spec_is_refused_naming_it(tmp_path):
+    """A store written without [define] is not resumed with it (the hash changes; nothing mixed)."""
+    sweep(load(write_spec(tmp_path, draws=1, cases=("pd_true",))), tmp_path / "out")
+    spec = load(write_spec(tmp_path, draws=1, cases=("pd_true",), extra=DEFINE))
+    with pytest.raises(ConfigError, match=r"another spec .*differ in \['define'\]"):
+        sweep(spec, tmp_path / "out")

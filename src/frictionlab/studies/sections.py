@@ -338,7 +338,9 @@ def compensators_section(sc, out, progress, rows, u_max: float | None, bound_rms
     pd = sc.controllers.get("pd")
     bound_txt = (f"`limited` is the nominal run under the ladder's |u| <= {u_max:g} N·m, the limit of the OCP bound "
                  f"above, and `limited / bound` its RMS over the bound's {1e3 * bound_rms:.4g} mrad (the Ipopt "
-                 "optimum with full knowledge of friction and future reference, a local optimum)."
+                 "optimum with full knowledge of friction and future reference, a local optimum; where the exact "
+                 "inverse-dynamics torque fits under the limit the bound is 0 up to discretisation, and the ratio "
+                 "only says how far a loop is from exact tracking)."
                  if bound_rms is not None else "The OCP bound did not run (`--no-bound`).")
     return "\n".join([
         "## Compensators on the paper's axis", "",

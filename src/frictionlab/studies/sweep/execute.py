@@ -24,13 +24,12 @@ import numpy as np
 
 from ... import scenario as scen
 from ...compensators.registry import controller_kind, observer_kind
-from ...controllers.pd import PD
 from ...errors import ConfigError, IntegrationError
-from ...loop.closed import Case, simulate
+from ...loop.closed import simulate
 from ...loop.parametric import evaluate, param_vector, structure_of
 from ...loop.result import divergence, travel
 from ...model.reference import reference_function
-from ...observers.lugre_known import LuGreKnown
+from .spec import add_case, alias_definition
 
 METRICS = ("rms_rad", "max_abs_error_rad", "rms_torque_Nm", "sim_wall_s")
 
@@ -66,17 +65,18 @@ def scenario_data(ctx: dict, overrides: dict, seed: int) -> dict:
         node[key] = value
     if "sampling" in data and "sampling.seed" not in overrides:
         data["sampling"]["seed"] = seed  # the sampled loop's noise: per run, from the sweep seed
+    defs = _definitions(ctx)
+    if defs:  # spec-level cases become ordinary tables of this run's scenario
+        nominal = scen.plant_defaults(_nominal(ctx["scenario_text"], ctx["pin_nominal"]).plant)
+        for name, defn in defs.items():
+            add_case(data, name, defn, nominal)
     return data
 
 
-def _model_based_case(ctx: dict, name: str, sc) -> Case:
-    """A spec-level [model_based.<name>] case as an ordinary case: the "lugre" observer kind
-    knowing the nominal (or the run's own) friction, and a linear PD with rejection."""
-    mb = ctx["model_based"][name]
-    known = _nominal(ctx["scenario_text"], ctx["pin_nominal"]) if mb["parameters"] == "nominal" else sc
-    ctrl = sc.controllers[mb["controller"]]
-    return Case(name, PD(kp=ctrl.kp, kd=ctrl.kd, a=1.0, m=known.plant.m, feedforward=mb["feedforward"],
-                         rejection=True), LuGreKnown.known(known.plant.friction, k=float(mb["k"])))
+def _definitions(ctx: dict) -> dict:
+    """{case: definition} of the spec-level cases of a worker context (``[define.NAME]`` and the
+    ``[model_based.NAME]`` aliases)."""
+    return {**{n: alias_definition(mb) for n, mb in ctx.get("model_based", {}).items()}, **ctx.get("defined", {})}
 
 
 @functools.lru_cache(maxsize=32)
@@ -93,9 +93,8 @@ def simulate_row(ctx: dict, row: dict, *, series: bool = False):
     sc = scen.parse_data(scenario_data(ctx, json.loads(row["overrides"]), row["seed"]))
     name = row["case"]
     kw = {"horizon": sc.horizon, "tol": sc.tolerances, "actuator": sc.actuator}
-    model_based = name in ctx["model_based"]   # continuous even in a sampled scenario, as before
-    case = _model_based_case(ctx, name, sc) if model_based else sc.case(name)
-    if sc.sampling is not None and not model_based:
+    case = sc.case(name)
+    if sc.sampling is not None:
         from ...sampled.loop import simulate_scenario_case
 
         res = simulate_scenario_case(sc, case)

@@ -98,9 +98,12 @@ def _invariants(spec: SweepSpec, friction: dict, point: dict) -> tuple[dict, str
 
 
 def _case_def(spec: SweepSpec, case: str) -> dict:
-    for mb in spec.model_based:
+    for mb in spec.model_based:   # the alias keeps the run ids of stores written before it was one
         if mb.name == case:
             return {"kind": "model_based", **dataclasses.asdict(mb)}
+    defined = dict(spec.defined)
+    if case in defined:
+        return {"kind": "defined", "name": case, **defined[case]}
     return {"kind": "scenario", "name": case}
 
 
@@ -129,4 +132,5 @@ def context(spec: SweepSpec) -> dict:
     """What a worker needs besides the rows, as plain data (it rebuilds everything else)."""
     return {"scenario_text": spec.scenario_text, "pin_nominal": spec.pin_nominal,
             "model_based": {m.name: dataclasses.asdict(m) for m in spec.model_based},
+            "defined": dict(spec.defined),
             "trajectories": list(spec.trajectories)}

@@ -6,6 +6,7 @@ design (grid, random, Latin hypercube, Sobol) and its seed. docs/sweep.md descri
 Every error is a ConfigError that names the key, the value and what is allowed.
 """
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -23,10 +24,11 @@ DESIGNS = ("grid", "random", "lhs", "sobol", "saltelli")
 DISTRIBUTIONS = ("uniform", "loguniform")
 ON_INVARIANT = ("clip", "fail")
 MB_PARAMETERS = ("nominal", "true")
-TOP_KEYS = ("name", "description", "scenario", "cases", "axes", "design", "model_based", "pin_nominal",
+TOP_KEYS = ("name", "description", "scenario", "cases", "axes", "design", "define", "model_based", "pin_nominal",
             "on_invariant", "trajectories", "summary")
 AXIS_KEYS = ("path", "values", "relative", "absolute", "distribution", "levels", "scales")
 MB_KEYS = ("parameters", "controller", "k", "feedforward")
+DEFINE_KEYS = ("observer", "controller", "rejection", "knows", "gains_of")
 # dotted-path roots: (number of segments, how to reach the dataclass in a Scenario)
 ROOTS = {"plant": 2, "friction": 2, "reference": 2, "horizon": 2, "tolerances": 2, "actuator": 2, "sampling": 2,
          "observers": 3, "controllers": 3}
@@ -57,10 +59,12 @@ class Axis:
 
 @dataclass(frozen=True)
 class ModelBased:
-    """A spec-level case: model-based LuGre compensation (loop.model_based). parameters "nominal":
-    the observer and the feedforward know the base scenario's friction and m (what an engineer
-    would deploy); "true": the run's own friction and m (the oracle). kp, kd: the run's
-    ``controller`` gains; k: the observer's error injection [1/s]."""
+    """``[model_based.NAME]``, the alias of an ordinary case (``definition``): the observer kind
+    "lugre" and a linear PD with rejection. parameters "nominal": the observer and the feedforward
+    know the base scenario's friction and m (what an engineer would deploy); "true": the run's own
+    friction and m (the oracle). kp, kd: the run's ``controller`` gains; k: the observer's error
+    injection [1/s]. Kept as its own record so its run ids and the spec hash stay those of stores
+    written before it was an alias."""
 
     name: str
     parameters: str = "nominal"
@@ -82,6 +86,7 @@ class SweepSpec:
     draws: int | None
     seed: int
     model_based: tuple = ()
+    defined: tuple = ()           # ((name, definition), ...) of [define.NAME]
     pin_nominal: bool = True
     on_invariant: str = "clip"
     trajectories: tuple = ()
@@ -93,7 +98,13 @@ class SweepSpec:
         trajectories kept or the summary."""
         return {"scenario_text": self.scenario_text, "design": self.design, "draws": self.draws, "seed": self.seed,
                 "axes": [_axis_dict(a) for a in self.axes], "model_based": [dataclasses.asdict(m) for m in self.model_based],
-                "pin_nominal": self.pin_nominal, "on_invariant": self.on_invariant}
+                "pin_nominal": self.pin_nominal, "on_invariant": self.on_invariant,
+                # only when present: a spec without [define] hashes as before it existed
+                **({"define": [[n, d] for n, d in self.defined]} if self.defined else {})}
+
+    def definitions(self) -> dict:
+        """{case: definition} of every spec-level case, the model_based aliases included."""
+        return {**{m.name: alias_definition(dataclasses.asdict(m)) for m in self.model_based}, **dict(self.defined)}
 
     @property
     def hash(self) -> str:
@@ -303,6 +314,71 @@ def _model_based(sc, name: str, tab) -> ModelBased:
     return mb
 
 
+def alias_definition(mb: dict) -> dict:
+    """The ordinary case a ``[model_based.NAME]`` table stands for: observer kind "lugre" with
+    injection k, a linear PD (kp, kd of the scenario's ``controller``) with rejection, knowing the
+    nominal or the run's own friction and m."""
+    return {"observer": {"kind": "lugre", "k": float(mb["k"])},
+            "controller": {"kind": "pd", "a": 1.0, "feedforward": mb["feedforward"]},
+            "gains_of": mb["controller"], "rejection": True, "knows": mb["parameters"]}
+
+
+def add_case(data: dict, name: str, defn: dict, nominal: dict) -> None:
+    """Write a spec-level case into scenario data (a run's, overrides applied) as ordinary tables:
+    its observer and controller tables (an inline table, or the name of one of the scenario's),
+    and a [[cases]] entry. knows "nominal": the kinds' m and friction fields left out take
+    ``nominal`` (``scenario.plant_defaults`` of the base plant); "true": the run's plant (the
+    scenario's own default). gains_of: kp, kd copied from that controller table of the run."""
+    from ...compensators.registry import controller_kind, observer_kind
+
+    entry = {"name": name, "rejection": defn.get("rejection", False)}
+    for root, key, resolve, default in (("observers", "observer", observer_kind, "eso"),
+                                        ("controllers", "controller", controller_kind, "pd")):
+        tab = defn.get(key, "none" if key == "observer" else None)
+        if isinstance(tab, dict):
+            tab = dict(tab)
+            if key == "controller" and defn.get("gains_of"):
+                src = data.get("controllers", {}).get(defn["gains_of"], {})
+                src_cls = scen.table_kind(controller_kind, "pd", "controllers", defn["gains_of"], src)
+                for g in ("kp", "kd"):
+                    tab[g] = src.get(g, getattr(src_cls, g))
+            if defn.get("knows") == "nominal":
+                fields = {f.name for f in dataclasses.fields(scen.table_kind(resolve, default, root, f"_{name}", tab))}
+                tab = {**{k: v for k, v in nominal.items() if k in fields}, **tab}
+            data.setdefault(root, {})[f"_{name}"] = tab
+            tab = f"_{name}"
+        entry[key] = tab
+    data["cases"] = [*data.get("cases", []), entry]
+
+
+def _define(data: dict, sc, name: str, tab, pin: bool) -> tuple:
+    """A [define.NAME] table checked by building the case on the base scenario."""
+    where = f"define.{name}"
+    check_table(where, tab, DEFINE_KEYS, what="a table with observer and controller")
+    if "controller" not in tab:
+        raise ConfigError(f"{where}.controller: required (an inline table {{kind = \"pd\", ...}} or the name of a "
+                          f"controller of the base scenario: {sorted(sc.controllers)})")
+    for key, names in (("observer", ["none", *sc.observers]), ("controller", list(sc.controllers))):
+        v = tab.get(key)
+        if v is not None and not isinstance(v, dict) and v not in names:
+            raise ConfigError(f"{where}.{key} = {v!r} is invalid: must be an inline table {{kind = ..., ...}} or one "
+                              f"of {names}")
+    knows = tab.get("knows", "nominal" if pin else "true")
+    if knows not in MB_PARAMETERS:
+        raise ConfigError(f"{where}.knows = {knows!r} is invalid: must be one of {list(MB_PARAMETERS)}")
+    gains = tab.get("gains_of")
+    if gains is not None and gains not in sc.controllers:
+        raise ConfigError(f"{where}.gains_of = {gains!r} is invalid: must be one of {sorted(sc.controllers)}")
+    defn = {**tab, "knows": knows}
+    trial = copy.deepcopy(data)
+    try:
+        add_case(trial, name, defn, scen.plant_defaults(sc.plant))
+        scen.parse_data(trial).case(name)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return name, defn
+
+
 def _check_size(kind: str, draws, axes, available) -> None:
     """Refuse a design whose plan (every sample x every case the spec defines) exceeds MAX_RUNS."""
     if kind == "grid":
@@ -373,7 +449,17 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
         if name in scenario_cases:
             raise ConfigError(f"model_based.{name}: the name is already a case of the base scenario")
     model_based = tuple(_model_based(sc, name, tab) for name, tab in mb_tab.items())
-    available = tuple(scenario_cases + [m.name for m in model_based])
+    pin = data.get("pin_nominal", True)
+    if not isinstance(pin, bool):
+        raise ConfigError(f"pin_nominal = {pin!r} is invalid: must be true or false")
+    def_tab = data.get("define", {})
+    if not isinstance(def_tab, dict):
+        raise ConfigError(f"define = {def_tab!r} is invalid: must be a table of [define.<name>] tables")
+    for name in def_tab:
+        if name in scenario_cases or name in mb_tab:
+            raise ConfigError(f"define.{name}: the name is already a case of the base scenario or of [model_based]")
+    defined = tuple(_define(tomllib.loads(scenario_text), sc, name, tab, pin) for name, tab in def_tab.items())
+    available = tuple(scenario_cases + [m.name for m in model_based] + [n for n, _ in defined])
     _check_size(kind, n, axes, available)
     chosen = cases if cases is not None else data.get("cases", list(available))
     if isinstance(chosen, str):
@@ -384,9 +470,6 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
     if bad:
         raise ConfigError(f"cases: {bad} not defined; available: {list(available)}")
 
-    pin = data.get("pin_nominal", True)
-    if not isinstance(pin, bool):
-        raise ConfigError(f"pin_nominal = {pin!r} is invalid: must be true or false")
     rule = data.get("on_invariant", "clip")
     if rule not in ON_INVARIANT:
         raise ConfigError(f"on_invariant = {rule!r} is invalid: must be one of {list(ON_INVARIANT)}")
@@ -407,5 +490,5 @@ def parse(text: str, *, base_dir: Path | None = None, draws=None, seed=None, cas
         raise ConfigError(f"name = {name!r} is invalid: must be a non-empty string")
     return SweepSpec(name=name, description=str(data.get("description", "")), scenario=scenario_ref,
                      scenario_text=scenario_text, cases=tuple(dict.fromkeys(chosen)), available=available, axes=axes,
-                     design=kind, draws=n, seed=s, model_based=model_based, pin_nominal=pin, on_invariant=rule,
+                     design=kind, draws=n, seed=s, model_based=model_based, defined=defined, pin_nominal=pin, on_invariant=rule,
                      trajectories=tuple(traj), summary=summary, source=text)

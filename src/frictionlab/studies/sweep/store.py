@@ -207,8 +207,9 @@ class Store:
         if path.is_file():
             old = read_manifest(self.out)
             if old.get("spec_hash") != self.spec["hash"]:
-                differ = sorted(k for k in ("scenario_text", "design", "draws", "seed", "axes", "model_based",
-                                            "pin_nominal", "on_invariant") if old.get("spec", {}).get(k) != self.spec[k])
+                differ = sorted(k for k in ("scenario_text", "design", "draws", "seed", "axes", "model_based", "define",
+                                            "pin_nominal", "on_invariant")
+                                if old.get("spec", {}).get(k) != self.spec.get(k))
                 raise ConfigError(
                     f"--out {str(self.out)!r} holds a sweep of another spec (hash {old.get('spec_hash', '?')[:12]}, "
                     f"this spec {self.spec['hash'][:12]}; they differ in {differ or 'their format'}): "
