@@ -167,6 +167,31 @@ def test_tuned_gains_section_is_wired_in(tmp_path, monkeypatch):
     assert "## Tuned gains" in report and "from the tuner" in report and (tmp_path / "tuned_gains.png").exists()
 
 
+def test_compensator_cases_are_one_per_built_in_kind_by_the_stated_rule():
+    """The comparison's cases (fast: no run): every observer and controller kind the registry
+    resolves, each at its defaults with the nominal plant's m, the observers feeding the paper's
+    PD gains with m·ẍ_r and rejection."""
+    from frictionlab.compensators.dob import DOB
+    from frictionlab.compensators.ladrc import LADRC, LADRCController
+    from frictionlab.compensators.registry import kind_name, known
+    from frictionlab.controllers.pd import PD
+
+    sc = scenario.load("paper")
+    ext = reproduce.compensator_scenario(sc)
+    cases = [ext.case(n) for n, *_ in reproduce.COMPENSATOR_CASES]
+    assert {kind_name(c.observer) for c in cases if c.observer} | {"none"} == set(known("observer"))
+    assert {kind_name(c.controller) for c in cases} == set(known("controller"))
+    m = sc.plant.m
+    assert ext.case("cmp_dob_pd").observer == DOB(m=m)
+    assert ext.case("cmp_dob_pd").controller == PD(kp=2.0, kd=0.015, a=1.0, m=m, feedforward=True, rejection=True)
+    assert ext.case("cmp_ladrc_ladrc").observer == LADRC(m=m) and ext.case("cmp_ladrc_ladrc").controller == LADRCController(m=m)
+    npd, paper_npd = ext.case("cmp_eso_npd"), sc.case("npd_nl_rej")   # the npd kind, the paper's numbers
+    assert kind_name(npd.controller) == "npd" and npd.observer == paper_npd.observer
+    assert dataclasses.asdict(npd.controller) == dataclasses.asdict(paper_npd.controller)
+    assert ext.horizon == sc.horizon and [c.name for c in ext.cases[:len(sc.cases)]] == [c.name for c in sc.cases]
+
+
+@pytest.mark.slow
 def test_compensator_table_has_every_built_in_kind_and_runs_the_ordinary_loop(tmp_path):
     """The table "Compensators on the paper's axis": a row per built-in observer and controller kind
     (named by kind), finite numbers, the draws those of the robustness preview, and a row's nominal
