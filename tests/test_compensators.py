@@ -170,9 +170,8 @@ def test_rejection_of_f_hat_is_bit_identical_to_minus_m_delta_hat():
 
 def test_model_based_is_an_ordinary_case_from_the_scenario():
     """A [observers] kind = "lugre" case is the model-based rung: the same numbers as
-    loop.model_based's spelling of it (k = 10: 2.5675e-3 rad over 5 s, test_model_based.py)."""
-    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
-    from frictionlab.observers.lugre_known import LuGreObserver
+    ladder's spelling of it (k = 10: 2.5675e-3 rad over 5 s, test_model_based.py)."""
+    from frictionlab.ocp.ladder import model_based_case
 
     text = scenario.preset_text("paper") + ('\n[observers.mb]\nkind = "lugre"\nk = 10.0\n'
                                            '[controllers.mbpd]\nfeedforward = true\n'
@@ -182,8 +181,8 @@ def test_model_based_is_an_ordinary_case_from_the_scenario():
     assert case.observer == LuGreKnown.known(sc.plant.friction, k=10.0) and case.observer_label == "lugre"
     hz = Horizon(5.0, 1e-3)
     res = simulate(sc.plant, sc.reference, case, horizon=hz, tol=sc.tolerances)
-    old = simulate_model_based(sc.plant, sc.reference, ModelBasedCase("mb", LuGreObserver(sc.plant.friction, k=10.0),
-                                                                      m=sc.plant.m), horizon=hz, tol=sc.tolerances)
+    old = simulate(sc.plant, sc.reference, model_based_case("mb", sc.plant.friction, k=10.0, m=sc.plant.m),
+                   horizon=hz, tol=sc.tolerances)
     assert res.metrics["rms_rad"] == old.metrics["rms_rad"]
     assert res.metrics["rms_rad"] == pytest.approx(2.5675e-3, rel=0.05)
     np.testing.assert_array_equal(res.vhat, res.v)

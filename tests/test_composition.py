@@ -348,13 +348,12 @@ def test_rms_torque_and_effort_against_closed_forms(T, dt):
 def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
     from scipy.integrate import simpson
 
-    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
-    from frictionlab.observers.lugre_known import LuGreObserver
+    from frictionlab.ocp.ladder import model_based_case
 
     kp, kd, m, x0 = 2.0, 0.015, paper.plant.m, 0.01
     z0 = 0.5 * paper.plant.friction.z_max          # a deflected bristle, copied by the observer
-    case = ModelBasedCase("mb_offset", LuGreObserver(paper.plant.friction, k=0.0), kp=kp, kd=kd, m=m)
-    res = simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(2.0, 1e-4),
+    case = model_based_case("mb_offset", paper.plant.friction, k=0.0, kp=kp, kd=kd, m=m)
+    res = simulate(paper.plant, paper.reference, case, horizon=Horizon(2.0, 1e-4),
                                tol=TIGHT, x0=[x0, 0.0, z0, z0])
     A = np.array([[0.0, 1.0], [-kp / m, -kd / m]])
     E = np.column_stack([expm(A * t) @ np.array([-x0, 0.0]) for t in res.t[::100]])
@@ -385,14 +384,13 @@ def test_model_based_loop_from_an_offset_follows_the_pd_error_dynamics(paper):
 
 def test_model_based_errors_name_the_case(paper):
     from frictionlab.errors import ConfigError, IntegrationError
-    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
-    from frictionlab.observers.lugre_known import LuGreObserver
+    from frictionlab.ocp.ladder import model_based_case
 
-    case = ModelBasedCase("mb_err", LuGreObserver(paper.plant.friction, k=1.0), m=paper.plant.m)
+    case = model_based_case("mb_err", paper.plant.friction, k=1.0, m=paper.plant.m)
     with pytest.raises(ConfigError, match=r"case 'mb_err': x0 must have 4 entries, got \(3,\)"):
-        simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(0.1, 0.1), x0=[0.0, 0.0, 0.0])
+        simulate(paper.plant, paper.reference, case, horizon=Horizon(0.1, 0.1), x0=[0.0, 0.0, 0.0])
     with pytest.raises(IntegrationError) as info:
-        simulate_model_based(paper.plant, paper.reference, case, horizon=Horizon(2.0, 0.5),
+        simulate(paper.plant, paper.reference, case, horizon=Horizon(2.0, 0.5),
                              tol=Tolerances(rtol=1e-12, atol=1e-14, max_num_steps=5))
     assert info.value.case == "mb_err" and "case 'mb_err': CVODES failed near t = " in str(info.value)
 
@@ -423,13 +421,13 @@ def test_loop_function_reuses_one_build_for_new_parameters(paper):
 @pytest.mark.parametrize("feedforward", [True, False])
 def test_model_based_torque_law(feedforward):
     # u = ff·m·ẍ_r + kp·(x_r − x) + kd·(ẋ_r − v) + F̂ at random states of the built model-based loop
-    from frictionlab.loop.model_based import ModelBasedCase, model_based_model
-    from frictionlab.observers.lugre_known import LuGreObserver
+    from frictionlab.ocp.ladder import model_based_case
 
     fr = LuGre(**FRICTION)
     plant, ref = Plant(m=0.004, friction=fr), Sine(amplitude=0.5, frequency=0.3)
-    case = ModelBasedCase("mb", LuGreObserver(fr, k=3.0), kp=3.0, kd=0.02, m=0.005, feedforward=feedforward)
-    t, X, xdot, _, outputs, _ = model_based_model(plant, ref, case)
+    case = model_based_case("mb", fr, k=3.0, kp=3.0, kd=0.02, m=0.005, feedforward=feedforward)
+    t, X, xdot, _, outputs, _ = closed_loop_model(plant, ref, case)
+    outputs = ca.vertcat(outputs[:4], outputs[6])   # (x_r, ẋ_r, u, F, F̂)
     f = ca.Function("mb", [t, X], [xdot, outputs])
     rng = np.random.default_rng(3)
     w = 2 * np.pi * 0.3

@@ -99,13 +99,11 @@ def test_calibration_pipeline(tmp_path, capsys):
 
     # Where the friction model itself is used: model-based LuGre compensation (Canudas de Wit et
     # al. 1995) with the identified parameters against the paper's nominal ones, on the true axis.
-    from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
-    from frictionlab.observers.lugre_known import LuGreObserver
+    from frictionlab.ocp.ladder import model_based_case
 
     def mb(model):
-        case = ModelBasedCase("lugre_ff", LuGreObserver(friction=model.friction), m=model.m)
-        return simulate_model_based(true_plant, nominal.reference, case, horizon=horizon,
-                                    tol=nominal.tolerances).metrics["rms_rad"]
+        case = model_based_case("lugre_ff", model.friction, m=model.m)
+        return simulate(true_plant, nominal.reference, case, horizon=horizon, tol=nominal.tolerances).metrics["rms_rad"]
 
     rms_mb_ident, rms_mb_nom = mb(ident.plant), mb(nominal.plant)
     report.append(f"LuGre compensation on the true axis: identified model RMS {rms_mb_ident:.4g} rad, "

@@ -19,8 +19,7 @@ from frictionlab import scenario
 from frictionlab.cli import main
 from frictionlab.errors import ConfigError
 from frictionlab.loop.closed import simulate
-from frictionlab.loop.model_based import ModelBasedCase, simulate_model_based
-from frictionlab.observers.lugre_known import LuGreObserver
+from frictionlab.ocp.ladder import model_based_case
 from frictionlab.studies.sweep import load, parse, plan, preset_names, preset_text, read, summarise, sweep
 
 METRICS = ["rms_rad", "max_abs_error_rad", "rms_torque_Nm"]
@@ -136,8 +135,7 @@ def test_draw_is_applied_like_a_hand_built_scenario(tmp_path):
         assert row.loc["npd_nl_rej", k] == ref.metrics[k]
     pd_ = base.controllers["pd"]
     for name, known, m in (("mb_nominal", base.plant.friction, base.plant.m), ("mb_true", fr, plant.m)):
-        case = ModelBasedCase(name, LuGreObserver(known, k=1.0), kp=pd_.kp, kd=pd_.kd, m=m)
-        res = simulate_model_based(plant, base.reference, case, **kw)
+        res = simulate(plant, base.reference, model_based_case(name, known, k=1.0, kp=pd_.kp, kd=pd_.kd, m=m), **kw)
         assert row.loc[name, "rms_rad"] == res.metrics["rms_rad"]
 
 

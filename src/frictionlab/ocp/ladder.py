@@ -30,6 +30,16 @@ BOUND = "Ipopt bound (full knowledge)"
 OBSERVER_K = (0.0, 1.0, 10.0, 100.0)
 
 
+def model_based_case(name: str, friction, *, k: float = 1.0, kp: float = 2.0, kd: float = 0.015,
+                     m: float = 0.0025, feedforward: bool = True) -> Case:
+    """Model-based LuGre compensation with known parameters (Canudas de Wit et al. 1995) as the
+    ordinary case it is: the observer kind "lugre" knowing ``friction`` with injection gain k
+    [1/s], feeding a linear PD (kp [N·m/rad], kd [N·m·s/rad], m [kg·m²] of the feedforward m·ẍ_r)
+    with rejection +F̂. State X = (x, v, z, ẑ), plus the applied torque under a rate limit."""
+    return Case(name, PD(kp=kp, kd=kd, a=1.0, m=m, feedforward=feedforward, rejection=True),
+                LuGreKnown.known(friction, k=k))
+
+
 def _horizon(scenario, t_end):
     return scenario.horizon if t_end is None else Horizon(t_end, min(scenario.horizon.dt_out, t_end / 10))
 
@@ -54,9 +64,8 @@ def closed_loop_rows(scenario, *, u_max: float, rate_max: float | None = None, t
     pd = next((c.controller for c in scenario.cases if c.name == "pd_true"), None)
     kp, kd = (pd.kp, pd.kd) if pd is not None else (2.0, 0.015)
     best = None
-    for k in observer_k:   # an ordinary case: the "lugre" observer kind + linear PD with rejection
-        case = Case("model_based", PD(kp=kp, kd=kd, a=1.0, m=scenario.plant.m, feedforward=True, rejection=True),
-                    LuGreKnown.known(scenario.plant.friction, k=k))
+    for k in observer_k:
+        case = model_based_case("model_based", scenario.plant.friction, k=k, kp=kp, kd=kd, m=scenario.plant.m)
         res = simulate(scenario.plant, scenario.reference, case, horizon=hz, tol=scenario.tolerances, actuator=act)
         if best is None or res.metrics["rms_rad"] < best[1].metrics["rms_rad"]:
             best = (k, res)
