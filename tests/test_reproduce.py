@@ -188,6 +188,8 @@ def test_compensator_cases_are_one_per_built_in_kind_by_the_stated_rule():
     npd, paper_npd = ext.case("cmp_eso_npd"), sc.case("npd_nl_rej")   # the npd kind, the paper's numbers
     assert kind_name(npd.controller) == "npd" and npd.observer == paper_npd.observer
     assert dataclasses.asdict(npd.controller) == dataclasses.asdict(paper_npd.controller)
+    note = reproduce.compensator_defaults(sc)   # the table's note states the gains it ran
+    assert "`dob` g = 100 rad/s, gv = 500 rad/s" in note and "`ladrc` controller wc = 30 rad/s" in note
     assert ext.horizon == sc.horizon and [c.name for c in ext.cases[:len(sc.cases)]] == [c.name for c in sc.cases]
 
 

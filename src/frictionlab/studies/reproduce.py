@@ -126,7 +126,7 @@ COMPENSATOR_CASES = (   # (case, observer table or "none", controller table, rej
     ("cmp_ladrc_ladrc", "cmp_ladrc", "cmp_ladrc", False),   # LADRC's law adds F̂ itself
 )
 COMPENSATOR_RULE = (
-    "Gains: every kind at its defaults (docs/compensators.md), m and the LuGre/Stribeck fields of `lugre` and "
+    "Gains: every kind at its class's defaults ({defaults}), m and the LuGre/Stribeck fields of `lugre` and "
     "`feedforward` from the nominal plant; every observer feeds one PD, the paper's kp = {kp:g}, kd = {kd:g} with "
     "the feedforward m·ẍ_r and rejection +F̂ (as the ladder's model-based rung); `feedforward` runs with `pid`, "
     "`ladrc` with its own controller. The `eso` rows are the paper's observers (`linear`, and `nonlinear` with the "
@@ -169,6 +169,28 @@ def compensator_label(case: Case) -> tuple[str, str]:
     refs = [obs.REFERENCE] + ([ctrl.REFERENCE] if ctrl.REFERENCE != obs.REFERENCE and kind_name(ctrl) not in ("pd", "npd")
                               else [])
     return kind, "; ".join(refs)
+
+
+def compensator_defaults(sc: Scenario) -> str:
+    """The baselines' own parameters as the comparison runs them (not m, the friction fields or
+    flags): "`dob` g = 100 rad/s, ...; ..."."""
+    from .. import scenario as scen
+    from ..compensators.registry import kind_name
+    from ..observers.true_states import TrueStates
+
+    ext, shared, seen, parts = compensator_scenario(sc), set(scen.plant_defaults(sc.plant)), set(), []
+    for name, *_ in COMPENSATOR_CASES:
+        case = ext.case(name)
+        for kind in (case.observer or TrueStates(), case.controller):
+            label = kind_name(kind)
+            if type(kind) in seen or label in ("eso", "none", "pd", "npd"):   # the paper's, given in its tables
+                continue
+            seen.add(type(kind))
+            vals = [f"{n} = {getattr(kind, n):g} {kind.UNITS[n]}" for n in kind.param_names()
+                    if n not in shared and not isinstance(getattr(kind, n), bool)]
+            role = " controller" if kind is case.controller and label == kind_name(case.observer) else ""
+            parts.append(f"`{label}`{role} " + ", ".join(vals) if vals else f"`{label}` (no parameters of its own)")
+    return "; ".join(parts)
 
 
 def run_compensators(sc: Scenario, actuators: dict) -> dict:

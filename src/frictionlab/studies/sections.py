@@ -323,7 +323,7 @@ def compensator_rows(sc, nominal: dict, draws: list[dict] | None, bound_rms: flo
 
 def compensators_section(sc, out, progress, rows, u_max: float | None, bound_rms: float | None) -> str:
     from ..tables import markdown_table, write_csv
-    from .reproduce import COMPENSATOR_RULE
+    from .reproduce import COMPENSATOR_RULE, compensator_defaults
 
     write_csv(out / "compensators.csv", rows, ("case", "kind", "nominal_rms_rad", "median_rms_rad", "worst_rms_rad",
                                                "ok_draws", "limited_rms_rad", "limited_over_bound", "source"))
@@ -350,4 +350,5 @@ def compensators_section(sc, out, progress, rows, u_max: float | None, bound_rms
         "draws; observers and controllers keep the nominal values, failed or diverged runs not counted, `ok "
         f"draws` says how many ran). {bound_txt} Table in `compensators.csv`.", "",
         markdown_table(cells, COMPENSATOR_COLUMNS, nan="-"), "",
-        COMPENSATOR_RULE.format(kp=pd.kp if pd else 2.0, kd=pd.kd if pd else 0.015), ""])
+        COMPENSATOR_RULE.format(kp=pd.kp if pd else 2.0, kd=pd.kd if pd else 0.015,
+                                defaults=compensator_defaults(sc)), ""])
