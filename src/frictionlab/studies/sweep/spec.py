@@ -102,10 +102,6 @@ class SweepSpec:
                 # only when present: a spec without [define] hashes as before it existed
                 **({"define": [[n, d] for n, d in self.defined]} if self.defined else {})}
 
-    def definitions(self) -> dict:
-        """{case: definition} of every spec-level case, the model_based aliases included."""
-        return {**{m.name: alias_definition(dataclasses.asdict(m)) for m in self.model_based}, **dict(self.defined)}
-
     @property
     def hash(self) -> str:
         return hashlib.sha256(json.dumps(self.content(), sort_keys=True).encode()).hexdigest()
