@@ -14,7 +14,7 @@ from frictionlab.studies.sweep.execute import run_batch
 FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
          "rms_table.csv", "sensitivity.csv", "report.md", "sampling.csv", "sampling.png",
          "ladder.csv", "ladder.png", "frontier.csv", "frontier.png", "sampling_explained.csv",
-         "robustness/summary.md", "robustness/robustness_box.png"]
+         "robustness/summary.md", "robustness/robustness_box.png", "compensators.csv"]
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,8 @@ def test_reduced_reproduce_writes_report(tmp_path, capsys):
     report = (tmp_path / "report.md").read_text()
     for section in ("What the paper does not say", "## Sensitivity", "## The digital servo loop",
                     "optimal-control ladder", "### Frontier", "### The two odd rows", "## Robustness",
-                    "frictionlab sweep robustness", "Time: "):
+                    "frictionlab sweep robustness", "Time: ",
+                    "## Compensators on the paper's axis"):
         assert section in report, section
     ladder = list(csv.DictReader(open(tmp_path / "ladder.csv")))
     assert len(ladder) == 6 and "bound" in ladder[-1]["rung"].lower()
