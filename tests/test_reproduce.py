@@ -1,6 +1,7 @@
 """The paper reproduction: the files it writes, determinism, and the paper's scientific claims."""
 
 import csv
+import json
 import dataclasses
 
 import pytest
@@ -8,11 +9,12 @@ import pytest
 from frictionlab import scenario
 from frictionlab.cli import main
 from frictionlab.studies import reproduce
+from frictionlab.studies.sweep.execute import run_batch
 
 FILES = ["fig2.png", "fig4.png", "fig5.png", "fig6.png", "fig7.png", "fig8.png", "fig9.png",
          "rms_table.csv", "sensitivity.csv", "report.md", "sampling.csv", "sampling.png",
          "ladder.csv", "ladder.png", "frontier.csv", "frontier.png", "sampling_explained.csv",
-         "robustness/summary.md", "robustness/robustness_box.png"]
+         "robustness/summary.md", "robustness/robustness_box.png", "compensators.csv"]
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +42,8 @@ def test_reduced_reproduce_writes_report(tmp_path, capsys):
     report = (tmp_path / "report.md").read_text()
     for section in ("What the paper does not say", "## Sensitivity", "## The digital servo loop",
                     "optimal-control ladder", "### Frontier", "### The two odd rows", "## Robustness",
-                    "frictionlab sweep robustness", "Time: "):
+                    "frictionlab sweep robustness", "Time: ",
+                    "## Compensators on the paper's axis"):
         assert section in report, section
     ladder = list(csv.DictReader(open(tmp_path / "ladder.csv")))
     assert len(ladder) == 6 and "bound" in ladder[-1]["rung"].lower()
@@ -163,3 +166,67 @@ def test_tuned_gains_section_is_wired_in(tmp_path, monkeypatch):
     assert seen == {"case": "npd_nl_rej", "robust": 0, "bound_rms": None}
     report = (tmp_path / "report.md").read_text()
     assert "## Tuned gains" in report and "from the tuner" in report and (tmp_path / "tuned_gains.png").exists()
+
+
+def test_compensator_cases_are_one_per_built_in_kind_by_the_stated_rule():
+    """The comparison's cases (fast: no run): every observer and controller kind the registry
+    resolves, each at its defaults with the nominal plant's m, the observers feeding the paper's
+    PD gains with m·ẍ_r and rejection."""
+    from frictionlab.compensators.dob import DOB
+    from frictionlab.compensators.ladrc import LADRC, LADRCController
+    from frictionlab.compensators.registry import kind_name, known
+    from frictionlab.controllers.pd import PD
+
+    sc = scenario.load("paper")
+    ext = reproduce.compensator_scenario(sc)
+    cases = [ext.case(n) for n, *_ in reproduce.COMPENSATOR_CASES]
+    assert {kind_name(c.observer) for c in cases if c.observer} | {"none"} == set(known("observer"))
+    assert {kind_name(c.controller) for c in cases} == set(known("controller"))
+    m = sc.plant.m
+    assert ext.case("cmp_dob_pd").observer == DOB(m=m)
+    assert ext.case("cmp_dob_pd").controller == PD(kp=2.0, kd=0.015, a=1.0, m=m, feedforward=True, rejection=True)
+    assert ext.case("cmp_ladrc_ladrc").observer == LADRC(m=m) and ext.case("cmp_ladrc_ladrc").controller == LADRCController(m=m)
+    npd, paper_npd = ext.case("cmp_eso_npd"), sc.case("npd_nl_rej")   # the npd kind, the paper's numbers
+    assert kind_name(npd.controller) == "npd" and npd.observer == paper_npd.observer
+    assert dataclasses.asdict(npd.controller) == dataclasses.asdict(paper_npd.controller)
+    note = reproduce.compensator_defaults(sc)   # the table's note states the gains it ran
+    assert "`dob` g = 100 rad/s, gv = 500 rad/s" in note and "`ladrc` controller wc = 30 rad/s" in note
+    assert ext.horizon == sc.horizon and [c.name for c in ext.cases[:len(sc.cases)]] == [c.name for c in sc.cases]
+
+
+@pytest.mark.slow
+def test_compensator_table_has_every_built_in_kind_and_runs_the_ordinary_loop(tmp_path):
+    """The table "Compensators on the paper's axis": a row per built-in observer and controller kind
+    (named by kind), finite numbers, the draws those of the robustness preview, and a row's nominal
+    RMS that of ``simulate`` on the case built in Python by the stated rule (defaults, the paper's
+    PD with m·ẍ_r and rejection)."""
+    import math
+
+    from frictionlab.compensators.dob import DOB
+    from frictionlab.compensators.registry import known
+    from frictionlab.controllers.pd import PD
+    from frictionlab.loop.closed import Case, simulate
+    from frictionlab.model.actuator import Actuator
+    from frictionlab.studies import sections, tasks
+
+    sc = _short(1.0)
+    _, _, rob_rows = tasks.robustness_plan(sc, 2)
+    ctx, rows = tasks.compensator_plan(sc, rob_rows)
+    assert {json.loads(r["overrides"])["friction.Fc"] for r in rows} == {
+        json.loads(r["overrides"])["friction.Fc"] for r in rob_rows}
+    draws = run_batch({"context": ctx, "rows": rows})
+    nominal = reproduce.run_compensators(sc, {"free": sc.actuator, "limited": Actuator(u_max=0.4)})
+    table = sections.compensator_rows(sc, nominal, draws, bound_rms=1e-3)
+    md = sections.compensators_section(sc, tmp_path, lambda s: None, table, 0.4, 1e-3)
+    assert "## Compensators on the paper's axis" in md and (tmp_path / "compensators.csv").exists()
+    kinds = " ".join(r["kind"] for r in table)
+    for name in known("observer") + known("controller"):
+        assert f"`{name}`" in kinds, name
+    for r in table:
+        assert r["source"] and r["ok_draws"] == "2/2", r["case"]
+        for k in ("nominal_rms_rad", "median_rms_rad", "worst_rms_rad", "limited_rms_rad", "limited_over_bound"):
+            assert math.isfinite(r[k]) and r[k] > 0, (r["case"], k)
+    m = sc.plant.m
+    case = Case("dob", PD(kp=2.0, kd=0.015, a=1.0, m=m, feedforward=True, rejection=True), DOB(m=m))
+    want = simulate(sc.plant, sc.reference, case, horizon=sc.horizon, tol=sc.tolerances).metrics["rms_rad"]
+    assert next(r for r in table if r["case"] == "cmp_dob_pd")["nominal_rms_rad"] == want
