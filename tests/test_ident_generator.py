@@ -215,7 +215,7 @@ def test_cli_prints_the_starts_and_writes_rejected_ones_into_the_model(gen, tmp_
     note = "start out of bounds: m = 1.8e-07 kg·m² from the resonance of ramps.csv is 7.5e-05x the m = 0.0024"
     fake = {"status": "Solve_Succeeded", "continuity": "exact", "params": est, "correlation": {}, "residual_rms_rad": 1e-5,
             "validation_rms_rad": None, "passivity": True, "iterations": 3, "wall_s": 1.0, "s_rad": 1e-5,
-            "notes": ["m from 64 accelerating windows", note], "checks": [], "weak": [], "_full": {"estimate": est}}
+            "notes": ["m from 64 accelerating windows", note], "checks": [], "weak": [], "model_params": est}
     monkeypatch.setattr(ident_mod, "identify", lambda *args, **kw: dict(fake))
     logs = _issue_logs(gen)
     for i, lg in enumerate(logs):

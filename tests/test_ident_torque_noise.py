@@ -121,7 +121,7 @@ def test_cli_passes_the_torque_noise_model_and_reports_its_estimate(tmp_path, ca
     tnout = {"model": "measured", "std_Nm": 0.0039, "redundancy": 40.0, "fits": [], "converged": True}
     fake = {"status": "Solve_Succeeded", "continuity": "exact", "params": est, "correlation": {}, "residual_rms_rad": 1e-5,
             "validation_rms_rad": None, "passivity": True, "iterations": 3, "wall_s": 1.0, "s_rad": 1e-5,
-            "notes": [], "checks": [], "weak": [], "_full": {"estimate": est}, "torque_noise": tnout}
+            "notes": [], "checks": [], "weak": [], "model_params": est, "torque_noise": tnout}
     monkeypatch.setattr(ident_mod, "identify", lambda *args, **kw: seen.update(kw) or dict(fake))
     lg, _ = _short("measured")
     write_log(lg, tmp_path / "a.csv")

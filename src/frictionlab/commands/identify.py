@@ -35,7 +35,6 @@ def run(args):
     logs = [read_log(p) for p in args.logs]
     val = [read_log(p) for p in args.validate] if args.validate else None
     out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m, torque_noise=args.torque_noise)
-    full = out.pop("_full")
     # Starts out of bounds go into the model file too: which source gave a value that was replaced.
     notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
              + [n for n in out["notes"] if n.startswith(("start out of bounds", MEASURED_FAILED_NOTE))])
@@ -44,7 +43,7 @@ def run(args):
     s_u = (out.get("torque_noise") or {}).get("std_Nm")
     if s_u is not None:
         notes.append(f"torque measurement noise: white, std {s_u:.3g} N·m (estimated)")
-    text = model_text(full["estimate"], base=args.base, source=", ".join(p.name for p in args.logs), notes=notes)
+    text = model_text(out["model_params"], base=args.base, source=", ".join(p.name for p in args.logs), notes=notes)
     atomic_write(args.out, text)
     if args.json:
         keys = ("status", "continuity", "params", "correlation", "residual_rms_rad", "validation_rms_rad", "passivity",

@@ -29,7 +29,8 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
              m_ref: float | None = None, fit_options: dict | None = None, start: tuple | None = None,
              torque_noise: str = "applied") -> dict:
     """Estimate PARAM_NAMES from ``logs``; returns the ``--json`` object plus "notes", "checks",
-    "weak", "initial" and "stages". ``m_ref``: a reference inertia [kg·m²] for the torque-unit check
+    "weak", "initial", "stages" and "model_params" (every field of each parameter's uncertainty,
+    from which the model file is written). ``m_ref``: a reference inertia [kg·m²] for the torque-unit check
     (the fixed m if given). ``start``: (parameters, per-log 3×N states) replacing the two-step
     initial values and the data's state guesses (an identifiability study at a known truth).
     ``torque_noise``: one of TORQUE_NOISE; "measured" fits the errors-in-variables model and
@@ -117,7 +118,8 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
                            "redundancy": vc["redundancy"] if vc else None,
                            "fits": res.jac.get("torque_noise_fits", []),
                            "converged": None if torque_noise == "applied" else bool(vc)}
-    out["_full"] = {"estimate": {k: {**unc["params"][k]} for k in PARAM_NAMES}}
+    # Every field of each parameter's uncertainty (more than "params" shows): the model file is written from it.
+    out["model_params"] = {k: {**unc["params"][k]} for k in PARAM_NAMES}
     if not all(math.isfinite(params[k]["estimate"]) for k in PARAM_NAMES):
         raise ConfigError("identify: the fit returned a non-finite estimate")
     return out
