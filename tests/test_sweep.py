@@ -312,3 +312,28 @@ def test_sweep_size_has_a_limit_named_in_the_error(tmp_path, capsys):
         parse(_spec_text(tmp_path, axes, 'kind = "grid"'), base_dir=tmp_path)
     text = _spec_text(tmp_path, axes.replace("1001", "100").replace("1000", "100"), 'kind = "grid"')
     assert len(plan(parse(text, base_dir=tmp_path))) == 100 * 100
+
+
+def test_robustness_drive_preset_draws_robustness_on_the_sampled_drive(tmp_path):
+    """robustness_drive: robustness's axes, design and draws on the paper_drive scenario (the
+    sampled loop); one draw of npd_nl_rej is the sampled run of that drawn plant with its seed."""
+    from frictionlab.sampled.loop import simulate_scenario_case
+
+    drive, cont = load("robustness_drive"), load("robustness")
+    assert "robustness_drive" in preset_names() and drive.scenario == "paper_drive"
+    assert drive.axes == cont.axes and (drive.design, drive.draws, drive.seed) == (cont.design, cont.draws, cont.seed)
+    assert list(drive.cases) == [c for c in cont.cases if not c.startswith("mb_")]
+    a, b = plan(load("robustness_drive", draws=3)), plan(load("robustness", draws=3))
+    key = lambda rows: sorted((r["sample_id"], r["overrides"]) for r in rows)   # noqa: E731
+    assert key([r for r in a if r["case"] == "npd_nl_rej"]) == key([r for r in b if r["case"] == "npd_nl_rej"])
+    table = sweep(load("robustness_drive", draws=1, cases=["pd_true", "pd_nl_rej", "npd_nl_rej"]), tmp_path / "o")
+    row = table[table["case"] == "npd_nl_rej"].iloc[0]
+    assert row["status"] == "ok"
+    # its baseline is one of the paper's loops: the summary does not call it model-based
+    summary = summarise(tmp_path / "o").read_text()
+    assert "## Against `npd_nl_rej` (the baseline)" in summary and "model-based" not in summary
+    sc = scenario.load("paper_drive")
+    fr = dataclasses.replace(sc.plant.friction, **{k: float(row[f"friction.{k}"]) for k in ("Fc", "Fs", "sigma0", "sigma1", "vs")})
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, m=float(row["plant.m"]), friction=fr),
+                             sampling=dataclasses.replace(sc.sampling, seed=int(row["seed"])))
+    assert np.isclose(simulate_scenario_case(sc, sc.case("npd_nl_rej")).metrics["rms_rad"], row["rms_rad"], rtol=1e-9)

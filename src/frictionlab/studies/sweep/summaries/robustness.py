@@ -55,13 +55,14 @@ def drivers(table: pd.DataFrame, axes, cases, metric: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def findings(stats: pd.DataFrame, beat: pd.DataFrame, baseline: str, metric: str) -> list[str]:
-    """Sentences read off the numbers (whichever way they go)."""
+def findings(stats: pd.DataFrame, beat: pd.DataFrame, baseline: str, metric: str,
+             label: str = "model-based, nominal parameters") -> list[str]:
+    """Sentences read off the numbers (whichever way they go); ``label`` says what the baseline is."""
     st = stats.set_index("case")
     out = []
     if baseline in st.index and np.isfinite(st.loc[baseline, "median"]):
         b = st.loc[baseline]
-        out.append(f"- `{baseline}` (model-based, nominal parameters): median {1e3 * b['median']:.3g}, p90 "
+        out.append(f"- `{baseline}` ({label}): median {1e3 * b['median']:.3g}, p90 "
                    f"{1e3 * b['p90']:.3g}, worst {1e3 * b['worst']:.3g} m{metric.split('_')[-1]}.")
     for _, r in beat.iterrows():
         share, ratio = r[f"beats {baseline}"], r[f"median ratio to {baseline}"]
@@ -108,12 +109,14 @@ def summarise(table, spec: dict, out: Path, options: dict) -> Path:
             fmt = {c: "{:.1%}" for c in beat.columns if c.startswith("beats")}
             fmt.update({c: "{:.0f}" for c in beat.columns if c.startswith("n (")})
             fmt.update({"case": "`{}`", f"median ratio to {baseline}": "{:.3g}"})
-            lines += ["", f"## Against model-based compensation (`{baseline}`: nominal parameters, "
-                      f"`{oracle}`: the true ones)", "",
+            # A baseline that is one of the scenario's own loops (robustness_drive) is not model-based.
+            mb = baseline in (spec.get("model_based") or {})
+            lines += ["", (f"## Against model-based compensation (`{baseline}`: nominal parameters, `{oracle}`: the "
+                           f"true ones)" if mb else f"## Against `{baseline}` (the baseline) and `{oracle}`"), "",
                       f"Paired by sample: the share of draws in which the case's `{metric}` is lower.", "",
                       markdown_table(beat, fmt)]
             lines += ["", "## What the numbers say", ""] + findings(case_stats(table, cases, metric), beat, baseline,
-                                                                    metric)
+                                                                    metric, *([] if mb else ["the baseline"]))
             ok = table[table["status"] == "ok"]
             runaway = ok[ok[metric] > options["runaway"]]
             for case, n in runaway.groupby("case").size().items():
