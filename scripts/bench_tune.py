@@ -4,10 +4,13 @@ and iterations of a nominal and a robust tune. Everything is measured side by si
 
     python scripts/bench_tune.py                      # paper preset, npd_nl_rej, 20 s
     python scripts/bench_tune.py --robust 16 --fig docs/img
+    python scripts/bench_tune.py --peers                          # tune vs DE, Nelder-Mead, a bandwidth grid
+    python scripts/bench_tune.py --peers --scenario paper_drive --workers 2   # the same on the drive case
 """
 
 import argparse
 import json
+import math
 import time
 
 import casadi as ca
@@ -157,10 +160,18 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=3)
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
-    ap.add_argument("--parts", default="costs,scan,tune",
+    ap.add_argument("--parts", default=None,
                     help="comma-separated subset of costs,robustcost,scan,tune,compare (robustcost: one "
                          "--robust-draws gradient serially and on 2 processes; compare: the paper's gains, the "
-                         "tuned scenarios of --out and the best bandwidth, nominal and over 16 held-out draws)")
+                         "tuned scenarios of --out and the best bandwidth, nominal and over 16 held-out draws; "
+                         "peers: see --peers); default costs,scan,tune, or peers with --peers")
+    ap.add_argument("--peers", action="store_true",
+                    help="tune (auto) against scipy's differential evolution, Nelder-Mead with restarts and a grid "
+                         "over Gao's bandwidths, at equal wall budget on the tuner's objective and constraints")
+    ap.add_argument("--budget", type=float, help="--peers: each peer's wall budget [s] (default: tune's optimiser wall)")
+    ap.add_argument("--workers", type=int, default=1, help="--peers: worker processes (tune's and the peers' batches)")
+    ap.add_argument("--max-evals", type=int, help="--peers: tune's derivative-free budget (default: tune's)")
+    ap.add_argument("--seed", type=int, default=0, help="--peers: the optimisers' seed")
     ap.add_argument("--robust-draws", type=int, default=16, help="draws of the robustcost part (default 16)")
     ap.add_argument("--fig", help="folder for the scan figure (tune_scan.png)")
     ap.add_argument("--json", help="write all numbers to this JSON file")
@@ -170,9 +181,9 @@ def main(argv=None):
     text = sc.source if a.t_end is None else sc.source.replace(f"t_end = {sc.horizon.t_end}", f"t_end = {a.t_end}")
     sc = scenario.parse(text)
     out = {"t_end_s": sc.horizon.t_end}
-    parts = set(a.parts.split(","))
-    if not parts <= {"costs", "robustcost", "scan", "tune", "compare"}:
-        ap.error(f"--parts {a.parts!r}: allowed costs, robustcost, scan, tune, compare")
+    parts = set((a.parts or ("peers" if a.peers else "costs,scan,tune")).split(",")) | ({"peers"} if a.peers else set())
+    if not parts <= {"costs", "robustcost", "scan", "tune", "compare", "peers"}:
+        ap.error(f"--parts {a.parts!r}: allowed costs, robustcost, scan, tune, compare, peers")
     print(f"{a.case}, {sc.horizon.t_end:g} s horizon")
     if "costs" in parts:
         _costs(a, text, out)
@@ -189,6 +200,8 @@ def main(argv=None):
         _tunes(a, sc, out)
     if "compare" in parts:
         _compare(a, sc, out)
+    if "peers" in parts:
+        peers(a, sc, out)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(out, fh, indent=1, default=str)
@@ -248,6 +261,279 @@ def _compare(a, sc, out):
     out["compare"] = [{k: v for k, v in r.items() if k != "case"} for r in rows]
     if a.fig:
         fig.savefig(f"{a.fig}/tune_compare.png", dpi=120)
+
+
+# --peers: tune (auto) against derivative-free peers on the tuner's own objective ------------------
+
+
+class Spent(Exception):
+    """The wall budget of a peer is used up (raised before a batch would start)."""
+
+
+def _timed_population(base):
+    """A ``search.Population`` subclass whose points carry the time they were scored (from
+    ``clock0``) and which refuses a batch once ``deadline`` has passed: the peers' budget."""
+
+    class Timed(base):
+        clock0 = None
+        deadline = None
+        instances = []
+
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            type(self).instances.append(self)
+
+        def __call__(self, X):
+            now = time.perf_counter()
+            if self.clock0 is None:
+                type(self).clock0 = now
+            if self.deadline is not None and now - self.clock0 >= self.deadline:
+                raise Spent
+            F = super().__call__(X)
+            t = time.perf_counter() - self.clock0
+            for p in self.points[len(self.points) - len(F):]:
+                p.t = t
+            return F
+
+    return Timed
+
+
+class _Objective:
+    """The tuner's objective for one scenario and case, as the tuner builds it: the sampled
+    objective (``noisy``, K seeds, the torque-rate limit at 2x the start's) with [sampling], the
+    continuous one (CVODES J) without; the stability constraints of ``optimise.constraint_function``
+    at the tuner's Ts; scored by ``search.Population`` (penalties, best feasible point). ``bandwidth``:
+    the same objective over Gao's (ω_o, ω_c)."""
+
+    def __init__(self, sc, case_name, *, workers, noise_seeds=None):
+        from frictionlab.tuning import constraints as cons, noisy, search
+        from frictionlab.tuning.optimise import constraint_function
+
+        self.sc, self.case_name, self.sampled = sc, case_name, sc.sampling is not None
+        self.Ts = sc.sampling.Ts if self.sampled else cons.VALIDATION_TS
+        self.K = noise_seeds or noisy.DEFAULT_NOISE_SEEDS
+        self.workers = workers
+        self.problems, self.spaces, self.g = {}, {}, {}
+        for bw in (False, True):
+            if self.sampled:
+                p = noisy.SampledProblem(sc.source, case_name, None, bw, (), noisy.tuning_seeds(sc, self.K))
+                prep = noisy.prepared(p)
+                case, space = prep.case, prep.space
+            else:
+                p = Problem(sc.source, case_name, None, bw)
+                _, case, space, _, _ = built(p)
+            self.problems[bw], self.spaces[bw], self.case = p, space, case
+            self.g[bw] = constraint_function(space, case, self.Ts)
+        p0 = self.problems[False]
+        own = (noisy.evaluate_case(p0, self.case) if self.sampled
+               else search.continuous_batch((p0, [self.spaces[False].theta0]))[0])
+        self.J_start = own["J"]
+        self.rate_limit = 2.0 * own["rate_rms_Nm_per_s"] if self.sampled else None
+        self.executors = {bw: search.executor(self.problems[bw], workers, None) for bw in (False, True)}
+        for bw in (False, True):   # warm the workers (each builds its CasADi functions once)
+            list(self.executors[bw].run([(self.problems[bw], [self.spaces[bw].theta0])] * max(1, workers)))
+
+    def population(self, bandwidth=False, deadline=None):
+        from frictionlab.tuning import search
+
+        Timed = _timed_population(search.Population)
+        Timed.deadline = deadline
+        return Timed(self.problems[bandwidth], self.g[bandwidth], self.J_start, self.rate_limit,
+                     self.executors[bandwidth], max(1, self.workers))
+
+    def start(self, pop, bandwidth=False):
+        """The tuner's own start (``search.feasible_start``: nearest point inside the constraints)."""
+        from frictionlab.tuning.search import feasible_start
+
+        s = self.spaces[bandwidth]
+        lo, hi = np.array(s.lower), np.array(s.upper)
+        return feasible_start(self.g[bandwidth], np.clip(s.theta0, lo, hi), lo, hi), lo, hi
+
+    def close(self):
+        for ex in self.executors.values():
+            ex.close()
+
+
+def peer_de(obj, budget, seed):
+    """scipy's differential evolution as a user would call it: popsize 4, Latin hypercube over the
+    tuner's box, deferred updating (a generation per batch), no polishing, until the budget."""
+    from scipy.optimize import differential_evolution
+
+    pop = obj.population(deadline=budget)
+    _, lo, hi = obj.start(pop)
+    try:
+        differential_evolution(lambda X: np.array(pop(np.atleast_2d(X.T))), list(zip(lo, hi)), popsize=4,
+                               maxiter=100000, polish=False, updating="deferred", vectorized=True, seed=seed,
+                               tol=0.0)
+    except Spent:
+        pass
+    return pop
+
+
+def peer_nelder_mead(obj, budget, seed):
+    """Nelder-Mead (scipy, bounded) from the tuner's start; on convergence it restarts from the best
+    point with a fresh simplex (steps ±SIGMA0/2 in θ, random signs), until the budget."""
+    from scipy.optimize import minimize
+
+    from frictionlab.tuning.search import SIGMA0
+
+    pop = obj.population(deadline=budget)
+    x, lo, hi = obj.start(pop)
+    rng = np.random.default_rng(seed)
+    try:
+        while True:
+            d = x.size
+            simplex = np.vstack([x] + [np.clip(x + 0.5 * SIGMA0 * rng.choice([-1, 1]) * np.eye(d)[i], lo, hi)
+                                       for i in range(d)])
+            minimize(lambda th: pop([th])[0], x, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                     options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-6, "maxfev": 100000})
+            best = min(pop.points, key=lambda p: p.f)
+            x = best.theta
+    except Spent:
+        pass
+    return pop
+
+
+def peer_grid(obj, budget, seed):
+    """A 2-D grid over Gao's (ω_o, ω_c) in the bandwidth box (``--bandwidth``'s space: the start
+    ω's ×/÷ 100), refined anytime: 3x3, 5x5, 9x9, ... nested grids in log ω, each adding only its
+    new points, until the budget; the rule's own candidates (``space.bandwidth_candidates``) first."""
+    from frictionlab.tuning.space import bandwidth_candidates
+
+    pop = obj.population(bandwidth=True, deadline=budget)
+    s = obj.spaces[True]
+    lo, hi = np.array(s.lower), np.array(s.upper)
+    seen = set()
+    try:
+        pop([np.clip(np.log(w), lo, hi) for w in bandwidth_candidates(obj.case)])
+        n = 3
+        while True:
+            axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
+            pts = [np.array(p) for p in np.array(np.meshgrid(*axes)).reshape(len(axes), -1).T
+                   if tuple(np.round(p, 12)) not in seen]
+            seen.update(tuple(np.round(p, 12)) for p in pts)
+            for k in range(0, len(pts), 4 * max(1, obj.workers)):   # small batches: stop near the budget
+                pop(pts[k:k + 4 * max(1, obj.workers)])
+            n = 2 * n - 1
+    except Spent:
+        pass
+    return pop
+
+
+def _tune_traced(sc, case, *, workers, starts, max_iter, max_evals, seed):
+    """``tune`` (method auto) with every objective evaluation time-stamped from the call: the
+    gradient path's ``Evaluator`` values (feasibility judged afterwards) or the derivative-free
+    path's population points."""
+    import importlib
+
+    from frictionlab.tuning import search
+    from frictionlab.tuning.objective import Evaluator
+
+    tune_mod = importlib.import_module("frictionlab.tuning.tune")   # the package's `tune` is the function
+
+    trace, t0 = [], [None]
+
+    class TracedEvaluator(Evaluator):
+        def value(self, theta):
+            n = len(self.history)
+            J = super().value(theta)
+            if len(self.history) > n:
+                trace.append((time.perf_counter() - t0[0], np.array(theta, float), J, None))
+            return J
+
+    Timed = _timed_population(search.Population)
+    saved = tune_mod.Evaluator, search.Population
+    tune_mod.Evaluator, search.Population = TracedEvaluator, Timed
+    try:
+        t0[0] = time.perf_counter()
+        Timed.clock0 = t0[0]
+        r = tune(sc, case, workers=workers, starts=starts, max_iter=max_iter,
+                 max_evals=max_evals if sc.sampling is not None else None, seed=seed)
+    finally:
+        tune_mod.Evaluator, search.Population = saved
+    return r, trace, Timed
+
+
+def _history(points, J_start):
+    """[(t, best feasible J so far)] of a population's points."""
+    best, out = np.inf, []
+    for p in points:
+        if p.feasible and p.result["J"] < best:
+            best = p.result["J"]
+            out.append((p.t, best))
+    return out
+
+
+def _first_below(hist, J):
+    return next((t for t, b in hist if b <= J), math.nan)
+
+
+def peers(a, sc, out):
+    """tune (auto) and three peers at equal wall budget on the tuner's objective: best objective,
+    wall, evaluations, the RMS torque rate of the result (the run `frictionlab simulate` makes),
+    the time each reached the paper-gains/10 point (RMS/10, i.e. J/100) and each one's best at
+    tune's own wall."""
+    from frictionlab.tuning import space as sp
+    from frictionlab.tuning.tune import cli_result
+
+    obj = _Objective(sc, a.case, workers=a.workers)
+    rows = []
+    try:
+        # tune first, so its build of the CasADi functions is its own cost (the peers' are warmed).
+        r, trace, Timed = _tune_traced(sc, a.case, workers=a.workers, starts=a.starts,
+                                       max_iter=a.max_iter, max_evals=a.max_evals, seed=a.seed)
+        if obj.sampled:
+            hist = _history(Timed.instances[0].points, obj.J_start)
+        else:
+            g = obj.g[False]
+            s = obj.spaces[False]
+            lo, hi = np.array(s.lower) - 1e-12, np.array(s.upper) + 1e-12
+            best, hist = np.inf, []
+            for t, th, J, _ in trace:
+                ok = (np.isfinite(J) and np.all(th >= lo) and np.all(th <= hi)
+                      and np.all(np.asarray(g(th)).ravel() >= -1e-6))
+                if ok and J < best:
+                    best = J
+                    hist.append((t, best))
+        budget = a.budget or r.costs.get("optimiser_wall_s", r.wall_s)
+        rows.append({"method": f"tune ({r.method})", "objective_rms_rad": math.sqrt(r.objective_after),
+                     "wall_s": r.costs.get("optimiser_wall_s", r.wall_s), "tune_wall_s": r.wall_s, "evaluations": r.evaluations,
+                     "torque_rate_Nm_per_s": r.torque_rate_after, "history": hist})
+        for name, fn in (("differential evolution", peer_de), ("Nelder-Mead, restarts", peer_nelder_mead),
+                         ("bandwidth grid (w_o, w_c)", peer_grid)):
+            t0 = time.perf_counter()
+            pop = fn(obj, budget, a.seed)
+            wall = time.perf_counter() - t0
+            top = pop.best()
+            space = obj.spaces[fn is peer_grid]
+            rate = (cli_result(sc, sp.apply(obj.case, space, top.theta)).metrics["rms_torque_rate_Nm_per_s"]
+                    if top is not None else math.nan)
+            rows.append({"method": name, "objective_rms_rad": math.sqrt(top.result["J"]) if top else math.nan,
+                         "wall_s": wall, "evaluations": len(pop.points), "torque_rate_Nm_per_s": rate,
+                         "history": _history(pop.points, obj.J_start),
+                         "params": dict(zip(space.names, map(float, np.exp(top.theta)))) if top else {}})
+    finally:
+        obj.close()
+    target = obj.J_start / 100.0    # RMS at the paper's gains / 10
+    for row in rows:
+        row["time_to_rms_over_10_s"] = _first_below(row["history"], target)
+    tune_wall = rows[0]["wall_s"]
+    out["peers"] = {"case": a.case, "objective": "sampled" if obj.sampled else "continuous",
+                    "start_objective_rms_rad": math.sqrt(obj.J_start), "budget_s": budget,
+                    "workers": a.workers, "rate_limit_Nm_per_s": obj.rate_limit,
+                    "rows": [{k: v for k, v in row.items() if k != "history"} | {"history": [list(h) for h in row["history"]]}
+                             for row in rows]}
+    print(f"peers on the {'sampled' if obj.sampled else 'continuous'} objective of {a.case}: start rms "
+          f"{1e3 * math.sqrt(obj.J_start):.4g} mrad, peers' budget {budget:.1f} s each, {a.workers} worker(s)"
+          + (f", torque-rate limit {obj.rate_limit:.4g} N·m/s" if obj.rate_limit else "")
+          + f"; tune's whole run (setup, gradient check, validation) {rows[0]['tune_wall_s']:.1f} s; wall: the "
+          f"optimiser's; t(rms/10): first feasible point at 1/10 of the start's RMS, from the method's start")
+    print(f"{'method':<28}{'best rms [mrad]':>16}{'wall [s]':>10}{'wall/tune':>10}"
+          f"{'evals':>7}{'rate [N·m/s]':>14}{'t(rms/10) [s]':>15}")
+    for row in rows:
+        print(f"{row['method']:<28}{1e3 * row['objective_rms_rad']:>16.4g}"
+              f"{row['wall_s']:>10.1f}{row['wall_s'] / tune_wall:>10.2f}{row['evaluations']:>7}"
+              f"{row['torque_rate_Nm_per_s']:>14.4g}{row['time_to_rms_over_10_s']:>15.4g}")
 
 
 if __name__ == "__main__":
