@@ -43,20 +43,22 @@ def _through_loop_function(text, case, params):
     from frictionlab.integrate import Horizon
     from frictionlab.loop.parametric import loop_function, param_vector, structure_of
     from frictionlab.tuning import space as sp
-    from frictionlab.tuning.objective import _CTRL, _OBS, MAX_STEPS
+    from frictionlab.tuning.objective import MAX_STEPS, _slots
 
     sc, cs, space, _, _ = built(Problem(text, case, params))
     T = sc.horizon.t_end
     tol = replace(sc.tolerances, max_num_steps=max(sc.tolerances.max_num_steps, MAX_STEPS))
-    loop = loop_function(structure_of(cs, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False))
+    structure = structure_of(cs, sc.reference, Horizon(t_end=T, dt_out=T), tol, sc.actuator, outputs=False)
+    loop = loop_function(structure)
     theta = ca.MX.sym("theta", len(space.names))
     po, pc = sp.loop_gains(space, cs, theta)
     entries = [ca.MX(v) for v in param_vector(sc.plant, cs, sc.actuator)]
-    for i, j in enumerate(_OBS):
+    slots_o, slots_c = _slots(structure)   # where the observer's and controller's gains sit in p
+    for i, j in enumerate(slots_o):
         entries[j] = po[i]
-    for i, j in enumerate(_CTRL):
+    for i, j in enumerate(slots_c):
         entries[j] = pc[i]
-    J = loop(x0=ca.DM.zeros(6 if cs.observer is not None else 3), p=ca.vertcat(*entries))["ise"] / T
+    J = loop(x0=ca.DM.zeros(structure.nx), p=ca.vertcat(*entries))["ise"] / T
     return ca.Function("JG_old", [theta], [J, ca.gradient(J, theta)])
 
 
