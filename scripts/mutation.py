@@ -81,7 +81,8 @@ TABLE = [
 PACKAGES = {
     "sweep": (["src/frictionlab/studies/sweep/*"],
               ["tests/test_sweep.py", "tests/test_sweep_parallel.py", "tests/test_sweep_store.py",
-               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py"]),
+               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py",
+               "tests/test_caught_mutations_kinds.py"]),
     "ident": (["src/frictionlab/ident/*"],
               ["tests/test_ident.py", "tests/test_ident_logs.py", "tests/test_ident_generator.py",
                "tests/test_ident_pipeline.py", "tests/test_ident_torque_noise.py", "tests/test_caught_mutations.py"]),
@@ -94,7 +95,8 @@ PACKAGES = {
     "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py", "tests/test_caught_mutations.py"]),
     "codegen": (["src/frictionlab/codegen/*"],
                 ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py",
-                 "tests/test_caught_mutations.py"]),
+                 "tests/test_codegen_kinds.py", "tests/test_caught_mutations.py",
+                 "tests/test_caught_mutations_kinds.py"]),
 }
 #: Matches no mutant: ``mutmut run`` then generates the mutants and collects the stats, and stops.
 NO_MUTANT = "no.such.module.x_none__mutmut_0"
