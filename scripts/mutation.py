@@ -117,7 +117,10 @@ def package_tree(name: str, workdir: Path) -> Path:
     head, tail = text.split("[tool.mutmut]", 1)
     rest = tail.split("\n[", 1)[1] if "\n[" in tail else ""
     cfg = tomllib.loads("[tool.mutmut]" + tail.split("\n[", 1)[0])["tool"]["mutmut"]
-    cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests}
+    cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests,
+            # mutmut runs the tests in mutants/, a copy of src/, tests/ and also_copy only: the
+            # kinds' codegen tests import the user example's observer from examples/
+            "also_copy": sorted(set(cfg.get("also_copy", [])) | {"examples/"})}
     lines = ["[tool.mutmut]"] + [f"{k} = {json.dumps(v, ensure_ascii=False)}" for k, v in cfg.items()]
     (dst / "pyproject.toml").write_text(head + "\n".join(lines) + "\n" + ("\n[" + rest if rest else ""))
     return dst
