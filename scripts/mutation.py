@@ -204,9 +204,14 @@ def results(tree: Path = ROOT) -> dict[str, str]:
 
 
 def equivalent_names() -> set[str]:
-    text = DOC.read_text() if DOC.is_file() else ""
-    section = text.split("## Equivalent survivors", 1)[-1] if "## Equivalent survivors" in text else ""
-    return set(EQUIVALENT.findall(section.split("\n## ", 1)[0]))
+    """The names under "## Equivalent survivors" in docs/mutation.md and in its dated companions
+    (docs/mutation-YYYY-MM-DD.md: a later run's results, written beside it until folded in)."""
+    names = set()
+    for doc in [DOC, *sorted(DOC.parent.glob("mutation-*.md"))]:
+        text = doc.read_text() if doc.is_file() else ""
+        section = text.split("## Equivalent survivors", 1)[-1] if "## Equivalent survivors" in text else ""
+        names |= set(EQUIVALENT.findall(section.split("\n## ", 1)[0]))
+    return names
 
 
 def score(status: dict[str, str], equivalent: set[str]) -> dict:

@@ -23,6 +23,7 @@ def test_equivalent_list_parses():
     assert len(names) >= 20
     assert all(n.startswith("frictionlab.") and "__mutmut_" in n for n in names)
     assert "frictionlab.model.reference.xǁExpressionǁexpr__mutmut_15" in names
+    assert "frictionlab.codegen.kind_templates.x_source__mutmut_57" in names    # docs/mutation-2026-12-18.md
 
 
 def test_score_counts_per_module():
