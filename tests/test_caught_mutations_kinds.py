@@ -6,6 +6,7 @@ from typing import ClassVar
 
 import casadi as ca
 import numpy as np
+import pandas as pd
 import pytest
 
 from frictionlab import __version__, scenario
@@ -88,3 +89,59 @@ def test_kind_readme_names_the_prefixed_files(dob_pd):
     out, P = dob_pd
     readme = (out / "README.md").read_text()
     assert f"- `{P}.h`, `{P}.c`: the API" in readme and "None" not in readme
+
+
+# -- studies/sweep/ -----------------------------------------------------------------------------
+
+def test_a_scale_axis_given_relative_spans_one_plus_r(tmp_path):
+    from sweep_support import short_scenario
+
+    from frictionlab.studies.sweep import parse
+
+    short_scenario(tmp_path)
+    spec = parse('scenario = "short.toml"\ncases = ["pd_true"]\n[design]\nkind = "lhs"\ndraws = 4\n'
+                 '[[axes]]\npath = "scale.gain"\nrelative = [-0.5, 1.0]\nscales = { "controllers.pd.kp" = 1 }\n',
+                 base_dir=tmp_path)
+    ax = spec.axes[0]
+    assert (ax.lo, ax.hi) == (0.5, 2.0) and ax.scales[0][:2] == ("controllers.pd.kp", 1.0)
+
+
+def _stats():
+    return pd.DataFrame([{"case": "mb", "median": 1e-3, "p90": 2e-3, "worst": 3e-3}])
+
+
+@pytest.mark.parametrize("metric, unit", [("rms_rad", "mrad"), ("max_abs_error_rad", "mrad"), ("rms_torque_Nm", "mNm")])
+def test_findings_give_the_metrics_unit_from_its_last_word(metric, unit):
+    from frictionlab.studies.sweep.summaries.robustness import findings
+
+    line = findings(_stats(), pd.DataFrame(), "mb", metric)[0]
+    assert line.endswith(f"worst 3 {unit}.")
+
+
+def test_sobol_panels_share_y_and_right_align_their_labels():
+    from frictionlab.plotting import plt
+    from frictionlab.studies.sweep.summaries.sensitivity import plot_indices
+
+    rows = [{"case": c, "input": f"friction.{n}", "S1": s, "S1_conf": 0.01, "ST": 2 * s, "ST_conf": 0.01}
+            for c, s in (("a", 0.1), ("b", 0.4)) for n in ("Fc", "Fs")]
+    fig, axes = plot_indices(rows)
+    try:
+        a, b = axes[0]
+        assert a.get_shared_y_axes().joined(a, b) and a.get_ylim() == b.get_ylim()
+        assert [t.get_horizontalalignment() for t in a.get_xticklabels()] == ["right", "right"]
+    finally:
+        plt.close(fig)
+
+
+def test_sweep_table_plot_draws_into_the_given_axes():
+    from frictionlab.plotting import plt
+    from frictionlab.studies.sweep.table import SweepTable
+
+    t = SweepTable(pd.DataFrame({"case": ["a", "a", "b", "b"], "status": ["ok"] * 4, "sample_id": [0, 1, 0, 1],
+                                 "rms_rad": [1e-3, 2e-3, 3e-3, 4e-3]}))
+    fig, ax = plt.subplots()
+    try:
+        got_fig, got_ax = t.plot(ax=ax)
+        assert got_ax is ax and got_fig is fig and ax.lines
+    finally:
+        plt.close(fig)
