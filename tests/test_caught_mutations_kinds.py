@@ -145,3 +145,20 @@ def test_sweep_table_plot_draws_into_the_given_axes():
         assert got_ax is ax and got_fig is fig and ax.lines
     finally:
         plt.close(fig)
+
+
+def test_robustness_summary_counts_runaway_strictly_above_the_limit_and_lists_failed_runs(tmp_path):
+    """Samples 0-3 of three cases: `loop` ends one run exactly at the runaway limit (not a runaway)
+    and one above it; one `loop` run failed, and the summary lists it with its error."""
+    from frictionlab.studies.sweep.summaries.robustness import summarise
+
+    rms = {"loop": [1e-3, 0.5, 0.7, 2e-3, None], "mb_nominal": [2e-3] * 5, "mb_true": [1e-4] * 5}
+    rows = [{"run_id": f"{c}-{s}", "sample_id": s, "case": c, "status": "ok" if v is not None else "failed",
+             "error": "" if v is not None else "CVODES flag -3", "adjusted": False, "friction.Fc": 0.1 + 0.01 * s,
+             "rms_rad": v if v is not None else np.nan} for c, vs in rms.items() for s, v in enumerate(vs)]
+    spec = {"name": "r", "scenario": "paper", "design": "lhs", "draws": 5, "seed": 0, "hash": "0" * 16,
+            "axes": [{"path": "friction.Fc"}], "cases": list(rms), "model_based": {"mb_nominal": {}, "mb_true": {}}}
+    opts = {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 0.5}
+    text = summarise(pd.DataFrame(rows), spec, tmp_path, opts).read_text()
+    assert "- `loop`: 1 run(s) finished with rms_rad > 0.5 (the loop ran away; samples 2)." in text
+    assert "## Failed runs" in text and "- sample 4, `loop` (`loop-4`): CVODES flag -3" in text
