@@ -16,6 +16,7 @@ from frictionlab.compensators.base import ObserverKind
 from frictionlab.compensators.registry import controller_kind, observer_kind
 from frictionlab.errors import ConfigError
 from frictionlab.loop.closed import Case
+from test_sweep_parallel import cluster  # noqa: F401 - the module's dask cluster fixture
 
 PD = controller_kind("pd")
 
@@ -162,3 +163,31 @@ def test_robustness_summary_counts_runaway_strictly_above_the_limit_and_lists_fa
     text = summarise(pd.DataFrame(rows), spec, tmp_path, opts).read_text()
     assert "- `loop`: 1 run(s) finished with rms_rad > 0.5 (the loop ran away; samples 2)." in text
     assert "## Failed runs" in text and "- sample 4, `loop` (`loop-4`): CVODES flag -3" in text
+
+
+def test_dask_resubmits_a_batch_that_kills_its_worker_max_resubmits_times_then_raises(cluster):
+    """A batch whose worker dies every time (os._exit) ends in KilledWorker at each try (the
+    scheduler told to allow no retries of its own): resubmitted twice under the same batch index,
+    then raised; counting the tries down, or losing the index, would resubmit forever or fail."""
+    import os
+    import threading
+
+    from distributed import Client, KilledWorker
+
+    from frictionlab.studies.sweep.executors import Dask
+
+    def allowed_failures(dask_scheduler, n):    # local: pickled by value (the scheduler cannot import tests/)
+        old, dask_scheduler.allowed_failures = dask_scheduler.allowed_failures, n
+        return old
+
+    with Client(cluster, timeout="30s") as client:
+        old = client.run_on_scheduler(allowed_failures, n=0)
+        try:
+            ex, got = Dask(cluster, max_resubmits=2, fn=os._exit), []
+            t = threading.Thread(target=lambda: got.append(pytest.raises(KilledWorker, list, ex.run([1]))), daemon=True)
+            t.start()
+            t.join(60)                    # a generous bound on the hang of an endless resubmission
+            assert not t.is_alive() and got and ex.requeued == 2
+        finally:
+            client.run_on_scheduler(allowed_failures, n=old)
+            client.wait_for_workers(2, timeout=60)
