@@ -81,7 +81,8 @@ TABLE = [
 PACKAGES = {
     "sweep": (["src/frictionlab/studies/sweep/*"],
               ["tests/test_sweep.py", "tests/test_sweep_parallel.py", "tests/test_sweep_store.py",
-               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py"]),
+               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py",
+               "tests/test_caught_mutations_kinds.py"]),
     "ident": (["src/frictionlab/ident/*"],
               ["tests/test_ident.py", "tests/test_ident_logs.py", "tests/test_ident_generator.py",
                "tests/test_ident_pipeline.py", "tests/test_ident_torque_noise.py", "tests/test_caught_mutations.py"]),
@@ -94,7 +95,8 @@ PACKAGES = {
     "ocp": (["src/frictionlab/ocp/*"], ["tests/test_ocp.py", "tests/test_ocp_ladder.py", "tests/test_caught_mutations.py"]),
     "codegen": (["src/frictionlab/codegen/*"],
                 ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py",
-                 "tests/test_caught_mutations.py"]),
+                 "tests/test_codegen_kinds.py", "tests/test_caught_mutations.py",
+                 "tests/test_caught_mutations_kinds.py"]),
 }
 #: Matches no mutant: ``mutmut run`` then generates the mutants and collects the stats, and stops.
 NO_MUTANT = "no.such.module.x_none__mutmut_0"
@@ -115,7 +117,10 @@ def package_tree(name: str, workdir: Path) -> Path:
     head, tail = text.split("[tool.mutmut]", 1)
     rest = tail.split("\n[", 1)[1] if "\n[" in tail else ""
     cfg = tomllib.loads("[tool.mutmut]" + tail.split("\n[", 1)[0])["tool"]["mutmut"]
-    cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests}
+    cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests,
+            # mutmut runs the tests in mutants/, a copy of src/, tests/ and also_copy only: the
+            # kinds' codegen tests import the user example's observer from examples/
+            "also_copy": sorted(set(cfg.get("also_copy", [])) | {"examples/"})}
     lines = ["[tool.mutmut]"] + [f"{k} = {json.dumps(v, ensure_ascii=False)}" for k, v in cfg.items()]
     (dst / "pyproject.toml").write_text(head + "\n".join(lines) + "\n" + ("\n[" + rest if rest else ""))
     return dst
@@ -199,9 +204,14 @@ def results(tree: Path = ROOT) -> dict[str, str]:
 
 
 def equivalent_names() -> set[str]:
-    text = DOC.read_text() if DOC.is_file() else ""
-    section = text.split("## Equivalent survivors", 1)[-1] if "## Equivalent survivors" in text else ""
-    return set(EQUIVALENT.findall(section.split("\n## ", 1)[0]))
+    """The names under "## Equivalent survivors" in docs/mutation.md and in its dated companions
+    (docs/mutation-YYYY-MM-DD.md: a later run's results, written beside it until folded in)."""
+    names = set()
+    for doc in [DOC, *sorted(DOC.parent.glob("mutation-*.md"))]:
+        text = doc.read_text() if doc.is_file() else ""
+        section = text.split("## Equivalent survivors", 1)[-1] if "## Equivalent survivors" in text else ""
+        names |= set(EQUIVALENT.findall(section.split("\n## ", 1)[0]))
+    return names
 
 
 def score(status: dict[str, str], equivalent: set[str]) -> dict:

@@ -23,6 +23,7 @@ def test_equivalent_list_parses():
     assert len(names) >= 20
     assert all(n.startswith("frictionlab.") and "__mutmut_" in n for n in names)
     assert "frictionlab.model.reference.xǁExpressionǁexpr__mutmut_15" in names
+    assert "frictionlab.codegen.kind_templates.x_source__mutmut_57" in names    # docs/mutation-2026-12-18.md
 
 
 def test_score_counts_per_module():
@@ -70,6 +71,7 @@ def test_package_tree_mutates_the_package_with_its_tests(tmp_path):
     assert cfg["tool"]["mutmut"]["only_mutate"] == mutate
     assert cfg["tool"]["mutmut"]["pytest_add_cli_args_test_selection"] == tests
     assert cfg["tool"]["mutmut"]["disable_mutation_types"] == ["string"]            # the rest is kept
+    assert {"scripts/", "examples/"} <= set(cfg["tool"]["mutmut"]["also_copy"])   # the user example's kinds
     assert cfg["tool"]["pytest"]["ini_options"]["addopts"] == "-ra -m 'not slow'"
     for path in [p for _, ts in M["PACKAGES"].values() for p in ts]:
         assert (ROOT / path).is_file(), path
