@@ -1059,3 +1059,171 @@ def test_static_map_fit_starts_on_the_line_through_the_fast_points(monkeypatch):
         assert math.exp(th[0]) + math.exp(th[1]) == pytest.approx(np.max(np.abs(F)[np.abs(v) <= np.percentile(np.abs(v), 25)]),
                                                                    rel=1e-9)
     assert got == pytest.approx((Fc, Fs, vs, s2), rel=1e-6)
+
+
+# ident, its sample on the code with the measured-torque model (issue 23, docs/mutation.md).
+
+def test_penalised_interval_is_the_inverse_of_the_weighted_normal_matrix():
+    """A fit left with continuity as a penalty (weight W): cov = s²·[(J_rᵀJ_r + W·J_gᵀJ_g)⁻¹]_θθ
+    with s² = |r/sig_r|²/(n − p), by numpy; the continuity rows must carry their weight (W = 1e6, the scale of J_rᵀJ_r)."""
+    rng = np.random.default_rng(11)
+    n, nf, W = 40, 3, 1e6
+    J = rng.normal(size=(n, nf + 3)) * [1.0, 3.0, 0.2, 1.0, 1.0, 1.0]
+    G = rng.normal(size=(2, nf + 3))
+    sig_r = 1e-3
+    res, _, r = _linear_fit(J, G, sig_r, noise=30 * sig_r, seed=12)
+    res.jac["W"] = W
+    res.continuity = "penalised"
+    u = uncertainty(res)
+    Jr = J / sig_r
+    s2 = float((r / sig_r) @ (r / sig_r)) / (n - nf - 3)
+    cov = s2 * np.linalg.inv(Jr.T @ Jr + W * G.T @ G)[:nf, :nf]
+    unweighted = s2 * np.linalg.inv(Jr.T @ Jr)[:nf, :nf]
+    assert not np.allclose(np.diag(cov), np.diag(unweighted), rtol=1e-2)   # the weight matters here
+    for i, k in enumerate(res.free):
+        if u["params"][k]["identifiable"]:
+            assert u["params"][k]["std"] == pytest.approx(res.params[k] * math.sqrt(cov[i, i]), rel=1e-6), k
+    assert any(u["params"][k]["identifiable"] for k in res.free)
+
+
+def test_a_negative_round_off_variance_is_unbounded_not_an_error():
+    """A diagonal of the covariance that round-off leaves below zero is an unbounded interval
+    (std None, flagged), as an infinite one is; not a math domain error."""
+    from frictionlab.ident.uncertainty import _summary
+
+    res, _, _ = _linear_fit(np.eye(6), np.zeros((0, 6)), 1e-3, noise=1e-3, seed=0)
+    C = np.diag([-1e-30, 1e-6, np.inf])
+    out = _summary(res, C, 1.0, 2.0, np.zeros(3), np.eye(3), 10)
+    for k in ("m", "sigma1"):
+        assert out["params"][k]["std"] is None and out["params"][k]["identifiable"] is False, k
+        assert out["params"][k]["ci95_high"] is None, k
+    assert out["params"]["sigma0"]["identifiable"] is True
+
+
+def test_a_log_starting_with_a_utf8_byte_order_mark_reads_as_without(tmp_path):
+    """Spreadsheet exports start with a BOM: the header is read after it, the rows as without."""
+    from frictionlab.ident.logs import read_log
+
+    t = np.arange(50) * 1e-3
+    plain = tmp_path / "plain.csv"
+    plain.write_text("t,y,u\n" + "".join(f"{a:.6g},{1e-4 * i:.6g},{0.1:.6g}\n" for i, a in enumerate(t)))
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    a, b = read_log(plain), read_log(bom)
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.y, b.y)
+    np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_torque_unit_check_runs_on_a_log_of_five_windows():
+    """Five 10 ms windows (three window accelerations, the fewest the check uses): a torque 1000x
+    too small for m·a (a = 100 rad/s², m = 1e-3: m·a = 0.1 N·m, u = 1e-5 N·m) is refused."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.logs import check_torque_unit
+
+    t = np.arange(50) * 1e-3                                      # w = 10 samples: 5 windows
+    log = Log(t=t, y=0.5 * 100.0 * t**2, u=np.full(50, 1e-5), name="five")
+    with pytest.raises(ConfigError, match="five: column u"):
+        check_torque_unit(log, 1e-3)
+    check_torque_unit(Log(t=t, y=0.5 * 100.0 * t**2, u=np.full(50, 0.1), name="ok"), 1e-3)
+
+
+def test_experiment_run_names_the_sample_where_it_diverged():
+    """A non-finite feedforward torque at sample 73 (in the second 50-sample block) makes the
+    logged torque non-finite there first: IntegrationError at t = 73·Ts."""
+    from frictionlab.errors import IntegrationError
+    from frictionlab.ident.runner import run
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    uff = np.full(120, 0.1)
+    uff[73] = np.nan
+    with pytest.raises(IntegrationError, match=r"diverged near t = 0\.073 s") as exc:
+        run(Plant(m=0.0025, friction=LuGre(sigma2=0.005)), 1e-3, {"uff": uff}, qstep=1e-4, name="nan")
+    assert exc.value.time == pytest.approx(0.073)
+
+
+def test_torque_floor_of_a_noise_free_ramp_is_a_thousandth_of_its_peak():
+    """A torque without white part (a ramp: zero second difference) has no robust floor; the
+    floor falls back to 1e-3 of the largest |u| over the logs."""
+    from frictionlab.ident.torque_noise import torque_floor
+
+    t = np.arange(100) * 1e-3
+    logs = [Log(t=t, y=np.zeros(100), u=0.2 * t, name="a"), Log(t=t, y=np.zeros(100), u=-3.0 * t, name="b")]
+    assert torque_floor(logs) == pytest.approx(1e-3 * 3.0 * t[-1], rel=1e-12)
+
+
+def test_presliding_fit_with_m_held_returns_m0_and_the_stiffness():
+    """A presliding response far below its resonance (0.5 Hz torque sine, resonance ~53 Hz),
+    simulated with scipy: with m held (fit_m=False) the fit returns m0 itself and σ0 within 1 %."""
+    from frictionlab.ident.initial import presliding_fit
+
+    m, k, c = 0.0025, 280.0, 1.0
+    t = np.arange(2000) * 1e-3
+    u = 0.1 * np.sin(2 * np.pi * 0.5 * t)
+    sol = si.solve_ivp(lambda s, x: [x[1], (0.1 * np.sin(2 * np.pi * 0.5 * s) - k * x[0] - c * x[1]) / m],
+                       (0, t[-1]), [0.0, 0.1 * 2 * np.pi * 0.5 / k * 0], t_eval=t, rtol=1e-10, atol=1e-14, max_step=1e-4)
+    log = Log(t=t, y=sol.y[0], u=u, name="pre")
+    m_fit, k_fit, _ = presliding_fit(log, 0.004, 0.005, 0.39, fit_m=False)
+    assert m_fit == 0.004
+    assert k_fit == pytest.approx(k, rel=0.01)
+
+
+def test_data_check_leaves_a_fixed_blind_parameter_as_given():
+    """The coarse encoder's check calls σ0 and σ1 blind; with σ1 fixed (--fix) it stays the given
+    value, fixed, identifiable, with no weak-direction sentence; σ0 (free) is overruled."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.ident.identify import identify
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    setup = ex.Setup(encoder_counts=4096, torque_noise_std=0.005 * 0.39)
+    runs = [ex.make_experiment(plant, k, setup, seed=0, states=True) for k in ("stribeck", "presliding", "excitation")]
+    p_true = runs[0][1]["params"]
+    out = identify([lg for lg, _ in runs], fixed={"sigma1": p_true["sigma1"]}, m_ref=plant.m,
+                   fit_options={"optimise": False}, start=(p_true, [tr["states"] for _, tr in runs]))
+    enc = next(c for c in out["checks"] if c["check"] == "encoder_vs_presliding")
+    assert enc["blind"] == ["sigma0", "sigma1"]
+    assert out["params"]["sigma1"]["identifiable"] is True and out["params"]["sigma1"]["std"] == 0.0
+    assert out["params"]["sigma0"]["identifiable"] is False
+    assert not any("sigma1 is not identifiable" in w["sentence"] for w in out["weak"])
+    assert any("sigma0 is not identifiable" in w["sentence"] for w in out["weak"])
+
+
+def test_write_model_writes_and_returns_the_model_text(tmp_path):
+    from frictionlab.ident.model_toml import model_text, write_model
+
+    est = {k: {"estimate": v, "identifiable": True, "ci95_low": 0.9 * v, "ci95_high": 1.1 * v}
+           for k, v in PAPER_AXIS.items()}
+    path = tmp_path / "axis.toml"
+    text = write_model(path, est, source="a.csv")
+    assert text == model_text(est, source="a.csv") and path.read_text() == text
+
+
+def test_static_map_start_counts_the_steady_windows_by_the_sign_of_their_velocity():
+    """The Stribeck log's steady windows (both window lengths), split by the sign of their
+    velocity, as the note reports them; their accelerations split otherwise (noise)."""
+    from frictionlab.ident.initial import WINDOW_S, initial_estimates, windows
+
+    log = _paper_experiment("stribeck")[0]
+    W = np.vstack([windows(log, ws) for ws in (WINDOW_S, 4 * WINDOW_S)])
+    steady = W[W[:, 3] > 0]
+    n_pos, n_neg = int(np.sum(steady[:, 0] > 0)), int(np.sum(steady[:, 0] < 0))
+    assert n_pos >= 2 and n_neg >= 2 and int(np.sum(steady[:, 1] > 0)) != n_pos
+    _, notes = initial_estimates([log, _paper_experiment("presliding")[0]])
+    assert f"static map from {n_pos + n_neg} steady windows ({n_pos} positive, {n_neg} negative velocities)" in notes
+
+
+def test_crude_coulomb_start_is_the_median_torque_of_the_moving_windows():
+    """The presliding log alone has too few steady windows for a static map: Fc starts at the
+    median |mean torque| of its moving windows (both lengths), not of its samples."""
+    from frictionlab.ident.initial import WINDOW_S, initial_estimates, windows
+
+    log = _paper_experiment("presliding")[0]
+    W = np.vstack([windows(log, ws) for ws in (WINDOW_S, 4 * WINDOW_S)])
+    Fc = float(np.median(np.abs(W[np.abs(W[:, 0]) > 0][:, 2])))
+    assert Fc != pytest.approx(float(np.median(np.abs(log.u))), rel=0.05)
+    p0, notes = initial_estimates([log])
+    assert any(n.startswith("only ") and "Fc from the median moving torque" in n for n in notes), notes
+    assert p0["Fc"] == pytest.approx(Fc, rel=1e-12)
