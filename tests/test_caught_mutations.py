@@ -1227,3 +1227,15 @@ def test_crude_coulomb_start_is_the_median_torque_of_the_moving_windows():
     p0, notes = initial_estimates([log])
     assert any(n.startswith("only ") and "Fc from the median moving torque" in n for n in notes), notes
     assert p0["Fc"] == pytest.approx(Fc, rel=1e-12)
+
+
+def test_a_presliding_log_of_four_quanta_is_too_few_whatever_the_quantum():
+    """A presliding log on a grid of exactly 1 (a position logged in counts) spanning 4 quanta
+    is quantisation, not a response: crude σ0, σ1 starts, with the count in the note."""
+    from frictionlab.ident.initial import initial_estimates
+
+    t = np.arange(2000) * 1e-3
+    pre = Log(t=t, y=np.round(2 * np.sin(2 * np.pi * t)), u=0.1 * np.sin(2 * np.pi * t), kind="presliding", name="counts")
+    assert pre.quantum == 1.0 and np.ptp(pre.y) == 4.0
+    _, notes = initial_estimates([_paper_experiment("stribeck")[0], pre], {"m": PAPER_AXIS["m"]})
+    assert "the presliding log spans 4 encoder quanta: too few to fit; crude starts for sigma0, sigma1" in notes
