@@ -1239,3 +1239,51 @@ def test_a_presliding_log_of_four_quanta_is_too_few_whatever_the_quantum():
     assert pre.quantum == 1.0 and np.ptp(pre.y) == 4.0
     _, notes = initial_estimates([_paper_experiment("stribeck")[0], pre], {"m": PAPER_AXIS["m"]})
     assert "the presliding log spans 4 encoder quanta: too few to fit; crude starts for sigma0, sigma1" in notes
+
+
+# tuning, its sample on the code with the sampled objective and the frontier (issue 23).
+
+def test_frontier_plot_draws_the_rms_in_mrad():
+    """Each point of the frontier figure at (RMS torque rate, 1000 x tracking RMS): the frontier
+    line sorted by torque rate, the three marks at their rows."""
+    import matplotlib.pyplot as plt
+
+    from frictionlab.tuning.frontier import plot
+
+    rows = [{"kind": "frontier", "torque_rate_rms_Nm_per_s": 40.0, "rms_rad": 2e-4},
+            {"kind": "frontier", "torque_rate_rms_Nm_per_s": 10.0, "rms_rad": 5e-4},
+            {"kind": "start", "torque_rate_rms_Nm_per_s": 30.0, "rms_rad": 7e-4},
+            {"kind": "bandwidth_rule", "torque_rate_rms_Nm_per_s": 20.0, "rms_rad": 3e-4},
+            {"kind": "chosen", "torque_rate_rms_Nm_per_s": 15.0, "rms_rad": 4e-4}]
+    fig, ax = plot(rows)
+    got = [(ln.get_xdata().tolist(), ln.get_ydata().tolist()) for ln in ax.get_lines()]
+    plt.close(fig)
+    assert got == [([10.0, 40.0], [0.5, 0.2]), ([30.0], [0.7]), ([20.0], [0.3]), ([15.0], [0.4])]
+
+
+@pytest.mark.parametrize("budget", [30, 3000])
+def test_differential_evolution_outcome_keeps_scipys_message(budget):
+    """The outcome carries scipy's own termination words: "Maximum number of iterations" when the
+    budget ran out, its success message when the population converged (a 2-D sphere)."""
+    from frictionlab.tuning.search import de
+
+    out = de(lambda X: np.sum(np.asarray(X) ** 2, axis=1), [0.5, -0.5], [-1.0, -1.0], [1.0, 1.0], budget=budget, seed=0)
+    assert isinstance(out.optimiser_status, str)
+    if out.status == "budget_exhausted":
+        assert budget == 30 and "Maximum number of iterations" in out.optimiser_status
+    else:
+        assert budget == 3000 and "successfully" in out.optimiser_status
+
+
+def test_multistart_times_each_start_within_the_call(paper):
+    """A start's wall_s is the time its Ipopt run took: positive and within the tune call."""
+    import time
+
+    from frictionlab import scenario
+    from frictionlab.tuning.tune import tune
+
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.5"))
+    t0 = time.perf_counter()
+    res = tune(sc, "npd_nl_rej", starts=1, max_iter=1)
+    elapsed = time.perf_counter() - t0
+    assert res.starts and all(0 < s["wall_s"] <= elapsed for s in res.starts)
