@@ -43,7 +43,7 @@ def _alive(pid: int) -> bool:
     try:  # a zombie has exited: only its parent's wait is missing
         with open(f"/proc/{pid}/stat") as fh:
             return fh.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):   # reaped between the kill(0) and the read (ESRCH)
         return False
 
 
