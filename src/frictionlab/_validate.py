@@ -27,6 +27,11 @@ def finite(owner: str, name: str, value) -> None:
     _num(owner, name, value)
 
 
+def flag(owner: str, name: str, value) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{owner}.{name} = {value!r} is invalid: must be true or false")
+
+
 def in_range(owner: str, name: str, value, lo: float, hi: float, *, lo_open=True) -> None:
     v = _num(owner, name, value)
     ok = (v > lo if lo_open else v >= lo) and v <= hi

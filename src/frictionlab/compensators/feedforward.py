@@ -22,7 +22,7 @@ from typing import ClassVar
 
 import casadi as ca
 
-from .._validate import check_fields, nonnegative, positive
+from .._validate import check_fields, flag, nonnegative, positive
 from ..errors import ConfigError
 from ..model.friction import LuGre, static_friction
 from .base import ControllerKind, ObserverKind
@@ -87,10 +87,8 @@ class PID(ControllerKind):
                                 "(with the friction feedforward of Armstrong-Hélouvry et al. 1994)")
 
     def __post_init__(self):
-        check_fields(self, {"kp": positive, "ki": nonnegative, "kd": nonnegative, "m": positive})
-        for flag in ("feedforward", "rejection"):
-            if not isinstance(getattr(self, flag), bool):
-                raise ConfigError(f"{type(self).__name__}.{flag} = {getattr(self, flag)!r} is invalid: must be true or false")
+        check_fields(self, {"kp": positive, "ki": nonnegative, "kd": nonnegative, "m": positive,
+                            "feedforward": flag, "rejection": flag})
 
     def law(self, ref, est, p, xc):
         kp, ki, kd, m, ff, rej = (p[i] for i in range(6))

@@ -21,8 +21,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from .._validate import check_fields, positive
-from ..errors import ConfigError
+from .._validate import check_fields, flag, positive
 from .base import ControllerKind, ObserverKind
 
 GAO = ("Z. Gao, \"Scaling and bandwidth-parameterization based controller tuning\", "
@@ -85,9 +84,7 @@ class LADRCController(ControllerKind):
     REFERENCE: ClassVar[str] = GAO
 
     def __post_init__(self):
-        check_fields(self, {"wc": positive, "m": positive})
-        if not isinstance(self.feedforward, bool):
-            raise ConfigError(f"{type(self).__name__}.feedforward = {self.feedforward!r} is invalid: must be true or false")
+        check_fields(self, {"wc": positive, "m": positive, "feedforward": flag})
 
     def gains(self) -> tuple[float, float]:
         """(kp, kd) = (ω_c², 2ω_c) [1/s², 1/s]."""

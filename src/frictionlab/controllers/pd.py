@@ -13,9 +13,8 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from .._validate import check_fields, in_range, nonnegative, positive
+from .._validate import check_fields, flag, in_range, nonnegative, positive
 from ..compensators.base import ControllerKind
-from ..errors import ConfigError
 from ..observers.fal import fal
 
 PARAM_NAMES = ("kp", "kd", "a", "eps", "m", "feedforward", "rejection")
@@ -46,9 +45,7 @@ class PD(ControllerKind):
     def __post_init__(self):
         check_fields(self, {"kp": positive, "kd": nonnegative, "eps": positive, "m": positive})
         in_range(type(self).__name__, "a", self.a, 0.0, 1.0)
-        for flag in ("feedforward", "rejection"):
-            if not isinstance(getattr(self, flag), bool):
-                raise ConfigError(f"{type(self).__name__}.{flag} = {getattr(self, flag)!r} is invalid: must be true or false")
+        check_fields(self, {"feedforward": flag, "rejection": flag})
 
     @property
     def kind(self) -> str:
