@@ -219,21 +219,22 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
 def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier=False):
     """Options that only one path reads are refused on the other, naming why."""
     sampled_dfo = method in search.DERIVATIVE_FREE and sc.sampling is not None
+
+    def needs_sampled(what: str, why: str = "") -> ConfigError:
+        return ConfigError(f"{what} needs the sampled objective{why}: a scenario with [sampling] and --method cmaes, "
+                           f"de or auto (this run: --method {method}"
+                           f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
+
     if frontier and not sampled_dfo:
-        raise ConfigError(f"--frontier needs the sampled objective (the torque rate of the scenario's own loop): a "
-                          f"scenario with [sampling] and --method cmaes, de or auto (this run: --method {method}"
-                          f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
+        raise needs_sampled("--frontier", " (the torque rate of the scenario's own loop)")
     if noise_seeds is not None:
         noisy.check_seeds(noise_seeds)
         if not sampled_dfo:
-            raise ConfigError(f"--noise-seeds = {noise_seeds!r} needs the sampled objective: a scenario with "
-                              f"[sampling] and --method cmaes, de or auto (this run: --method {method}"
-                              f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
+            raise needs_sampled(f"--noise-seeds = {noise_seeds!r}")
     if max_torque_rate is not None:
         search.check_rate(max_torque_rate)
         if not sampled_dfo:
-            raise ConfigError(f"--max-torque-rate = {max_torque_rate!r} needs the sampled objective: a scenario with "
-                              f"[sampling] and --method cmaes, de or auto (this run: --method {method})")
+            raise needs_sampled(f"--max-torque-rate = {max_torque_rate!r}")
     if method == "gradient":
         for name, v in (("--max-evals", max_evals), ("--scheduler", scheduler)):
             if v is not None:
