@@ -120,8 +120,9 @@ def package_tree(name: str, workdir: Path) -> Path:
     cfg = tomllib.loads("[tool.mutmut]" + tail.split("\n[", 1)[0])["tool"]["mutmut"]
     cfg |= {"only_mutate": mutate, "pytest_add_cli_args_test_selection": tests,
             # mutmut runs the tests in mutants/, a copy of src/, tests/ and also_copy only: the
-            # kinds' codegen tests import the user example's observer from examples/
-            "also_copy": sorted(set(cfg.get("also_copy", [])) | {"examples/"})}
+            # kinds' codegen tests import the user example's observer from examples/, and some
+            # tests read the docs and the README they check (the worked example, the snippets)
+            "also_copy": sorted(set(cfg.get("also_copy", [])) | {"examples/", "docs/", "README.md"})}
     lines = ["[tool.mutmut]"] + [f"{k} = {json.dumps(v, ensure_ascii=False)}" for k, v in cfg.items()]
     (dst / "pyproject.toml").write_text(head + "\n".join(lines) + "\n" + ("\n[" + rest if rest else ""))
     return dst

@@ -71,7 +71,8 @@ def test_package_tree_mutates_the_package_with_its_tests(tmp_path):
     assert cfg["tool"]["mutmut"]["only_mutate"] == mutate
     assert cfg["tool"]["mutmut"]["pytest_add_cli_args_test_selection"] == tests
     assert cfg["tool"]["mutmut"]["disable_mutation_types"] == ["string"]            # the rest is kept
-    assert {"scripts/", "examples/"} <= set(cfg["tool"]["mutmut"]["also_copy"])   # the user example's kinds
+    # the user example's kinds; the docs and README some tests read
+    assert {"scripts/", "examples/", "docs/", "README.md"} <= set(cfg["tool"]["mutmut"]["also_copy"])
     assert cfg["tool"]["pytest"]["ini_options"]["addopts"] == "-ra -m 'not slow'"
     for path in [p for _, ts in M["PACKAGES"].values() for p in ts]:
         assert (ROOT / path).is_file(), path
