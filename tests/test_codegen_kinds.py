@@ -247,9 +247,12 @@ def test_check_params(built):
     obs = case.observer
     if obs is None or obs.nx() == 0:
         return
-    # every kind with states has a C stability check (Jury at rest, or its declared margins: lugre)
-    assert f"else {P.upper()}_CHECK_UNSTABLE." in header
-    for Ts in (1e-4, 3e-4, 7e-4, 1.5e-3, 3.7e-3, 1.2e-2, 3e-2):     # none on a kind's exact bound
+    steps = (1e-4, 3e-4, 7e-4, 1.5e-3, 3.7e-3, 1.2e-2, 3e-2)     # none on a kind's exact bound
+    # every kind with states has a C stability check (Jury at rest, or its declared margins),
+    # except one that declares no margins (lugre: its exact step is stable at every Ts)
+    margins = obs.stability_margins(ca.SX.sym("p", api.po.size - 1), ca.SX.sym("Ts"))
+    assert (f"else {P.upper()}_CHECK_UNSTABLE." in header) == (margins != []), margins
+    for Ts in steps:
         p = api.p.copy()
         p[api.po.size - 1] = Ts
         assert (api.check(p) == 0) == (obs.stability(Ts) is None), Ts
@@ -340,6 +343,9 @@ class _PythonBranch(LuGreKnown):
 
     def rhs(self, xhat, y, u, p, sig):
         return xhat if float(y) > 0 else -xhat
+
+    def step(self, xhat, y, u, p, Ts, sig):
+        return xhat + Ts * self.rhs(xhat, y, u, p, sig)
 
 
 def test_a_kind_that_is_not_casadi_is_a_clear_error(tmp_path):

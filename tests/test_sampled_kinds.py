@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -98,14 +99,14 @@ def test_a_controller_state_rides_in_the_carry_and_integrates_by_forward_euler()
 #: continuous RMS. The loop is first order in Ts (the torque is held over a sample and the
 #: observer's and the controller's steps are forward Euler unless a kind declares better):
 #: measured 1.00 for eso, none, ladrc, smo (without rejection, below) and the controllers pd,
-#: npd, pid, ladrc, 1.003 feedforward, 1.05 lugre, 1.20 dob, 0.99 the user example; 0.8 leaves room for what is not yet asymptotic,
+#: npd, pid, ladrc, 1.003 feedforward, 1.36 lugre, 1.20 dob, 0.99 the user example; 0.8 leaves room for what is not yet asymptotic,
 #: 1.5 catches a pre-asymptotic ladder that only looks fast.
 CONFORMANCE_HORIZON = Horizon(2.0, 4e-4)
 MIN_ORDER, MAX_ORDER, REL_BOUND = 0.8, 1.5, 0.05
 #: The ladder's first Ts [s] per kind (default 4e-4: the brief's 4e-4, 2e-4, 1e-4), from the
 #: largest at which the loop is in its first-order regime, measured: the DOB loop (g = 100, gv =
 #: 500 rad/s) diverges at 4e-4 s and at 2e-4 s its RMS is 3x the continuous one; the LuGre
-#: copy's Euler step shows order 0.77 over 4e-4..1e-4 s, 1.04 from 1e-4 s down; the smo's own
+#: copy's exact step shows order 0.62 over 4e-4..1e-4 s, 1.36 from 1e-4 s down; the smo's own
 #: stability(Ts) (Jury's criterion in its boundary layer) fails at 2e-4 s.
 TS0 = {"dob": 5e-5, "lugre": 1e-4, "smo": 1e-4}
 
@@ -174,6 +175,37 @@ def test_an_unstable_step_is_refused_naming_the_kind():
     with pytest.raises(ConfigError, match=r"sampling.Ts = 0.001 s: observer kind 'dob' is unstable: at Ts = 0.001 s "
                                           r"the DOB's Euler step is unstable"):
         simulate_sampled(PAPER.plant, PAPER.reference, case, Ts=1e-3, horizon=SHORT)
+
+
+def test_lugre_copys_step_is_the_exact_solution_over_a_held_sample():
+    """The LuGre copy's sampled step against scipy's DOP853 (rtol 1e-12) of dẑ/dt = v − σ0|v|/F(v)·ẑ
+    − k·(y − x_r) with v, y, x_r held; F(v) typed in from eq. (3). Cases: rest (v = 0), αTs below
+    and above the series switch (1e-4), the 1 kHz drive at |v| = 2 rad/s where forward Euler's
+    factor 1 − αTs = −1.5 diverges, and αTs = 50."""
+    from scipy.integrate import solve_ivp
+
+    from frictionlab.observers.lugre_known import LuGreKnown
+
+    fr = PAPER.plant.friction
+    obs = LuGreKnown.known(fr, k=3.0)
+    xh, y, Ts, v, xr = (ca.SX.sym(n) for n in ("xhat", "y", "Ts", "v", "xr"))
+    step = ca.Function("step", [xh, y, Ts, v, xr], [obs.step(ca.vertcat(xh), y, 0, ca.DM(obs.vector()), Ts,
+                                                             SimpleNamespace(v=v, xr=xr, x=0, vr=0, ar=0))])
+    F = lambda vv: fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(vv / fr.vs) ** 2)      # noqa: E731
+    alpha = lambda vv: fr.sigma0 * abs(vv) / F(vv)                           # noqa: E731
+    slow = lambda x: x * fr.Fs / (fr.sigma0 * 1e-3)    # noqa: E731  |v| with αTs ≈ x at 1 kHz (F(v) ≈ Fs)
+    cases = [(0.0, 1e-3), (slow(0.99e-4), 1e-3), (-slow(1.01e-4), 1e-3), (2.0, 1e-3), (-0.7, 1e-4),
+             (2.0, 50.0 / alpha(2.0))]
+    for vv, T in cases:
+        for z0, yy, r in ((4e-4, 0.01, 0.0105), (-1e-3, 0.0, 0.0)):
+            w = vv - obs.k * (yy - r)
+            ref = solve_ivp(lambda t, z: w - alpha(vv) * z, (0, T), [z0], method="DOP853", rtol=1e-12, atol=1e-16).y[0, -1]
+            got = float(step(z0, yy, T, vv, r))
+            assert abs(got - ref) <= 1e-10 * max(abs(ref), abs(z0), abs(w) * T), (vv, T, z0, got, ref)
+    # stable where forward Euler is not: |∂ẑ⁺/∂ẑ| < 1 at 1 kHz and |v| = 2 rad/s, and no sampled bound
+    assert 1 - alpha(2.0) * 1e-3 < -1
+    d = ca.Function("d", [xh, y, Ts, v, xr], [ca.jacobian(step(xh, y, Ts, v, xr), xh)])
+    assert 0 < float(d(0.0, 0.0, 1e-3, 2.0, 0.0)) < 1 and obs.stability(1e-3) is None and obs.stability(1.0) is None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from sweep_support import cli, env, short_scenario, write_spec
 from frictionlab import scenario
 from frictionlab.cli import main
 from frictionlab.errors import ConfigError
-from frictionlab.loop.closed import simulate
+from frictionlab.loop.closed import Case, simulate
 from frictionlab.ocp.ladder import model_based_case
 from frictionlab.studies.sweep import load, parse, plan, preset_names, preset_text, read, summarise, sweep
 
@@ -383,7 +383,7 @@ def test_robustness_drive_preset_draws_robustness_on_the_sampled_drive(tmp_path)
     drive, cont = load("robustness_drive"), load("robustness")
     assert "robustness_drive" in preset_names() and drive.scenario == "paper_drive"
     assert drive.axes == cont.axes and (drive.design, drive.draws, drive.seed) == (cont.design, cont.draws, cont.seed)
-    assert list(drive.cases) == [c for c in cont.cases if not c.startswith("mb_")]
+    assert list(drive.cases) == list(cont.cases) and drive.model_based == cont.model_based
     a, b = plan(load("robustness_drive", draws=3)), plan(load("robustness", draws=3))
     key = lambda rows: sorted((r["sample_id"], r["overrides"]) for r in rows)   # noqa: E731
     assert key([r for r in a if r["case"] == "npd_nl_rej"]) == key([r for r in b if r["case"] == "npd_nl_rej"])
@@ -398,3 +398,25 @@ def test_robustness_drive_preset_draws_robustness_on_the_sampled_drive(tmp_path)
     sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, m=float(row["plant.m"]), friction=fr),
                              sampling=dataclasses.replace(sc.sampling, seed=int(row["seed"])))
     assert np.isclose(simulate_scenario_case(sc, sc.case("npd_nl_rej")).metrics["rms_rad"], row["rms_rad"], rtol=1e-9)
+
+
+def test_robustness_drives_model_based_case_is_the_sampled_lugre_loop_of_the_draw(tmp_path):
+    """mb_nominal on the drive: the sampled loop of the LuGre copy knowing the nominal friction
+    (k = 0) and the linear PD with feedforward and rejection, on the drawn plant, built by hand;
+    it is not the continuous run of the same draw."""
+    from frictionlab.observers.lugre_known import LuGreKnown
+    from frictionlab.sampled.loop import simulate_scenario_case
+
+    table = sweep(load("robustness_drive", draws=1, cases=["mb_nominal"]), tmp_path / "o")
+    row = table.iloc[0]
+    assert row["status"] == "ok"
+    sc = scenario.load("paper_drive")
+    nominal = sc.plant
+    fr = dataclasses.replace(nominal.friction, **{k: float(row[f"friction.{k}"]) for k in ("Fc", "Fs", "sigma0", "sigma1", "vs")})
+    pd_ = dataclasses.replace(sc.controllers["pd"], a=1.0, feedforward=True, rejection=True, m=nominal.m)
+    case = Case("mb", pd_, LuGreKnown.known(nominal.friction, k=0.0))
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(nominal, m=float(row["plant.m"]), friction=fr),
+                             sampling=dataclasses.replace(sc.sampling, seed=int(row["seed"])), cases=(case,))
+    assert np.isclose(simulate_scenario_case(sc, case).metrics["rms_rad"], row["rms_rad"], rtol=1e-9)
+    cont = sweep(load("robustness", draws=1, cases=["mb_nominal"]), tmp_path / "c").iloc[0]
+    assert abs(cont["rms_rad"] / row["rms_rad"] - 1) > 0.05

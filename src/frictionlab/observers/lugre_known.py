@@ -18,7 +18,7 @@ import casadi as ca
 
 from .._validate import check_fields, nonnegative
 from ..compensators.base import ObserverKind
-from ..model.friction import FRICTION_PARAMS, LuGre, bristle_rate, friction_force
+from ..model.friction import FRICTION_PARAMS, LuGre, bristle_rate, friction_force, stribeck
 
 
 @dataclass(frozen=True)
@@ -70,9 +70,6 @@ class LuGreKnown(ObserverKind):
     BOUNDS: ClassVar[dict] = {"k": (0.0, 1e4)}
     REFERENCE: ClassVar[str] = ("Canudas de Wit, Olsson, Åström, Lischinsky, 'A new model for control of systems "
                                 "with friction', IEEE TAC 40(3), 1995, Section V")
-    #: Velocity up to which ``stability(Ts)`` checks the sampled step [rad/s] (the paper's
-    #: reference peaks near 2 rad/s).
-    V_CHECK: ClassVar[float] = 2.0
 
     def __post_init__(self):
         check_fields(self, {"k": nonnegative})
@@ -106,20 +103,25 @@ class LuGreKnown(ObserverKind):
     def state_scale(self, plant) -> tuple:
         return (plant.friction.Fs / plant.friction.sigma0,)
 
+    def step(self, xhat, y, u, p, Ts, sig):
+        """The sampled copy: the bristle ODE dẑ/dt = w − α·ẑ, α = σ0|v|/F_ss(v), w = v − k·e, is
+        linear in ẑ with v and e held over the sample, so it is stepped exactly,
+        ẑ⁺ = e^(−αTs)·ẑ + Ts·φ(αTs)·w with φ(x) = (1 − e^(−x))/x. Forward Euler multiplies the
+        error by 1 − αTs and is unstable once αTs > 2: at 1 kHz on the paper's friction already
+        at |v| = 1.6 rad/s (α = σ0|v|/Fc up to 1270 |v| 1/s), inside the paper's reference. The
+        exact step is stable at every Ts and velocity and first order in Ts like the loop."""
+        k, fr = self._split(p)
+        x = Ts * fr.sigma0 * ca.fabs(sig.v) / stribeck(fr, sig.v)
+        # φ by its series where 1 − e^(−x) cancels (x < 1e-4: truncation x³/24 < 5e-14 relative)
+        phi = ca.if_else(x < 1e-4, 1 - x / 2 + x * x / 6, -ca.expm1(-x) / ca.fmax(x, 1e-4))
+        return ca.exp(-x) * xhat[0] + Ts * phi * (sig.v - k * (y - sig.xr))
+
     def stability(self, Ts: float = 0.0) -> str | None:
         """The error ẑ − z obeys d/dt(ẑ − z) = −σ0|v|/g(v)·(ẑ − z) − k·e: dissipative at every
-        velocity with k >= 0 (the passivity argument of Canudas de Wit et al.), marginal at rest,
-        so Ts = 0 is always stable. Sampled, forward Euler multiplies the error by
-        1 − Ts·σ0|v|/g(v), inside the unit circle while Ts·σ0|v|/Fc < 2: checked at V_CHECK."""
-        if Ts == 0:
-            return None
-        rate = self.sigma0 * self.V_CHECK / self.Fc
-        if Ts * rate < 2:
-            return None
-        return (f"at Ts = {Ts:g} s the Euler step of the bristle copy is unstable at |v| = {self.V_CHECK:g} rad/s "
-                f"(Ts·σ0|v|/Fc = {Ts * rate:.3g} >= 2)")
+        velocity with k >= 0 (the passivity argument of Canudas de Wit et al.), marginal at rest.
+        Sampled, ``step`` multiplies the error by e^(−αTs) ∈ (0, 1]: stable at every Ts."""
+        return None
 
     def stability_margins(self, p, Ts):
-        """``stability(Ts)``'s bound as an expression (for the generated C): 2 − Ts·σ0·V_CHECK/Fc > 0."""
-        _, fr = self._split(p)
-        return [2 - Ts * fr.sigma0 * self.V_CHECK / fr.Fc]
+        """No sampled bound to check in C: the exact step is stable at every Ts (``stability``)."""
+        return []

@@ -305,8 +305,6 @@ def _model_based(sc, name: str, tab) -> ModelBased:
         raise ConfigError(f"{where}.k = {mb.k!r} is invalid: must be a number >= 0 [1/s]")
     if not isinstance(mb.feedforward, bool):
         raise ConfigError(f"{where}.feedforward = {mb.feedforward!r} is invalid: must be true or false")
-    if sc.sampling is not None:
-        raise ConfigError(f"{where}: model-based cases run the continuous loop; the base scenario has [sampling]")
     return mb
 
 
