@@ -159,7 +159,7 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, help="shorten the horizon [s] (default: the scenario's)")
     ap.add_argument("--repeat", type=int, default=3, help="best of this many calls per timing")
     ap.add_argument("--scan-points", type=int, default=41)
-    ap.add_argument("--starts", type=int, default=3)
+    ap.add_argument("--starts", type=int, help="Ipopt starts (default: tune's for the method)")
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--robust", type=int, default=0, help="also run a robust tune over this many draws")
     ap.add_argument("--parts", default=None,
@@ -374,23 +374,14 @@ def peer_de(obj, budget, seed):
 
 def peer_nelder_mead(obj, budget, seed):
     """Nelder-Mead (scipy, bounded) from the tuner's start; on convergence it restarts from the best
-    point with a fresh simplex (steps ±SIGMA0/2 in θ, random signs), until the budget."""
-    from scipy.optimize import minimize
-
-    from frictionlab.tuning.search import SIGMA0
+    point with a fresh simplex (steps ±SIGMA0/2 in θ, random signs), until the budget
+    (``search.nelder_mead`` with no evaluation cap)."""
+    from frictionlab.tuning.search import nelder_mead
 
     pop = obj.population(deadline=budget)
     x, lo, hi = obj.start(pop)
-    rng = np.random.default_rng(seed)
     try:
-        while True:
-            d = x.size
-            simplex = np.vstack([x] + [np.clip(x + 0.5 * SIGMA0 * rng.choice([-1, 1]) * np.eye(d)[i], lo, hi)
-                                       for i in range(d)])
-            minimize(lambda th: pop([th])[0], x, method="Nelder-Mead", bounds=list(zip(lo, hi)),
-                     options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-6, "maxfev": 100000})
-            best = min(pop.points, key=lambda p: p.f)
-            x = best.theta
+        nelder_mead(pop, x, lo, hi, budget=10**9, seed=seed)
     except Spent:
         pass
     return pop
@@ -400,23 +391,18 @@ def peer_grid(obj, budget, seed):
     """A 2-D grid over Gao's (ω_o, ω_c) in the bandwidth box (``--bandwidth``'s space: the start
     ω's ×/÷ 100), refined anytime: 3x3, 5x5, 9x9, ... nested grids in log ω, each adding only its
     new points, until the budget; the rule's own candidates (``space.bandwidth_candidates``) first."""
+    from frictionlab.tuning.grid import nested_grid
     from frictionlab.tuning.space import bandwidth_candidates
 
     pop = obj.population(bandwidth=True, deadline=budget)
     s = obj.spaces[True]
     lo, hi = np.array(s.lower), np.array(s.upper)
-    seen = set()
+    step = 4 * max(1, obj.workers)      # small batches: stop near the budget
     try:
         pop([np.clip(np.log(w), lo, hi) for w in bandwidth_candidates(obj.case)])
-        n = 3
-        while True:
-            axes = [np.linspace(a, b, n) for a, b in zip(lo, hi)]
-            pts = [np.array(p) for p in np.array(np.meshgrid(*axes)).reshape(len(axes), -1).T
-                   if tuple(np.round(p, 12)) not in seen]
-            seen.update(tuple(np.round(p, 12)) for p in pts)
-            for k in range(0, len(pts), 4 * max(1, obj.workers)):   # small batches: stop near the budget
-                pop(pts[k:k + 4 * max(1, obj.workers)])
-            n = 2 * n - 1
+        for level in nested_grid(lo, hi):
+            for k in range(0, len(level), step):
+                pop(level[k:k + step])
     except Spent:
         pass
     return pop
@@ -456,14 +442,19 @@ def _tune_traced(sc, case, *, workers, starts, max_iter, max_evals, seed):
     return r, trace, Timed
 
 
-def _history(points, J_start):
-    """[(t, best feasible J so far)] of a population's points."""
+def _best_so_far(events):
+    """[(t, best feasible J so far)] of (t, J, feasible) events in time order."""
     best, out = np.inf, []
-    for p in points:
-        if p.feasible and p.result["J"] < best:
-            best = p.result["J"]
-            out.append((p.t, best))
+    for t, J, ok in events:
+        if ok and J < best:
+            best = J
+            out.append((t, best))
     return out
+
+
+def _history(points):
+    """[(t, best feasible J so far)] of a population's points."""
+    return _best_so_far((p.t, p.result["J"], p.feasible) for p in points)
 
 
 def _first_below(hist, J):
@@ -484,19 +475,15 @@ def peers(a, sc, out):
         # tune first, so its build of the CasADi functions is its own cost (the peers' are warmed).
         r, trace, Timed = _tune_traced(sc, a.case, workers=a.workers, starts=a.starts,
                                        max_iter=a.max_iter, max_evals=a.max_evals, seed=a.seed)
-        if obj.sampled:
-            hist = _history(Timed.instances[0].points, obj.J_start)
-        else:
-            g = obj.g[False]
-            s = obj.spaces[False]
-            lo, hi = np.array(s.lower) - 1e-12, np.array(s.upper) + 1e-12
-            best, hist = np.inf, []
-            for t, th, J, _ in trace:
-                ok = (np.isfinite(J) and np.all(th >= lo) and np.all(th <= hi)
-                      and np.all(np.asarray(g(th)).ravel() >= -1e-6))
-                if ok and J < best:
-                    best = J
-                    hist.append((t, best))
+        # Every point tune scored, time-stamped from the call: its populations' (the derivative-free
+        # path, grid+gradient's global phase) and its Evaluator's (Ipopt), feasibility judged here.
+        events = [(p.t, p.result["J"], p.feasible) for pop in Timed.instances for p in pop.points]
+        g = obj.g[False]
+        s = obj.spaces[False]
+        lo, hi = np.array(s.lower) - 1e-12, np.array(s.upper) + 1e-12
+        events += [(t, J, bool(np.isfinite(J) and np.all(th >= lo) and np.all(th <= hi)
+                               and np.all(np.asarray(g(th)).ravel() >= -1e-6))) for t, th, J, _ in trace]
+        hist = _best_so_far(sorted(events, key=lambda e: e[0]))
         budget = a.budget or r.costs.get("optimiser_wall_s", r.wall_s)
         rows.append({"method": f"tune ({r.method})", "objective_rms_rad": math.sqrt(r.objective_after),
                      "wall_s": r.costs.get("optimiser_wall_s", r.wall_s), "tune_wall_s": r.wall_s, "evaluations": r.evaluations,
@@ -512,7 +499,7 @@ def peers(a, sc, out):
                     if top is not None else math.nan)
             rows.append({"method": name, "objective_rms_rad": math.sqrt(top.result["J"]) if top else math.nan,
                          "wall_s": wall, "evaluations": len(pop.points), "torque_rate_Nm_per_s": rate,
-                         "history": _history(pop.points, obj.J_start),
+                         "history": _history(pop.points),
                          "params": dict(zip(space.names, map(float, np.exp(top.theta)))) if top else {}})
     finally:
         obj.close()

@@ -4,6 +4,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+
 
 def test_bench_tune_tiny(tmp_path, capsys):
     path = Path(__file__).parents[1] / "scripts" / "bench_tune.py"
@@ -67,3 +69,16 @@ def test_bench_tune_peers_tiny(tmp_path, capsys):
         assert math.isclose(math.sqrt(noisy.evaluate_theta(problem, theta)["J"]), r["objective_rms_rad"],
                             rel_tol=1e-9)
     assert "t(rms/10)" in capsys.readouterr().out
+
+
+def test_bench_tune_peers_continuous_tiny(tmp_path):
+    """--peers on the continuous paper preset, tiny: tune's row is grid+gradient, and its history
+    holds the global phase's points (time-stamped from the call) as well as Ipopt's."""
+    mod = _bench()
+    out = tmp_path / "p.json"
+    assert mod.main(["--peers", "--t-end", "0.3", "--max-iter", "2", "--budget", "0.5", "--json", str(out)]) == 0
+    p = json.loads(out.read_text())["peers"]
+    assert p["objective"] == "continuous" and p["rows"][0]["method"] == "tune (grid+gradient)"
+    hist = p["rows"][0]["history"]
+    assert hist and all(t > 0 for t, _ in hist) and [b for _, b in hist] == sorted((b for _, b in hist), reverse=True)
+    assert hist[-1][1] == pytest.approx(p["rows"][0]["objective_rms_rad"] ** 2, rel=1e-12)

@@ -113,11 +113,13 @@ def test_overfit_threshold_is_twenty_percent_and_a_failed_run_is_flagged():
     assert [got[k]["overfit"] for k in sorted(got)] == [False, True, True]
 
 
-@pytest.mark.parametrize("method, sampled, weight, want", [
-    ("auto", True, 0.0, "cmaes"), ("auto", False, 0.0, "gradient"), ("auto", True, 1.0, "gradient"),
-    ("de", True, 0.0, "de"), ("cmaes", False, 0.0, "cmaes"), ("gradient", True, 0.0, "gradient")])
-def test_method_selection(method, sampled, weight, want):
-    assert search.choose(method, sampled=sampled, noise_weight=weight) == want
+@pytest.mark.parametrize("method, sampled, weight, grid, want", [
+    ("auto", True, 0.0, True, "cmaes"), ("auto", False, 0.0, False, "gradient"), ("auto", True, 1.0, True, "gradient"),
+    ("auto", False, 0.0, True, "grid+gradient"), ("auto", False, 1.0, True, "gradient"),
+    ("de", True, 0.0, False, "de"), ("cmaes", False, 0.0, True, "cmaes"), ("gradient", True, 0.0, True, "gradient"),
+    ("gradient", False, 0.0, True, "gradient")])
+def test_method_selection(method, sampled, weight, grid, want):
+    assert search.choose(method, sampled=sampled, noise_weight=weight, grid=grid) == want
 
 
 @pytest.mark.parametrize("method", ["cmaes", "de"])

@@ -22,7 +22,8 @@ def register(sub):
     p.add_argument("--robust", type=int, help="minimise the mean over N seeded friction draws (the robustness "
                                               "preset's distribution: Fc, Fs, sigma0, sigma1, vs +-50 %%, m +-20 %%)")
     p.add_argument("--seed", type=int, default=0, help="seed of the friction draws and of the extra starts (default 0)")
-    p.add_argument("--starts", type=int, default=3, help="Ipopt starts, the first from the scenario's gains (default 3)")
+    p.add_argument("--starts", type=int, help="Ipopt starts (default 3, the first from the scenario's gains; "
+                   "grid+gradient, auto's method without [sampling]: 1, from the local phase's point)")
     p.add_argument("--max-iter", type=int, default=15, help="Ipopt iterations per start (default 15)")
     p.add_argument("--effort-weight", type=float, default=0.0, help="weight on the integral of u^2 [rad^2/(N m)^2]")
     p.add_argument("--noise-weight", type=float, default=0.0,
@@ -93,7 +94,7 @@ def run(args):
     search.choose(args.method, sampled=False, noise_weight=0.0)   # an unknown --method, before any work
     for name in ("starts", "max_iter"):
         v = getattr(args, name)
-        if v < 1:
+        if v is not None and v < 1:
             raise ConfigError(f"--{name.replace('_', '-')} = {v!r} is invalid: must be an integer >= 1")
     if not (math.isfinite(args.effort_weight) and args.effort_weight >= 0):
         raise ConfigError(f"--effort-weight = {args.effort_weight!r} is invalid: must be a finite number >= 0")
@@ -119,7 +120,7 @@ def run(args):
         print(f"{k:<32}{v['before']:>14.6g}{v['after']:>14.6g}")
     check = "" if s["gradient_check"] is None else f"; gradient check {s['gradient_check']:.3g}"
     print(f"rms {s['rms_before_rad']:.6g} -> {s['rms_after_rad']:.6g} rad; status {s['status']} "
-          f"({s['method']}: {'Ipopt ' if s['method'] == 'gradient' else ''}{s['optimiser_status']}), {s['iterations']} "
+          f"({s['method']}: {'Ipopt ' if s['method'].endswith('gradient') else ''}{s['optimiser_status']}), {s['iterations']} "
           f"iterations, {s['evaluations']} evaluations, {s['wall_s']:.1f} s{check}")
     print(f"RMS torque rate {s['torque_rate_rms_before_Nm_per_s']:.4g} -> {s['torque_rate_rms_after_Nm_per_s']:.4g} "
           f"N·m/s; saturated {100 * s['saturated_fraction_after']:.3g} % of the time"

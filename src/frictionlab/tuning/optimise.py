@@ -102,7 +102,8 @@ class Start:
 class Options:
     """starts: number of Ipopt starts (the first from the scenario's gains); max_iter per start;
     seed for the other starts; spread: they begin within θ0 ± log(spread); Ts for the Euler
-    constraint (None: no Euler constraint); tol: Ipopt's tolerance on the scaled problem."""
+    constraint (None: no Euler constraint); tol: Ipopt's tolerance on the scaled problem;
+    bound_push: Ipopt's bound_push and bound_frac (None: Ipopt's defaults)."""
 
     starts: int = 3
     max_iter: int = 15
@@ -110,6 +111,7 @@ class Options:
     spread: float = 3.0
     Ts: float | None = cons.VALIDATION_TS
     tol: float = 1e-4
+    bound_push: float | None = None
 
 
 def constraint_function(space: sp.Space, case, Ts) -> ca.Function:
@@ -125,12 +127,13 @@ def constraint_function(space: sp.Space, case, Ts) -> ca.Function:
 
 
 def start_points(space: sp.Space, gfun: ca.Function, opts: Options, first=None) -> list[np.ndarray]:
-    """``first`` (default: the scenario's gains), then seeded log-uniform perturbations around it
-    inside the bounds that satisfy the constraints."""
+    """``first`` (default: the scenario's gains; a θ, or a list of θ's that begin the starts), then
+    seeded log-uniform perturbations around the first inside the bounds that satisfy the constraints."""
     rng = np.random.default_rng(opts.seed)
     lo, hi = np.array(space.lower), np.array(space.upper)
-    th0 = space.theta0 if first is None else np.asarray(first, dtype=float)
-    pts = [np.clip(th0, lo, hi)]
+    firsts = [space.theta0] if first is None else [first] if np.ndim(first) == 1 else list(first)
+    th0 = np.asarray(firsts[0], dtype=float)
+    pts = [np.clip(np.asarray(f, dtype=float), lo, hi) for f in firsts[:max(1, opts.starts)]]
     tries = 0
     while len(pts) < opts.starts:
         th = np.clip(th0 + rng.uniform(-np.log(opts.spread), np.log(opts.spread), th0.size), lo, hi)
@@ -156,6 +159,8 @@ def multistart(evaluator, space: sp.Space, case, opts: Options, *, scale: float,
              # Each trial point is a full integration; on a piecewise-smooth J long backtracking
              # buys little (the best point seen is kept anyway): accept after two cuts.
              "ipopt.max_soc": 0, "ipopt.accept_after_max_steps": 2}
+    if opts.bound_push is not None:
+        ipopt.update({"ipopt.bound_push": opts.bound_push, "ipopt.bound_frac": opts.bound_push})
     solver = ca.nlpsol("tune", "ipopt", nlp, ipopt)
     starts = []
     for i, th_start in enumerate(start_points(space, gfun, opts, first)):

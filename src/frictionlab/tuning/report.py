@@ -181,7 +181,7 @@ def plot_comparison(rows, sweep):
 
 
 def tuned_gains_section(sc, case_name: str = "npd_nl_rej", *, robust: int = 16, seed: int = 0,
-                        bound_rms: float | None = None, starts: int = 3, max_iter: int = 15, progress=None):
+                        bound_rms: float | None = None, starts: int | None = None, max_iter: int = 15, progress=None):
     """Run the nominal and the robust tune of ``case_name`` and return ``report_section``'s
     (markdown, (fig, axes), rows) with both beside the paper's gains and the best bandwidth.
     Costs one nominal and one robust tune (docs/tune.md gives the times)."""

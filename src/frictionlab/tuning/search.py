@@ -29,6 +29,8 @@ from .objective import Problem, built, evaluate_draw
 
 METHODS = ("auto", "gradient", "cmaes", "de")
 DERIVATIVE_FREE = ("cmaes", "de")
+#: ``auto`` on the continuous objective: the bandwidth grid (``tuning.grid``), then Ipopt from its best points.
+HYBRID = "grid+gradient"
 #: Penalised value of a point that cannot be scored (J/J_start of a working loop is O(1)).
 FAIL = 1e3
 RATE_WEIGHT = 10.0
@@ -46,15 +48,19 @@ UNSTABLE = "violates the stability constraints"
 FEAS_TOL = 1e-6
 
 
-def choose(method: str, *, sampled: bool, noise_weight: float) -> str:
-    """The method that runs: ``auto`` is the adjoint gradient on the smooth continuous objective
-    (no [sampling], or the continuous objective with a --noise-weight term) and CMA-ES on the
-    sampled, quantised, noisy one."""
+def choose(method: str, *, sampled: bool, noise_weight: float, grid: bool = False) -> str:
+    """The method that runs: ``auto`` is CMA-ES on the sampled, quantised, noisy objective and the
+    adjoint gradient on the smooth continuous one (no [sampling], or the continuous objective with
+    a --noise-weight term), after a global phase over Gao's bandwidths (``grid+gradient``,
+    ``tuning.grid``) when ``grid``: the case's kinds admit the bandwidth rule and the gains, not
+    the bandwidths themselves, are tuned (``tune.tune`` decides)."""
     if method not in METHODS:
         raise ConfigError(f"--method = {method!r} is invalid: must be one of {', '.join(METHODS)}")
     if method != "auto":
         return method
-    return "cmaes" if sampled and not noise_weight else "gradient"
+    if sampled and not noise_weight:
+        return "cmaes"
+    return HYBRID if grid and not noise_weight else "gradient"
 
 
 def check_budget(n) -> int:
@@ -209,6 +215,25 @@ def de(pop: Population, x0, lower, upper, *, budget: int, seed: int, sigma0: flo
                                  maxiter=maxiter, polish=False, updating="deferred", vectorized=True, seed=seed,
                                  tol=1e-3)
     return Outcome("de", "budget_exhausted" if res.nit >= maxiter else "converged", str(res.message), int(res.nit))
+
+
+def nelder_mead(pop: Population, x0, lower, upper, *, budget: int, seed: int, sigma0: float = SIGMA0) -> Outcome:
+    """scipy's bounded Nelder-Mead from x0 (first simplex: steps of sigma0/2 in θ, seeded random
+    signs), restarted from the best point with a fresh simplex when it converges, until ``budget``
+    evaluations: a local search that steps over J's kinks (``grid+gradient``'s local phase)."""
+    from scipy.optimize import minimize
+
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    rng = np.random.default_rng(seed)
+    x, n0, restarts, msg = np.clip(np.asarray(x0, float), lo, hi), len(pop.points), 0, "no evaluation"
+    while (left := budget - (len(pop.points) - n0)) > 0:
+        simplex = np.vstack([x] + [np.clip(x + 0.5 * sigma0 * rng.choice([-1, 1]) * np.eye(x.size)[i], lo, hi)
+                                   for i in range(x.size)])
+        res = minimize(lambda th: pop([th])[0], x, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                       options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-6, "maxfev": left})
+        msg, restarts = str(res.message), restarts + 1
+        x = min(pop.points, key=lambda p: p.f).theta
+    return Outcome("nelder-mead", "budget_exhausted", f"{msg} ({restarts} simplex(es))", restarts)
 
 
 def minimise(method: str, pop: Population, x0, lower, upper, *, budget: int, seed: int) -> Outcome:

@@ -161,12 +161,17 @@ def bandwidth_candidates(case) -> list[list[float]]:
     return [[float(wo), wc] for wo in wos for wc in wcs]
 
 
+def bandwidth_applies(case) -> bool:
+    """Gao's bandwidths parametrise this case's kinds: an ESO (or no observer) and a PD/NPD."""
+    return (case.observer is None or isinstance(case.observer, ESO)) and isinstance(case.controller, PD)
+
+
 def make_space(raw: dict, case, case_name: str, params: str | None, *, bandwidth: bool) -> Space:
     okey, ckey = case_keys(raw, case_name)
     if bandwidth:
         if params is not None:
             raise ConfigError("--bandwidth tunes (w_o, w_c) and cannot be combined with --params")
-        if not (case.observer is None or isinstance(case.observer, ESO)) or not isinstance(case.controller, PD):
+        if not bandwidth_applies(case):
             raise ConfigError(f"--bandwidth: case {case_name!r}: Gao's bandwidths apply to the eso observer and the "
                               f"pd/npd controller kinds only; tune this case's gains with --params")
         names = BANDWIDTH if okey else BANDWIDTH[1:]

@@ -8,19 +8,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import scenario as scen
-from ..errors import ConfigError
+from ..errors import ConfigError, IntegrationError
 from ..loop.closed import simulate
 from . import constraints as cons
 from . import optimise as op
 from . import noisy, search
 from . import space as sp
 from .draws import check_count, distribution, plant_draws
-from .objective import Evaluator, Problem, built, default_workers, evaluate_draw
+from .objective import Evaluator, Problem, built, default_workers, evaluate_draw, raw_toml
 from .toml_out import tuned_toml
 from .validate import flag_overfit, overfitting, validate
 
 #: Central finite-difference step in θ = log(gain) for the gradient check.
 FD_STEP = 1e-4
+#: Default Ipopt starts: the gradient method's multi-start; grid+gradient's (its grid is the
+#: global search, Ipopt polishes the local phase's point: extra starts from the next-best grid
+#: points never won on the paper preset, docs/tune.md).
+GRADIENT_STARTS = 3
+HYBRID_STARTS = 1
 
 
 @dataclass
@@ -114,7 +119,7 @@ def gradient_check(problem: Problem, theta, *, h: float = FD_STEP, draw: int = 0
 
 
 def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = False, robust: int | None = None,
-         seed: int = 0, effort_weight: float = 0.0, noise_weight: float = 0.0, starts: int = 3,
+         seed: int = 0, effort_weight: float = 0.0, noise_weight: float = 0.0, starts: int | None = None,
          max_iter: int = 15, method: str = "auto", noise_seeds: int | None = None,
          max_torque_rate: float | None = None, max_evals: int | None = None,
          workers: int | None = None, scheduler: str | None = None, frontier: bool = False,
@@ -130,9 +135,11 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     effort_weight : w_u on ∫u² dt [rad²/(N·m)²].
     noise_weight : W on the mean square error of the sampled loop with the scenario's
         [sampling] noise and encoder (``tuning.noise``; needs [sampling]; the gradient path).
-    starts, max_iter : Ipopt multi-start settings (the gradient path).
-    method : "auto" | "gradient" | "cmaes" | "de" (``search.choose``): auto is the adjoint
-        gradient on the continuous objective and CMA-ES on the sampled one ([sampling]).
+    starts, max_iter : Ipopt multi-start settings (the gradient paths; starts default
+        GRADIENT_STARTS, HYBRID_STARTS for grid+gradient).
+    method : "auto" | "gradient" | "cmaes" | "de" (``search.choose``): auto is grid+gradient
+        (``tuning.grid``, then the adjoint gradient) on the continuous objective and CMA-ES on the
+        sampled one ([sampling]).
     noise_seeds : K, the sampled objective's noise realisations (``noisy``; default
         ``noisy.DEFAULT_NOISE_SEEDS``); derivative-free path with [sampling] only.
     max_torque_rate : the limit on the tuned loop's RMS torque rate [N·m/s] (default: twice the
@@ -152,9 +159,10 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     from . import noise
 
     noise_weight = noise.check(sc, noise_weight)
-    method = search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight)
-    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier)
     case = sc.case(case_name)
+    method = search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight,
+                           grid=not bandwidth and sp.bandwidth_applies(case))
+    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier)
     start_run = cli_result(sc, case)
     why = start_run.divergence()
     if why:
@@ -163,9 +171,12 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
     plants = tuple(plant_draws(sc.plant, robust, seed)) if robust else ()
     say = progress or (lambda s: None)
     Ts = sc.sampling.Ts if sc.sampling is not None else cons.VALIDATION_TS
-    if method == "gradient":
+    if method in ("gradient", search.HYBRID):
         problem = Problem(sc.source, case_name, params, bandwidth, plants, float(effort_weight), noise_weight)
-        run = _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, say)
+        if method == "gradient":
+            run = _gradient_run(problem, Ts, plants, workers, starts or GRADIENT_STARTS, max_iter, seed, bandwidth, say)
+        else:
+            run = _hybrid_run(problem, Ts, plants, workers, starts or HYBRID_STARTS, max_iter, seed, say)
     else:
         run = search.derivative_free_run(sc, method, case_name, params=params, bandwidth=bandwidth, plants=plants,
                                          effort_weight=float(effort_weight), Ts=Ts, noise_seeds=noise_seeds,
@@ -235,11 +246,11 @@ def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, s
         search.check_rate(max_torque_rate)
         if not sampled_dfo:
             raise needs_sampled(f"--max-torque-rate = {max_torque_rate!r}")
-    if method == "gradient":
+    if method not in search.DERIVATIVE_FREE:
         for name, v in (("--max-evals", max_evals), ("--scheduler", scheduler)):
             if v is not None:
                 raise ConfigError(f"{name} = {v!r} is for the derivative-free methods (--method cmaes or de); "
-                                  f"this run is --method gradient")
+                                  f"this run is --method {method}")
     elif max_evals is not None:
         search.check_budget(max_evals)
 
@@ -277,6 +288,72 @@ def _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidt
             "starts": [s.summary(space.names) for s in runs], "iterations": sum(s.iterations for s in runs),
             "evaluations": costs["value_evaluations"] + costs["gradient_evaluations"], "costs": costs,
             "objective": "continuous"}
+
+
+def _hybrid_run(problem, Ts, plants, workers, starts, max_iter, seed, say) -> dict:
+    """``grid+gradient``: the global phase (``tuning.grid``: Gao's bandwidths on a coarse grid,
+    mapped into the gains' box), a Nelder-Mead local phase from its best point (``grid.LOCAL_EVALS``
+    evaluations), both scored on the executors, then Ipopt from the local phase's best point (and,
+    with ``starts`` > 1, from the next-best grid points). The result is the best point of all
+    phases. The gradient check runs last, at the start, off the optimiser's clock."""
+    from . import grid
+
+    _, case, space, _, _ = built(problem)
+    n_workers = workers or (default_workers(len(plants)) if plants else 1)
+    t0 = time.perf_counter()
+    own = search.continuous_batch((problem, [space.theta0]))[0]
+    t_fwd = time.perf_counter() - t0
+    if own["failed"] or not math.isfinite(own["J"]):
+        raise ConfigError(f"tune: case {problem.case!r} at the scenario's gains fails on the objective "
+                          f"({own['failed'] or 'non-finite'}); tuning needs a start that tracks")
+    J_start = own["J"]
+    g = op.constraint_function(space, case, Ts)
+    bw = sp.make_space(raw_toml(problem.scenario_text), case, problem.case, None, bandwidth=True)
+    groups = grid.points(space, case, bw)
+    n_pts = sum(map(len, groups))
+    say(f"tune {problem.case}: {len(space.names)} gains, {len(plants) or 1} draw(s), J0 rms {math.sqrt(J_start):.5g} "
+        f"rad; global phase: {n_pts} bandwidth-grid points, then Nelder-Mead ({grid.LOCAL_EVALS} evaluations), "
+        f"then Ipopt ({starts} start(s))")
+    ex = search.executor(problem, n_workers, None)
+    try:
+        pop = search.Population(problem, g, J_start, None, ex, n_workers)
+        grid.scan(pop, groups, n_workers)
+        tops = grid.best_distinct(pop, starts)
+        if not tops:
+            raise IntegrationError(f"tune: the global phase scored {n_pts} points and none met the constraints "
+                                   f"with a finite objective")
+        n_global, t_global = len(pop.points), time.perf_counter() - t0
+        say(f"  global phase: best rms {math.sqrt(tops[0].result['J']):.5g} rad, {t_global:.1f} s")
+        local = search.nelder_mead(pop, tops[0].theta, space.lower, space.upper, budget=grid.LOCAL_EVALS, seed=seed)
+    finally:
+        ex.close()
+    found = pop.best()
+    t_local = time.perf_counter() - t0 - t_global
+    say(f"  local phase: best rms {math.sqrt(found.result['J']):.5g} rad, {t_local:.1f} s")
+    opts = op.Options(starts=starts, max_iter=max_iter, seed=seed, Ts=Ts, bound_push=grid.BOUND_PUSH)
+    with Evaluator(problem, workers=n_workers) as ev:
+        runs = op.multistart(ev, space, case, opts, scale=found.result["J"], progress=say,
+                             first=[found.theta] + [p.theta for p in tops[1:]])
+    costs = {"forward_s": t_fwd, "gradient_s": ev.wall_gradient / max(1, ev.n_gradient),
+             "value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached,
+             "gradient_evaluations": ev.n_gradient, "failed_evaluations": ev.failures, "workers": n_workers,
+             "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise,
+             "global_evaluations": n_global, "global_wall_s": t_global,
+             "global_best_rms_rad": math.sqrt(tops[0].result["J"]), "local_evaluations": len(pop.points) - n_global,
+             "local_wall_s": t_local, "local_status": local.optimiser_status,
+             "local_best_rms_rad": math.sqrt(found.result["J"]),
+             "optimiser_wall_s": t_global + t_local + sum(s.wall_s for s in runs)}
+    costs["gradient_over_forward"] = costs["gradient_s"] / t_fwd
+    top = op.best(runs) if any(s.feasible and math.isfinite(s.objective) for s in runs) else None
+    if top is None or found.result["J"] < top.objective:    # never worse than the derivative-free phases
+        top = op.Start(-1, found.theta, found.theta, found.result["J"], top.status if top else "no feasible Ipopt end",
+                       0, t_global + t_local, True)
+    check = gradient_check(problem, space.theta0)
+    say(f"  gradient check at the start: max relative difference {check['max_relative']:.3g}")
+    return {"space": space, "case": case, "theta": top.theta, "J_start": J_start, "J_after": top.objective,
+            "status": op.outcome(top, J_start), "optimiser_status": top.status, "check": check,
+            "starts": [s.summary(space.names) for s in runs], "iterations": sum(s.iterations for s in runs),
+            "evaluations": len(pop.points) + ev.n_value + ev.n_gradient, "costs": costs, "objective": "continuous"}
 
 
 def _bandwidth_first(ev, problem: Problem, space, case, Ts, workers: int):
