@@ -79,3 +79,17 @@ def test_grid_points_are_the_bandwidth_rule_clipped_into_the_gains_box(paper):
     levels = grid.nested_grid([0.0, 0.0], [1.0, 1.0])
     first, second = next(levels), next(levels)
     assert len(first) == 9 and len(second) == 16          # the 5x5 grid holds the 3x3 one
+
+
+def test_method_gradient_and_bandwidth_keep_the_multistart_alone(paper, monkeypatch):
+    """--method gradient (and auto with --bandwidth) run no grid: the multi-start from the
+    scenario's gains (or the rule's best candidate), the gradient check first, 3 starts by default."""
+    def no_grid(*a, **k):
+        raise AssertionError("the grid ran")
+
+    monkeypatch.setattr(grid, "scan", no_grid)
+    sc = scenario.parse(short(paper, 0.5))
+    r = tune(sc, "npd_nl_rej", method="gradient", max_iter=1)
+    assert r.method == "gradient" and len(r.starts) == 3
+    assert r.starts[0]["from"] == pytest.approx({n: r.before[n] for n in r.names}, rel=1e-12)
+    assert tune(sc, "npd_nl_rej", bandwidth=True, starts=1, max_iter=1).method == "gradient"
