@@ -93,3 +93,16 @@ def test_method_gradient_and_bandwidth_keep_the_multistart_alone(paper, monkeypa
     assert r.method == "gradient" and len(r.starts) == 3
     assert r.starts[0]["from"] == pytest.approx({n: r.before[n] for n in r.names}, rel=1e-12)
     assert tune(sc, "npd_nl_rej", bandwidth=True, starts=1, max_iter=1).method == "gradient"
+
+
+def test_an_option_auto_does_not_read_names_auto_and_what_it_chose():
+    from frictionlab.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^--max-evals = 10 is for the derivative-free methods \(--method cmaes or "
+                                          r"de\); this run is --method auto, which runs grid\+gradient here$"):
+        tune("paper", "npd_nl_rej", max_evals=10)
+    with pytest.raises(ConfigError, match=r"this run: --method auto, which runs grid\+gradient here, scenario "
+                                          r"'paper' has no \[sampling\]\)$"):
+        tune("paper", "npd_nl_rej", noise_seeds=2)
+    with pytest.raises(ConfigError, match=r"this run is --method gradient$"):
+        tune("paper", "npd_nl_rej", method="gradient", max_evals=10)

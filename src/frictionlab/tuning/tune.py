@@ -160,9 +160,9 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
 
     noise_weight = noise.check(sc, noise_weight)
     case = sc.case(case_name)
-    method = search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight,
-                           grid=not bandwidth and sp.bandwidth_applies(case))
-    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier)
+    requested, method = method, search.choose(method, sampled=sc.sampling is not None, noise_weight=noise_weight,
+                                              grid=not bandwidth and sp.bandwidth_applies(case))
+    _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier, requested)
     start_run = cli_result(sc, case)
     why = start_run.divergence()
     if why:
@@ -227,13 +227,16 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                       frontier=run.get("frontier", []))
 
 
-def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier=False):
-    """Options that only one path reads are refused on the other, naming why."""
+def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, scheduler, frontier=False,
+                          requested=None):
+    """Options that only one path reads are refused on the other, naming why (and the method as
+    the user gave it: ``auto`` names what it chose)."""
     sampled_dfo = method in search.DERIVATIVE_FREE and sc.sampling is not None
+    shown = method if requested in (None, method) else f"{requested}, which runs {method} here"
 
     def needs_sampled(what: str, why: str = "") -> ConfigError:
         return ConfigError(f"{what} needs the sampled objective{why}: a scenario with [sampling] and --method cmaes, "
-                           f"de or auto (this run: --method {method}"
+                           f"de or auto (this run: --method {shown}"
                            f"{'' if sc.sampling is not None else f', scenario {sc.name!r} has no [sampling]'})")
 
     if frontier and not sampled_dfo:
@@ -250,7 +253,7 @@ def _check_method_options(sc, method, noise_seeds, max_torque_rate, max_evals, s
         for name, v in (("--max-evals", max_evals), ("--scheduler", scheduler)):
             if v is not None:
                 raise ConfigError(f"{name} = {v!r} is for the derivative-free methods (--method cmaes or de); "
-                                  f"this run is --method {method}")
+                                  f"this run is --method {shown}")
     elif max_evals is not None:
         search.check_budget(max_evals)
 
