@@ -112,3 +112,38 @@ def test_bench_sampled_script_runs(capsys):
     # Every variant runs the same loop: the same RMS to round-off.
     rms = [float(line.rsplit("rms ", 1)[1]) for line in out.splitlines() if line.startswith("  ") and "rms " in line]
     assert len(rms) == 5 and max(rms) - min(rms) <= 1e-12 * max(rms)
+
+
+def test_a_diverged_run_is_a_row_with_its_encoder_and_why(monkeypatch):
+    """An IntegrationError in one run gives that (rate, counts) row with its status, not an
+    exception; continuous=False leaves the continuous column NaN without running CVODES."""
+    from frictionlab.errors import IntegrationError
+    from frictionlab.sampled import study
+
+    real = study.simulate_sampled
+
+    def blow_up(*a, encoder_counts=None, **kw):
+        if encoder_counts == 2**12:
+            raise IntegrationError("case 'x': non-finite state at t = 0.01 s")
+        return real(*a, encoder_counts=encoder_counts, **kw)
+
+    monkeypatch.setattr(study, "simulate_sampled", blow_up)
+    monkeypatch.setattr(study, "simulate", lambda *a, **k: pytest.fail("continuous=False ran the continuous loop"))
+    rows = run_sampling_study(SC, rates_hz=(1000,), counts=(2**12, None), cases=("pd_lin_rej",), t_end=0.05,
+                              continuous=False)
+    assert [(r["encoder_counts"], r["status"]) for r in rows] == \
+        [(2**12, "diverged: case 'x': non-finite state at t = 0.01 s"), (None, "ok")]
+    assert rows[0]["encoder_step_rad"] == 2 * math.pi / 2**12 and math.isnan(rows[0]["rms_rad"])
+    assert all(math.isnan(r["rms_continuous_rad"]) for r in rows)
+
+
+def test_a_shorter_t_end_keeps_the_scenarios_output_step_in_the_continuous_reference():
+    from frictionlab.integrate import Horizon
+
+    sc = dataclasses.replace(SC, horizon=Horizon(t_end=20.0, dt_out=4e-3))   # not Horizon's default 1e-3
+    rows = run_sampling_study(sc, rates_hz=(1000,), counts=(None,), cases=("pd_lin_rej",), t_end=0.5)
+    ref = simulate(sc.plant, sc.reference, sc.case("pd_lin_rej"), horizon=Horizon(t_end=0.5, dt_out=4e-3),
+                   tol=sc.tolerances, actuator=sc.actuator).metrics["rms_rad"]
+    coarse = simulate(sc.plant, sc.reference, sc.case("pd_lin_rej"), horizon=Horizon(t_end=0.5),
+                      tol=sc.tolerances, actuator=sc.actuator).metrics["rms_rad"]
+    assert rows[0]["rms_continuous_rad"] == ref != coarse
