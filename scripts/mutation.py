@@ -88,7 +88,7 @@ PACKAGES = {
                "tests/test_ident_pipeline.py", "tests/test_ident_torque_noise.py", "tests/test_caught_mutations.py"]),
     "tuning": (["src/frictionlab/tuning/*"],
                ["tests/test_tune.py", "tests/test_tune_noise.py", "tests/test_tune_outcome.py",
-                "tests/test_tune_sampled.py", "tests/test_caught_mutations.py"]),
+                "tests/test_tune_sampled.py", "tests/test_tune_hybrid.py", "tests/test_caught_mutations.py"]),
     "sampled": (["src/frictionlab/sampled/*"],
                 ["tests/test_sampled.py", "tests/test_sampled_parametric.py", "tests/test_sampled_plant_step.py",
                  "tests/test_sampled_study.py", "tests/test_torque_rate.py", "tests/test_sampled_kinds.py",
