@@ -305,3 +305,15 @@ def test_loop_function_is_the_loop_simulate_sampled_runs():
         np.testing.assert_allclose(o[name], getattr(res, name), rtol=1e-12, atol=0, err_msg=name)
     np.testing.assert_allclose(o["u"][:-1], res.u[:-1], rtol=1e-12, atol=0)
     assert np.ptp(res.u) > 0 and np.ptp(res.xhat) > 0
+
+
+@pytest.mark.parametrize("x", [math.nextafter(1e-3, 0.0), math.nextafter(10.0, 0.0), 0.0037, 2.0, 7.9e-5, 1.0])
+def test_the_suggested_step_is_a_round_number_not_above_x(x):
+    """The unstable-Ts message suggests a 1-2-5 number: also just below a power of ten, where
+    log10 rounds up to the next decade (the last branch; within one ulp of x)."""
+    from frictionlab.sampled.discrete import _round_down
+
+    r = _round_down(x)
+    mant = r / 10 ** math.floor(math.log10(r) + 1e-12)
+    assert any(math.isclose(mant, f, rel_tol=1e-12) for f in (1, 2, 5)), (x, r)
+    assert r <= x * (1 + 1e-15) and r > x / 10
