@@ -830,8 +830,7 @@ def test_homotopy_start_is_stopped_at_the_target_eps_only(paper):
 
     opts = BoundOptions(N=20, u_max=1.0, stop_after=1, stop_margin=0.01)
     tr = transcribe(paper.plant, paper.reference, opts, 0.2)
-    task = {"name": "homotopy", "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": 0.2,
-            "mesh": tr.mesh, "tol": paper.tolerances, "loop_case": None, "loop_result": None}
+    task = _start_task(paper, "homotopy", opts, tr)
     stopped = solve_start(task, SimpleNamespace(value=1e-30))["record"]
     assert stopped["status"] == "User_Requested_Stop" and stopped["stopped"]["iteration"] == 1
     assert stopped["iterations"] > 1                        # the blunt solves were not stopped
@@ -1287,3 +1286,160 @@ def test_multistart_times_each_start_within_the_call(paper):
     res = tune(sc, "npd_nl_rej", starts=1, max_iter=1)
     elapsed = time.perf_counter() - t0
     assert res.starts and all(0 < s["wall_s"] <= elapsed for s in res.starts)
+
+
+# ocp, its seed-1 sample on main's code (issue 23, docs/mutation.md): the paper axis over 0.2 s
+# on 20 intervals, u_max = 1 N·m (loose), solves in a few Ipopt iterations.
+
+def _small_ocp(paper, N=20, t_end=0.2, u_max=1.0, **kw):
+    """(opts, transcription, the clipped inverse-dynamics start) of a small paper problem."""
+    from frictionlab.ocp import BoundOptions, guess
+    from frictionlab.ocp.collocation import transcribe
+
+    opts = BoundOptions(N=N, u_max=u_max, **kw)
+    tr = transcribe(paper.plant, paper.reference, opts, t_end)
+    X, u = guess.inverse_dynamics_torque(tr, paper.plant, paper.reference, paper.tolerances)
+    return opts, tr, guess.clipped(tr, X, u, opts.u_max)
+
+
+def _start_task(paper, name, opts, tr, **kw):
+    """The task dict ``starts.solve_start`` takes, on ``tr``'s mesh."""
+    return {"name": name, "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": tr.mesh.t_end,
+            "mesh": tr.mesh, "tol": paper.tolerances, "loop_case": None, "loop_result": None} | kw
+
+
+def test_warm_resolve_of_a_converged_optimum_returns_at_once(paper):
+    """Warm from an optimum and its multipliers Ipopt has nothing left to do (measured 0
+    iterations): the warm options keep the multipliers where they are, not pushed up to a
+    bound-push of order one (7 iterations then)."""
+    from frictionlab.ocp.starts import solve_limits
+
+    opts, tr, w0 = _small_ocp(paper)
+    sol = solve_limits(tr, w0, opts, opts.eps_v, "cold")
+    again = solve_limits(tr, sol["w"], opts, opts.eps_v, "warm", lam_x0=sol["lam_x"], lam_g0=sol["lam_g"])
+    assert sol["success"] and again["success"]
+    assert again["iterations"] <= 1 and again["f"] == pytest.approx(sol["f"], rel=1e-6)
+
+
+def test_homotopy_passes_each_smoothings_multipliers_to_the_next(paper):
+    """Each ε_v of the homotopy starts warm from the last solution's multipliers: fewer
+    iterations in all (measured 8) than the same chain solved cold from each solution (13)."""
+    from frictionlab.ocp.problem import HOMOTOPY_EPS
+    from frictionlab.ocp.starts import _homotopy, solve_limits
+
+    opts, tr, w = _small_ocp(paper)
+    warm = _homotopy(tr, w, opts, "homotopy")
+    cold = 0
+    for eps in [e for e in HOMOTOPY_EPS if e > opts.eps_v] + [opts.eps_v]:
+        sol = solve_limits(tr, w, opts, eps, f"cold, eps_v = {eps:g}")
+        assert sol["success"]
+        cold, w = cold + sol["iterations"], sol["w"]
+    assert warm["success"] and warm["iterations"] < cold
+
+
+def test_mesh_check_warm_starts_the_2N_solve_with_the_N_multipliers(paper):
+    """The 2N re-solve of the mesh check takes the N solution's multipliers (refined onto the
+    bisected mesh): fewer iterations (measured 2) than the same solve from the same point cold (4),
+    to the same optimum."""
+    import dataclasses
+
+    from frictionlab.ocp import guess
+    from frictionlab.ocp.collocation import bisect, transcribe
+    from frictionlab.ocp.starts import rms_of, solve_limits
+    from frictionlab.ocp.verify import check_mesh
+
+    opts, tr, w0 = _small_ocp(paper)
+    best = solve_limits(tr, w0, opts, opts.eps_v, "N")
+    mesh = check_mesh(tr, best, paper.plant, paper.reference, opts, tr.mesh.t_end)
+    opts2 = dataclasses.replace(opts, N=2 * opts.N)
+    tr2 = transcribe(paper.plant, paper.reference, opts2, tr.mesh.t_end, mesh=bisect(tr.mesh))
+    cold = solve_limits(tr2, guess.refine(tr2, tr, best["w"]), opts2, opts.eps_v, "2N cold")
+    assert mesh["status"] == cold["status"] == "Solve_Succeeded"
+    assert mesh["iterations"] < cold["iterations"]
+    assert mesh["rms_2N_rad"] == pytest.approx(rms_of(cold), rel=1e-6)
+
+
+def test_loop_start_simulates_its_loop_under_the_rate_limit(paper, monkeypatch):
+    """The "loop" start's closed loop runs through the bound's actuator, rate limit included: over
+    2 s at rate_max = 3 N·m/s the NPD loop's applied torque slews at most 3 N·m/s (0.1 %), where
+    without the limit it slews at 18 N·m/s."""
+    from frictionlab.ocp import starts
+
+    runs = []
+
+    def simulate(*args, **kw):
+        runs.append(starts_simulate(*args, **kw))
+        return runs[-1]
+
+    starts_simulate = starts.simulate
+    monkeypatch.setattr(starts, "simulate", simulate)
+    opts, tr, _ = _small_ocp(paper, t_end=2.0, u_max=0.4, rate_max=3.0)
+    out = starts.solve_start(_start_task(paper, "loop", opts, tr, loop_case=paper.case("npd_nl_rej")))
+    assert out["name"] == "loop:npd_nl_rej" and len(runs) == 1
+    res = runs[0]
+    assert np.max(np.abs(np.diff(res.u) / np.diff(res.t))) <= 3.0 * 1.001
+    assert np.max(np.abs(res.u)) <= 0.4 * 1.001
+
+
+def test_refine_speed_sets_where_the_mesh_is_fine(paper):
+    """refine_speed = 0.05 rad/s (not the default 3·vs = 0.3 rad/s) moves the mesh's nodes: the
+    intervals are 4 times shorter where |ẋ_r| < 0.05 rad/s than elsewhere (the default's mesh,
+    fine up to 0.3 rad/s, has a ratio of 1 between those two sets)."""
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import make_mesh, sample_reference
+
+    mesh = make_mesh(BoundOptions(N=400, refine=4.0, refine_speed=0.05), 20.0, paper.reference, paper.plant)
+    default = make_mesh(BoundOptions(N=400, refine=4.0), 20.0, paper.reference, paper.plant)
+    w, g = mesh.widths(), mesh.grid()
+    slow = np.abs(sample_reference(paper.reference, 0.5 * (g[1:] + g[:-1]))["vr"]) < 0.05
+    assert 0 < slow.sum() < mesh.N and not np.allclose(g, default.grid())
+    assert np.median(w[~slow]) / np.median(w[slow]) == pytest.approx(4.0, rel=1e-3)
+
+
+def test_sequence_error_names_two_to_the_sequence():
+    """N = 100 with sequence = 3: the message gives the divisor 2^3 = 8 (not 2·3 = 6, which 100 is
+    not divisible by either, nor 2^1 = 2 · 1, where the two coincide)."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ocp import BoundOptions
+
+    with pytest.raises(ConfigError) as got:
+        BoundOptions(N=100, sequence=3)
+    assert str(got.value) == ("BoundOptions.sequence = 3 is invalid with N = 100: N must be divisible by "
+                              "2^sequence = 8")
+
+
+def test_ladder_bound_note_gives_the_mesh_change_in_percent():
+    """The bound rung's note ends with the N->2N change of the RMS in percent (rel_change 9e-4:
+    0.09 %), and says nothing of the mesh when its check has no change (the 2N solve failed)."""
+    from types import SimpleNamespace
+
+    from frictionlab.ocp.ladder import _bound_row
+
+    s = {"status": "Solve_Succeeded", "iterations": 12, "solve_wall_s": 1.3, "total_iterations": 40,
+         "total_wall_s": 3.5, "N": 100, "best_start": "homotopy", "starts_spread_rad": 1.5e-5, "replay_ratio": 1.0004,
+         "verified": True, "rms_achievable_rad": 2.02e-4, "achievable_from": "stabilised",
+         "mesh_check": {"rel_change": 9e-4}, "inverse_dynamics": {}, "max_abs_torque_Nm": 0.4}
+    row = _bound_row(SimpleNamespace(summary=lambda: s, rms_bound_rad=2.0e-4))
+    assert row["notes"] == ("Solve_Succeeded, 12 it, 1.3 s (40 it, 3.5 s in all), N=100, best start homotopy, "
+                            "spread 1.5e-05 rad, stabilised replay ratio 1, verified, achievable 0.000202 rad "
+                            "(stabilised replay), mesh N->2N change 0.09%")
+    failed = _bound_row(SimpleNamespace(summary=lambda: s | {"mesh_check": {"status": "Restoration_Failed"}},
+                                        rms_bound_rad=2.0e-4))
+    assert "mesh" not in failed["notes"]
+
+
+def test_frontier_figure_fills_its_canvas_with_every_label_inside():
+    """The frontier as saved (savefig, no tight bbox): its axes with their labels and the "no limit"
+    mark fill the 8 x 5 in figure to within 2 % on every side (measured 0.5 %; matplotlib's default
+    margins leave 4.7 % on the left and 10 % on the right) and nothing is cut off."""
+    from frictionlab.ocp.ladder import BOUND, MODEL_BASED, plot_frontier
+    from frictionlab.plotting import plt
+
+    rows = [{"u_max_Nm": u, "rung": r, "rms_rad": v} for u in (0.3, 0.4, math.inf)
+            for r, v in ((MODEL_BASED, 1e-3), (BOUND, 1e-4))]
+    fig, ax = plot_frontier(rows)
+    fig.canvas.draw()
+    box, (W, H) = ax.get_tightbbox(fig.canvas.get_renderer()), fig.canvas.get_width_height()
+    plt.close(fig)
+    assert 0 <= box.x0 < 0.02 * W and 0.98 * W < box.x1 <= W
+    assert 0 <= box.y0 < 0.02 * H and 0.98 * H < box.y1 <= H
