@@ -222,14 +222,17 @@ def kernel_functions(prefix: str, lay: KindLayout, Ts: float) -> dict:
 def _same_on_numbers(lay: KindLayout, obs_k: ca.Function, ctl_k: ca.Function, Ts: float) -> None:
     """The kernels (built on symbols) against the kinds' methods on numbers at three seeded points
     near the defaults: a method that branches in Python on its input (``float(sym)`` is NaN, not an
-    error, in CasADi) builds a wrong kernel silently; this makes it an error."""
+    error, in CasADi) builds a wrong kernel silently; this makes it an error. y and the signals
+    are positive at the first and third points and negative at the second: a sign branch whose
+    symbolic side (NaN compares false, ``math.copysign(1, NaN)`` is 1) is the positive one agrees
+    with the numbers at positive values only."""
     obs, ctl = _obs(lay), lay.controller
     rng = np.random.default_rng(0)
     po, pc = obs.vector(), ctl.vector()
-    for _ in range(3):
+    for sgn in (1.0, -1.0, 1.0):
         xh, xc = 0.01 * rng.standard_normal(len(lay.obs_states)), 0.01 * rng.standard_normal(len(lay.ctl_states))
-        y, u = 0.05 + 0.1 * rng.random(), 0.1 * rng.standard_normal()
-        sv = dict(zip(SIGNAL_NAMES, 0.05 + 0.1 * rng.random(len(SIGNAL_NAMES))))
+        y, u = sgn * (0.05 + 0.1 * rng.random()), 0.1 * rng.standard_normal()
+        sv = dict(zip(SIGNAL_NAMES, sgn * (0.05 + 0.1 * rng.random(len(SIGNAL_NAMES)))))
         ns = SimpleNamespace(**{n: ca.DM(v) for n, v in sv.items()})
         ref = ca.DM([sv["xr"], sv["vr"], sv["ar"]])
         nxt = ca.DM(obs.step(ca.DM(xh), ca.DM(y), ca.DM(u), ca.DM(po), Ts, ns))
