@@ -224,3 +224,24 @@ def test_cli_prints_the_starts_and_writes_rejected_ones_into_the_model(gen, tmp_
     text = capsys.readouterr().out
     assert "  start: m from 64 accelerating windows" in text and f"  start: {note}" in text
     assert f"# note: {note}" in (tmp_path / "m.toml").read_text()
+
+
+@pytest.mark.parametrize("noise", ["measured", "applied"])
+def test_chatter_runs_are_the_pid_log_slow_levels_not_the_reversals(gen, noise):
+    """Why the exact stage did not converge on these logs (docs/calibrate.md): at the PID's
+    levels of 0.005 and 0.002 rad/s (and the final stop) the velocity ripple of the encoder-driven
+    loop exceeds the level, so the velocity crosses zero hundreds of times with the bristle
+    loaded. ``chatter_runs`` finds exactly those windows on the true states, and none among the
+    multi-sine's clean reversals or in the fast levels."""
+    from frictionlab.ident.fit import chatter_runs
+
+    p = G.ISSUE_AXIS.params()
+    log, X, _ = gen("issue", "constant_velocity", noise)
+    runs = chatter_runs(X, p, 20)
+    spans = [(log.t[a * 20], log.t[min(len(log.t), b * 20) - 1]) for a, b, _ in runs]
+    # the slow holds: +0.005 and +0.002 at 2.62-4.75 s, -0.005, -0.002 and the stop at 7.37-10.0 s
+    assert len(spans) == 2 and 2.5 < spans[0][0] < 2.7 and 4.7 < spans[0][1] < 4.85, spans
+    assert 7.25 < spans[1][0] < 7.4 and spans[1][1] > 9.5, spans
+    assert all(c > 100 for _, _, c in runs)
+    _, Xm, _ = gen("issue", "multisine", noise)
+    assert chatter_runs(Xm, p, 20) == []

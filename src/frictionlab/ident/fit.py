@@ -5,8 +5,11 @@ Multiple shooting: each log is cut into intervals of ``interval`` samples; the s
 equality constraint, and the first node of each log is its own free initial state. Ipopt
 solves it in two stages: continuity as a penalty first (from node states guessed from the data,
 far from continuous), then, warm-started there, as the exact constraint. When the exact stage
-does not converge in any of its ``EXACT_ATTEMPTS`` the penalised estimate is returned with
-``continuity = "penalised"`` (its bias is documented in docs/calibrate.md), never silently. Inside an
+does not converge in any of its ``EXACT_ATTEMPTS``, a last attempt leaves out the windows where the
+model's velocity chatters across zero with the bristle loaded (``chatter_runs``: there the
+Gauss-Newton linearisation of continuity fails), and names them; if that fails too, the penalised
+estimate is returned with ``continuity = "penalised"`` (its bias is documented in docs/calibrate.md),
+never silently. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
 of |v| at 0 is 0), advanced per sample with the logged torque held, by ``substeps`` RK4 steps.
 The residual is the predicted minus the logged encoder position at every sample, never a
@@ -59,6 +62,16 @@ HOMOTOPY = (1.0,)
 #: shrinks continuity rows whose derivatives reach 1e5, and so its view of their violation)
 #: converged on 4 of the 8 paper-axis Monte Carlo data sets where the first failed.
 EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
+#: Chatter, where the Gauss-Newton linearisation of exact continuity fails (docs/calibrate.md,
+#: "Why the exact stage does not converge"): an interval whose model velocity changes sign at
+#: CHATTER_CROSSINGS or more samples with the bristle loaded (|z|·σ0/g(v) > CHATTER_LOAD: there
+#: ∂ż/∂v jumps by 2σ0|z|/g across v = 0, up to 2). A run of CHATTER_RUN or more such intervals
+#: (gaps under CHATTER_GAP intervals joined) is left out of a last exact attempt; a clean
+#: reversal crosses once and stays in.
+CHATTER_CROSSINGS = 2
+CHATTER_LOAD = 0.5
+CHATTER_GAP = 5
+CHATTER_RUN = 3
 #: Samples per torque error of the errors-in-variables fit: the positions see a torque error
 #: through its double integral, so its variation within 5 ms moves them by ~0.1 of the encoder's
 #: rounding noise (Ts²/m·s_u·√(5³/12) at 1 kHz, 1 % of Fs, the paper's axis), and a block of 5
@@ -131,20 +144,38 @@ def _symbolic_plant(p):
     return SimpleNamespace(m=d["m"], friction=fr)
 
 
-def interval_function(M: int, n: int) -> ca.Function:
+def interval_function(M: int, n: int, states: bool = False) -> ca.Function:
     """``interval(x0, p, u, Ts) -> (x_end, y)``: M samples from x0 with torques u (1×M) held per
-    sample, n RK4 substeps each; y[j] is the position at sample j; p ordered as PARAM_NAMES."""
+    sample, n RK4 substeps each; y[j] is the position at sample j; p ordered as PARAM_NAMES.
+    ``states``: a third output ``xs`` (3×M), the state at every sample."""
     x0, p, U, Ts = ca.SX.sym("x0", 3), ca.SX.sym("p", len(PARAM_NAMES)), ca.SX.sym("u", 1, M), ca.SX.sym("Ts")
     xs, us = ca.SX.sym("xs", 3), ca.SX.sym("us")
     f = ca.Function("rhs", [xs, us, p], [plant_rhs(_symbolic_plant(p), xs, us)[0]])
     h = Ts / n
     xk, ys = x0, []
     for j in range(M):
-        ys.append(xk[0])
+        ys.append(xk)
         for _ in range(n):
             xk = rk4_step(lambda xs_, _t: f(xs_, U[j], p), xk, h)
-    return ca.Function("interval", [x0, p, U, Ts], [xk, ca.horzcat(*ys)], ["x0", "p", "u", "Ts"], ["x_end", "y"],
-                       {"cse": True})
+    X = ca.horzcat(*ys)
+    outs, names = ([xk, X[0, :], X], ["x_end", "y", "xs"]) if states else ([xk, X[0, :]], ["x_end", "y"])
+    return ca.Function("interval", [x0, p, U, Ts], outs, ["x0", "p", "u", "Ts"], names, {"cse": True})
+
+
+def chatter_runs(xs: np.ndarray, p: dict, M: int) -> list[tuple[int, int, int]]:
+    """Runs of chattering intervals of one log (the CHATTER_* rules): (first interval, end
+    interval, loaded zero crossings), from the model states xs (3×N, one per sample) at ``p``."""
+    v, z = xs[1], xs[2]
+    load = np.abs(z) * p["sigma0"] / stribeck(SimpleNamespace(**{k: p[k] for k in PARAM_NAMES[1:]}), v)
+    cross = np.flatnonzero((np.sign(v[1:]) != np.sign(v[:-1])) & (load[1:] > CHATTER_LOAD)) + 1
+    count = np.bincount(cross // M, minlength=-(-v.size // M))
+    runs = []
+    for k in np.flatnonzero(count >= CHATTER_CROSSINGS):
+        if runs and k - runs[-1][1] < CHATTER_GAP:
+            runs[-1][1:] = [k + 1, runs[-1][2] + 1, runs[-1][3] + int(count[k])]
+        else:
+            runs.append([int(k), int(k) + 1, 1, int(count[k])])
+    return [(a, b, c) for a, b, n_k, c in runs if n_k >= CHATTER_RUN]
 
 
 def state_guess(log: Log, p: dict) -> np.ndarray:
@@ -166,7 +197,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
         states: list | None = None, damping: float = DAMPING, exact: bool = True,
         homotopy: tuple = HOMOTOPY, optimise: bool = True, torque_noise: float | None = None,
-        warm: np.ndarray | None = None) -> FitResult:
+        warm: np.ndarray | None = None, cut_chatter: bool = True) -> FitResult:
     """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
 
     ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
@@ -178,6 +209,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ``warm``: the decision vector of an earlier fit with the same logs, ``p0`` and ``interval``
     (``jac["w"]``; its torque errors in that fit's units of s_u, rescaled by the caller; an
     applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
+    ``cut_chatter``: where every exact attempt fails (applied torque), one more from the penalised
+    solution on the logs with their chattering runs (``chatter_runs``) left out; converged, that
+    is the estimate, ``jac["excluded"]`` naming what was left out.
     """
     t_wall = time.perf_counter()
     fixed = dict(fixed or {})
@@ -329,6 +363,13 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             wk, status, final_W = wtry, st["return_status"], math.inf
             break
         status = status or st["return_status"]
+    if (cut_chatter and exact and optimise and not n_eps and final_W is not None and not math.isinf(final_W)):
+        cut = _exact_without_chatter(logs, p0, wk, locals())
+        if cut is not None:
+            cut.jac["stages"] = history + cut.jac["stages"]
+            cut.iterations = sum(h["iterations"] for h in cut.jac["stages"])
+            cut.wall_s = time.perf_counter() - t_wall
+            return cut
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
     if final_W is None:
@@ -363,6 +404,47 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     continuity = "exact" if math.isinf(final_W) else "penalised"
     return FitResult(params=popt, free=free, status=status, continuity=continuity, iterations=iters, success=True,
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
+
+
+def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | None:
+    """The exact stage from the penalised solution ``wk`` on ``logs`` with their chattering runs
+    left out (each log cut at interval boundaries into segments, each segment its own log with
+    its own initial state, the nodes of the penalised solution as its start); None if nothing
+    chatters or that stage does not converge either."""
+    M, K, nf, Xphys, P = ctx["M"], ctx["K"], ctx["nf"], ctx["Xphys"], ctx["P"]
+    Fx = interval_function(M, ctx["n"], states=True).map(K)
+    xs = np.asarray(ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
+                                                                 ca.DM(ctx["Tsrow"]))[2]])(wk))
+    p_pen = {k: ctx["p0"][k] * math.exp(wk[ctx["free"].index(k)]) if k in ctx["free"] else ctx["p0"][k]
+             for k in PARAM_NAMES}
+    nodes = wk[nf:nf + 3 * K].reshape(K, 3)
+    segs, keep, excluded = [], [], []
+    for lg, f0 in zip(logs, ctx["first"]):
+        N = len(lg.t)
+        Kl = -(-N // M)
+        runs = chatter_runs(xs[:, f0 * M:f0 * M + N], p_pen, M)
+        excluded += [{"log": lg.name, "t0": float(lg.t[a * M]), "t1": float(lg.t[min(N, b * M) - 1]),
+                      "crossings": c} for a, b, c in runs]
+        bounds = [0, *[k for a, b, _ in runs for k in (a, b)], Kl]
+        for a, b in zip(bounds[::2], bounds[1::2]):
+            if b > a and min(N, b * M) - a * M >= MIN_ROWS:
+                sl = slice(a * M, min(N, b * M))
+                segs.append(Log(t=lg.t[sl], y=lg.y[sl], u=lg.u[sl], kind=lg.kind, meta=lg.meta,
+                                name=lg.name if len(runs) == 0 else f"{lg.name} [{lg.t[sl][0]:.3f}, {lg.t[sl][-1]:.3f}] s"))
+                keep.extend(range(f0 + a, f0 + b))
+    if not excluded:
+        return None
+    warm = np.r_[wk[:nf], nodes[keep].ravel()]
+    try:
+        res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
+                  tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=(), warm=warm,
+                  cut_chatter=False)
+    except FitError:
+        return None
+    if res.continuity != "exact":
+        return None
+    res.jac["excluded"] = excluded
+    return res
 
 
 def simulate_log(log: Log, params: dict, *, interval: int = INTERVAL, h_max: float = H_FIT) -> np.ndarray:

@@ -20,6 +20,10 @@ PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooti
 MEASURED_FAILED_NOTE = ("the measured-torque (errors-in-variables) fit did not converge; the estimate is the "
                         "applied-torque model's, which replays the sensor noise as a disturbance (biased, its intervals "
                         "without the noise: docs/calibrate.md)")
+#: The exact stage converged only with chattering runs left out (fit.chatter_runs): said, with where.
+EXCLUDED_NOTE = ("exact continuity only with these chattering windows left out (the model velocity crosses zero "
+                 "there again and again with the bristle loaded, where the Gauss-Newton linearisation fails: "
+                 "docs/calibrate.md); the estimates and intervals are from the rest of the data")
 #: What the logged torque is: "applied" (the torque the axis got; noise in it moves the axis) or
 #: "measured" (a current measurement: the applied torque plus white sensor noise, estimated).
 TORQUE_NOISE = ("applied", "measured")
@@ -104,6 +108,9 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     out["wall_s"] = time.perf_counter() - t0
     if res.continuity != "exact":
         notes.append(PENALISED_NOTE)
+    if res.jac.get("excluded"):
+        notes.append(f"{EXCLUDED_NOTE}: " + "; ".join(f"{e['log']} {e['t0']:.3f}-{e['t1']:.3f} s ({e['crossings']} "
+                                                      f"crossings)" for e in res.jac["excluded"]))
     out["notes"] = notes
     out["checks"] = checks
     out["weak"] = unc["weak"]
