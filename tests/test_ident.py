@@ -161,7 +161,10 @@ def test_exact_stage_failure_is_reported_not_hidden(monkeypatch, short_fit):
     short, start, fixed, _ = _short_problem()
     res = fit([short], start, fixed=fixed)
     assert res.continuity == "penalised"
-    assert [st["W"] for st in res.jac["stages"]] == [1.0, None, None]
+    # the penalised stage, the two exact attempts, and the last one without chattering windows
+    # (fit.chatter_runs), each failed and on the record
+    assert [st["W"] for st in res.jac["stages"]] == [1.0, None, None, None]
+    assert res.jac["stages"][-1]["excluded"] >= 1 and "excluded" not in res.jac
     exact, _ = short_fit
     assert res.params["sigma0"] != exact.params["sigma0"]
 

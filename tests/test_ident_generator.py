@@ -245,3 +245,19 @@ def test_chatter_runs_are_the_pid_log_slow_levels_not_the_reversals(gen, noise):
     assert all(c > 100 for _, _, c in runs)
     _, Xm, _ = gen("issue", "multisine", noise)
     assert chatter_runs(Xm, p, 20) == []
+
+
+@pytest.mark.slow
+def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen):
+    """The fault: on these logs (applied noise, seed 0) both exact attempts fail and the estimate
+    was the penalised one, σ0 −12.9 %, Fs +1.6 %. The last attempt leaves out the PID log's
+    chattering slow levels: exact continuity on the rest, named in a note, σ0 and Fs within 1 %."""
+    logs = [gen("issue", d, "applied")[0] for d in ISSUE_DESIGNS]
+    out = identify(logs, m_ref=G.ISSUE_AXIS.m)
+    assert out["continuity"] == "exact"
+    assert any(n.startswith("exact continuity only with these chattering windows left out") for n in out["notes"])
+    assert out["stages"][-1]["W"] is None and out["stages"][-1]["status"] in ("Solve_Succeeded",
+                                                                               "Solved_To_Acceptable_Level")
+    truth = G.ISSUE_AXIS.params()
+    for k in ("sigma0", "Fs", "m", "Fc"):
+        assert abs(out["params"][k]["estimate"] / truth[k] - 1) < 0.01, k

@@ -365,7 +365,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         status = status or st["return_status"]
     if (cut_chatter and exact and optimise and not n_eps and final_W is not None and not math.isinf(final_W)):
         cut = _exact_without_chatter(logs, p0, wk, locals())
-        if cut is not None:
+        if isinstance(cut, dict):           # tried and failed: a stage of the record, as the others
+            history.append(cut)
+        elif cut is not None:
             cut.jac["stages"] = history + cut.jac["stages"]
             cut.iterations = sum(h["iterations"] for h in cut.jac["stages"])
             cut.wall_s = time.perf_counter() - t_wall
@@ -406,11 +408,11 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
 
 
-def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | None:
+def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | dict | None:
     """The exact stage from the penalised solution ``wk`` on ``logs`` with their chattering runs
     left out (each log cut at interval boundaries into segments, each segment its own log with
     its own initial state, the nodes of the penalised solution as its start); None if nothing
-    chatters or that stage does not converge either."""
+    chatters; where that stage does not converge either, its stage record (status, iterations)."""
     M, K, nf, Xphys, P = ctx["M"], ctx["K"], ctx["nf"], ctx["Xphys"], ctx["P"]
     Fx = interval_function(M, ctx["n"], states=True).map(K)
     xs = np.asarray(ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
@@ -439,10 +441,8 @@ def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | None:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
                   tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=(), warm=warm,
                   cut_chatter=False)
-    except FitError:
-        return None
-    if res.continuity != "exact":
-        return None
+    except FitError as exc:
+        return {"W": None, "status": exc.status, "iterations": exc.iterations, "excluded": len(excluded)}
     res.jac["excluded"] = excluded
     return res
 
