@@ -197,7 +197,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
         states: list | None = None, damping: float = DAMPING, exact: bool = True,
         homotopy: tuple = HOMOTOPY, optimise: bool = True, torque_noise: float | None = None,
-        warm: np.ndarray | None = None, cut_chatter: bool = True) -> FitResult:
+        warm: np.ndarray | None = None, cut_chatter: bool = True, exact_attempts: tuple | None = None) -> FitResult:
     """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
 
     ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
@@ -211,7 +211,8 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
     ``cut_chatter``: where every exact attempt fails (applied torque), one more from the penalised
     solution on the logs with their chattering runs (``chatter_runs``) left out; converged, that
-    is the estimate, ``jac["excluded"]`` naming what was left out.
+    is the estimate, ``jac["excluded"]`` naming what was left out. ``exact_attempts``: replaces
+    EXACT_ATTEMPTS.
     """
     t_wall = time.perf_counter()
     fixed = dict(fixed or {})
@@ -357,7 +358,8 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         wk, status, final_W = wtry, st["return_status"], weight
     # A warm start without a homotopy goes straight to the exact stage.
     warm_exact = optimise and warm is not None and not homotopy
-    for cap, extra in EXACT_ATTEMPTS if exact and optimise and (final_W is not None or warm_exact) else ():
+    attempts = EXACT_ATTEMPTS if exact_attempts is None else exact_attempts
+    for cap, extra in attempts if exact and optimise and (final_W is not None or warm_exact) else ():
         wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
         if st["return_status"] in ok:
             wk, status, final_W = wtry, st["return_status"], math.inf
@@ -432,7 +434,7 @@ def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | dict | None:
             if b > a and min(N, b * M) - a * M >= MIN_ROWS:
                 sl = slice(a * M, min(N, b * M))
                 segs.append(Log(t=lg.t[sl], y=lg.y[sl], u=lg.u[sl], kind=lg.kind, meta=lg.meta,
-                                name=lg.name if len(runs) == 0 else f"{lg.name} [{lg.t[sl][0]:.3f}, {lg.t[sl][-1]:.3f}] s"))
+                                name=f"{lg.name} [{lg.t[sl][0]:.3f}, {lg.t[sl][-1]:.3f}] s" if runs else lg.name))
                 keep.extend(range(f0 + a, f0 + b))
     if not excluded:
         return None
@@ -440,7 +442,7 @@ def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | dict | None:
     try:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
                   tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=(), warm=warm,
-                  cut_chatter=False)
+                  cut_chatter=False, exact_attempts=EXACT_ATTEMPTS[:1])   # converged, it took 25 (applied seed 0)
     except FitError as exc:
         return {"W": None, "status": exc.status, "iterations": exc.iterations, "excluded": len(excluded)}
     res.jac["excluded"] = excluded
