@@ -363,6 +363,12 @@ def test_comparison_figure_draws_the_rows_in_mrad():
     assert [t.get_text() for t in axes[1].get_yticklabels()] == ["10", "20"]
     assert [t.get_text() for t in axes[1].get_xticklabels()] == ["1", "2", "4"]
 
+    # a bandwidth point whose loop failed (NaN) is labelled, not printed as a number
+    sweep[1] = {**sweep[1], "rms_rad": float("nan")}
+    fig, axes = plot_comparison(rows, sweep)
+    labels = [t.get_text() for t in axes[1].texts]
+    assert labels.count("unstable") == 1 and "nan" not in " ".join(labels)
+
 
 @pytest.mark.parametrize("fal, note", [("specialised", "pow-free fal for a = 1, 1/3, pow otherwise"),
                                        ("generic", "generic pow")])

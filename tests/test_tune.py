@@ -252,6 +252,10 @@ def test_report_section(paper):
     ref = simulate(sc.plant, sc.reference, sc.case("npd_nl_rej"), horizon=sc.horizon, tol=sc.tolerances)
     assert rows[0]["rms_nominal_rad"] == pytest.approx(ref.metrics["rms_rad"], rel=1e-12)
     assert len(axes) == 2
+    # the table's RMS columns are the rows' values in mrad
+    for r in rows[:2]:
+        cells = [c.strip() for c in next(ln for ln in md.splitlines() if ln.startswith(f"| {r['gains']} |")).split("|")]
+        assert cells[3:6] == [f"{1e3 * r[k]:.3f}" for k in ("rms_nominal_rad", "rms_draws_mean_rad", "rms_draws_worst_rad")]
 
 
 def test_draws_follow_a_robustness_preset_when_it_ships(paper):
@@ -278,3 +282,39 @@ def test_stick_slip_events_make_J_piecewise_smooth(paper):
     event = [(d, float(fgs[0](th0 + d)[0])) for d in np.arange(0.0, 0.0031, 0.0005)]
     steps = [abs(J2 - J1) / J1 for (_, J1), (_, J2) in zip(event, event[1:])]
     assert max(steps) > 0.05, event
+
+
+def test_gradient_checks_relative_difference_is_the_difference_over_the_finite_difference(paper):
+    """``relative`` = |adjoint − fd| / max(|fd|, 1e-3·max|fd|), recomputed from the check's own
+    returned vectors (a product for the quotient reads as a tiny relative error)."""
+    problem = Problem(short(paper, 0.5), "npd_nl_rej")
+    _, _, space, _, _ = built(problem)
+    check = gradient_check(problem, space.theta0, h=1e-4)
+    G, fd = np.array(check["adjoint"]), np.array(check["finite_difference"])
+    want = np.abs(G - fd) / np.maximum(np.abs(fd), 1e-3 * np.max(np.abs(fd)))
+    np.testing.assert_allclose(check["relative"], want, rtol=1e-12)
+    assert check["max_relative"] == pytest.approx(float(np.max(want)), rel=1e-12)
+
+
+def test_ipopts_objective_callback_evaluates_the_iterates_it_is_given(paper, monkeypatch):
+    """Every J the multistart's objective callback asks for is at Ipopt's own iterate (a finite
+    θ of the space's size inside its box), and the start ends with an ordinary Ipopt status."""
+    from frictionlab.tuning import optimise as op
+    from frictionlab.tuning.objective import Evaluator
+
+    problem = Problem(short(paper, 0.5), "npd_nl_rej")
+    _, case, space, _, _ = built(problem)
+    with Evaluator(problem) as ev:
+        seen, real = [], ev.value
+
+        def value(theta):
+            seen.append(np.array(theta, dtype=float))
+            return real(theta)
+
+        monkeypatch.setattr(ev, "value", value)
+        J0 = real(space.theta0)
+        runs = op.multistart(ev, space, case, op.Options(starts=1, max_iter=3, Ts=None), scale=J0)
+        assert ev.n_gradient > 0 and ev.wall_gradient > 0     # the time a gradient took is counted
+    assert len(seen) >= 2 and all(t.shape == (5,) and np.all(np.isfinite(t)) for t in seen)
+    assert all(np.all(t >= np.array(space.lower) - 1e-9) and np.all(t <= np.array(space.upper) + 1e-9) for t in seen)
+    assert runs[0].status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded"), runs[0].status
