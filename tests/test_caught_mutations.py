@@ -580,6 +580,37 @@ def test_robustness_summary_without_baseline_runs_losing_cases_and_runaways(tmp_
     assert "- `pd_true`: 2 run(s) finished with rms_rad > 1 (the loop ran away; samples 3, 5)." in text
 
 
+def test_summary_header_gives_the_specs_description_under_its_title():
+    from frictionlab.studies.sweep.summaries.generic import header
+
+    spec = {**_sweep_spec(["a"]), "description": "Fc drift on the short loop"}
+    assert header(_sweep_table([(0, "a", "ok", 1e-3)]), spec)[:4] == ["# Sweep `t`", "", "Fc drift on the short loop", ""]
+
+
+def test_findings_give_the_baselines_median_p90_and_worst_in_milli_units():
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import findings
+
+    stats = pd.DataFrame([{"case": "mb", "median": 1e-3, "p90": 2e-3, "worst": 3e-3}])
+    assert findings(stats, pd.DataFrame(), "mb", "rms_rad") == [
+        "- `mb` (model-based, nominal parameters): median 1, p90 2, worst 3 mrad."]
+
+
+def test_robustness_figures_are_written_at_the_summaries_110_dpi(tmp_path):
+    """Like every summary figure (ecdf.png, the Sobol panels): 110 pixels per inch of the figure,
+    so the ECDF is 880 x 528 and the box plot of three cases 880 x 330."""
+    from matplotlib.image import imread
+
+    from frictionlab.studies.sweep.summaries.robustness import OPTIONS, summarise
+
+    cases = ["pd_true", "mb_nominal", "mb_true"]
+    runs = [(s, c, "ok", 1e-3 * (1 + s + i)) for s in range(4) for i, c in enumerate(cases)]
+    summarise(_sweep_table(runs), _sweep_spec(cases), tmp_path, OPTIONS)
+    assert imread(tmp_path / "robustness_ecdf.png").shape[:2] == (528, 880)
+    assert imread(tmp_path / "robustness_box.png").shape[:2] == (330, 880)
+
+
 def test_sobol_figure_size_and_bars():
     """plot_indices: one 4.2 x 4 in panel per case, S1 and ST bars 0.4 wide either side of each input."""
     from frictionlab.plotting import plt

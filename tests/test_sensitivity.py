@@ -248,3 +248,12 @@ def test_summary_figures_label_the_configured_confidence_level(tmp_path, monkeyp
     out.mkdir()
     text = sensitivity.summarise(table, d, out, {**options(d["summary"]), "conf_level": 0.9}).read_text()
     assert labels == ["Sobol index (90 % CI)"] * 2 and "90 % confidence intervals" in text
+
+
+def test_a_matrix_of_the_wrong_size_names_the_rows_a_saltelli_matrix_has():
+    """Y whose length is not a multiple of D + 2 (or empty): the error says what it must be and
+    what it got, not a bare SobolError."""
+    with pytest.raises(SobolError, match=r"^a Saltelli matrix for 2 inputs has N·4 rows; got 7$"):
+        analyse_matrix(["a", "b"], np.ones(7))
+    with pytest.raises(SobolError, match=r"^a Saltelli matrix for 3 inputs has N·5 rows; got 0$"):
+        analyse_matrix(["a", "b", "c"], [])

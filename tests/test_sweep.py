@@ -360,11 +360,20 @@ def test_define_runs_ordinary_observer_kinds_as_spec_cases(tmp_path):
     ('observer = {kind = "dob", g = -1.0}\ncontroller = "pd"', "DOB.g = -1.0 is invalid"),
     ('controller = "pd"\nrejection = true', "needs an observer"),
     ('controller = "pd"\nwhat = 1', "define.bad: unknown key"),
+    ('controller = {kind = "pd"}\ngains_of = "npdd"', "define.bad.gains_of = 'npdd' is invalid: must be one of ['npd', 'pd']"),
 ])
 def test_define_bad_input_names_the_table(tmp_path, body, message):
     with pytest.raises(ConfigError) as exc:
         load(write_spec(tmp_path, draws=2, extra=f"[define.bad]\n{body}\n"))
     assert message in str(exc.value)
+
+
+def test_define_gains_of_a_controller_of_the_base_scenario_is_accepted(tmp_path):
+    """gains_of naming one of the base scenario's controllers loads, and the case keeps it (a name
+    the scenario lacks is refused above: it must not run with the kind's default kp, kd)."""
+    spec = load(write_spec(tmp_path, draws=1, cases=("mine",),
+                           extra='[define.mine]\ncontroller = {kind = "pd", a = 1.0}\ngains_of = "npd"\n'))
+    assert dict(spec.defined)["mine"]["gains_of"] == "npd"
 
 
 def test_adding_define_to_a_stored_spec_is_refused_naming_it(tmp_path):
@@ -420,3 +429,15 @@ def test_robustness_drives_model_based_case_is_the_sampled_lugre_loop_of_the_dra
     assert np.isclose(simulate_scenario_case(sc, case).metrics["rms_rad"], row["rms_rad"], rtol=1e-9)
     cont = sweep(load("robustness", draws=1, cases=["mb_nominal"]), tmp_path / "c").iloc[0]
     assert abs(cont["rms_rad"] / row["rms_rad"] - 1) > 0.05
+
+
+def test_summary_lists_failed_runs_in_the_order_the_spec_defines_its_cases(tmp_path):
+    """summarise() reads the table in the spec's case order within each sample, the order of its
+    tables and figures: pd_true's failed run before npd_nl_rej's (not alphabetically). Every draw
+    breaks Fc <= Fs under on_invariant = "fail", so nothing is simulated."""
+    spec = write_spec(tmp_path, draws=2, cases=("npd_nl_rej", "pd_true"), extra='on_invariant = "fail"',
+                      axes='[[axes]]\npath = "friction.Fc"\nabsolute = [0.5, 0.6]\n')
+    sweep(spec, tmp_path / "out")
+    text = summarise(tmp_path / "out").read_text()
+    listed = re.findall(r"(?m)^- sample (\d+), `(\w+)`", text)
+    assert listed == [("0", "pd_true"), ("0", "npd_nl_rej"), ("1", "pd_true"), ("1", "npd_nl_rej")]

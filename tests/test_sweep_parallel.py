@@ -202,3 +202,22 @@ def test_dask_leaves_the_processs_default_client_alone(cluster):
             default_client()
     finally:
         runs.close()
+
+
+def test_dask_raises_the_error_of_fetching_a_finished_batchs_rows_without_resubmitting(cluster):
+    """A batch that finished but whose rows cannot be fetched for a reason other than a lost
+    worker (here they fail to unpickle in this process) stops the sweep with that error at once:
+    resubmitting would fail the same way and end in a generic "ended 'finished'"."""
+    from frictionlab.studies.sweep.executors import Dask
+
+    class Unreadable:  # local: pickled by value; unpickles as int("rows"), a ValueError
+        def __reduce__(self):
+            return int, ("rows",)
+
+    def batch(job):
+        return Unreadable()
+
+    ex = Dask(cluster, fn=batch)
+    with pytest.raises(ValueError, match="invalid literal for int"):
+        list(ex.run([None]))
+    assert ex.requeued == 0
