@@ -12,7 +12,7 @@ import pytest
 
 from frictionlab import __version__, scenario
 from frictionlab.codegen import c_prefix, export_casadi, generate
-from frictionlab.codegen.falc import lit
+from frictionlab.codegen.falc import gain_code, lit
 from frictionlab.codegen.kinds import c_field, init_kernel, jury_margins, kernel_functions, layout
 from frictionlab.compensators.base import ObserverKind
 from frictionlab.compensators.registry import controller_kind, observer_kind
@@ -239,3 +239,53 @@ def test_dask_resubmits_a_batch_that_kills_its_worker_max_resubmits_times_then_r
         finally:
             client.run_on_scheduler(allowed_failures, n=old)
             client.wait_for_workers(2, timeout=60)
+
+
+# -- the seed-2 sample of codegen/ on main's code (docs/mutation.md) ----------------------------
+
+def test_gain_code_for_exponent_one_sets_the_target_to_e_without_a_gain_call():
+    code = gain_code("p", "double", "g", "e", "a", "eps", [1.0])
+    assert code.startswith("  if (a == 1.0)\n    g = e;") and "fal_gain_third" not in code
+
+
+def test_jury_margins_refuse_a_cubic_whose_complex_pair_is_outside_the_unit_circle():
+    # z^3 + 1.21 z (eigenvalues 0, ±1.1i): the first four conditions hold, only
+    # |a0 a2 - a1| < 1 - a0^2 (1.21 < 1) tells it is unstable
+    A = ca.DM([[0, -1.21, 0], [1, 0, 0], [0, 1, 0]])
+    margins = np.asarray(ca.evalf(ca.vertcat(*jury_margins(A)))).ravel()
+    assert np.all(margins[:4] > 0) and margins[4] < 0
+
+
+@dataclasses.dataclass(frozen=True)
+class _RaisesBlank(_Bent):
+    """Its estimates raise an exception with an empty message."""
+
+    def estimates(self, xhat, y, p, sig):
+        raise RuntimeError()
+
+
+def test_a_kind_failing_on_symbols_with_an_empty_message_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"fail on CasADi symbols\): RuntimeError: $"):
+        kernel_functions("t", layout(_RaisesBlank(), PD()), 1e-4)
+
+
+def test_a_controller_state_that_is_not_a_c_field_names_the_controller_kind():
+    bad = type("KeywordedPD", (PD,), {"STATES": ("double",), "__module__": __name__})
+    with pytest.raises(ConfigError, match=r"KeywordedPD state 'double' cannot be a C struct field"):
+        layout(_Bent(), bad())
+
+
+def test_kind_header_of_a_stateless_observer_documents_its_checks_init_and_unstable_code(tmp_path):
+    """Observer "none" with the PD: no stability check (so no CHECK_UNSTABLE line in the checks),
+    states start at 0 (nothing to linearise), the PD's rules listed; CHECK_UNSTABLE is one past
+    the last field's index, so it cannot be confused with 0 (usable) or a field."""
+    sc = scenario.load("paper")
+    case = Case(name="k", controller=PD(), observer=None)
+    out = tmp_path / "c"
+    P = generate(dataclasses.replace(sc, name="kinds", cases=(case,), sampling=None), out, Ts=1e-4)["prefix"]
+    h = (out / f"{P}.h").read_text()
+    lay = layout(None, PD())
+    assert f"#define {P.upper()}_CHECK_UNSTABLE {len(lay.obs_params) + len(lay.ctl_params) + 1}\n" in h
+    assert " *   controller: kp > 0, kd >= 0, a > 0, eps > 0, m > 0;\n" in h
+    assert "The observer's stability at Ts is not checked here" in h and f"else {P.upper()}_CHECK_UNSTABLE" not in h
+    assert "/* Every observer and controller state 0 (the frictionlab loops' start)" in h and "None" not in h
