@@ -1480,3 +1480,127 @@ def test_frontier_figure_fills_its_canvas_with_every_label_inside():
     plt.close(fig)
     assert 0 <= box.x0 < 0.02 * W and 0.98 * W < box.x1 <= W
     assert 0 <= box.y0 < 0.02 * H and 0.98 * H < box.y1 <= H
+
+
+def test_excitation_design_is_two_sine_periods_then_a_three_second_ramp():
+    """The excitation rows: 4 s of the 0.5 Hz sine (two whole periods, so the ramp starts from
+    the sine's end position, 0, moving the same way, forward) at kp 2,
+    then 3 s of the 0.1 rad/s ramp at kp 5: 7 s in all."""
+    from frictionlab.ident.experiments import excitation_rows
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    Ts = 0.01
+    rows = excitation_rows(Plant(m=0.0025, friction=LuGre(sigma2=0.005)), Ts)
+    assert all(len(v) == 700 for v in rows.values())
+    assert np.all(rows["kp"][:400] == 2.0) and np.all(rows["kp"][400:] == 5.0)
+    w = 2 * np.pi * 0.5
+    assert rows["xr"][400] == pytest.approx(0.0, abs=1e-4)        # 0.4·sin(2·2π), extrapolated one step
+    assert rows["vr"][399] == pytest.approx(0.4 * w * math.cos(w * 3.99)) and rows["vr"][399] > 0
+
+
+def test_synthetic_log_is_named_as_asked_or_after_its_kind():
+    """make_experiment's log carries ``name`` (the messages name it), or the kind without one."""
+    from frictionlab.ident import experiments as ex
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    plant = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+    assert ex.make_experiment(plant, "presliding", name="axis 1")[0].name == "axis 1"
+    assert ex.make_experiment(plant, "presliding")[0].name == "presliding"
+
+
+def test_fastest_rate_damping_term_is_two_sigma1_plus_sigma2_over_m():
+    """With σ0 = 0 the fastest rate is the damping of v, (2σ1 + σ2)/m: 2·1 + 2 = 4 1/s at m = 1."""
+    from frictionlab.ident.fit import fastest_rate
+
+    p = {"m": 1.0, "sigma0": 0.0, "sigma1": 1.0, "sigma2": 2.0, "Fc": 0.2, "Fs": 0.3, "vs": 0.01}
+    assert fastest_rate(p, 1.0) == pytest.approx(4.0)
+
+
+def _identify_at_the_truth(**kw):
+    """identify, not optimised, at the true parameters and states of 2000 samples of the paper
+    axis's excitation log: (out, log, true states)."""
+    from frictionlab.ident.identify import identify
+
+    log, truth = _paper_experiment("excitation", 2000)
+    X = truth["states"][:, :2000]
+    return identify([log], fit_options={"optimise": False}, start=(truth["params"], [X]), **kw), log, X
+
+
+def test_identify_reports_the_rms_of_the_validation_replay():
+    """Validated on the fitted log itself at the truth, the replay's error is the encoder's
+    rounding: validation_rms_rad is the RMS of true minus logged position (to RK4's 1 %)."""
+    out, log, X = _identify_at_the_truth(validate=[log := _paper_experiment("excitation", 2000)[0]])
+    assert out["validation_rms_rad"] == pytest.approx(float(np.sqrt(np.mean((X[0] - log.y) ** 2))), rel=0.01)
+
+
+def test_inertia_of_exactly_the_unit_factor_times_the_reference_is_accepted():
+    """The inertia check's band 1/UNIT_FACTOR..UNIT_FACTOR x the reference is closed: m at exactly
+    100x m_ref (0.0025 against 2.5e-5) is fitted; just above it is the unit error."""
+    from frictionlab.errors import ConfigError
+    from frictionlab.ident.logs import UNIT_FACTOR
+
+    assert 0.0025 / 2.5e-5 == UNIT_FACTOR
+    assert _identify_at_the_truth(m_ref=2.5e-5)[0]["status"] == "evaluated"
+    with pytest.raises(ConfigError, match="column u implies an inertia"):
+        _identify_at_the_truth(m_ref=2.4e-5)
+
+
+def test_identify_reports_the_fits_stages():
+    """identify's "stages" is the fit's record of its stages: Fc free from 1.1x the truth on
+    0.4 s of the excitation log, the penalised stage (W = 1) then the exact one, whose iterations
+    add up to the reported count."""
+    from frictionlab.ident.identify import identify
+
+    log, truth = _paper_experiment("excitation", 400)
+    p = truth["params"]
+    out = identify([log], fixed={k: v for k, v in p.items() if k != "Fc"},
+                   start=({**p, "Fc": 1.1 * p["Fc"]}, [truth["states"][:, :400]]))
+    assert [s["W"] for s in out["stages"]] == [1.0, None]
+    assert sum(s["iterations"] for s in out["stages"]) == out["iterations"]
+
+
+def _eiv_result(J, r, n_e):
+    """A FitResult of an errors-in-variables fit (unit σ_r and s_u, exact continuity, one log,
+    one free parameter) whose residuals r have the Jacobian J, its last n_e columns the torque
+    errors' (at 0)."""
+    params = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.01}
+    jac = {"nf": 1, "K": 1, "first": [0], "Jr": J, "Jg": np.zeros((0, J.shape[1])), "W": None, "sig_r": 1.0,
+           "n_eps": n_e, "eps": np.zeros(n_e), "g": np.zeros(0), "s_u": 1.0}
+    return FitResult(params=params, free=("m",), status="evaluated", continuity="exact", iterations=0, success=True,
+                     wall_s=0.0, residuals=[r], x0=[np.zeros(3)], jac=jac)
+
+
+def test_torque_error_redundancy_leaves_the_positions_one_degree_of_freedom():
+    """A torque error per residual (10 residuals, p = 1 parameter + 3 initial states): the
+    positions determine the torque errors, whose redundancy would take every residual degree of
+    freedom; it is capped at n − p − 1 = 5, so σ_r keeps one and both variances stay finite."""
+    from frictionlab.ident.torque_noise import variance_components
+
+    rng = np.random.default_rng(0)
+    n = 10
+    vc = variance_components(_eiv_result(np.hstack([rng.normal(size=(n, 4)), np.eye(n)]), 1e-3 * rng.normal(size=n), n))
+    assert vc["redundancy"] == n - 4 - 1
+    assert vc["s_r_rad"] > 0 and math.isfinite(vc["s_r_rad"]) and vc["s_u"] > 0 and math.isfinite(vc["s_u"])
+
+
+def test_reduced_jacobian_of_two_logs_takes_each_logs_own_initial_state():
+    """Two logs, three nodes (log 1: nodes 0 and 1, continuity x1 = M·x0 + B·θ; log 2: node 2):
+    the single-shooting Jacobian over (θ, x0, x2) is the chain rule by hand,
+    [Jθ + J1·B, J0 + J1·M, J2]."""
+    from frictionlab.ident.uncertainty import reduced_jacobian
+
+    rng = np.random.default_rng(3)
+    n, nf, K = 12, 1, 3
+    Jr = rng.normal(size=(n, nf + 3 * K))
+    B, M = rng.normal(size=(3, 1)), rng.normal(size=(3, 3))
+    Jg = np.hstack([B, M, -np.eye(3), np.zeros((3, 3))])
+    res = FitResult(params={}, free=("m",), status="evaluated", continuity="exact", iterations=0, success=True,
+                    wall_s=0.0, residuals=[np.zeros(n)], x0=[np.zeros(3)] * 2,
+                    jac={"nf": nf, "K": K, "first": [0, 2], "Jr": Jr, "Jg": Jg})
+    J1 = Jr[:, 4:7]
+    ref = np.hstack([Jr[:, :1] + J1 @ B, Jr[:, 1:4] + J1 @ M, Jr[:, 7:10]])
+    J, got_nf = reduced_jacobian(res)
+    assert got_nf == nf
+    np.testing.assert_allclose(J, ref, rtol=1e-12, atol=1e-12)

@@ -145,3 +145,12 @@ def test_bench_torque_noise_runs(capsys):
     assert mod.main(["--datasets", "1"]) == 0
     text = capsys.readouterr().out
     assert "measured-torque model: continuity exact in 1 of 1" in text and "sensor noise std estimated" in text
+
+
+def test_measured_fit_goes_from_the_applied_estimate_straight_to_exact_continuity():
+    """The errors-in-variables fit starts warm at the applied model's penalised estimate and
+    skips the homotopy: one stage, exact (W None)."""
+    lg, X = _short("measured")
+    res = _fit(lg, X, True)
+    assert len(res.jac["torque_noise_fits"]) == 1            # no refit: the stages are the first fit's
+    assert [s["W"] for s in res.jac["stages"]] == [None]
