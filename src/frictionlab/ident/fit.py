@@ -366,7 +366,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             break
         status = status or st["return_status"]
     if (cut_chatter and exact and optimise and not n_eps and final_W is not None and not math.isinf(final_W)):
-        cut = _exact_without_chatter(logs, p0, wk, locals())
+        ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
+                   fixed=fixed, h_max=h_max, max_iter=max_iter, tol=tol, threads=threads, progress=progress)
+        cut = _exact_without_chatter(logs, p0, wk, ctx)
         if isinstance(cut, dict):           # tried and failed: a stage of the record, as the others
             history.append(cut)
         elif cut is not None:
@@ -410,7 +412,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
 
 
-def _exact_without_chatter(logs, p0, wk, ctx) -> FitResult | dict | None:
+def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     """The exact stage from the penalised solution ``wk`` on ``logs`` with their chattering runs
     left out (each log cut at interval boundaries into segments, each segment its own log with
     its own initial state, the nodes of the penalised solution as its start); None if nothing
