@@ -1604,3 +1604,97 @@ def test_reduced_jacobian_of_two_logs_takes_each_logs_own_initial_state():
     J, got_nf = reduced_jacobian(res)
     assert got_nf == nf
     np.testing.assert_allclose(J, ref, rtol=1e-12, atol=1e-12)
+
+
+# ocp, its seed-2 sample on main's code (issue 23, docs/mutation.md).
+
+def test_a_refine_of_two_makes_the_low_speed_intervals_half_as_long(paper):
+    """refine = 2 is a refinement, not the uniform mesh of refine = 1: where |ẋ_r| < 3·vs the
+    intervals are half as long as elsewhere."""
+    from frictionlab.ocp import BoundOptions
+    from frictionlab.ocp.collocation import make_mesh, sample_reference
+
+    mesh = make_mesh(BoundOptions(N=400, refine=2.0), 20.0, paper.reference, paper.plant)
+    w, g = mesh.widths(), mesh.grid()
+    slow = np.abs(sample_reference(paper.reference, 0.5 * (g[1:] + g[:-1]))["vr"]) < 3 * paper.plant.friction.vs
+    assert 0 < slow.sum() < mesh.N
+    assert np.median(w[~slow]) / np.median(w[slow]) == pytest.approx(2.0, rel=1e-3)
+
+
+def test_a_failed_ipopt_solve_raises_naming_label_status_and_what_to_change(paper):
+    """ipopt.solve, stopped by max_iter = 1, raises a SolveError whose message gives the label,
+    Ipopt's status, the iterations, N, u_max and eps_v (not an empty message)."""
+    from frictionlab.ocp import SolveError, ipopt
+
+    opts, tr, w0 = _small_ocp(paper)
+    with pytest.raises(SolveError) as got:
+        ipopt.solve(tr, w0, u_max=opts.u_max, rate_max=opts.rate_max, eps_v=opts.eps_v, max_iter=1, label="tiny")
+    assert got.value.status == "Maximum_Iterations_Exceeded"
+    assert re.match(r"tiny: Ipopt returned 'Maximum_Iterations_Exceeded' after 1 iterations \(N = 20, "
+                    r"u_max = 1 N·m, eps_v = [0-9.e-]+ rad/s\); \S", str(got.value))
+
+
+def test_ladder_figure_labels_its_axis_and_keeps_its_labels_inside():
+    """The ladder's bars: the x axis says "RMS tracking error [rad]" and, saved as is, the rung
+    names and the axis label lie inside the figure (constrained layout)."""
+    from frictionlab.ocp.ladder import plot_ladder
+    from frictionlab.plotting import plt
+
+    rows = [{"rung": name, "rms_rad": v} for name, v in
+            (("a rather long closed-loop rung name", 1e-3), ("another rung", 5e-4), ("bound", 1e-4))]
+    fig, ax = plot_ladder(rows)
+    fig.canvas.draw()
+    box, (W, H) = ax.get_tightbbox(fig.canvas.get_renderer()), fig.canvas.get_width_height()
+    label = ax.get_xlabel()
+    plt.close(fig)
+    assert label == "RMS tracking error [rad]"
+    assert 0 <= box.x0 < 0.05 * W and box.x1 <= W and 0 <= box.y0 < 0.05 * H and box.y1 <= H
+
+
+class _BoundCalled(Exception):
+    pass
+
+
+def _bound_kwargs(monkeypatch, run):
+    """The keyword arguments the ladder's ``bound`` is called with by ``run()`` (stopped there)."""
+    from frictionlab.ocp import ladder
+
+    seen = {}
+
+    def fake(*args, **kw):
+        seen.update(kw)
+        raise _BoundCalled
+
+    monkeypatch.setattr(ladder, "bound", fake)
+    with pytest.raises(_BoundCalled):
+        run(ladder)
+    return seen
+
+
+def test_ladder_and_frontier_bounds_skip_the_mesh_check_unless_asked(paper, monkeypatch):
+    """run_ladder's bound runs without the N vs 2N check by default (it doubles the cost) and
+    run_frontier's never (the closed loop's start is feasible on N only)."""
+    assert _bound_kwargs(monkeypatch, lambda m: m.run_ladder(paper, u_max=0.4, N=20, t_end=0.2))["mesh_check"] is False
+    assert _bound_kwargs(monkeypatch, lambda m: m.run_frontier(paper, [0.4], N=20, t_end=0.2))["mesh_check"] is False
+
+
+def test_bound_sequence_refines_its_meshes_at_low_speed_and_warm_starts_the_multipliers(paper):
+    """With sequence = 1 the bound's final mesh is the bisected N/2 mesh refined where
+    |ẋ_r| < refine_speed (here 1e-4 rad/s, the first 0.13 s), not a uniform one, and its N solve
+    starts from the N/2 multipliers: fewer iterations (measured 2) than the same solve cold (4)."""
+    from frictionlab.ocp import BoundOptions, bound, guess
+    from frictionlab.ocp.collocation import bisect, make_mesh, transcribe
+    from frictionlab.ocp.starts import rms_of, solve_limits
+
+    opts = BoundOptions(N=40, u_max=1.0, sequence=1, refine_speed=1e-4)
+    res = bound(paper.plant, paper.reference, t_end=0.2, opts=opts, starts=("inverse_dynamics",),
+                tol=paper.tolerances)
+    coarse = make_mesh(BoundOptions(N=20, u_max=1.0, refine_speed=1e-4), 0.2, paper.reference, paper.plant)
+    assert not np.allclose(np.diff(coarse.grid()), 0.01)
+    assert np.allclose(res.t, bisect(coarse).grid())
+    opts1, tr1, w0 = _small_ocp(paper, refine_speed=1e-4)
+    first = solve_limits(tr1, w0, opts1, opts1.eps_v, "N/2")
+    tr2 = transcribe(paper.plant, paper.reference, opts, 0.2, mesh=bisect(tr1.mesh))
+    cold = solve_limits(tr2, guess.refine(tr2, tr1, first["w"]), opts, opts.eps_v, "N cold")
+    assert rms_of(first) == pytest.approx(res.sequence[0]["rms_rad"], rel=1e-6)  # the bound's N/2 optimum
+    assert cold["success"] and res.sequence[1]["iterations"] < cold["iterations"]
