@@ -635,6 +635,105 @@ def test_sobol_figure_size_and_bars():
         plt.close(fig)
 
 
+def test_sobol_bars_carry_error_bar_caps_3_points_wide():
+    """The confidence intervals end in caps (capsize 3: cap markers 6 points wide), not bare lines."""
+    from matplotlib.container import BarContainer
+
+    from frictionlab.plotting import plt
+    from frictionlab.studies.sweep.summaries.sensitivity import plot_indices
+
+    rows = [{"case": "a", "input": f"plant.{i}", "S1": 0.3, "S1_conf": 0.01, "ST": 0.4, "ST_conf": 0.02}
+            for i in ("m", "k")]
+    fig, axes = plot_indices(rows)
+    try:
+        bars = [c for c in axes[0][0].containers if isinstance(c, BarContainer)]
+        assert len(bars) == 2  # S1 and ST
+        for b in bars:
+            assert [cap.get_markersize() for cap in b.errorbar.lines[1]] == [6.0, 6.0]  # the low and the high caps
+    finally:
+        plt.close(fig)
+
+
+def _saltelli(draws=4, d=2):
+    """A stored saltelli sweep of one case "a" (positive rms_rad spanning decades) and its spec."""
+    import pandas as pd
+
+    n = draws * (d + 2)
+    y = np.exp(np.sin(np.arange(n) * 1.7) * 3)
+    table = pd.DataFrame({"sample_id": range(n), "case": "a", "status": "ok", "rms_rad": y, "error": ""})
+    spec = {"design": "saltelli", "draws": draws, "seed": 5, "cases": ["a"],
+            "axes": [{"path": f"friction.p{j}"} for j in range(d)]}
+    return table, spec, y
+
+
+def test_sobol_indices_are_of_the_metric_itself_unless_log_is_asked():
+    from frictionlab.studies.sweep.sobol import analyse, analyse_matrix
+
+    table, spec, y = _saltelli()
+    names = [a["path"] for a in spec["axes"]]
+    assert analyse(table, spec, "a", num_resamples=20, seed=5) == analyse_matrix(names, y, num_resamples=20, seed=5)
+
+
+def test_sensitivity_log_indices_are_the_indices_of_the_log_of_the_metric():
+    from frictionlab.studies.sweep.sobol import analyse_matrix
+    from frictionlab.studies.sweep.summaries.sensitivity import indices
+
+    table, spec, y = _saltelli()
+    rows = indices(table, spec, {"metric": "rms_rad", "num_resamples": 20, "conf_level": 0.95}, log=True)
+    expect = analyse_matrix([a["path"] for a in spec["axes"]], np.log(y), num_resamples=20, conf_level=0.95,
+                            seed=5)  # SALib draws unseeded bootstraps for seed 0
+    assert rows == [{"case": "a", "metric": "log rms_rad", **r} for r in expect]
+
+
+def test_unknown_preset_error_lists_the_presets():
+    from frictionlab.errors import ConfigError
+    from frictionlab.studies.sweep import preset_names, preset_text
+
+    with pytest.raises(ConfigError, match=re.escape(f"presets: {', '.join(preset_names())} (or give the path")):
+        preset_text("no_such_preset")
+
+
+def test_summary_header_counts_an_adjusted_sample_once_whatever_its_cases():
+    from frictionlab.studies.sweep.summaries.generic import header
+
+    table = _sweep_table([(s, c, "ok", 1e-3) for s in range(3) for c in ("a", "b")])
+    table["adjusted"] = table["sample_id"] == 1
+    assert header(table, _sweep_spec(["a", "b"]))[-1] == (
+        '1 samples drew Fc > Fs; rule `on_invariant = "clip"` set Fc = Fs for them (column `adjusted`).')
+
+
+def test_generic_summary_tabulates_and_draws_the_metric_asked_for(tmp_path, monkeypatch):
+    """metric = "max_err_rad": the per-case table and the ECDF are of that column, not rms_rad."""
+    from frictionlab import plotting
+    from frictionlab.studies.sweep.summaries.generic import stats_section, summarise
+
+    table = _sweep_table([(s, "a", "ok", 1e-3) for s in range(3)])
+    table["max_err_rad"] = [2e-3, 4e-3, 6e-3]
+    assert "| `a` | 3 | 3 | 0 | 4 | " in stats_section(table, ["a"], "max_err_rad")[0]
+    drawn = []
+    real = plotting.plot_sweep
+
+    def spy(*a, **k):
+        fig, ax = real(*a, **k)
+        drawn.append(ax)
+        return fig, ax
+
+    monkeypatch.setattr(plotting, "plot_sweep", spy)
+    summarise(table, _sweep_spec(["a"]), tmp_path, {"metric": "max_err_rad"})
+    (ax,) = drawn
+    assert ax.get_xlabel() == "max_err_rad" and list(ax.lines[0].get_xdata()) == [2e-3, 4e-3, 6e-3]
+
+
+def test_findings_say_a_case_beating_the_baseline_in_most_draws_wins():
+    import pandas as pd
+
+    from frictionlab.studies.sweep.summaries.robustness import findings
+
+    beat = pd.DataFrame({"case": ["pd_true"], "beats mb": [0.75], "median ratio to mb": [0.5]})
+    assert findings(pd.DataFrame({"case": [], "median": []}), beat, "mb", "rms_rad") == [
+        "- `pd_true` has a lower rms_rad than `mb` in 75.0 % of the draws: it wins in most draws (median ratio 0.5)."]
+
+
 def test_codegen_defaults_without_a_rejection_case_float_header_and_casadi_list(paper, tmp_path):
     """Without a case that rejects the disturbance the default case is the first observer case;
     a float API's header names HUGE_VALF as "no limit"; the README lists each CasADi file with
