@@ -28,12 +28,6 @@ def _block_mean(tr: Transcription, u_points: np.ndarray) -> np.ndarray:
     return per_interval.reshape(m.M, m.per).mean(axis=1)
 
 
-def inverse_dynamics(tr: Transcription, plant: Plant, ref: Reference, u_max: float,
-                     tol: Tolerances = Tolerances()) -> np.ndarray:
-    """w0 from the reference's inverse dynamics, torque clipped to ±u_max."""
-    return clipped(tr, *inverse_dynamics_torque(tr, plant, ref, tol), u_max)
-
-
 def clipped(tr: Transcription, X: np.ndarray, u_points: np.ndarray, u_max: float) -> np.ndarray:
     """w0 from states and a torque at the collocation points, the torque averaged per hold block
     and clipped to ±u_max."""
