@@ -190,7 +190,6 @@ def tune(spec, case_name: str, *, params: str | None = None, bandwidth: bool = F
                                        max_evals=max_evals, workers=workers, scheduler=scheduler, seed=seed, say=say)
     space, theta = run["space"], run["theta"]
     case = run["case"]
-    tuned_case = sp.apply(case, space, theta)
     after = {**dict(zip(space.names, map(float, np.exp(theta)))), **sp.changed_entries(case, space, theta)}
     # Before: the scenario's own values (with --bandwidth, the start ω's map to other gains).
     before = {k: (sp.current_value(case, k) if not k.startswith("bandwidth.") else float(v))
@@ -281,16 +280,24 @@ def _gradient_run(problem, Ts, plants, workers, starts, max_iter, seed, bandwidt
                 f"(the scenario's gains: {math.sqrt(J_start):.5g} rad)")
         runs = op.multistart(ev, space, case, opts, scale=J0, progress=say, first=first)
         costs = {"forward_s": t_fwd, "gradient_s": t_grad, "gradient_over_forward": t_grad / t_fwd,
-                 "value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached, "gradient_evaluations": ev.n_gradient,
-                 "failed_evaluations": ev.failures, "workers": ev.workers,
-                 "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise,
-                 "optimiser_wall_s": sum(s.wall_s for s in runs)}
-    top = op.best(runs)
+                 **_evaluator_costs(ev, ev.workers), "optimiser_wall_s": sum(s.wall_s for s in runs)}
+    return _ipopt_record(space, case, op.best(runs), J_start, check, runs,
+                         costs["value_evaluations"] + costs["gradient_evaluations"], costs)
+
+
+def _evaluator_costs(ev, workers: int) -> dict:
+    """The Ipopt evaluator's counters, as the costs of both gradient paths report them."""
+    return {"value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached, "gradient_evaluations": ev.n_gradient,
+            "failed_evaluations": ev.failures, "workers": workers,
+            "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise}
+
+
+def _ipopt_record(space, case, top, J_start, check, runs, evaluations, costs) -> dict:
+    """What ``tune`` reads of a gradient path's run (``top``: the point reported, an ``op.Start``)."""
     return {"space": space, "case": case, "theta": top.theta, "J_start": J_start, "J_after": top.objective,
             "status": op.outcome(top, J_start), "optimiser_status": top.status, "check": check,
             "starts": [s.summary(space.names) for s in runs], "iterations": sum(s.iterations for s in runs),
-            "evaluations": costs["value_evaluations"] + costs["gradient_evaluations"], "costs": costs,
-            "objective": "continuous"}
+            "evaluations": evaluations, "costs": costs, "objective": "continuous"}
 
 
 def _hybrid_run(problem, Ts, plants, workers, starts, max_iter, seed, say) -> dict:
@@ -337,10 +344,7 @@ def _hybrid_run(problem, Ts, plants, workers, starts, max_iter, seed, say) -> di
     with Evaluator(problem, workers=n_workers) as ev:
         runs = op.multistart(ev, space, case, opts, scale=found.result["J"], progress=say,
                              first=[found.theta] + [p.theta for p in tops[1:]])
-    costs = {"forward_s": t_fwd, "gradient_s": ev.wall_gradient / max(1, ev.n_gradient),
-             "value_evaluations": ev.n_value, "value_repeats_reused": ev.n_cached,
-             "gradient_evaluations": ev.n_gradient, "failed_evaluations": ev.failures, "workers": n_workers,
-             "noise_weight": ev.noise_weight, "noise_term_cpu_s": ev.cpu_noise,
+    costs = {"forward_s": t_fwd, "gradient_s": ev.wall_gradient / max(1, ev.n_gradient), **_evaluator_costs(ev, n_workers),
              "global_evaluations": n_global, "global_wall_s": t_global,
              "global_best_rms_rad": math.sqrt(tops[0].result["J"]), "local_evaluations": len(pop.points) - n_global,
              "local_wall_s": t_local, "local_status": local.optimiser_status,
@@ -353,10 +357,7 @@ def _hybrid_run(problem, Ts, plants, workers, starts, max_iter, seed, say) -> di
                        0, t_global + t_local, True)
     check = gradient_check(problem, space.theta0)
     say(f"  gradient check at the start: max relative difference {check['max_relative']:.3g}")
-    return {"space": space, "case": case, "theta": top.theta, "J_start": J_start, "J_after": top.objective,
-            "status": op.outcome(top, J_start), "optimiser_status": top.status, "check": check,
-            "starts": [s.summary(space.names) for s in runs], "iterations": sum(s.iterations for s in runs),
-            "evaluations": len(pop.points) + ev.n_value + ev.n_gradient, "costs": costs, "objective": "continuous"}
+    return _ipopt_record(space, case, top, J_start, check, runs, len(pop.points) + ev.n_value + ev.n_gradient, costs)
 
 
 def _bandwidth_first(ev, problem: Problem, space, case, Ts, workers: int):
