@@ -1,0 +1,777 @@
+"""The optimal-control bound's behaviour path by path (issue 23): option validation and its
+messages, the mesh and its transcription against closed forms, the starts' and guesses'
+plumbing, the result's properties and notes, the verification records, the ladder and frontier
+logic and their figures. Full solves only on small fast instances (0.2 s horizons, 10-40
+intervals, a few Ipopt iterations); the solver's neighbours are stubbed where only what is
+passed to them is pinned."""
+
+import math
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from frictionlab.errors import ConfigError
+from frictionlab.integrate import Tolerances
+from frictionlab.model import LuGre, Plant
+from frictionlab.model.actuator import Actuator
+from frictionlab.model.reference import Expression, Sine
+from frictionlab.ocp import BoundOptions, SolveError, bound, guess, ipopt, starts, verify
+from frictionlab.ocp import solve as solve_mod
+from frictionlab.ocp.collocation import (Mesh, bisect, low_speed_nodes, make_mesh, mesh_sequence,
+                                         radau_coefficients, sample_reference, state_scale, transcribe)
+from frictionlab.ocp.problem import (DEFAULT_U_MAX, EPS_V, HOMOTOPY_EPS, control_blocks, limits_for,
+                                     smooth_lugre, smooth_plant_rhs)
+from frictionlab.ocp.result import BoundResult
+
+M = 0.0025
+# Friction-free within round-off (as in test_ocp.py): |F| <= 1e-8 N·m.
+FRICTIONLESS = LuGre(sigma0=1e-8, sigma1=0.0, sigma2=0.0, Fc=1e-8, Fs=1e-8, vs=0.1)
+TIGHT = Tolerances(rtol=1e-10, atol=1e-12)
+
+
+def _msg(exc_info) -> str:
+    return str(exc_info.value)
+
+
+# --- problem.py: options, limits, the smoothed plant ----------------------------------------
+
+def test_bound_options_defaults_are_the_documented_ones():
+    o = BoundOptions()
+    assert (o.N, o.degree, o.u_max, o.rate_max, o.hold, o.eps_v, o.tol, o.max_iter) == \
+        (2000, 3, math.inf, math.inf, None, 1e-4, 1e-8, 3000)
+    assert (o.progress, o.print_every, o.refine, o.refine_speed, o.sequence, o.stop_after, o.stop_margin) == \
+        (False, 25, 4.0, None, 1, 50, 0.25)
+    assert EPS_V == 1e-4 and HOMOTOPY_EPS == (1e-2, 1e-3) and DEFAULT_U_MAX == 0.4
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"N": 0}, "BoundOptions.N = 0 is invalid: must be an integer >= 1"),
+    ({"N": True}, "BoundOptions.N = True is invalid: must be an integer >= 1"),
+    ({"N": 2.0}, "BoundOptions.N = 2.0 is invalid: must be an integer >= 1"),
+    ({"degree": 2}, "BoundOptions.degree = 2 is invalid: must be an integer >= 3"),
+    ({"degree": 10}, "BoundOptions.degree = 10 is invalid: must be in 3..9"),
+    ({"u_max": 0.0}, "BoundOptions.u_max = 0.0 is invalid: must be > 0 (inf for no limit)"),
+    ({"u_max": float("nan")}, "BoundOptions.u_max = nan is invalid: must be > 0 (inf for no limit)"),
+    ({"u_max": True}, "BoundOptions.u_max = True is invalid: must be > 0 (inf for no limit)"),
+    ({"rate_max": -1.0}, "BoundOptions.rate_max = -1.0 is invalid: must be > 0 (inf for no limit)"),
+    ({"hold": math.inf}, "BoundOptions.hold = inf is invalid: must be a finite number > 0"),
+    ({"eps_v": math.inf}, "BoundOptions.eps_v = inf is invalid: must be a finite number > 0"),
+    ({"eps_v": 0}, "BoundOptions.eps_v = 0 is invalid: must be a finite number > 0"),
+    ({"tol": -1e-8}, "BoundOptions.tol = -1e-08 is invalid: must be a finite number > 0"),
+    ({"max_iter": 0}, "BoundOptions.max_iter = 0 is invalid: must be an integer >= 1"),
+    ({"print_every": 0}, "BoundOptions.print_every = 0 is invalid: must be an integer >= 1"),
+    ({"refine": 0.99}, "BoundOptions.refine = 0.99 is invalid: must be a finite number >= 1 (1: uniform mesh)"),
+    ({"refine": True}, "BoundOptions.refine = True is invalid: must be a finite number >= 1 (1: uniform mesh)"),
+    ({"refine": math.inf}, "BoundOptions.refine = inf is invalid: must be a finite number >= 1 (1: uniform mesh)"),
+    ({"refine": "4"}, "BoundOptions.refine = '4' is invalid: must be a finite number >= 1 (1: uniform mesh)"),
+    ({"refine_speed": 0.0}, "BoundOptions.refine_speed = 0.0 is invalid: must be a finite number > 0"),
+    ({"sequence": -1}, "BoundOptions.sequence = -1 is invalid: must be an integer >= 0"),
+    ({"stop_after": -1}, "BoundOptions.stop_after = -1 is invalid: must be an integer >= 0"),
+    ({"stop_margin": 0.0}, "BoundOptions.stop_margin = 0.0 is invalid: must be a finite number > 0"),
+    ({"N": 6, "sequence": 2}, "BoundOptions.sequence = 2 is invalid with N = 6: N must be divisible by "
+                              "2^sequence = 4"),
+])
+def test_bad_bound_options_name_field_value_and_what_is_allowed(kw, message):
+    with pytest.raises(ConfigError) as got:
+        BoundOptions(**kw)
+    assert _msg(got) == message
+
+
+def test_bound_options_accept_every_boundary_value():
+    """The smallest allowed values and the limits' inf pass; a held torque frees N from the
+    divisibility by 2^sequence (the sequence does not apply to it)."""
+    o = BoundOptions(N=1, degree=3, sequence=0, stop_after=0, max_iter=1, print_every=1, refine=1,
+                     u_max=math.inf, rate_max=math.inf, refine_speed=1e-9)
+    assert o.N == 1 and o.refine == 1
+    assert BoundOptions(degree=9).degree == 9
+    assert BoundOptions(N=7, hold=0.1, sequence=3).N == 7
+    assert BoundOptions(N=8, sequence=3).sequence == 3
+    assert BoundOptions(u_max=1, rate_max=2, eps_v=1, tol=1).u_max == 1  # integers are numbers
+
+
+def test_control_blocks_of_a_linear_and_of_a_held_torque():
+    assert control_blocks(BoundOptions(N=10), 1.0) == (10, 1)
+    # 1 s held 0.25 s: 4 periods; 10 intervals rounded up to 3 per period.
+    assert control_blocks(BoundOptions(N=10, hold=0.25), 1.0) == (4, 3)
+    assert control_blocks(BoundOptions(N=8, hold=0.25), 1.0) == (4, 2)
+    # Fewer intervals than periods: one interval each.
+    assert control_blocks(BoundOptions(N=2, hold=0.25), 1.0) == (4, 1)
+    # A hold equal to the horizon is one period; 0.1 s into 0.3 s is 3 up to round-off (2.9999999999999996).
+    assert control_blocks(BoundOptions(N=3, hold=1.0), 1.0) == (1, 3)
+    assert control_blocks(BoundOptions(N=3, hold=0.1), 0.3) == (3, 1)
+
+
+@pytest.mark.parametrize("hold, t_end", [(0.3, 1.0), (2.0, 1.0), (0.4, 1.0)])
+def test_a_hold_that_does_not_divide_the_horizon_is_refused_naming_both(hold, t_end):
+    with pytest.raises(ConfigError) as got:
+        control_blocks(BoundOptions(N=10, hold=hold), t_end)
+    assert _msg(got) == (f"BoundOptions.hold = {hold!r} is invalid: must divide the horizon t_end = {t_end!r} s "
+                         "into a whole number of periods")
+
+
+def test_smoothed_lugre_is_lugre_with_a_rounded_absolute_velocity():
+    """ż = v − σ0·sqrt(v² + ε²)/g(v)·z and F = σ0 z + σ1 ż + σ2 v (closed form, the paper's
+    parameters with σ2 ≠ 0 so every term counts), and the plant's ẋ = (v, (u − F)/m, ż)."""
+    fr = LuGre(sigma2=0.005)
+    z, v, eps, u = 1e-4, -0.05, 0.02, 0.3
+    g = fr.Fc + (fr.Fs - fr.Fc) * math.exp(-(v / fr.vs) ** 2)
+    zdot = v - fr.sigma0 * math.sqrt(v**2 + eps**2) / g * z
+    F = fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+    zd, f = smooth_lugre(fr, z, v, eps)
+    assert float(zd) == pytest.approx(zdot, rel=1e-14) and float(f) == pytest.approx(F, rel=1e-14)
+    xdot, force = smooth_plant_rhs(Plant(m=M, friction=fr), ca.DM([0.7, v, z]), u, eps)
+    assert np.allclose(np.asarray(xdot).ravel(), [v, (u - F) / M, zdot], rtol=1e-14, atol=0)
+    assert float(force) == pytest.approx(F, rel=1e-14)
+
+
+def test_limits_come_from_the_override_the_scenario_or_the_default():
+    assert limits_for(Actuator(u_max=0.5, rate_max=3.0)) == (0.5, 3.0, "scenario [actuator]")
+    assert limits_for(Actuator(u_max=0.5, rate_max=3.0), 0.2, 7.0) == (0.2, 7.0, "--umax")
+    assert limits_for(Actuator(), None, 4.0) == (0.4, 4.0, "default 0.4 N·m (no limit in the scenario)")
+    u, r, src = limits_for(Actuator(), math.inf)
+    assert (u, r, src) == (math.inf, math.inf, "--umax") and isinstance(u, float)
+    assert isinstance(limits_for(Actuator(), 1, 2)[1], float)
+
+
+@pytest.mark.parametrize("u_max, rate, name, shown", [(0.0, None, "u_max", "0.0"), (None, -2.0, "rate_max", "-2.0"),
+                                                     (float("nan"), None, "u_max", "nan"), (True, None, "u_max", "True"),
+                                                     (None, 0, "rate_max", "0")])
+def test_bad_limits_are_refused_naming_the_limit_and_its_value(u_max, rate, name, shown):
+    with pytest.raises(ConfigError) as got:
+        limits_for(Actuator(u_max=0.5), u_max, rate)
+    assert _msg(got) == f"bound: {name} = {shown} is invalid: must be > 0 [N·m or N·m/s] (inf for no limit)"
+
+
+# --- collocation.py: Radau points, the mesh, the transcription -------------------------------
+
+def test_radau_points_and_weights_of_degree_three_are_radau_iia():
+    """Radau IIA, 3 stages: τ = (4 − √6)/10, (4 + √6)/10, 1; weights (16 − √6)/36, (16 + √6)/36, 1/9."""
+    tau, C, B = radau_coefficients(3)
+    s6 = math.sqrt(6)
+    assert np.allclose(tau, [0.0, (4 - s6) / 10, (4 + s6) / 10, 1.0], rtol=0, atol=1e-14)
+    assert np.allclose(B, [(16 - s6) / 36, (16 + s6) / 36, 1 / 9], rtol=0, atol=1e-14)
+    assert C.shape == (4, 4) and B.shape == (3,)
+    # The derivative of the constant 1 is 0 at every node; of τ, 1.
+    assert np.allclose(C.sum(axis=0), 0, atol=1e-12) and np.allclose(C.T @ tau, 1, atol=1e-12)
+
+
+def test_uniform_mesh_geometry_of_a_linear_and_of_a_held_torque():
+    lin = Mesh(t_end=1.0, N=4, d=3, per=1, linear=True)
+    tau = radau_coefficients(3)[0]
+    assert lin.h == 0.25 and lin.M == 5
+    assert np.array_equal(lin.grid(), [0.0, 0.25, 0.5, 0.75, 1.0]) and np.allclose(lin.widths(), 0.25)
+    assert np.allclose(lin.rate_steps(), [0.25] * 4)
+    assert np.allclose(lin.points(), (np.arange(4)[:, None] * 0.25 + 0.25 * tau[None, 1:]).ravel(), atol=1e-15)
+    assert np.array_equal(lin.control_grid(), lin.grid())
+    held = Mesh(t_end=1.0, N=4, d=3, per=2)
+    assert held.M == 2 and np.allclose(held.rate_steps(), [0.5])
+    assert np.allclose(held.control_grid(), [0.0, 0.5, 1.0])
+    nodes = Mesh(t_end=1.0, N=2, d=3, per=1, linear=True, nodes=(0.0, 0.2, 1.0))
+    assert np.allclose(nodes.widths(), [0.2, 0.8]) and nodes.h == 0.5
+    assert np.allclose(nodes.rate_steps(), [0.2, 0.8])
+    assert np.allclose(nodes.points()[3:], 0.2 + 0.8 * tau[1:])
+
+
+def test_make_mesh_is_uniform_without_refinement_reference_or_linear_torque(paper):
+    ref, plant = paper.reference, paper.plant
+    uniform = Mesh(t_end=20.0, N=40, d=3, per=1, linear=True)
+    assert make_mesh(BoundOptions(N=40, refine=1), 20.0, ref, plant) == uniform
+    assert make_mesh(BoundOptions(N=40), 20.0) == uniform                           # no reference
+    assert make_mesh(BoundOptions(N=40, degree=4, refine=1), 20, ref, plant).d == 4
+    held = make_mesh(BoundOptions(N=40, hold=1.0), 20.0, ref, plant)
+    assert held == Mesh(t_end=20.0, N=40, d=3, per=2, linear=False)
+    refined = make_mesh(BoundOptions(N=40), 20.0, ref, plant)
+    want = low_speed_nodes(ref, 20.0, 40, 4.0, 3 * plant.friction.vs)
+    assert refined.nodes is not None and np.array_equal(refined.grid(), want)
+    assert isinstance(refined.t_end, float)
+
+
+def test_low_speed_nodes_equidistribute_the_density():
+    """x_r = t² on [0, 1]: |ẋ_r| = 2t < 1 for t < 0.5. Density 3 there, 1 after: of 8 intervals,
+    3/(3 + 1) = 6 lie in [0, 0.5] (each 1/12 s long) and 2 in [0.5, 1] (0.25 s). The density
+    jumps between two samples of the 401-point grid, smoothing the switch over 1/400 s."""
+    g = low_speed_nodes(Expression("t**2"), 1.0, 8, 3.0, 1.0)
+    assert g[0] == 0.0 and g[-1] == 1.0 and g.size == 9
+    want = np.r_[np.arange(7) / 12, 0.75, 1.0]
+    assert np.allclose(g, want, atol=3e-3)
+    # The density is that factor, not a uniform grid, nor reversed (faster intervals fine).
+    assert np.allclose(low_speed_nodes(Expression("t**2"), 1.0, 8, 1.0, 1.0), np.linspace(0, 1, 9), atol=1e-12)
+    slow_only = low_speed_nodes(Expression("t**2"), 1.0, 8, 3.0, 10.0)       # slow everywhere: uniform again
+    assert np.allclose(slow_only, np.linspace(0, 1, 9), atol=1e-12)
+
+
+def test_mesh_sequence_halves_up_to_N_and_keeps_one_held_mesh(paper):
+    ref, plant = paper.reference, paper.plant
+    seq = mesh_sequence(BoundOptions(N=40, sequence=2, refine=1), 2.0, ref, plant)
+    assert [m.N for m in seq] == [10, 20, 40]
+    assert np.allclose(seq[-1].grid(), np.linspace(0, 2, 41))
+    assert [m.N for m in mesh_sequence(BoundOptions(N=40, sequence=0), 2.0, ref, plant)] == [40]
+    held = mesh_sequence(BoundOptions(N=40, sequence=1, hold=0.5), 2.0, ref, plant)
+    assert held == [Mesh(t_end=2.0, N=40, d=3, per=10, linear=False)]
+    refined = mesh_sequence(BoundOptions(N=40, sequence=1), 20.0, ref, plant)
+    assert [m.N for m in refined] == [20, 40] and np.array_equal(refined[1].grid()[::2], refined[0].grid())
+
+
+def test_bisect_halves_every_interval_keeping_uniform_meshes_uniform():
+    m = Mesh(t_end=1.0, N=2, d=3, per=1, linear=True, nodes=(0.0, 0.2, 1.0))
+    b = bisect(m)
+    assert b.N == 4 and b.per == 1 and b.nodes == (0.0, 0.1, 0.2, 0.6, 1.0)
+    u = bisect(Mesh(t_end=1.0, N=2, d=3, per=1, linear=True))
+    assert u.nodes is None and u.N == 4
+    h = bisect(Mesh(t_end=1.0, N=4, d=3, per=2))
+    assert (h.N, h.per, h.M, h.nodes) == (8, 4, 2, None)
+
+
+def test_state_scale_takes_each_floor_where_the_reference_is_smaller():
+    plant = Plant()
+    fr = plant.friction
+    big = {"xr": np.array([0.0, -0.5, 0.2]), "vr": np.array([0.1, -2.0]), "ar": np.array([300.0, -400.0])}
+    assert np.allclose(state_scale(plant, big, 1.0), [0.5, 2.0, fr.z_max, plant.m * 400.0], rtol=1e-15)
+    small = {"xr": np.array([1e-5]), "vr": np.array([1e-6]), "ar": np.array([1.0])}
+    # Positions floored at 1e-3 rad, speeds at x_s/t_end, torque at Fs.
+    assert np.allclose(state_scale(plant, small, 0.5), [1e-3, 2e-3, fr.z_max, fr.Fs], rtol=1e-15)
+    massless = Plant(m=1e-9, friction=LuGre(Fc=1e-15, Fs=1e-15, sigma0=1.0))
+    assert state_scale(massless, small | {"ar": np.array([1e-6])}, 1.0)[3] == 1e-12
+
+
+def test_sample_reference_is_the_exact_derivatives():
+    t = np.array([0.0, 0.3, 1.1])
+    s = sample_reference(Sine(amplitude=0.2, frequency=0.5), t)
+    w = math.pi
+    assert np.allclose(s["xr"], 0.2 * np.sin(w * t), rtol=0, atol=1e-15)
+    assert np.allclose(s["vr"], 0.2 * w * np.cos(w * t), rtol=0, atol=1e-14)
+    assert np.allclose(s["ar"], -0.2 * w**2 * np.sin(w * t), rtol=0, atol=1e-14)
+
+
+def _tr(plant=None, ref=None, t_end=1.0, **kw):
+    kw.setdefault("N", 4)
+    kw.setdefault("refine", 1)
+    kw.setdefault("sequence", 0)
+    return transcribe(plant or Plant(m=M, friction=FRICTIONLESS), ref or Expression("t"), BoundOptions(**kw), t_end)
+
+
+def test_transcription_sizes_bounds_and_parameters():
+    tr = _tr(u_max=0.5, rate_max=2.0)
+    nxs = 3 * 3 * 4
+    assert tr.nw == nxs + 5 and tr.n_rate == 4 and tr.nlp["g"].numel() == nxs + 4
+    assert tr.nlp["x"].numel() == tr.nw and tr.nlp["p"].numel() == 4 * 3 + 1
+    b = tr.bounds(0.5, 2.0)
+    us = tr.scale[3]
+    assert np.all(np.isinf(b["lbx"][:nxs])) and np.all(b["lbx"][:nxs] < 0) and np.all(b["ubx"][:nxs] > 0)
+    assert np.allclose(b["lbx"][nxs:], -0.5 / us) and np.allclose(b["ubx"][nxs:], 0.5 / us)
+    assert np.all(b["lbg"][:nxs] == 0) and np.all(b["ubg"][:nxs] == 0)
+    assert np.allclose(b["ubg"][nxs:], 2.0 * 0.25 / us) and np.allclose(b["lbg"][nxs:], -2.0 * 0.25 / us)
+    p = tr.params(3e-3)
+    assert p[-1] == 3e-3 and np.allclose(p[:-1], tr.mesh.points())      # x_r = t
+    free = _tr()
+    assert free.n_rate == 0 and free.nlp["g"].numel() == nxs
+    assert free.bounds(0.5, math.inf)["lbg"].size == nxs
+    forced = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=4, refine=1, sequence=0),
+                        1.0, rate_limited=True)
+    assert forced.n_rate == 4
+    off = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"),
+                     BoundOptions(N=4, refine=1, sequence=0, rate_max=1.0), 1.0, rate_limited=False)
+    assert off.n_rate == 0
+    one = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=2, hold=1.0, rate_max=1.0), 1.0)
+    assert one.mesh.M == 1 and one.n_rate == 0                      # a single held value has no rate
+
+
+def test_pack_unpack_nodes_and_torque_ends_round_trip():
+    tr = _tr()
+    rng = np.random.default_rng(0)
+    X, U = rng.normal(size=(3, 12)), rng.normal(size=5)
+    w = tr.pack(X, U)
+    X2, U2 = tr.unpack(w)
+    assert np.allclose(X2, X, rtol=1e-15) and np.allclose(U2, U, rtol=1e-15)
+    assert np.allclose(w[:3], X[:, 0] / tr.scale[:3])          # column-major: the first point's 3 states first
+    E = tr.ends(X)
+    assert E.shape == (3, 5) and np.array_equal(E[:, 0], [0, 0, 0]) and np.array_equal(E[:, 1:], X[:, 2::3])
+    nodes = tr.nodes(X)
+    assert nodes.shape == (3, 4, 4) and np.array_equal(nodes[:, :, 0], E[:, :-1])
+    assert np.array_equal(nodes[:, 1, 1:], X[:, 3:6])
+    a, b = tr.torque_ends(U)
+    assert np.array_equal(a, U[:-1]) and np.array_equal(b, U[1:])
+    assert np.allclose(tr.interval_torque(U), 0.5 * (U[:-1] + U[1:]))
+    held = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=4, hold=0.5), 1.0)
+    a, b = held.torque_ends(np.array([1.0, 2.0]))
+    assert np.array_equal(a, [1, 1, 2, 2]) and np.array_equal(b, a)
+    assert np.array_equal(held.interval_torque(np.array([1.0, 2.0])), [1, 1, 2, 2])
+
+
+def test_objective_is_the_mean_square_error_in_square_millirad():
+    """x = 0 against x_r = t over 1 s: (1/T)∫t² dt = 1/3 rad², i.e. 1e6/3 in mrad² (Radau is exact
+    for this quadratic); x_r = 0.5 + t over 2 s: (1/2)∫(0.5 + t)² = 2.1666... rad²."""
+    for ref, T, want in ((Expression("t"), 1.0, 1 / 3), (Expression("0.5+t"), 2.0, ((2.5**3 - 0.5**3) / 3) / 2)):
+        tr = _tr(ref=ref, t_end=T)
+        f = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
+        assert float(f(np.zeros(tr.nw), tr.params(1e-4))) == pytest.approx(want / 1e-6, rel=1e-12)
+
+
+def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory():
+    """Frictionless plant (F ≈ 1e-8 z), torque ramp u = a + b t: x = (a t²/2 + b t³/6)/m is a cubic,
+    which Radau of degree 3 reproduces exactly; z is the one state off its polynomial, so only
+    the x and v rows are checked (to the 1e-8 N·m of residual friction)."""
+    plant = Plant(m=M, friction=FRICTIONLESS)
+    tr = _tr(plant=plant)
+    a, b = 1e-3, 2e-3
+    t = tr.mesh.points()
+    X = np.vstack([(a * t**2 / 2 + b * t**3 / 6) / M, (a * t + b * t**2 / 2) / M, np.zeros_like(t)])
+    U = a + b * tr.mesh.grid()
+    g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
+    res = np.asarray(g(tr.pack(X, U), tr.params(1e-4))).reshape(3, -1, order="F")
+    assert np.max(np.abs(res[:2])) < 1e-9
+    # A wrong torque (its ramp 10 % steeper) leaves a residual in v of the order h·Δu/(m v_s).
+    bad = np.asarray(g(tr.pack(X, a + 1.1 * b * tr.mesh.grid()), tr.params(1e-4))).reshape(3, -1, order="F")
+    assert np.max(np.abs(bad[1])) > 1e-3
+
+
+def test_transcription_starts_from_x_init():
+    """A nonzero initial state enters the first interval's start and the replay's ends."""
+    tr = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=4, refine=1, sequence=0), 1.0,
+                    x_init=(0.1, 0.2, 0.0))
+    X = np.zeros((3, 12))
+    assert np.array_equal(tr.ends(X)[:, 0], [0.1, 0.2, 0.0])
+    g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
+    res = np.asarray(g(tr.pack(X, np.zeros(5)), tr.params(1e-4))).reshape(3, -1, order="F")
+    # Σ_r C_r1 ξ_r with ξ_0 = x_init/S and the rest 0: C[0, 1]·x_init/S in the first point's row.
+    C = radau_coefficients(3)[1]
+    assert res[0, 0] == pytest.approx(C[0, 1] * 0.1 / tr.scale[0], rel=1e-12)
+    assert np.all(res[0, 3:] == 0)
+
+
+# --- guess.py: the starts' initial points ----------------------------------------------------
+
+def test_block_mean_interpolates_a_linear_torque_and_averages_a_held_one():
+    """u(t) = 1 + 2t + 3t² at the collocation points: a linear torque takes its values at the
+    interior nodes (np.interp; at t = 0, before the first point, the first point's value); a held
+    one its exact mean over each block (Radau is exact for the quadratic)."""
+    lin = _tr(N=4)
+    t = lin.mesh.points()
+    u = 1 + 2 * t + 3 * t**2
+    nodes = guess._block_mean(lin, u)
+    g = lin.mesh.grid()
+    assert nodes.size == 5 and nodes[0] == u[0] and nodes[-1] == pytest.approx(6.0, rel=1e-14)
+    # interior nodes lie between the last point of one interval (the node itself) and the next
+    assert np.allclose(nodes[1:], 1 + 2 * g[1:] + 3 * g[1:] ** 2, rtol=1e-14)
+    held = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=4, hold=0.5), 1.0)
+    th = held.mesh.points()
+    means = guess._block_mean(held, 1 + 2 * th + 3 * th**2)
+
+    def prim(s):
+        return s + s**2 + s**3
+    assert np.allclose(means, [(prim(0.5) - prim(0)) / 0.5, (prim(1) - prim(0.5)) / 0.5], rtol=1e-13)
+
+
+def test_clipped_start_keeps_the_states_and_clips_the_torque_both_ways():
+    tr = _tr(N=4)
+    t = tr.mesh.points()
+    X = np.vstack([t, 2 * t, 0 * t])
+    w = guess.clipped(tr, X, 4 * t - 2, 1.0)              # -2 .. 2 N·m, clipped to ±1
+    X2, U = tr.unpack(w)
+    assert np.allclose(X2, X, rtol=1e-15)
+    assert U.min() == -1.0 and U.max() == 1.0 and np.allclose(U[1:4], np.clip(4 * tr.mesh.grid()[1:4] - 2, -1, 1))
+
+
+def test_inverse_dynamics_torque_is_m_times_acceleration_plus_the_lugre_force():
+    """Along x_r the bristle state solves ż = ẋ_r − σ0|ẋ_r| z/g(ẋ_r) (checked against scipy's
+    LSODA at 1e-12, CVODES at rtol 1e-10) and the torque is m ẍ_r + σ0 z + σ1 ż + σ2 ẋ_r at every point."""
+    from scipy.integrate import solve_ivp
+
+    fr = LuGre(sigma2=0.005)
+    plant, ref = Plant(m=M, friction=fr), Sine(amplitude=0.2, frequency=1.0)
+    tr = transcribe(plant, ref, BoundOptions(N=10, refine=1, sequence=0), 0.5)
+    X, u = guess.inverse_dynamics_torque(tr, plant, ref, TIGHT)
+    t = tr.mesh.points()
+    w = 2 * math.pi
+    vr, ar = 0.2 * w * np.cos(w * t), -0.2 * w**2 * np.sin(w * t)
+
+    def g(v):
+        return fr.Fc + (fr.Fs - fr.Fc) * np.exp(-(v / fr.vs) ** 2)
+
+    def zdot(s, z):
+        v = 0.2 * w * np.cos(w * s)
+        return v - fr.sigma0 * abs(v) / g(v) * z
+    z = solve_ivp(zdot, (0, 0.5), [0.0], t_eval=t, method="LSODA", rtol=1e-12, atol=1e-14).y[0]
+    assert np.allclose(X[0], 0.2 * np.sin(w * t), atol=1e-15) and np.allclose(X[1], vr, rtol=1e-12)
+    # Measured 1.1e-9 z_max at these tolerances (8.6e-7 at the default ones, so ``tol`` is used).
+    assert np.allclose(X[2], z, rtol=0, atol=1e-8 * fr.z_max)
+    F = fr.sigma0 * X[2] + fr.sigma1 * np.array([zdot(s, zz) for s, zz in zip(t, X[2])]) + fr.sigma2 * vr
+    assert np.allclose(u, M * ar + F, rtol=1e-12, atol=1e-14)
+
+
+def test_inverse_dynamics_starts_the_bristles_at_x_init():
+    """At rest (x_r = 0) the bristles relax from z(0) only through σ0|v|: with v = 0 they stay put,
+    and the torque that holds them is σ0 z(0)."""
+    plant, ref = Plant(), Expression("0*t")
+    tr = transcribe(plant, ref, BoundOptions(N=2, refine=1, sequence=0), 0.2, x_init=(0.0, 0.0, 1e-4))
+    X, u = guess.inverse_dynamics_torque(tr, plant, ref)
+    assert np.allclose(X[2], 1e-4, rtol=1e-9) and np.allclose(u, plant.friction.sigma0 * 1e-4, rtol=1e-9)
+
+
+def test_from_trajectory_samples_a_simulated_loop_at_the_points():
+    tr = _tr(N=4)
+    ts = np.linspace(0, 1, 101)
+    res = SimpleNamespace(t=ts, x=ts**2, v=2 * ts, z=1e-5 * ts, u=3 * ts - 1)
+    X, U = tr.unpack(guess.from_trajectory(tr, res, 1.5))
+    t = tr.mesh.points()
+    assert np.allclose(X[0], t**2, atol=3e-5) and np.allclose(X[1], 2 * t, rtol=1e-12)
+    assert np.allclose(X[2], 1e-5 * t, rtol=1e-12)
+    g = tr.mesh.grid()
+    assert np.allclose(U[1:], np.clip(3 * g[1:] - 1, -1.5, 1.5), rtol=1e-12) and U.max() == 1.5
+
+
+def test_refine_carries_a_coarse_solution_onto_the_bisected_mesh():
+    """States linear in time are interpolated exactly (the start from x_init included); a linear
+    torque on the fine nodes is exactly the coarse one; a held one is sampled per fine block."""
+    coarse = _tr(N=2)
+    fine = transcribe(coarse.plant, Expression("t"), BoundOptions(N=4, refine=1, sequence=0), 1.0,
+                      mesh=bisect(coarse.mesh))
+    t = coarse.mesh.points()
+    Xc = np.vstack([0.3 * t, -t, 1e-5 * t])
+    wc = coarse.pack(Xc, np.array([0.0, 1.0, -1.0]))
+    X, U = fine.unpack(guess.refine(fine, coarse, wc))
+    tf = fine.mesh.points()
+    assert np.allclose(X, np.vstack([0.3 * tf, -tf, 1e-5 * tf]), rtol=1e-12, atol=1e-18)
+    assert np.allclose(U, [0.0, 0.5, 1.0, 0.0, -1.0], atol=1e-14)
+    hc = transcribe(coarse.plant, Expression("t"), BoundOptions(N=2, hold=0.5), 1.0)
+    hf = transcribe(coarse.plant, Expression("t"), BoundOptions(N=4, hold=0.25), 1.0)
+    _, Uh = hf.unpack(guess.refine(hf, hc, hc.pack(np.zeros((3, 6)), np.array([2.0, -3.0]))))
+    assert np.allclose(Uh, [2.0, 2.0, -3.0, -3.0])
+    # A linear torque onto a held mesh: each block takes the value of the last coarse node
+    # before its middle (nodes 0, 0.5, 1 s; middles 0.125 ... 0.875 s).
+    _, Ulh = hf.unpack(guess.refine(hf, coarse, wc))
+    assert np.array_equal(Ulh, [0.0, 0.0, 1.0, 1.0])
+
+
+def test_refine_multipliers_interpolate_halve_and_repeat():
+    coarse = _tr(N=2, rate_max=1.0)
+    fine = transcribe(coarse.plant, Expression("t"), BoundOptions(N=4, refine=1, sequence=0, rate_max=1.0), 1.0,
+                      mesh=bisect(coarse.mesh))
+    nc = 3 * 3 * 2
+    lam_x = np.r_[np.full(nc, 7.0), [1.0, 3.0, 5.0]]
+    tc = coarse.mesh.points()
+    lam_g = np.r_[np.vstack([tc, 2 * tc, 3 * tc]).ravel(order="F"), [4.0, -6.0]]
+    lx, lg = guess.refine_multipliers(fine, coarse, lam_x, lam_g)
+    nf = 3 * 3 * 4
+    assert lx.size == fine.nw and np.all(lx[:nf] == 0) and np.allclose(lx[nf:], [1, 2, 3, 4, 5])
+    tf = fine.mesh.points()
+    want = 0.5 * np.vstack([np.interp(tf, tc, k * tc) for k in (1, 2, 3)]).ravel(order="F")
+    assert lg.size == nf + 4 and np.allclose(lg[:nf], want) and np.array_equal(lg[nf:], [4, 4, -6, -6])
+    # Without a rate constraint on the fine mesh, no rate multipliers; on the coarse only, zeros.
+    free = transcribe(coarse.plant, Expression("t"), BoundOptions(N=4, refine=1, sequence=0), 1.0,
+                      mesh=bisect(coarse.mesh))
+    assert guess.refine_multipliers(free, coarse, lam_x, lam_g)[1].size == nf
+    nofree = _tr(N=2)
+    lx2, lg2 = guess.refine_multipliers(fine, nofree, lam_x, lam_g[:nc])
+    assert np.all(lg2[nf:] == 0)
+    # Not a bisection, or a held torque: no multipliers.
+    same = _tr(N=2, rate_max=1.0)
+    assert guess.refine_multipliers(same, coarse, lam_x, lam_g) is None
+    held = transcribe(coarse.plant, Expression("t"), BoundOptions(N=4, hold=0.25), 1.0)
+    assert guess.refine_multipliers(held, coarse, lam_x, lam_g) is None
+
+
+# --- ipopt.py: options, solver cache, the monitor --------------------------------------------
+
+def test_ipopt_options_cold_and_warm():
+    tr = _tr()
+    cold = ipopt._options(tr, tol=1e-4, max_iter=7, progress=False, print_every=3, warm=False)
+    assert cold == {"ipopt": {"tol": 1e-4, "acceptable_tol": 1e-2, "max_iter": 7, "linear_solver": "mumps",
+                              "hessian_approximation": "exact", "print_level": 0, "print_frequency_iter": 3,
+                              "sb": "yes", "mu_strategy": "adaptive"}, "print_time": False, "expand": True}
+    warm = ipopt._options(tr, tol=1e-6, max_iter=7, progress=True, print_every=3, warm=True)["ipopt"]
+    assert warm["print_level"] == 5
+    assert {k: warm[k] for k in ("warm_start_init_point", "warm_start_bound_push", "warm_start_slack_bound_push",
+                                 "warm_start_mult_bound_push", "mu_init")} == \
+        {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
+         "warm_start_mult_bound_push": 1e-9, "mu_init": 1e-7}
+
+
+def test_solvers_are_built_once_per_setting_and_named_by_warmth():
+    tr = _tr()
+    a = ipopt.solver(tr)
+    assert ipopt.solver(tr, tol=1e-8, max_iter=3000, progress=False, print_every=25, warm=False) is a
+    w = ipopt.solver(tr, warm=True)
+    assert w is not a and a[0].name() == "bound" and w[0].name() == "bound_warm"
+    assert ipopt.solver(tr, tol=1e-6) is not a and ipopt.solver(tr, max_iter=5) is not a
+    assert len(tr._solvers) == 4
+    mon = a[1]
+    assert (mon.nx, mon.ng) == (tr.nw, tr.nlp["g"].numel())
+
+
+def test_monitor_declares_ipopts_outputs_with_their_sizes():
+    mon = ipopt._Monitor(5, 3)
+    names = [mon.get_name_in(i) for i in range(mon.get_n_in())]
+    assert names == list(ca.nlpsol_out()) and mon.get_n_out() == 1 and mon.get_name_out(0) == "ret"
+    sizes = {n: mon.get_sparsity_in(i).shape for i, n in enumerate(names)}
+    assert sizes == {"x": (5, 1), "f": (1, 1), "g": (3, 1), "lam_x": (5, 1), "lam_g": (3, 1), "lam_p": (0, 1)}
+    assert mon.rule is None and mon.iteration == 0
+
+
+def test_monitor_at_exactly_after_iterations_and_at_exactly_the_margin():
+    """The rule is judged from iteration ``after`` on (not after it), and a start exactly at
+    (1 + margin)² × best goes on; f below 0 reports an RMS of 0."""
+    mon = ipopt._Monitor(1, 1)
+
+    def step(f):
+        arg = [ca.DM.zeros(mon.get_sparsity_in(i)) for i in range(mon.get_n_in())]
+        arg[ca.nlpsol_out().index("f")] = ca.DM(f)
+        return mon.eval(arg)[0]
+
+    mon.rule = ipopt.StopRule(best=SimpleNamespace(value=4.0), after=2, margin=0.5)
+    assert step(100.0) == 0 and step(9.0) == 0 and step(9.0 + 1e-9) == 1     # (1.5)² × 4 = 9
+    assert mon.rule.stopped_at == (3, pytest.approx(math.sqrt(9e-6)), pytest.approx(2e-3))
+    mon.iteration, mon.rule = 0, ipopt.StopRule(best=SimpleNamespace(value=-1.0), after=1, margin=0.5)
+    assert step(1.0) == 1 and mon.rule.stopped_at[1:] == (pytest.approx(1e-3), 0.0)
+
+
+class _FakeNlp:
+    """An nlpsol stand-in: records its arguments, returns a fixed solution and status."""
+
+    def __init__(self, status, iters=3, f=4e-6):
+        self.status, self.iters, self.f, self.args = status, iters, f, None
+
+    def __call__(self, **args):
+        self.args = args
+        n = args["x0"].size
+        return {"x": ca.DM(args["x0"] + 1.0), "lam_x": ca.DM.ones(n), "lam_g": ca.DM.zeros(args["lbg"].size),
+                "f": ca.DM(self.f)}
+
+    def stats(self):
+        return {"return_status": self.status, "iter_count": self.iters}
+
+
+def test_ipopt_solve_passes_start_parameters_bounds_and_multipliers(monkeypatch):
+    tr = _tr(u_max=0.5, rate_max=2.0)
+    fake, mon = _FakeNlp("Solve_Succeeded", iters=3, f=4e-6), ipopt._Monitor(tr.nw, tr.nlp["g"].numel())
+    seen = {}
+
+    def solver(tr_, **kw):
+        seen.update(kw)
+        return fake, mon
+    monkeypatch.setattr(ipopt, "solver", solver)
+    w0 = np.arange(tr.nw, dtype=float)
+    rule = ipopt.StopRule(best=SimpleNamespace(value=1.0), after=1, margin=0.1, stopped_at=(5, 1e-3, 1e-4))
+    out = ipopt.solve(tr, w0, u_max=0.5, rate_max=2.0, eps_v=3e-3, tol=1e-5, max_iter=9, progress=True, print_every=4,
+                      lam_x0=np.zeros(tr.nw), lam_g0=np.zeros(tr.nlp["g"].numel()), stop=rule)
+    assert seen == {"tol": 1e-5, "max_iter": 9, "progress": True, "print_every": 4, "warm": True}
+    a = fake.args
+    assert np.array_equal(a["x0"], w0) and np.array_equal(a["p"], tr.params(3e-3))
+    for k, v in tr.bounds(0.5, 2.0).items():
+        assert np.array_equal(a[k], v)
+    assert np.array_equal(a["lam_x0"], np.zeros(tr.nw)) and a["lam_g0"].size == tr.nlp["g"].numel()
+    assert mon.rule is None                                        # the rule is removed after the solve
+    assert out["success"] and out["status"] == "Solve_Succeeded" and out["iterations"] == 3
+    assert out["f"] == 4e-6 and np.array_equal(out["w"], w0 + 1) and out["stopped"] == (5, 1e-3, 1e-4)
+    assert out["wall_s"] >= 0 and out["build_wall_s"] >= 0 and np.all(out["lam_x"] == 1)
+    ipopt.solve(tr, w0, u_max=0.5, rate_max=2.0, eps_v=3e-3)
+    assert seen["warm"] is False and "lam_x0" not in fake.args
+
+
+def test_ipopt_failure_is_returned_when_asked_and_its_advice_defaults(monkeypatch):
+    tr = _tr()
+    monkeypatch.setattr(ipopt, "solver", lambda tr_, **kw: (_FakeNlp("Some_New_Status", iters=11), ipopt._Monitor(1, 1)))
+    out = ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=1e-4, raise_on_failure=False)
+    assert out["success"] is False and out["status"] == "Some_New_Status" and out["stopped"] is None
+    with pytest.raises(SolveError) as got:
+        ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=2e-4, label="here")
+    assert _msg(got) == ("here: Ipopt returned 'Some_New_Status' after 11 iterations (N = 4, u_max = 0.25 N·m, "
+                         "eps_v = 0.0002 rad/s); check the limits (u_max, rate_max), eps_v and N")
+    assert got.value.status == "Some_New_Status" and got.value.iterations == 11
+    monkeypatch.setattr(ipopt, "solver", lambda tr_, **kw: (_FakeNlp("Solved_To_Acceptable_Level"), ipopt._Monitor(1, 1)))
+    assert ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=1e-4)["success"] is True
+
+
+def test_ipopt_solves_a_small_bound_and_counts_its_iterations():
+    """The real solver on a 4-interval frictionless problem (x_r = t from rest, u_max loose)."""
+    tr = _tr(u_max=1.0)
+    sol = ipopt.solve(tr, np.zeros(tr.nw), u_max=1.0, rate_max=math.inf, eps_v=1e-4)
+    assert sol["success"] and sol["status"] == "Solve_Succeeded" and sol["iterations"] >= 1
+    assert sol["w"].size == tr.nw and sol["lam_g"].size == tr.nlp["g"].numel() and sol["stopped"] is None
+    _, U = tr.unpack(sol["w"])
+    assert np.max(np.abs(U)) <= 1.0 * (1 + 1e-8)
+
+
+# --- starts.py: the starts and their plumbing -------------------------------------------------
+
+def test_rms_of_is_the_root_of_the_objective_in_rad():
+    assert starts.rms_of({"f": 4.0}) == pytest.approx(2e-3, rel=1e-15)
+    assert starts.rms_of({"f": -1e-9}) == 0.0 and isinstance(starts.rms_of({"f": 1}), float)
+    assert starts._Best().value == math.inf
+    assert starts.STARTS == ("inverse_dynamics", "loop", "homotopy")
+    assert starts.LAUNCH_ORDER == ("homotopy", "inverse_dynamics", "loop") and starts.START_METHOD == "spawn"
+
+
+def test_solve_limits_solves_at_the_options_limits_and_settings(monkeypatch):
+    seen = []
+    monkeypatch.setattr(starts.ipopt, "solve", lambda tr, w0, **kw: seen.append((tr, w0, kw)) or "sol")
+    opts = BoundOptions(N=4, u_max=0.3, rate_max=2.0, tol=1e-6, max_iter=11, progress=True, print_every=2)
+    assert starts.solve_limits("tr", "w0", opts, 5e-3, "lbl", lam_x0=1) == "sol"
+    assert seen == [("tr", "w0", {"u_max": 0.3, "rate_max": 2.0, "eps_v": 5e-3, "tol": 1e-6, "max_iter": 11,
+                                  "progress": True, "print_every": 2, "label": "lbl", "raise_on_failure": False,
+                                  "lam_x0": 1})]
+
+
+def _scripted(monkeypatch, module, statuses):
+    """Replace ``module.solve_limits`` by a script: the k-th call returns statuses[k] with
+    iterations k + 1, wall 0.5 and build 0.25 s; returns the list of calls (eps, label, kw)."""
+    calls = []
+
+    def fake(tr, w0, opts, eps, label, **kw):
+        k = len(calls)
+        calls.append({"w0": w0, "opts": opts, "eps": eps, "label": label, **kw})
+        st = statuses[min(k, len(statuses) - 1)]
+        return {"w": np.full(3, float(k)), "lam_x": np.full(3, 10.0 + k), "lam_g": np.full(2, 20.0 + k), "f": 1.0 + k,
+                "status": st, "success": st in ipopt.SUCCESS, "iterations": k + 1, "wall_s": 0.5,
+                "build_wall_s": 0.25, "stopped": None}
+    monkeypatch.setattr(module, "solve_limits", fake)
+    return calls
+
+
+def test_homotopy_goes_through_every_blunter_smoothing_warm(monkeypatch):
+    calls = _scripted(monkeypatch, starts, ["Solve_Succeeded"])
+    opts = BoundOptions(N=4, eps_v=1e-4)
+    out = starts._homotopy("tr", "w0", opts, "hom", stop="rule")
+    assert [c["eps"] for c in calls] == [1e-2, 1e-3, 1e-4]
+    assert [c["label"] for c in calls] == ["hom, eps_v = 0.01)", "hom, eps_v = 0.001)", "hom, eps_v = 0.0001)"]
+    assert [c["stop"] for c in calls] == [None, None, "rule"]
+    assert calls[0]["w0"] == "w0" and "lam_x0" not in calls[0]
+    assert np.array_equal(calls[1]["w0"], np.zeros(3)) and np.array_equal(calls[2]["lam_x0"], np.full(3, 11.0))
+    assert np.array_equal(calls[2]["lam_g0"], np.full(2, 21.0))
+    assert (out["iterations"], out["wall_s"], out["build_wall_s"], out["f"]) == (6, 1.5, 0.75, 3.0)
+    # ε_v between the two blunt ones: only 1e-2 is blunter; at 1e-3 exactly, 1e-3 is not repeated.
+    calls.clear()
+    starts._homotopy("tr", "w0", BoundOptions(N=4, eps_v=5e-3), "hom")
+    assert [c["eps"] for c in calls] == [1e-2, 5e-3]
+    calls.clear()
+    starts._homotopy("tr", "w0", BoundOptions(N=4, eps_v=1e-3), "hom")
+    assert [c["eps"] for c in calls] == [1e-2, 1e-3]
+    calls.clear()
+    starts._homotopy("tr", "w0", BoundOptions(N=4, eps_v=0.1), "hom")
+    assert [c["eps"] for c in calls] == [0.1]
+
+
+def test_homotopy_stops_at_its_first_failure(monkeypatch):
+    calls = _scripted(monkeypatch, starts, ["Solve_Succeeded", "Restoration_Failed", "Solve_Succeeded"])
+    out = starts._homotopy("tr", "w0", BoundOptions(N=4), "hom")
+    assert len(calls) == 2 and out["status"] == "Restoration_Failed" and not out["success"]
+    assert out["iterations"] == 3 and out["wall_s"] == 1.0
+
+
+def test_solve_start_of_each_kind_with_its_rule(paper, monkeypatch):
+    calls = _scripted(monkeypatch, starts, ["Solve_Succeeded"])
+    opts = BoundOptions(N=4, u_max=0.5, stop_after=7, stop_margin=0.3)
+    tr = transcribe(paper.plant, paper.reference, opts, 0.2)
+    task = {"name": "inverse_dynamics", "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": 0.2,
+            "mesh": tr.mesh, "tol": paper.tolerances, "loop_case": None, "loop_result": None}
+    best = SimpleNamespace(value=2.0)
+    out = starts.solve_start(task, best)
+    rule = calls[0]["stop"]
+    assert isinstance(rule, ipopt.StopRule) and (rule.best, rule.after, rule.margin) == (best, 7, 0.3)
+    assert calls[0]["label"] == "bound (inverse-dynamics start)" and calls[0]["eps"] == opts.eps_v
+    X, u = guess.inverse_dynamics_torque(tr, paper.plant, paper.reference, paper.tolerances)
+    assert np.array_equal(calls[0]["w0"], guess.clipped(tr, X, u, 0.5))
+    rec = out["record"]
+    assert out["name"] == "inverse_dynamics" and rec["N"] == 4 and rec["iterations"] == 1
+    assert rec["rms_rad"] == pytest.approx(1e-3) and rec["task_wall_s"] > 0 and rec["stopped"] is None
+    calls.clear()
+    starts.solve_start(task, None)
+    assert calls[0]["stop"] is None                                  # no best: nothing to stop against
+    calls.clear()
+    starts.solve_start(task | {"opts": BoundOptions(N=4, u_max=0.5, stop_after=0)}, best)
+    assert calls[0]["stop"] is None                                  # stop_after = 0: never stop
+    calls.clear()
+    ts = np.linspace(0, 0.2, 21)
+    res = SimpleNamespace(case="pd_true", t=ts, x=ts, v=ts, z=ts * 0, u=ts * 10)
+    out = starts.solve_start(task | {"name": "loop", "loop_result": res}, best)
+    assert out["name"] == out["record"]["name"] == "loop:pd_true" and calls[0]["label"] == "bound (pd_true start)"
+    assert np.array_equal(calls[0]["w0"], guess.from_trajectory(tr, res, 0.5)) and calls[0]["stop"].after == 7
+    calls.clear()
+    out = starts.solve_start(task | {"name": "homotopy"}, best)
+    assert [c["label"] for c in calls] == [f"bound (homotopy start, eps_v = {e:g})" for e in (1e-2, 1e-3, 1e-4)]
+    assert out["record"]["iterations"] == 1 + 2 + 3
+    with pytest.raises(ValueError) as got:
+        starts.solve_start(task | {"name": "nope"})
+    assert _msg(got) == "bound: unknown start 'nope'; allowed: ('inverse_dynamics', 'loop', 'homotopy')"
+
+
+def test_loop_start_simulates_on_a_grid_finer_than_its_shortest_interval(paper, monkeypatch):
+    """The loop is simulated over the mesh's horizon at dt = min(1 ms, shortest interval / 4),
+    under the bound's own actuator."""
+    _scripted(monkeypatch, starts, ["Solve_Succeeded"])
+    seen = []
+    ts = np.linspace(0, 0.02, 5)
+
+    def simulate(plant, ref, case, **kw):
+        seen.append(kw)
+        return SimpleNamespace(case=case.name, t=ts, x=ts, v=ts, z=ts, u=ts)
+    monkeypatch.setattr(starts, "simulate", simulate)
+    opts = BoundOptions(N=8, u_max=0.5, rate_max=4.0)
+    tr = transcribe(paper.plant, paper.reference, opts, 0.02)
+    task = {"name": "loop", "plant": paper.plant, "ref": paper.reference, "opts": opts, "t_end": 0.02, "mesh": tr.mesh,
+            "tol": paper.tolerances, "loop_case": paper.case("pd_true"), "loop_result": None}
+    starts.solve_start(task)
+    hz, act = seen[0]["horizon"], seen[0]["actuator"]
+    assert hz.t_end == 0.02 and hz.dt_out == pytest.approx(np.min(tr.mesh.widths()) / 4, rel=1e-12)
+    assert (act.u_max, act.rate_max) == (0.5, 4.0) and seen[0]["tol"] is paper.tolerances
+    long = transcribe(paper.plant, paper.reference, BoundOptions(N=4, u_max=0.5, refine=1), 0.2)
+    starts.solve_start(task | {"mesh": long.mesh, "t_end": 0.2})
+    assert seen[1]["horizon"].dt_out == 1e-3
+
+
+def test_a_start_record_says_when_and_why_it_was_stopped():
+    sol = {"status": "User_Requested_Stop", "success": False, "f": 9.0, "iterations": 4, "wall_s": 1.5,
+           "build_wall_s": 0.5, "stopped": (4, 3e-3, 1e-3)}
+    assert starts._record("loop", sol, 20) == {"name": "loop", "N": 20, "status": "User_Requested_Stop",
+                                                "success": False, "rms_rad": pytest.approx(3e-3), "iterations": 4,
+                                                "wall_s": 1.5, "build_wall_s": 0.5,
+                                                "stopped": {"iteration": 4, "rms_rad": 3e-3, "best_rms_rad": 1e-3}}
+
+
+def test_default_workers_is_one_per_start_at_most_one_per_core(monkeypatch):
+    monkeypatch.setattr(starts.os, "cpu_count", lambda: 2)
+    assert [starts.default_workers(n) for n in (0, 1, 2, 3)] == [1, 1, 2, 2]
+    monkeypatch.setattr(starts.os, "cpu_count", lambda: None)
+    assert starts.default_workers(3) == 1
+
+
+def test_run_starts_launches_in_order_shares_the_best_and_records_in_the_callers_order(monkeypatch):
+    launched = []
+    f = {"homotopy": 5.0, "inverse_dynamics": 3.0, "loop": 4.0}
+
+    def solve_start(task, best):
+        launched.append((task["name"], best.value, task["t_end"], task["mesh"]))
+        ok = task["name"] != "loop"
+        sol = {"f": f[task["name"]], "success": ok}
+        return {"name": task["name"] + "!", "sol": sol, "record": {"name": task["name"]}}
+    monkeypatch.setattr(starts, "solve_start", solve_start)
+    tr = SimpleNamespace(mesh=SimpleNamespace(t_end=0.2))
+    opts = BoundOptions(N=4)
+    records, sols = starts.run_starts(tr, "plant", "ref", opts, starts=("loop", "inverse_dynamics", "homotopy"),
+                                      workers=1)
+    assert [n for n, *_ in launched] == ["homotopy", "inverse_dynamics", "loop"]
+    assert [b for _, b, *_ in launched] == [math.inf, 5.0, 3.0]     # a failed start does not count as best
+    assert launched[0][2] == 0.2 and launched[0][3] is tr.mesh
+    assert [r["name"] for r in records] == ["loop", "inverse_dynamics", "homotopy"]
+    assert [n for n, _ in sols] == ["loop!", "inverse_dynamics!", "homotopy!"]
+    launched.clear()
+    starts.run_starts(tr, "plant", "ref", opts, starts=("homotopy",), workers=3, t_end=0.5)
+    assert launched[0][2] == 0.5                                     # one task runs in this process
+    with pytest.raises(ValueError) as got:
+        starts.run_starts(tr, "plant", "ref", opts, starts=("homotopy", "other"))
+    assert _msg(got) == "bound: unknown start 'other'; allowed: ('inverse_dynamics', 'loop', 'homotopy')"
+
+
+def test_run_starts_leaves_out_the_solutions_of_skipped_starts(monkeypatch):
+    monkeypatch.setattr(starts, "solve_start", lambda task, best: {"name": task["name"], "sol": None,
+                                                                   "record": {"name": task["name"]}})
+    records, sols = starts.run_starts(SimpleNamespace(mesh=SimpleNamespace(t_end=1.0)), "p", "r", BoundOptions(N=4),
+                                      starts=("loop",))
+    assert records == [{"name": "loop"}] and sols == []
+    best = starts._Best()
+    starts._update(best, {"sol": None})
+    starts._update(best, {"sol": {"success": True, "f": 2.0}})
+    starts._update(best, {"sol": {"success": True, "f": 3.0}})
+    assert best.value == 2.0
