@@ -775,3 +775,407 @@ def test_run_starts_leaves_out_the_solutions_of_skipped_starts(monkeypatch):
     starts._update(best, {"sol": {"success": True, "f": 2.0}})
     starts._update(best, {"sol": {"success": True, "f": 3.0}})
     assert best.value == 2.0
+
+
+# --- result.py: the result's derived numbers ---------------------------------------------------
+
+def _result(**kw):
+    t = np.array([0.0, 0.1, 0.3, 0.6])
+    base = dict(status="Solve_Succeeded", success=True, rms_bound_rad=1e-3, iterations=5, solve_wall_s=0.5,
+                best_start="homotopy", u_max=0.4, rate_max=5.0, hold=None, N=3, degree=3, eps_v=1e-4, t_end=0.6,
+                t=t, x=t, v=t, z=t, u=np.zeros(3), xr=t, u_ends=np.array([[0.0, 0.2, -0.1], [0.2, -0.1, 0.3]]))
+    return BoundResult(**(base | kw))
+
+
+def test_result_peaks_widths_and_spread():
+    r = _result()
+    assert np.allclose(r.widths, [0.1, 0.2, 0.3])
+    assert r.peak_torque == 0.3
+    assert r.peak_rate == pytest.approx(2.0)                  # |0.2 − 0| / 0.1 s; 0.3/0.2 = 1.5; 0.4/0.3
+    held = _result(hold=0.2, u_ends=np.array([[0.1, -0.3, 0.2], [0.1, -0.3, 0.2]]))
+    assert held.peak_rate == pytest.approx(0.5 / 0.2)        # the largest jump, 0.5, over the hold period
+    assert _result(hold=0.2, u_ends=np.array([[0.1], [0.1]])).peak_rate == 0.0
+    r.starts = [{"success": True, "rms_rad": 2e-3}, {"success": False, "rms_rad": 9.0}, {"success": True, "rms_rad": 5e-4}]
+    assert r.spread_rad == pytest.approx(1.5e-3)
+    r.starts = [{"success": True, "rms_rad": 2e-3}]
+    assert r.spread_rad == 0.0
+    r.starts = [{"success": False, "rms_rad": 1.0}]
+    assert math.isnan(r.spread_rad)
+    assert BoundResult.certified is False
+
+
+def test_result_binding_limits_at_their_tenth_of_a_percent():
+    ends = np.array([[0.0, 0.3996], [0.3996, 0.0]])            # peak 0.3996 = 0.999·0.4; rate 0.3996/0.1 s
+    t = np.array([0.0, 0.1, 0.2])
+    r = _result(t=t, u_ends=ends, u_max=0.4, rate_max=3.996)
+    assert r.binding == ["u_max", "rate_max"]
+    below = _result(t=t, u_ends=ends * 0.9989, u_max=0.4, rate_max=3.996)
+    assert below.binding == []
+    assert _result(t=t, u_ends=ends, u_max=math.inf, rate_max=math.inf).binding == []
+    assert _result(t=t, u_ends=ends, u_max=0.4, rate_max=100.0).binding == ["u_max"]
+
+
+def test_result_summary_is_json_ready_and_counts_every_stage():
+    import json
+
+    r = _result(u_max=math.inf, rate_max=math.inf)
+    r.stages = [{"iterations": 4}, {"iterations": 0}, {"iterations": 7}]
+    r.replay_stabilised = {"rms_rad": 1.1e-3, "ratio": 1.1, "peak_torque_Nm": 0.2, "peak_rate_Nm_per_s": 3.0,
+                           "within_limits": True, "within_10pct": True, "agrees_within_tolerance": True,
+                           "rms_correction_Nm": 0.01}
+    r.replay_open = {"rms_rad": 2e-3, "ratio": 2.0}
+    r.starts = [{"success": False, "rms_rad": None}]
+    s = r.summary()
+    json.dumps(s)
+    assert r.total_iterations == 11 == s["total_iterations"] and isinstance(r.total_iterations, int)
+    assert s["u_max_Nm"] is None and s["rate_max_Nm_per_s"] is None and s["starts_spread_rad"] is None
+    assert s["backoff_check"] is None and s["inverse_dynamics"] is None and s["mesh_check"] is None
+    assert (s["rms_replay_rad"], s["replay_ratio"], s["rms_replay_open_loop_rad"], s["replay_open_loop_ratio"]) == \
+        (1.1e-3, 1.1, 2e-3, 2.0)
+    assert s["interval_s"] == [pytest.approx(0.1), pytest.approx(0.3)]
+    assert s["max_abs_torque_Nm"] == 0.3 and s["max_abs_rate_Nm_per_s"] == pytest.approx(2.0)
+    assert s["rms_best_found_rad"] == s["rms_bound_rad"] == 1e-3 and s["certified"] is False
+    assert (s["N"], s["degree"], s["eps_v_rad_per_s"], s["t_end_s"], s["hold_s"]) == (3, 3, 1e-4, 0.6, None)
+    assert _result(u_max=0.4).summary()["u_max_Nm"] == 0.4
+
+
+# --- verify.py: the replays' records, back-off, mesh check and the achievable value ----------
+
+def test_stabilised_gains_are_critically_damped_at_400_rad_per_s():
+    assert verify.stabilised_gains(Plant(m=0.0025)) == (pytest.approx(400.0), pytest.approx(2.0))
+    assert verify.REPLAY_OMEGA == 400.0 and verify.REPLAY_MARGIN == 0.1
+
+
+def _rp(rms, **kw):
+    return {"rms_rad": rms, "rms_correction_Nm": 0.02, "peak_torque_Nm": 0.3, "peak_rate_Nm_per_s": 4.0,
+            "within_limits": True, "wall_s": 0.1} | kw
+
+
+def test_replay_record_ratio_and_its_two_agreements():
+    rec = verify._replay_record(_rp(1.05e-3), 1e-3, 0.0, (1.0, 2.0))
+    assert rec == {"rms_rad": 1.05e-3, "ratio": pytest.approx(1.05), "within_10pct": True, "floor_rad": 0.0,
+                   "agrees_within_tolerance": True, "rms_correction_Nm": 0.02, "kp": 1.0, "kd": 2.0,
+                   "peak_torque_Nm": 0.3, "peak_rate_Nm_per_s": 4.0, "within_limits": True, "wall_s": 0.1}
+    far = verify._replay_record(_rp(1.5e-3), 1e-3, 0.0, (0, 0))
+    assert not far["within_10pct"] and not far["agrees_within_tolerance"]
+    low = verify._replay_record(_rp(0.85e-3), 1e-3, 0.0, (0, 0))
+    assert not low["within_10pct"] and low["ratio"] == pytest.approx(0.85)
+    # Within the floor: 1.5e-3 against 1e-3 agrees when the floor is at least 0.4e-3.
+    assert verify._replay_record(_rp(1.5e-3), 1e-3, 4.01e-4, (0, 0))["agrees_within_tolerance"]
+    assert not verify._replay_record(_rp(1.5e-3), 1e-3, 3.99e-4, (0, 0))["agrees_within_tolerance"]
+
+
+def test_achievable_is_the_smaller_replay_inside_the_limits():
+    stab = {"rms_rad": 2e-3, "within_limits": True}
+    bo = {"rms_replay_rad": 1e-3, "within_limits": True}
+    assert verify.achievable(stab, None) == (2e-3, "stabilised", "the stabilised replay: a trajectory of the exact "
+                                                                 "plant inside every limit (to 0.1 %)")
+    assert verify.achievable(stab, bo)[:2] == (1e-3, "backoff")
+    assert verify.achievable(stab | {"rms_rad": 5e-4}, bo)[:2] == (5e-4, "stabilised")
+    out = {"rms_rad": 2e-3, "within_limits": False, "peak_torque_Nm": 0.41234, "peak_rate_Nm_per_s": 5.5}
+    assert verify.achievable(out, bo)[:2] == (1e-3, "backoff")
+    assert verify.achievable(out, None) == (None, None, "the stabilised replay left the limits (peak 0.4123 N·m, "
+                                                        "5.5 N·m/s)")
+    failed = {"status": "Restoration_Failed"}
+    assert verify.achievable(out, failed)[2] == ("the stabilised replay left the limits (peak 0.4123 N·m, 5.5 N·m/s); "
+                                                 "the back-off re-solve ended 'Restoration_Failed'")
+    bo_out = {"rms_replay_rad": 1e-3, "within_limits": False, "peak_torque_Nm": 0.5, "peak_rate_Nm_per_s": 1.0}
+    assert verify.achievable(out, bo_out)[2].endswith("; the backoff replay left the limits (peak 0.5 N·m, 1 N·m/s)")
+    assert verify.achievable({}, None) == (None, None, "no replay was run")
+    assert verify.achievable({}, {}) == (None, None, "no replay was run")
+
+
+def test_backoff_scales_only_the_binding_limits_and_retries_cold(monkeypatch):
+    calls = _scripted(monkeypatch, verify, ["Restoration_Failed", "Infeasible_Problem_Detected"])
+    best = {"w": np.zeros(3), "lam_x": np.ones(3), "lam_g": np.ones(2)}
+    opts = BoundOptions(N=4, u_max=0.4, rate_max=5.0, eps_v=2e-4)
+    out = verify.backoff_replay("tr", best, ["u_max"], "plant", "ref", opts, "tol")
+    assert [c["label"] for c in calls] == ["bound (replay back-off)", "bound (replay back-off, cold)"]
+    assert calls[0]["opts"].u_max == pytest.approx(0.36) and calls[0]["opts"].rate_max == 5.0
+    assert calls[0]["eps"] == 2e-4 and calls[0]["lam_x0"] is best["lam_x"] and calls[0]["lam_g0"] is best["lam_g"]
+    assert "lam_x0" not in calls[1]
+    assert out == {"margin": 0.1, "limits_backed_off": ["u_max"], "u_max_Nm": pytest.approx(0.36),
+                   "rate_max_Nm_per_s": 5.0, "status": "Infeasible_Problem_Detected", "iterations": 3, "wall_s": 1.5}
+    calls.clear()
+    out = verify.backoff_replay("tr", best, ["rate_max"], "plant", "ref",
+                                BoundOptions(N=4, u_max=0.4, rate_max=math.inf), "tol")
+    assert calls[0]["opts"].u_max == 0.4 and out["rate_max_Nm_per_s"] is None
+    calls.clear()
+    verify.backoff_replay("tr", best, ["rate_max", "u_max"], "plant", "ref", opts, "tol")
+    assert (calls[0]["opts"].u_max, calls[0]["opts"].rate_max) == (pytest.approx(0.36), pytest.approx(4.5))
+
+
+# --- solve.py: verification, exact tracking, notes, warm re-solve -----------------------------
+
+def test_verification_names_what_failed():
+    ok = {"within_limits": True, "within_10pct": True}
+    r = SimpleNamespace(replay_stabilised=ok, mesh=None)
+    assert solve_mod.verification(r) == (True, "stabilised replay inside every limit and within 10 % (or the "
+                                               "replay's resolution); mesh check not run (--mesh-check)")
+    r.mesh = {"within_5pct": True}
+    assert solve_mod.verification(r)[1].endswith("; mesh check within 5 %")
+    r.mesh = {"within_5pct": False, "agrees_within_tolerance": True}
+    assert solve_mod.verification(r)[0] is True
+    r.replay_stabilised = {"within_limits": True, "within_10pct": False, "agrees_within_tolerance": True}
+    assert solve_mod.verification(r)[0] is True
+    r.replay_stabilised = {"within_limits": True, "within_10pct": False, "ratio": 1.23456}
+    r.mesh = {"within_5pct": False, "N2": 80, "rel_change": 0.0712}
+    assert solve_mod.verification(r) == (False, "its stabilised replay differs (ratio 1.23); the mesh check N = 80 "
+                                                "changes it by 7.12 %")
+    r.replay_stabilised, r.mesh = {"within_limits": False}, {"N2": 80, "status": "Restoration_Failed"}
+    assert solve_mod.verification(r) == (False, "its stabilised replay left the limits; the mesh check N = 80 ended "
+                                                "'Restoration_Failed'")
+    r.replay_stabilised, r.mesh = {}, {}
+    assert solve_mod.verification(r) == (False, "its stabilised replay left the limits")
+
+
+def test_exact_tracking_check_compares_peak_and_rate_with_the_limits():
+    """Binary-exact numbers, so a limit equal to the peak (or the rate) is met exactly."""
+    tr = SimpleNamespace(mesh=SimpleNamespace(points=lambda: np.array([0.0, 0.25, 0.75])))
+    u = np.array([0.125, -0.625, 0.375])                  # peak 0.625; rates 3 and 2 N·m/s
+    got = solve_mod.exact_tracking_check(tr, u, BoundOptions(u_max=0.625, rate_max=3.0))
+    assert got == {"peak_torque_Nm": 0.625, "peak_rate_Nm_per_s": 3.0, "exact_tracking_feasible": True}
+    assert not solve_mod.exact_tracking_check(tr, u, BoundOptions(u_max=0.6249))["exact_tracking_feasible"]
+    assert not solve_mod.exact_tracking_check(tr, u, BoundOptions(rate_max=2.999))["exact_tracking_feasible"]
+    held = BoundOptions(N=4, hold=0.1)
+    assert not solve_mod.exact_tracking_check(tr, u, held)["exact_tracking_feasible"]
+    one = SimpleNamespace(mesh=SimpleNamespace(points=lambda: np.array([0.1])))
+    assert solve_mod.exact_tracking_check(one, np.array([-0.5]), BoundOptions()) == \
+        {"peak_torque_Nm": 0.5, "peak_rate_Nm_per_s": 0.0, "exact_tracking_feasible": True}
+
+
+def _stub(**kw):
+    ok = {"within_10pct": True, "agrees_within_tolerance": True}
+    base = dict(inverse_dynamics={}, binding=["u_max"], replay_stabilised=dict(ok), replay_open=dict(ok), mesh={},
+                replay_backoff=None, rms_achievable_rad=1e-3, achievable_reason="", verified=True, u_max=0.3,
+                rate_max=float("inf"), rms_bound_rad=1e-3, achievable_from="stabilised", verification="",
+                t=np.linspace(0, 1, 11))
+    r = SimpleNamespace(**(base | kw))
+    r.widths = np.diff(r.t)
+    return r
+
+
+PAPER_FRICTION = Plant(m=0.0025, friction=LuGre(sigma2=0.005))
+
+
+def test_notes_say_when_exact_tracking_is_feasible_with_the_mesh_widths():
+    idyn = {"exact_tracking_feasible": True, "peak_torque_Nm": 0.31234}
+    notes = solve_mod.notes_for(_stub(inverse_dynamics=idyn, rms_bound_rad=2.5e-9), PAPER_FRICTION)
+    assert notes[1] == ("the reference's inverse-dynamics torque (peak 0.3123 N·m) satisfies the limits: with full "
+                        "knowledge exact tracking is feasible, the bound in continuous time is 0, and 2.5e-09 rad is the "
+                        "residue of a piecewise-linear torque on 0.1 s intervals (it falls as h^4)")
+    graded = solve_mod.notes_for(_stub(inverse_dynamics=idyn, t=np.array([0.0, 0.05, 0.2, 1.0])), PAPER_FRICTION)
+    assert "on 0.05-0.8 s intervals" in graded[1]
+    assert solve_mod._widths(_stub(t=np.array([0.0, 0.3, 0.6 + 1e-12]))) == "0.3 s"
+
+
+def test_notes_for_limits_at_or_below_coulomb_and_an_unverified_optimum():
+    fr = PAPER_FRICTION.friction
+    at_fc = solve_mod.notes_for(_stub(u_max=fr.Fc), PAPER_FRICTION)
+    assert at_fc[1] == ("u_max = 0.22 N·m <= Fc = 0.22 N·m: the axis cannot slide, only deflect the bristles "
+                        "(|x| <~ u_max/sigma0); the bound is close to the reference's own RMS")
+    assert len(solve_mod.notes_for(_stub(u_max=fr.Fc * 1.001), PAPER_FRICTION)) == 1
+    nv = solve_mod.notes_for(_stub(verified=False, u_max=0.3, verification="why", rms_bound_rad=1.2345e-4,
+                                   rms_achievable_rad=2.5e-4, achievable_from="backoff"), PAPER_FRICTION)
+    assert nv[1] == ("u_max = 0.3 N·m < Fs = 0.39 N·m: the optimiser's 0.000123 rad is NOT verified (why) and is not "
+                     "called achievable; the achievable value is rms_achievable_rad = 0.00025 rad (backoff replay)")
+    above = solve_mod.notes_for(_stub(verified=False, u_max=0.39, verification="why", rms_achievable_rad=None,
+                                      achievable_reason="no replay was run"), PAPER_FRICTION)
+    assert above[1:] == ["no achievable value: no replay was run",
+                         "the optimiser's 0.001 rad is NOT verified (why) and is not called achievable"]
+
+
+def test_notes_for_a_stabilised_replay_off_by_more_than_ten_percent():
+    rs = {"within_10pct": False, "agrees_within_tolerance": True, "rms_rad": 1.5e-9, "floor_rad": 2e-9}
+    notes = solve_mod.notes_for(_stub(rms_bound_rad=1e-9, replay_stabilised=rs), PAPER_FRICTION)
+    assert notes[1] == ("the bound (1e-09 rad) and its stabilised replay (1.5e-09 rad) differ by less than the replay's "
+                        "resolution (CVODES rtol x max|x_r| = 2e-09 rad): they agree to that tolerance and their ratio "
+                        "is not meaningful")
+    off = {"within_10pct": False}
+    riding = solve_mod.notes_for(_stub(replay_stabilised=off), PAPER_FRICTION)
+    assert riding[1] == ("stabilised replay of the optimal torque differs from the optimiser's RMS by more than 10% "
+                         "(the optimum rides a limit: the correction has no authority left)")
+    free = solve_mod.notes_for(_stub(replay_stabilised=off, binding=[]), PAPER_FRICTION)
+    assert free[1:] == ["no actuator limit binds: the bound is (near) zero up to discretisation, a valid answer",
+                        "stabilised replay of the optimal torque differs from the optimiser's RMS by more than 10%"]
+    assert len(solve_mod.notes_for(_stub(mesh={"within_5pct": True}), PAPER_FRICTION)) == 1
+    mesh = {"within_5pct": False, "N2": 40, "rel_change": 0.25, "abs_change_rad": 3e-5}
+    assert solve_mod.notes_for(_stub(mesh=mesh), PAPER_FRICTION)[1] == ("mesh check: N = 40 changes the bound by 0.25 "
+                                                                        "relative, 3e-05 rad absolute")
+
+
+def test_warm_resolve_solves_the_same_mesh_from_the_result(monkeypatch):
+    calls = _scripted(monkeypatch, solve_mod, ["Solve_Succeeded"])
+    res = SimpleNamespace(transcription="tr", w="w", lam_x="lx", lam_g="lg")
+    opts = BoundOptions(N=4, u_max=0.35, eps_v=3e-4)
+    out = solve_mod.warm_resolve(res, opts)
+    assert calls == [{"w0": "w", "opts": opts, "eps": 3e-4, "label": "bound (warm start, u_max = 0.35)",
+                      "lam_x0": "lx", "lam_g0": "lg"}]
+    assert out["status"] == "Solve_Succeeded"
+
+
+# --- solve.bound end to end on a double integrator with a closed-form optimum ------------------
+# x_r = A t²/2 from rest on a frictionless axis whose limit allows b = u_max/m < A: u = u_max is
+# optimal and RMS = (A − b) T²/√20 (test_ocp.py::test_double_integrator_closed_form). Radau is
+# exact for it on any mesh, so every stage's optimum is known: the N/2 and N solves, the 2N mesh
+# check, the back-off optimum at 0.9 u_max. About 0.2 s per bound.
+
+A, B, T_DI = 4.0, 1.0, 1.0
+DI_PLANT = Plant(m=M, friction=FRICTIONLESS)
+DI_REF = Expression(f"0.5*{A}*t**2")
+
+
+def _di_rms(b):
+    return (A - b) * T_DI**2 / math.sqrt(20)
+
+
+def _di_bound(**kw):
+    opts = kw.pop("opts", BoundOptions(N=20, u_max=M * B))
+    return bound(DI_PLANT, DI_REF, t_end=T_DI, opts=opts, **({"starts": ("inverse_dynamics",)} | kw))
+
+
+def test_bound_carries_the_best_start_up_the_sequence_and_through_every_check():
+    res = _di_bound(starts=("inverse_dynamics", "homotopy"), mesh_check=True)
+    # Ipopt at tol 1e-8 and the 1e-8 N·m of residual friction: 6e-8 relative measured.
+    assert res.rms_bound_rad == pytest.approx(_di_rms(B), rel=1e-6)
+    assert [s["stage"] for s in res.stages] == ["start inverse_dynamics", "start homotopy", "sequence", "replay_open",
+                                                "replay_stabilised", "backoff", "mesh_check"]
+    assert [s["N"] for s in res.stages] == [10, 10, 20, 20, 20, 20, 40]
+    assert [s["name"] for s in res.starts] == ["inverse_dynamics", "homotopy"]
+    assert res.best_start == min(res.starts, key=lambda s: s["rms_rad"])["name"]
+    best = next(s for s in res.starts if s["name"] == res.best_start)
+    seq = res.sequence
+    assert [lv["N"] for lv in seq] == [10, 20] and seq[0]["iterations"] == best["iterations"]
+    assert seq[0]["rms_rad"] == best["rms_rad"] and seq[1]["rms_rad"] == res.rms_bound_rad
+    assert res.iterations == seq[0]["iterations"] + seq[1]["iterations"]
+    assert res.solve_wall_s == pytest.approx(seq[0]["solve_wall_s"] + seq[1]["solve_wall_s"], rel=1e-12)
+    assert res.stages[2]["iterations"] == seq[1]["iterations"] and res.stages[2]["rms_rad"] == seq[1]["rms_rad"]
+    assert res.total_iterations == sum(s["iterations"] for s in res.stages)
+    # The result's own fields.
+    assert (res.status, res.success, res.N, res.degree, res.eps_v, res.hold) == ("Solve_Succeeded", True, 20, 3, 1e-4, None)
+    assert (res.u_max, res.rate_max, res.t_end) == (M * B, math.inf, 1.0) and isinstance(res.t_end, float)
+    tr = res.transcription
+    assert tr.mesh.N == 20 and np.array_equal(res.t, tr.mesh.grid()) and res.w.size == tr.nw
+    assert res.lam_x.size == tr.nw and res.lam_g.size == tr.nlp["g"].numel()
+    X, U = tr.unpack(res.w)
+    assert np.array_equal(np.vstack([res.x, res.v, res.z]), tr.ends(X))
+    assert np.allclose(res.u, M * B, rtol=1e-6) and res.u_ends.shape == (2, 20)
+    assert np.allclose(res.xr, 0.5 * A * res.t**2, rtol=1e-14)
+    assert res.binding == ["u_max"]
+    idyn = res.inverse_dynamics
+    assert idyn["peak_torque_Nm"] == pytest.approx(M * A, rel=1e-6) and idyn["exact_tracking_feasible"] is False
+    # Replays: the floor is CVODES' rtol times the largest position (1e-7 × 2 rad).
+    for key, gains in (("replay_open", (0.0, 0.0)), ("replay_stabilised", (400.0, 2.0))):
+        rp = res.replay_open if key == "replay_open" else res.replay_stabilised
+        assert rp["floor_rad"] == pytest.approx(2e-7, rel=1e-12) and (rp["kp"], rp["kd"]) == pytest.approx(gains)
+        # Measured 1.5e-5 (the replay's quadrature is not error-controlled).
+        assert rp["ratio"] == pytest.approx(1.0, abs=1e-4) and rp["within_limits"] and rp["within_10pct"]
+        assert rp["peak_torque_Nm"] == pytest.approx(M * B, rel=1e-6)
+    assert res.replay_open["peak_rate_Nm_per_s"] == 0.0
+    bo = res.replay_backoff
+    assert (bo["margin"], bo["limits_backed_off"], bo["rate_max_Nm_per_s"], bo["status"]) == \
+        (0.1, ["u_max"], None, "Solve_Succeeded")
+    assert bo["u_max_Nm"] == pytest.approx(0.9 * M * B, rel=1e-15)
+    assert bo["rms_optimiser_rad"] == pytest.approx(_di_rms(0.9 * B), rel=1e-6)
+    assert bo["ratio"] == pytest.approx(1.0, abs=1e-4) and bo["within_limits"] and bo["within_10pct"]
+    assert bo["peak_torque_Nm"] == pytest.approx(0.9 * M * B, rel=1e-3)
+    mesh = res.mesh
+    assert (mesh["N2"], mesh["status"], mesh["within_5pct"], mesh["agrees_within_tolerance"]) == \
+        (40, "Solve_Succeeded", True, True)
+    assert mesh["rms_2N_rad"] == pytest.approx(_di_rms(B), rel=1e-6) and mesh["rel_change"] < 1e-9
+    assert mesh["floor_rad"] == pytest.approx(2e-7) and mesh["abs_change_rad"] < 1e-9
+    assert res.rms_achievable_rad == res.replay_stabilised["rms_rad"] and res.achievable_from == "stabilised"
+    assert res.verified and res.verification == ("stabilised replay inside every limit and within 10 % (or the "
+                                                 "replay's resolution); mesh check within 5 %")
+    assert len(res.notes) == 2 and res.notes[1].startswith("back-off check (u_max x 0.9): the optimiser reaches 0.693 rad")
+    assert res.workers == 1 and 0 < res.starts_wall_s <= res.total_wall_s
+
+
+def test_bound_without_backoff_or_mesh_check_runs_neither():
+    res = _di_bound(backoff=False)
+    assert [s["stage"] for s in res.stages] == ["start inverse_dynamics", "sequence", "replay_open", "replay_stabilised"]
+    assert res.replay_backoff == {} and res.mesh is None and res.achievable_from == "stabilised"
+    assert res.verification.endswith("; mesh check not run (--mesh-check)")
+
+
+def test_bound_with_a_held_torque_solves_one_mesh():
+    """Held over 0.1 s (20 intervals, 2 per period): no mesh sequence, the same optimum; the
+    exact inverse dynamics never counts as feasible for a staircase torque."""
+    res = _di_bound(opts=BoundOptions(N=20, hold=0.1, u_max=M * B), mesh_check=True)
+    assert res.rms_bound_rad == pytest.approx(_di_rms(B), rel=1e-6)
+    assert [s["stage"] for s in res.stages][:2] == ["start inverse_dynamics", "replay_open"]
+    assert res.hold == 0.1 and res.N == 20 and res.transcription.mesh.per == 2 and res.transcription.mesh.M == 10
+    assert res.peak_rate == pytest.approx(0.0, abs=1e-9) and res.mesh["N2"] == 40 and res.mesh["within_5pct"]
+    assert res.inverse_dynamics["exact_tracking_feasible"] is False
+
+
+def test_bound_where_no_start_converges_names_each_starts_status():
+    with pytest.raises(SolveError) as got:
+        _di_bound(opts=BoundOptions(N=20, u_max=M * B, max_iter=1), starts=("inverse_dynamics", "loop"))
+    assert _msg(got) == ("bound: no start converged (inverse_dynamics: Maximum_Iterations_Exceeded after 1 iterations; "
+                         "loop: skipped: no loop case after 0 iterations); raise max_iter, start from a better guess "
+                         "(warm start from a neighbouring u_max or a coarser mesh) or use fewer intervals N")
+    assert got.value.status == "Maximum_Iterations_Exceeded" and got.value.iterations == 1
+    with pytest.raises(SolveError) as got:
+        _di_bound(starts=("loop",))
+    assert _msg(got) == "bound: no start converged (loop: skipped: no loop case after 0 iterations); check the limits and N"
+    assert got.value.status == "no start run" and got.value.iterations == 0
+
+
+def _failing_first(monkeypatch, n_fail):
+    """solve.solve_limits failing its first ``n_fail`` calls (Restoration_Failed, 5 iterations),
+    then the real one; returns the labels and keyword arguments of every call."""
+    real, calls = solve_mod.solve_limits, []
+
+    def fake(tr, w0, opts, eps, label, **kw):
+        calls.append((label, sorted(kw)))
+        sol = real(tr, w0, opts, eps, label, **kw)
+        if len(calls) <= n_fail:
+            sol = {**sol, "status": "Restoration_Failed", "success": False, "iterations": 5}
+        return sol
+    monkeypatch.setattr(solve_mod, "solve_limits", fake)
+    return calls
+
+
+def test_a_failed_warm_sequence_solve_is_retried_cold_and_both_counted(monkeypatch):
+    calls = _failing_first(monkeypatch, 1)
+    res = _di_bound(backoff=False)
+    assert calls == [("bound (mesh sequence, N = 20)", ["lam_g0", "lam_x0"]),
+                     ("bound (mesh sequence, N = 20, cold)", [])]
+    cold_its = res.sequence[1]["iterations"] - 5
+    assert cold_its >= 1 and res.stages[1]["iterations"] == res.sequence[1]["iterations"]
+    assert res.rms_bound_rad == pytest.approx(_di_rms(B), rel=1e-6)
+
+
+def test_a_sequence_that_fails_cold_too_raises_naming_the_level(monkeypatch):
+    _failing_first(monkeypatch, 2)
+    with pytest.raises(SolveError) as got:
+        _di_bound(backoff=False)
+    assert _msg(got) == ("bound: the mesh sequence failed at N = 20: Ipopt returned 'Restoration_Failed' after 10 "
+                         "iterations (N = 10 had converged); the problem is badly conditioned near this point: raise "
+                         "eps_v (smoother |v|), raise u_max above the Coulomb level Fc so the axis can slide, or change N")
+    assert got.value.status == "Restoration_Failed" and got.value.iterations == 10
+
+
+def test_a_failed_mesh_check_is_recorded_and_unverifies_the_bound(monkeypatch):
+    monkeypatch.setattr(solve_mod, "check_mesh", lambda *a: {"N2": 40, "status": "Restoration_Failed", "iterations": 3,
+                                                               "wall_s": 0.25})
+    res = _di_bound(backoff=False, mesh_check=True)
+    assert res.mesh == {"N2": 40, "status": "Restoration_Failed", "iterations": 3, "wall_s": 0.25}
+    assert res.stages[-1] == {"stage": "mesh_check", "N": 40, "status": "Restoration_Failed", "iterations": 3,
+                              "wall_s": 0.25, "rms_rad": None}
+    assert not res.verified and res.verification == "the mesh check N = 40 ended 'Restoration_Failed'"
+
+
+def test_check_mesh_of_a_held_torque_solves_cold_and_reports_the_change():
+    """A held torque has no multipliers to carry (refine_multipliers is None): the 2N solve starts
+    cold from the refined point, to the same closed-form optimum."""
+    opts = BoundOptions(N=10, hold=0.1, u_max=M * B)
+    tr = transcribe(DI_PLANT, DI_REF, opts, T_DI)
+    X, u = guess.inverse_dynamics_torque(tr, DI_PLANT, DI_REF)
+    best = starts.solve_limits(tr, guess.clipped(tr, X, u, opts.u_max), opts, opts.eps_v, "N")
+    out = verify.check_mesh(tr, best, DI_PLANT, DI_REF, opts, T_DI)
+    assert out["N2"] == 20 and out["status"] == "Solve_Succeeded" and out["within_5pct"]
+    assert out["rms_2N_rad"] == pytest.approx(_di_rms(B), rel=1e-6)
+    assert out["rel_change"] == pytest.approx(abs(out["rms_2N_rad"] - starts.rms_of(best)) / out["rms_2N_rad"], rel=1e-9)
+    assert out["wall_s"] >= out["solve_wall_s"] > 0
