@@ -1179,3 +1179,398 @@ def test_check_mesh_of_a_held_torque_solves_cold_and_reports_the_change():
     assert out["rms_2N_rad"] == pytest.approx(_di_rms(B), rel=1e-6)
     assert out["rel_change"] == pytest.approx(abs(out["rms_2N_rad"] - starts.rms_of(best)) / out["rms_2N_rad"], rel=1e-9)
     assert out["wall_s"] >= out["solve_wall_s"] > 0
+
+
+# --- replay.py: the exact plant through the actuator ------------------------------------------
+
+def _flat_mesh(N=10, T=0.2):
+    return Mesh(t_end=T, N=N, d=3, per=1, linear=True)
+
+
+def test_lagrange_basis_is_one_at_its_node_and_zero_at_the_others():
+    from frictionlab.ocp.replay import _lagrange
+
+    tau = radau_coefficients(3)[0]
+    s = ca.SX.sym("s")
+    L = ca.Function("L", [s], [_lagrange(tau, s)])
+    for k, tk in enumerate(tau):
+        assert np.allclose(np.asarray(L(tk)).ravel(), np.eye(4)[k], atol=1e-13)
+    assert float(ca.sum1(L(0.37))) == pytest.approx(1.0, rel=1e-14)
+
+
+def test_open_replay_of_a_constant_torque_is_the_double_integral():
+    """Frictionless axis from rest, u = U0 against x_r = 0: x = U0 t²/(2m), so the RMS over T is
+    U0 T²/(2m √5); the applied torque is U0 throughout (no rate: constant)."""
+    from frictionlab.ocp.replay import replay
+
+    mesh, U0, T = _flat_mesh(), 0.01, 0.2
+    u = np.full(10, U0)
+    rp = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0, tol=TIGHT)
+    assert rp["rms_rad"] == pytest.approx(U0 * T**2 / (2 * M * math.sqrt(5)), rel=1e-6)
+    # States on the grid: measured 1.2e-8 (x) and 2.6e-8 (v) relative at these tolerances.
+    assert np.allclose(rp["x"], U0 * mesh.grid() ** 2 / (2 * M), rtol=1e-7, atol=1e-14)
+    assert np.allclose(rp["v"], U0 * mesh.grid() / M, rtol=1e-7, atol=1e-14)
+    assert rp["peak_torque_Nm"] == pytest.approx(U0, rel=1e-12) and rp["peak_rate_Nm_per_s"] == 0.0
+    assert rp["rms_correction_Nm"] < 1e-9 and rp["within_limits"] and np.array_equal(rp["t"], mesh.grid())
+    # Saturated at 0.004 N·m: the same closed form at the limit, reported at the limit.
+    sat = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=0.004, tol=TIGHT)
+    assert sat["rms_rad"] == pytest.approx(0.004 * T**2 / (2 * M * math.sqrt(5)), rel=1e-6)
+    assert sat["peak_torque_Nm"] == pytest.approx(0.004, rel=1e-12)
+    assert sat["rms_correction_Nm"] == pytest.approx(0.006, rel=1e-6)      # u − u* = −0.006 throughout
+
+
+def test_replay_tracks_against_the_reference_and_reports_a_ramps_rate():
+    """u* = r t ramps linearly (the interval ends given): x = r t³/(6m); against x_r = x exactly the
+    RMS vanishes (to the tolerance), and the applied torque's rate is r."""
+    from frictionlab.ocp.replay import replay
+
+    mesh, r = _flat_mesh(), 0.05
+    g = mesh.grid()
+    rp = replay(DI_PLANT, Expression(f"{r}*t**3/(6*{M})"), mesh, np.zeros((3, 10, 4)), (r * g[:-1], r * g[1:]),
+                u_max=1.0, tol=TIGHT)
+    assert rp["rms_rad"] < 1e-7 * (r * 0.2**3 / (6 * M))          # measured 2e-9 of x(T)
+    assert rp["peak_rate_Nm_per_s"] == pytest.approx(r, rel=1e-9) and rp["peak_torque_Nm"] == pytest.approx(r * 0.2)
+    # Under rate_max = 0.9 r the applied torque ramps at (about) 0.9 r from 0: the position falls
+    # behind by 0.1 r t³/(6m), RMS 0.1 r T³/(6m √7); the limiter's tanh needs a short transient to
+    # reach its full rate, which adds 2.2 % (measured).
+    lim = replay(DI_PLANT, Expression(f"{r}*t**3/(6*{M})"), mesh, np.zeros((3, 10, 4)), (r * g[:-1], r * g[1:]),
+                 u_max=1.0, rate_max=0.9 * r, tol=TIGHT)
+    assert lim["rms_rad"] == pytest.approx(0.1 * r * 0.2**3 / (6 * M * math.sqrt(7)), rel=0.05)
+    assert lim["peak_rate_Nm_per_s"] <= 0.9 * r * (1 + 1e-9) and lim["within_limits"]
+    assert lim["peak_rate_Nm_per_s"] == pytest.approx(0.9 * r, rel=1e-3)
+
+
+def test_stabilised_replay_rate_includes_the_corrections_own_derivative():
+    """u = U0 − kp x − kd v around x* = 0 on a frictionless axis: du/dt = −kp v − kd a, largest at
+    t = 0 where v = 0 and a = U0/m (checked against the closed loop integrated by scipy at the
+    same 8 samples per interval)."""
+    from scipy.integrate import solve_ivp
+
+    from frictionlab.ocp.replay import SAMPLES, replay
+
+    mesh, U0, kp, kd = _flat_mesh(), 0.01, 0.5, 0.05
+    u = np.full(10, U0)
+    rp = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0, kp=kp, kd=kd, tol=TIGHT)
+    ts = np.r_[0.0, (mesh.grid()[:-1, None] + 0.02 * np.arange(1, SAMPLES + 1)[None, :] / SAMPLES).ravel()]
+    sol = solve_ivp(lambda t, y: [y[1], (U0 - kp * y[0] - kd * y[1]) / M], (0, 0.2), [0, 0], t_eval=ts, rtol=1e-12,
+                    atol=1e-15)
+    x, v = sol.y
+    a = (U0 - kp * x - kd * v) / M
+    assert rp["peak_rate_Nm_per_s"] == pytest.approx(np.max(np.abs(-kp * v - kd * a)), rel=1e-6)
+    assert rp["peak_torque_Nm"] == pytest.approx(np.max(np.abs(U0 - kp * x - kd * v)), rel=1e-6)
+    assert np.allclose(rp["x"], np.interp(mesh.grid(), ts, x), rtol=1e-7, atol=1e-12)
+
+
+def test_replay_under_a_step_limit_and_its_failure_message():
+    """A finite max_step is passed to CVODES in units of the longest interval (the answer is the
+    same); with one step allowed per output CVODES fails and the message says what to change."""
+    from frictionlab.errors import IntegrationError
+    from frictionlab.ocp.replay import replay
+
+    mesh, u = _flat_mesh(), np.full(10, 0.01)
+    base = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0, tol=TIGHT)
+    stepped = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0,
+                     tol=Tolerances(rtol=1e-10, atol=1e-12, max_step=1e-3))
+    assert stepped["rms_rad"] == pytest.approx(base["rms_rad"], rel=1e-7)
+    with pytest.raises(IntegrationError) as got:
+        replay(Plant(), Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0,
+               tol=Tolerances(max_num_steps=1))
+    assert _msg(got).startswith("bound replay: CVODES failed (") and 'CV_TOO_MUCH_WORK' in _msg(got)
+    assert _msg(got).endswith("); try looser tolerances or a larger max_num_steps") and got.value.case == "bound replay"
+
+
+def test_rate_limited_replay_starts_the_applied_torque_at_the_first_command():
+    """Under a rate limit the applied torque is a state that starts at u*(0): a constant command
+    is applied at once (no ramp from 0), so the double integral holds as without the limit."""
+    from frictionlab.ocp.replay import replay
+
+    mesh, U0, T = _flat_mesh(), 0.01, 0.2
+    u = np.full(10, U0)
+    rp = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (u, u), u_max=1.0, rate_max=0.1, tol=TIGHT)
+    assert rp["rms_rad"] == pytest.approx(U0 * T**2 / (2 * M * math.sqrt(5)), rel=1e-6)
+    assert rp["peak_rate_Nm_per_s"] < 1e-9 and rp["peak_torque_Nm"] == pytest.approx(U0, rel=1e-9)
+
+
+# --- ladder.py: the rungs, the bound's row, the frontier's warm/cold logic, the figures --------
+
+import dataclasses  # noqa: E402
+
+from frictionlab.integrate import Horizon  # noqa: E402
+from frictionlab.ocp import ladder  # noqa: E402
+
+
+def test_model_based_case_is_a_pd_with_rejection_fed_by_the_known_lugre_observer():
+    from frictionlab.observers.lugre_known import LuGreKnown
+
+    fr = LuGre(sigma2=0.005)
+    case = ladder.model_based_case("mb", fr, k=10.0, kp=3.0, kd=0.02, m=0.004, feedforward=False)
+    c = case.controller
+    assert case.name == "mb" and (c.kp, c.kd, c.a, c.m, c.feedforward, c.rejection) == (3.0, 0.02, 1.0, 0.004, False, True)
+    assert case.observer == LuGreKnown.known(fr, k=10.0)
+    d = ladder.model_based_case("mb", fr).controller
+    assert (d.kp, d.kd, d.m, d.feedforward) == (2.0, 0.015, 0.0025, True) and ladder.model_based_case("x", fr).observer.k == 1.0
+    assert ladder.OBSERVER_K == (0.0, 1.0, 10.0, 100.0)
+
+
+def test_ladder_horizon_and_rate_default_to_the_scenarios(paper):
+    assert ladder._horizon(paper, None) is paper.horizon
+    assert ladder._horizon(paper, 0.5) == Horizon(0.5, min(paper.horizon.dt_out, 0.05))
+    assert ladder._horizon(paper, 0.005) == Horizon(0.005, 0.0005)        # dt_out capped at a tenth of t_end
+    sc = SimpleNamespace(actuator=Actuator(rate_max=7.0))
+    assert ladder._rate(sc, None) == 7.0 and ladder._rate(sc, 2.0) == 2.0
+
+
+def _fake_scenario(paper, names=("pd_true", "npd_nl_rej")):
+    cases = [c for c in paper.cases if c.name in names]
+    return SimpleNamespace(plant=paper.plant, reference=paper.reference, cases=cases, tolerances=paper.tolerances,
+                           horizon=Horizon(20.0, 1e-3), actuator=Actuator(rate_max=7.0),
+                           case=lambda n: next(c for c in cases if c.name == n))
+
+
+def _fake_simulate(monkeypatch, rms_of_case):
+    """ladder.simulate replaced: rms from ``rms_of_case(case)``; returns the list of calls."""
+    calls = []
+
+    def simulate(plant, ref, case, **kw):
+        calls.append((case, kw))
+        rms = rms_of_case(case)
+        return SimpleNamespace(case=case.name, metrics={"rms_rad": rms, "max_abs_torque_Nm": 10 * rms})
+    monkeypatch.setattr(ladder, "simulate", simulate)
+    return calls
+
+
+def test_closed_loop_rows_run_each_present_rung_and_the_best_model_based_gain(paper, monkeypatch):
+    rms = {"pd_true": 3e-3, "npd_nl_rej": 1e-3}
+    calls = _fake_simulate(monkeypatch, lambda c: rms.get(c.name) or {0.0: 5e-4, 1.0: 2e-4, 10.0: 2e-4}[c.observer.k])
+    sc = _fake_scenario(paper)
+    rows = ladder.closed_loop_rows(sc, u_max=0.3, t_end=0.5, observer_k=(0.0, 1.0, 10.0))
+    assert [r["case"] for r in rows] == ["pd_true", "npd_nl_rej", "model_based"]
+    assert [r["rung"] for r in rows] == ["PD, true states", "NPD + nonlinear ESO + rejection", ladder.MODEL_BASED]
+    assert [r["rms_rad"] for r in rows] == [3e-3, 1e-3, 2e-4] and rows[0]["max_abs_torque_Nm"] == 3e-2
+    pd = sc.case("pd_true").controller
+    assert rows[-1]["notes"] == f"PD kp={pd.kp:g}, kd={pd.kd:g} + observer k=1 1/s (best of [0.0, 1.0, 10.0])"
+    assert rows[0]["notes"] == "" and rows[0]["result"].case == "pd_true"
+    for case, kw in calls:
+        assert kw["horizon"] == Horizon(0.5, 1e-3) and kw["tol"] is paper.tolerances
+        assert (kw["actuator"].u_max, kw["actuator"].rate_max) == (0.3, 7.0)
+    mb = [c for c, _ in calls if c.name == "model_based"]
+    assert [c.observer.k for c in mb] == [0.0, 1.0, 10.0] and mb[0].controller.m == paper.plant.m
+    calls.clear()
+    ladder.closed_loop_rows(sc, u_max=0.3, rate_max=2.0, observer_k=(1.0,))
+    assert calls[0][1]["horizon"] is sc.horizon and calls[0][1]["actuator"].rate_max == 2.0
+
+
+def test_closed_loop_rows_without_a_pd_case_use_the_default_gains(paper, monkeypatch):
+    _fake_simulate(monkeypatch, lambda c: 1e-3)
+    rows = ladder.closed_loop_rows(_fake_scenario(paper, ("npd_nl_rej",)), u_max=0.3, observer_k=(100.0,))
+    assert [r["case"] for r in rows] == ["npd_nl_rej", "model_based"]
+    assert rows[-1]["notes"] == "PD kp=2, kd=0.015 + observer k=100 1/s (best of [100.0])"
+
+
+def _summary(**kw):
+    return {"status": "Solve_Succeeded", "iterations": 12, "solve_wall_s": 1.25, "total_iterations": 40,
+            "total_wall_s": 3.5, "N": 100, "best_start": "homotopy", "starts_spread_rad": 1.5e-5, "replay_ratio": 1.0004,
+            "verified": False, "rms_achievable_rad": None, "achievable_from": None, "mesh_check": None,
+            "inverse_dynamics": None, "max_abs_torque_Nm": 0.4} | kw
+
+
+def test_bound_row_says_unverified_no_achievable_value_and_exact_tracking():
+    row = ladder._bound_row(SimpleNamespace(summary=lambda: _summary(), rms_bound_rad=2e-4))
+    assert row == {"rung": ladder.BOUND, "case": "bound", "rms_rad": 2e-4, "max_abs_torque_Nm": 0.4,
+                   "notes": "Solve_Succeeded, 12 it, 1.2 s (40 it, 3.5 s in all), N=100, best start homotopy, spread "
+                            "1.5e-05 rad, stabilised replay ratio 1, not verified, achievable none",
+                   "summary": _summary()}
+    idyn = {"exact_tracking_feasible": True, "peak_torque_Nm": 0.1234}
+    row = ladder._bound_row(SimpleNamespace(summary=lambda: _summary(inverse_dynamics=idyn), rms_bound_rad=2e-4))
+    assert row["notes"].endswith("achievable none; the exact inverse-dynamics torque (peak 0.123 N·m) is within the "
+                                 "limit, so exact tracking is feasible: the continuous-time bound is 0")
+    off = {"exact_tracking_feasible": False, "peak_torque_Nm": 0.5}
+    assert "inverse" not in ladder._bound_row(SimpleNamespace(summary=lambda: _summary(inverse_dynamics=off),
+                                                              rms_bound_rad=1.0))["notes"]
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_run_ladder_hands_its_settings_and_the_best_rung_to_the_bound(paper, monkeypatch):
+    seen = {}
+    best_res = SimpleNamespace(metrics={"rms_rad": 1e-4})
+    rows = [{"rung": "a", "rms_rad": 3e-4, "result": SimpleNamespace(metrics={"rms_rad": 3e-4})},
+            {"rung": "b", "rms_rad": 1e-4, "result": best_res}]
+    monkeypatch.setattr(ladder, "closed_loop_rows", lambda sc, **kw: seen.setdefault("rows", kw) and [dict(r) for r in rows])
+
+    def fake_bound(plant, ref, **kw):
+        seen["bound"] = kw
+        return SimpleNamespace(summary=lambda: _summary(), rms_bound_rad=5e-5)
+    monkeypatch.setattr(ladder, "bound", fake_bound)
+    out = ladder.run_ladder(paper, u_max=0.3, rate_max=2.0, N=40, t_end=0.5, starts=("homotopy",), mesh_check=True,
+                            degree=4, observer_k=(1.0,), progress=True)
+    assert seen["rows"] == {"u_max": 0.3, "rate_max": 2.0, "t_end": 0.5, "observer_k": (1.0,)}
+    kw = seen["bound"]
+    assert kw["opts"] == BoundOptions(N=40, u_max=0.3, rate_max=2.0, degree=4, progress=True)
+    assert kw["t_end"] == 0.5 and kw["starts"] == ("homotopy", "loop") and kw["loop_result"] is best_res
+    assert kw["mesh_check"] is True and kw["tol"] is paper.tolerances
+    assert [r["rung"] for r in out] == ["a", "b", ladder.BOUND] and all("result" not in r for r in out)
+    ladder.run_ladder(paper, u_max=0.3, starts=("loop", "inverse_dynamics"))
+    kw = seen["bound"]
+    assert kw["starts"] == ("loop", "inverse_dynamics") and kw["t_end"] == paper.horizon.t_end
+    assert kw["opts"].N == 1000 and kw["opts"].rate_max == paper.actuator.rate_max and kw["opts"].degree == 3
+
+
+def _frontier(paper, monkeypatch, warm, cold, loop_rms=1e-3):
+    """run_frontier with its loops, bound and warm re-solve scripted: ``warm(u_max)`` and
+    ``cold(u_max)`` give the warm solution (None: as the bound's own) and the cold result or an
+    exception. Returns (rows, calls)."""
+    calls = []
+    monkeypatch.setattr(ladder, "closed_loop_rows", lambda sc, *, u_max, **kw: [
+        {"rung": "loop", "rms_rad": loop_rms, "notes": "", "result": SimpleNamespace(metrics={"rms_rad": loop_rms})}])
+
+    def fake_bound(plant, ref, *, opts, **kw):
+        calls.append(("cold", opts, kw))
+        out = cold(opts.u_max)
+        if isinstance(out, Exception):
+            raise out
+        return out
+
+    def fake_warm(prev, opts):
+        calls.append(("warm", opts, prev))
+        return warm(opts.u_max)
+    monkeypatch.setattr(ladder, "bound", fake_bound)
+    monkeypatch.setattr(ladder, "warm_resolve", fake_warm)
+    rows = ladder.run_frontier(paper, [0.3, 0.5, 0.4, 0.5], N=20, t_end=0.2, observer_k=(1.0,))
+    return [r for r in rows if r["rung"] == ladder.BOUND], calls
+
+
+@dataclasses.dataclass
+class _ColdRes:
+    """What run_frontier reads of a bound result (a dataclass: it replaces w and the multipliers)."""
+
+    rms_bound_rad: float
+    w: object = None
+    lam_x: object = None
+    lam_g: object = None
+    status: str = "Solve_Succeeded"
+    best_start: str = "loop"
+    iterations: int = 7
+    solve_wall_s: float = 0.25
+    replay_stabilised: dict = dataclasses.field(default_factory=lambda: {"ratio": 1.0})
+
+
+def _cold(rms, w=None):
+    return _ColdRes(rms, w=w)
+
+
+def _sol(f, ok=True, status="Solve_Succeeded"):
+    return {"success": ok, "status": status, "f": f, "iterations": 3, "wall_s": 0.5, "w": np.ones(2),
+            "lam_x": np.ones(2), "lam_g": np.ones(1)}
+
+
+def test_frontier_solves_cold_at_the_largest_limit_then_warm_down(paper, monkeypatch):
+    rows, calls = _frontier(paper, monkeypatch, warm=lambda u: _sol(0.25), cold=lambda u: _cold(2e-4))
+    assert [r["u_max_Nm"] for r in rows] == [0.5, 0.4, 0.3]               # sorted down, duplicates once
+    assert [(c[0], c[1].u_max) for c in calls] == [("cold", 0.5), ("warm", 0.4), ("warm", 0.3)]
+    opts = calls[0][1]
+    assert (opts.N, opts.sequence, opts.degree, opts.rate_max) == (20, 0, 3, paper.actuator.rate_max)
+    kw = calls[0][2]
+    assert kw["t_end"] == 0.2 and kw["starts"] == ("loop", "inverse_dynamics") and kw["mesh_check"] is False
+    assert kw["loop_result"].metrics["rms_rad"] == 1e-3 and kw["tol"] is paper.tolerances
+    assert rows[0]["rms_rad"] == 2e-4 and rows[0]["notes"] == ("Solve_Succeeded, cold (best start loop), 7 it, 0.2 s, "
+                                                               "stabilised replay ratio 1")
+    assert rows[1]["rms_rad"] == pytest.approx(5e-4) and rows[1]["notes"] == "Solve_Succeeded, warm start, 3 it, 0.5 s"
+    # 0.4 starts warm from the cold 0.5 result itself, 0.3 from it with the 0.4 solution (w = 1) in place.
+    assert calls[1][2].w is None and calls[1][2].rms_bound_rad == 2e-4
+    assert np.array_equal(calls[2][2].w, np.ones(2)) and np.array_equal(calls[2][2].lam_g, np.ones(1))
+
+
+def test_frontier_solves_cold_where_the_warm_start_loses_to_a_closed_loop(paper, monkeypatch):
+    """Warm ends at 2e-3 rad, above the best loop's 1e-3: the cold solve is taken; where the warm
+    one is better than the cold one after all it is kept and said so."""
+    cold = {0.5: _cold(2e-4), 0.4: _cold(5e-4), 0.3: _cold(3e-3)}
+    warm = {0.4: _sol(4.0), 0.3: _sol(1.0)}
+    rows, calls = _frontier(paper, monkeypatch, warm=warm.get, cold=cold.get)
+    assert [c[0] for c in calls] == ["cold", "warm", "cold", "warm"]
+    assert rows[1]["rms_rad"] == 5e-4 and rows[1]["notes"].endswith("; warm start gave Solve_Succeeded at 0.002 rad")
+    assert rows[2]["rms_rad"] == pytest.approx(1e-3) and rows[2]["notes"] == "Solve_Succeeded, warm start, 3 it, 0.5 s"
+    # Equal to the best loop (1e-3 rad): still accepted (a closed loop's trajectory is feasible).
+
+
+def test_frontier_keeps_a_failed_warm_start_out_and_reports_a_failed_cold_one(paper, monkeypatch):
+    cold = {0.5: _cold(2e-4), 0.4: SolveError("bound: no start converged (x)", status="s", iterations=1),
+            0.3: _cold(3e-3)}
+    warm = {0.4: _sol(1.0, ok=False, status="Restoration_Failed"), 0.3: _sol(1.0)}
+    rows, calls = _frontier(paper, monkeypatch, warm=warm.get, cold=cold.get, loop_rms=2e-3)
+    assert math.isnan(rows[1]["rms_rad"]) and rows[1]["notes"] == "bound: no start converged (x)"
+    # After the failed limit the last good result (0.5) is the warm start of 0.3.
+    assert calls[-1][0] == "warm" and calls[-1][2].rms_bound_rad == 2e-4
+    assert rows[2]["rms_rad"] == pytest.approx(1e-3)
+    calls.clear()
+    warm = {0.4: _sol(1.0, ok=False, status="Restoration_Failed"), 0.3: _sol(1.0)}
+    rows, _ = _frontier(paper, monkeypatch, warm=warm.get, cold={0.5: _cold(2e-4), 0.4: _cold(5e-4), 0.3: _cold(1e-4)}.get)
+    assert rows[1]["notes"].endswith("; warm start gave Restoration_Failed")
+
+
+def test_frontier_keeps_the_better_warm_optimum_with_its_solution(paper, monkeypatch):
+    cold = {0.5: _cold(2e-4, w="w5"), 0.4: _cold(8e-4, w="w4"), 0.3: _cold(3e-3, w="w3")}
+    # At 0.4 the warm optimum (1.5e-3 rad) is above the loop (1e-3) and the cold one (8e-4) wins;
+    # at 0.3 the warm one (1.2e-3) is above the loop but below the cold one (3e-3): kept.
+    warm = {0.4: _sol(2.25), 0.3: _sol(1.44)}
+    rows, calls = _frontier(paper, monkeypatch, warm=warm.get, cold=cold.get)
+    assert rows[2]["rms_rad"] == pytest.approx(1.2e-3) and rows[2]["notes"].endswith(" at 0.0012 rad (kept)")
+    assert rows[1]["rms_rad"] == 8e-4 and "(kept)" not in rows[1]["notes"]
+    # The 0.3 warm start came from the 0.4 cold result; keeping the warm optimum stores its solution there.
+    assert calls[-1][0] == "cold" and calls[-2][2].w == "w4"
+
+
+def test_ladder_figure_sizes_bars_scale_and_labels():
+    from frictionlab.plotting import plt
+
+    rows = [{"rung": "a", "rms_rad": 1e-3}, {"rung": "b", "rms_rad": 0.0}, {"rung": "bound", "rms_rad": 2e-5}]
+    fig, ax = ladder.plot_ladder(rows)
+    try:
+        assert tuple(fig.get_size_inches()) == pytest.approx((8.0, 0.5 * 3 + 1.5))
+        assert [p.get_width() for p in ax.patches] == [1e-3, 1e-12, 2e-5]     # zero drawn at the 1e-12 floor
+        assert [p.get_y() + p.get_height() / 2 for p in ax.patches] == pytest.approx([0, 1, 2])
+        assert [t.get_text() for t in ax.get_yticklabels()] == ["a", "b", "bound"] and ax.yaxis_inverted()
+        assert ax.get_xscale() == "log"
+        assert [t.get_text() for t in ax.texts] == [" 0.001", " 1e-12", " 2e-05"]
+        assert [t.get_position() for t in ax.texts] == [(1e-3, 0), (1e-12, 1), (2e-5, 2)]
+        assert all(t.get_va() == "center" for t in ax.texts)
+    finally:
+        plt.close(fig)
+
+
+def test_frontier_figure_draws_no_limit_a_quarter_beyond_the_largest_limit():
+    from frictionlab.plotting import plt
+
+    rows = [{"u_max_Nm": u, "rung": r, "rms_rad": v} for u, r, v in
+            ((0.4, ladder.BOUND, 1e-4), (math.inf, ladder.BOUND, 0.0), (0.2, ladder.BOUND, 3e-4),
+             (0.2, "loop", 2e-3), (0.4, "loop", 1e-3))]
+    fig, ax = ladder.plot_frontier(rows)
+    try:
+        assert tuple(fig.get_size_inches()) == pytest.approx((8.0, 5.0))
+        lines = [ln for ln in ax.lines if not ln.get_label().startswith("_")]
+        assert [ln.get_label() for ln in lines] == [ladder.BOUND, "loop"]
+        b, loop = lines
+        assert list(b.get_xdata()) == [0.2, 0.4, 0.5] and list(b.get_ydata()) == [3e-4, 1e-4, 1e-12]
+        assert b.get_color() == "k" and b.get_linestyle() == "-" and b.get_marker() == "o"
+        assert list(loop.get_xdata()) == [0.2, 0.4] and loop.get_color() != "k"
+        vline = [ln for ln in ax.lines if ln.get_label().startswith("_")]
+        assert len(vline) == 1 and list(vline[0].get_xdata()) == [0.5, 0.5] and vline[0].get_linewidth() == 0.8
+        ann = [t for t in ax.texts if t.get_text() == "no limit"]
+        assert len(ann) == 1 and ann[0].xy == (0.5, 1) and ann[0].get_fontsize() == 8
+        assert ax.get_xlabel() == "torque limit $u_{max}$ [N·m]" and ax.get_legend() is not None
+        assert ax.get_legend().get_texts()[0].get_fontsize() == 8
+    finally:
+        plt.close(fig)
+    finite = [{"u_max_Nm": u, "rung": ladder.BOUND, "rms_rad": 1e-4} for u in (0.2, 0.3)]
+    fig, ax = ladder.plot_frontier(finite)
+    try:
+        assert len(ax.lines) == 1 and not [t for t in ax.texts if t.get_text() == "no limit"]
+    finally:
+        plt.close(fig)
+    fig, ax = ladder.plot_frontier([{"u_max_Nm": math.inf, "rung": "x", "rms_rad": 1.0}])
+    try:
+        assert list(ax.lines[0].get_xdata()) == [1.0]                   # no finite limit: "no limit" at 1
+    finally:
+        plt.close(fig)
