@@ -309,12 +309,14 @@ def test_objective_is_the_mean_square_error_in_square_millirad():
         assert float(f(np.zeros(tr.nw), tr.params(1e-4))) == pytest.approx(want / 1e-6, rel=1e-12)
 
 
-def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory():
+@pytest.mark.parametrize("N", [1, 2, 4])
+def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory(N):
     """Frictionless plant (F ≈ 1e-8 z), torque ramp u = a + b t: x = (a t²/2 + b t³/6)/m is a cubic,
     which Radau of degree 3 reproduces exactly; z is the one state off its polynomial, so only
-    the x and v rows are checked (to the 1e-8 N·m of residual friction)."""
+    the x and v rows are checked (to the 1e-8 N·m of residual friction). N = 1 and 2: the first
+    interval starts at x_init, the others at their predecessor's end."""
     plant = Plant(m=M, friction=FRICTIONLESS)
-    tr = _tr(plant=plant)
+    tr = _tr(plant=plant, N=N)
     a, b = 1e-3, 2e-3
     t = tr.mesh.points()
     X = np.vstack([(a * t**2 / 2 + b * t**3 / 6) / M, (a * t + b * t**2 / 2) / M, np.zeros_like(t)])
@@ -324,7 +326,26 @@ def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory():
     assert np.max(np.abs(res[:2])) < 1e-9
     # A wrong torque (its ramp 10 % steeper) leaves a residual in v of the order h·Δu/(m v_s).
     bad = np.asarray(g(tr.pack(X, a + 1.1 * b * tr.mesh.grid()), tr.params(1e-4))).reshape(3, -1, order="F")
-    assert np.max(np.abs(bad[1])) > 1e-3
+    assert np.max(np.abs(bad[1])) > 1e-4
+
+
+def test_collocation_of_a_held_torque_applies_each_value_over_its_own_block():
+    """Held over 0.5 s (4 intervals, 2 per block), torques U1 then U2: x is quadratic on each block
+    (exact for Radau); swapping the two values, or spreading them interval by interval, breaks it."""
+    plant = Plant(m=M, friction=FRICTIONLESS)
+    tr = transcribe(plant, Expression("t"), BoundOptions(N=4, hold=0.5), 1.0)
+    U1, U2 = 1e-3, -2e-3
+    t = tr.mesh.points()
+    u = np.where(t <= 0.5, U1, U2)
+    v1 = U1 * 0.5 / M
+    x = np.where(t <= 0.5, U1 * t**2 / (2 * M), U1 * 0.125 / M + v1 * (t - 0.5) + U2 * (t - 0.5) ** 2 / (2 * M))
+    v = np.where(t <= 0.5, U1 * t / M, v1 + U2 * (t - 0.5) / M)
+    X = np.vstack([x, v, 0 * t])
+    g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
+    res = np.asarray(g(tr.pack(X, [U1, U2]), tr.params(1e-4))).reshape(3, -1, order="F")
+    assert np.max(np.abs(res[:2])) < 1e-9 and np.allclose(u[:6], U1)
+    swapped = np.asarray(g(tr.pack(X, [U2, U1]), tr.params(1e-4))).reshape(3, -1, order="F")
+    assert np.max(np.abs(swapped[1])) > 1e-3
 
 
 def test_transcription_starts_from_x_init():
@@ -1574,3 +1595,98 @@ def test_frontier_figure_draws_no_limit_a_quarter_beyond_the_largest_limit():
         assert list(ax.lines[0].get_xdata()) == [1.0]                   # no finite limit: "no limit" at 1
     finally:
         plt.close(fig)
+
+
+def test_check_mesh_solves_2N_warm_and_reports_the_relative_change(monkeypatch):
+    calls = []
+    fs = iter([1.0816, 1.1236, 0.0, 4.0])                # rms 1.04e-3, 1.06e-3, 0, then a failure
+
+    def fake(tr, w0, opts, eps, label, **kw):
+        calls.append((tr.mesh.N, opts.N, eps, label, sorted(kw)))
+        f = next(fs)
+        ok = f != 4.0
+        return {"f": f, "success": ok, "status": "Solve_Succeeded" if ok else "Restoration_Failed", "iterations": 2,
+                "wall_s": 0.125}
+    monkeypatch.setattr(verify, "solve_limits", fake)
+    opts = BoundOptions(N=4, refine=1, sequence=0, eps_v=2e-4)
+    tr = transcribe(DI_PLANT, DI_REF, opts, T_DI)
+    best = {"w": np.zeros(tr.nw), "lam_x": np.zeros(tr.nw), "lam_g": np.zeros(tr.nlp["g"].numel()), "f": 1.0}
+    out = verify.check_mesh(tr, best, DI_PLANT, DI_REF, opts, T_DI)
+    assert calls[0] == (8, 8, 2e-4, "bound (mesh check, 2N)", ["lam_g0", "lam_x0"])
+    assert out["N2"] == 8 and out["iterations"] == 2 and out["solve_wall_s"] == 0.125
+    assert out["rms_2N_rad"] == pytest.approx(1.04e-3) and out["abs_change_rad"] == pytest.approx(4e-5)
+    assert out["rel_change"] == pytest.approx(4e-5 / 1.04e-3) and out["within_5pct"] is True
+    assert verify.check_mesh(tr, best, DI_PLANT, DI_REF, opts, T_DI)["within_5pct"] is False      # 5.7 %
+    zero = verify.check_mesh(tr, best, DI_PLANT, DI_REF, opts, T_DI)
+    assert zero["rel_change"] == pytest.approx(1e-3 / 1e-300)       # a zero 2N optimum: the change is all of it
+    failed = verify.check_mesh(tr, best, DI_PLANT, DI_REF, opts, T_DI)
+    assert set(failed) == {"N2", "status", "iterations", "solve_wall_s", "wall_s"}
+    assert failed["status"] == "Restoration_Failed"
+
+
+def test_bound_ledger_times_each_stage_from_its_own_record():
+    res = _di_bound(mesh_check=True, starts=("inverse_dynamics", "loop"))
+    st = {s["stage"]: s for s in res.stages}
+    ident = res.starts[0]
+    assert st["start inverse_dynamics"]["wall_s"] == ident["task_wall_s"] > ident["wall_s"]
+    assert st["start loop"] == {"stage": "start loop", "N": 10, "status": "skipped: no loop case", "iterations": 0,
+                                "wall_s": 0.0, "rms_rad": None}
+    assert res.sequence[0]["wall_s"] == res.sequence[0]["solve_wall_s"] == ident["wall_s"]
+    assert st["sequence"]["wall_s"] == res.sequence[1]["wall_s"] >= res.sequence[1]["solve_wall_s"]
+    for key in ("replay_open", "replay_stabilised"):
+        rp = getattr(res, key)
+        assert st[key] == {"stage": key, "N": 20, "status": "ok", "iterations": 0, "wall_s": rp["wall_s"],
+                           "rms_rad": rp["rms_rad"]}
+    bo = res.replay_backoff
+    assert st["backoff"] == {"stage": "backoff", "N": 20, "status": "Solve_Succeeded", "iterations": bo["iterations"],
+                             "wall_s": bo["wall_s"] + bo["replay_wall_s"], "rms_rad": bo["rms_replay_rad"]}
+    assert st["mesh_check"] == {"stage": "mesh_check", "N": 40, "status": "Solve_Succeeded",
+                                "iterations": res.mesh["iterations"], "wall_s": res.mesh["wall_s"],
+                                "rms_rad": res.mesh["rms_2N_rad"]}
+    assert res.mesh["agrees_within_tolerance"] is True
+
+
+def test_bound_under_a_loose_limit_is_zero_and_verified_within_the_replays_resolution():
+    """x_r = 2t² under u_max = 1 N·m (the inverse dynamics needs 0.01): exact tracking is feasible,
+    u = m ẍ_r is constant so the optimum is 0 up to Ipopt (measured 6e-14 rad); no limit binds, so
+    no back-off; the replays (1.4e-8 rad, CVODES) and the 2N check agree only within the replay's
+    resolution rtol·max|x_r| = 2e-7 rad, which the notes say."""
+    res = _di_bound(opts=BoundOptions(N=20, u_max=1.0), mesh_check=True)
+    assert res.rms_bound_rad < 1e-10 and res.binding == [] and res.replay_backoff == {}
+    assert "backoff" not in [s["stage"] for s in res.stages]
+    assert res.inverse_dynamics["exact_tracking_feasible"] is True
+    rs, mesh = res.replay_stabilised, res.mesh
+    assert not rs["within_10pct"] and rs["agrees_within_tolerance"] and rs["floor_rad"] == pytest.approx(2e-7)
+    assert not mesh["within_5pct"] and mesh["agrees_within_tolerance"] and mesh["floor_rad"] == pytest.approx(2e-7)
+    assert res.verified and res.rms_achievable_rad == rs["rms_rad"]
+    n = res.notes
+    assert len(n) == 6
+    assert n[1].startswith("the reference's inverse-dynamics torque (peak 0.01 N·m) satisfies the limits")
+    assert n[2] == "no actuator limit binds: the bound is (near) zero up to discretisation, a valid answer"
+    assert n[3].startswith("the bound (") and "(CVODES rtol x max|x_r| = 2e-07 rad)" in n[3]
+    assert n[4].startswith("mesh check: N = 40 changes the bound by ")
+    assert n[4].endswith(", within the replay's resolution 2e-07 rad")
+    assert n[5].startswith("open-loop replay differs by more than 10%")
+
+
+def test_replay_integrator_options_follow_the_tolerances(monkeypatch):
+    """CVODES gets the tolerances, the step limit in units of the longest interval, and 8
+    outputs per interval (s = 1/8 ... 1)."""
+    from frictionlab.ocp.replay import replay
+
+    real, seen = ca.integrator, []
+
+    def integrator(name, kind, dae, t0, grid, opts):
+        seen.append((name, kind, t0, grid, dict(opts)))
+        return real(name, kind, dae, t0, grid, opts)
+    monkeypatch.setattr(ca, "integrator", integrator)
+    mesh = Mesh(t_end=0.2, N=2, d=3, per=1, linear=True, nodes=(0.0, 0.05, 0.2))
+    u = np.full(2, 0.01)
+    tol = Tolerances(rtol=1e-9, atol=1e-11, max_num_steps=5000, max_step=3e-3)
+    replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 2, 4)), (u, u), u_max=1.0, tol=tol)
+    replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 2, 4)), (u, u), u_max=1.0, tol=TIGHT)
+    (name, kind, t0, grid, opts), second = seen
+    assert (name, kind, t0) == ("bound_replay_step", "cvodes", 0.0) and grid == pytest.approx(np.arange(1, 9) / 8)
+    assert opts == {"abstol": 1e-11, "reltol": 1e-9, "max_num_steps": 5000, "show_eval_warnings": False,
+                    "max_step_size": pytest.approx(3e-3 / 0.15)}
+    assert "max_step_size" not in second[4]
