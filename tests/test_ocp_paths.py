@@ -348,6 +348,36 @@ def test_collocation_of_a_held_torque_applies_each_value_over_its_own_block():
     assert np.max(np.abs(swapped[1])) > 1e-3
 
 
+def test_objective_weighs_the_optimisers_position_in_physical_units():
+    """x = t at every point against x_r = t + 0.1: the error is 0.1 rad throughout, f = 1e4 mrad²
+    (the position scale, here max|x_r| = 1.1 rad, must be undone)."""
+    tr = _tr(ref=Expression("t+0.1"))
+    t = tr.mesh.points()
+    f = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
+    w = tr.pack(np.vstack([t, np.ones_like(t), 0 * t]), np.zeros(5))
+    assert tr.scale[0] == pytest.approx(1.1) and float(f(w, tr.params(1e-4))) == pytest.approx(1e4, rel=1e-12)
+
+
+def test_collocation_residual_of_a_frozen_state_is_minus_h_times_the_smoothed_dynamics():
+    """All points equal to x_init (a constant polynomial, derivative 0) under a constant torque:
+    each point's residual is −h·f(x, u, ε_v)/S, f the smoothed LuGre plant in closed form (the
+    paper's friction with σ2 ≠ 0, ε_v = 0.02 rad/s passed as the NLP's parameter)."""
+    fr = LuGre(sigma2=0.005)
+    plant = Plant(m=M, friction=fr)
+    x0, u0, eps = np.array([0.1, 0.05, 1e-4]), 0.3, 0.02
+    tr = transcribe(plant, Sine(amplitude=0.2, frequency=0.5), BoundOptions(N=4, refine=1, sequence=0), 1.0,
+                    x_init=tuple(x0))
+    X = np.repeat(x0[:, None], 12, axis=1)
+    g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
+    res = np.asarray(g(tr.pack(X, np.full(5, u0)), tr.params(eps))).reshape(3, -1, order="F")
+    z, v = x0[2], x0[1]
+    gv = fr.Fc + (fr.Fs - fr.Fc) * math.exp(-(v / fr.vs) ** 2)
+    zdot = v - fr.sigma0 * math.sqrt(v**2 + eps**2) / gv * z
+    F = fr.sigma0 * z + fr.sigma1 * zdot + fr.sigma2 * v
+    want = -0.25 * np.array([v, (u0 - F) / M, zdot]) / tr.scale[:3]
+    assert np.allclose(res, want[:, None], rtol=1e-12, atol=0)
+
+
 def test_transcription_starts_from_x_init():
     """A nonzero initial state enters the first interval's start and the replay's ends."""
     tr = transcribe(Plant(m=M, friction=FRICTIONLESS), Expression("t"), BoundOptions(N=4, refine=1, sequence=0), 1.0,
@@ -600,6 +630,9 @@ def test_ipopt_failure_is_returned_when_asked_and_its_advice_defaults(monkeypatc
         ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=2e-4, label="here")
     assert _msg(got) == ("here: Ipopt returned 'Some_New_Status' after 11 iterations (N = 4, u_max = 0.25 N·m, "
                          "eps_v = 0.0002 rad/s); check the limits (u_max, rate_max), eps_v and N")
+    with pytest.raises(SolveError) as got:
+        ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=2e-4)
+    assert _msg(got).startswith("bound: Ipopt returned 'Some_New_Status'")
     assert got.value.status == "Some_New_Status" and got.value.iterations == 11
     monkeypatch.setattr(ipopt, "solver", lambda tr_, **kw: (_FakeNlp("Solved_To_Acceptable_Level"), ipopt._Monitor(1, 1)))
     assert ipopt.solve(tr, np.zeros(tr.nw), u_max=0.25, rate_max=math.inf, eps_v=1e-4)["success"] is True
@@ -1362,7 +1395,7 @@ def _fake_simulate(monkeypatch, rms_of_case):
 
 def test_closed_loop_rows_run_each_present_rung_and_the_best_model_based_gain(paper, monkeypatch):
     rms = {"pd_true": 3e-3, "npd_nl_rej": 1e-3}
-    calls = _fake_simulate(monkeypatch, lambda c: rms.get(c.name) or {0.0: 5e-4, 1.0: 2e-4, 10.0: 2e-4}[c.observer.k])
+    calls = _fake_simulate(monkeypatch, lambda c: rms.get(c.name) or {0.0: 5e-4, 1.0: 2e-4, 10.0: 2e-4, 100.0: 9e-4}[c.observer.k])
     sc = _fake_scenario(paper)
     rows = ladder.closed_loop_rows(sc, u_max=0.3, t_end=0.5, observer_k=(0.0, 1.0, 10.0))
     assert [r["case"] for r in rows] == ["pd_true", "npd_nl_rej", "model_based"]
@@ -1377,8 +1410,9 @@ def test_closed_loop_rows_run_each_present_rung_and_the_best_model_based_gain(pa
     mb = [c for c, _ in calls if c.name == "model_based"]
     assert [c.observer.k for c in mb] == [0.0, 1.0, 10.0] and mb[0].controller.m == paper.plant.m
     calls.clear()
-    ladder.closed_loop_rows(sc, u_max=0.3, rate_max=2.0, observer_k=(1.0,))
+    ladder.closed_loop_rows(sc, u_max=0.3, rate_max=2.0)
     assert calls[0][1]["horizon"] is sc.horizon and calls[0][1]["actuator"].rate_max == 2.0
+    assert [c.observer.k for c, _ in calls if c.name == "model_based"] == [0.0, 1.0, 10.0, 100.0]
 
 
 def test_closed_loop_rows_without_a_pd_case_use_the_default_gains(paper, monkeypatch):
@@ -1436,7 +1470,11 @@ def test_run_ladder_hands_its_settings_and_the_best_rung_to_the_bound(paper, mon
     ladder.run_ladder(paper, u_max=0.3, starts=("loop", "inverse_dynamics"))
     kw = seen["bound"]
     assert kw["starts"] == ("loop", "inverse_dynamics") and kw["t_end"] == paper.horizon.t_end
-    assert kw["opts"].N == 1000 and kw["opts"].rate_max == paper.actuator.rate_max and kw["opts"].degree == 3
+    assert kw["opts"] == BoundOptions(N=1000, u_max=0.3, rate_max=paper.actuator.rate_max, degree=3, progress=False)
+    seen.clear()
+    ladder.run_ladder(paper, u_max=0.3)
+    assert seen["bound"]["starts"] == ("inverse_dynamics", "homotopy", "loop")
+    assert seen["rows"]["observer_k"] == ladder.OBSERVER_K and seen["rows"]["t_end"] is None
 
 
 def _frontier(paper, monkeypatch, warm, cold, loop_rms=1e-3):
