@@ -349,13 +349,15 @@ def test_collocation_of_a_held_torque_applies_each_value_over_its_own_block():
 
 
 def test_objective_weighs_the_optimisers_position_in_physical_units():
-    """x = t at every point against x_r = t + 0.1: the error is 0.1 rad throughout, f = 1e4 mrad²
-    (the position scale, here max|x_r| = 1.1 rad, must be undone)."""
-    tr = _tr(ref=Expression("t+0.1"))
+    """x = 2t at every point against x_r = 2t + 0.1 over 2 s: the error is 0.1 rad throughout,
+    f = 1e4 mrad² (the position scale, max|x_r| = 4.1 rad, must be undone; the speed scale is
+    x_s/t_end = 2.05 rad/s, another number)."""
+    tr = _tr(ref=Expression("2*t+0.1"), t_end=2.0)
     t = tr.mesh.points()
     f = ca.Function("f", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"]])
-    w = tr.pack(np.vstack([t, np.ones_like(t), 0 * t]), np.zeros(5))
-    assert tr.scale[0] == pytest.approx(1.1) and float(f(w, tr.params(1e-4))) == pytest.approx(1e4, rel=1e-12)
+    w = tr.pack(np.vstack([2 * t, np.full_like(t, 2.0), 0 * t]), np.zeros(5))
+    assert tuple(tr.scale[:2]) == pytest.approx((4.1, 2.05))
+    assert float(f(w, tr.params(1e-4))) == pytest.approx(1e4, rel=1e-12)
 
 
 def test_collocation_residual_of_a_frozen_state_is_minus_h_times_the_smoothed_dynamics():
@@ -891,6 +893,33 @@ def test_result_summary_is_json_ready_and_counts_every_stage():
     assert s["rms_best_found_rad"] == s["rms_bound_rad"] == 1e-3 and s["certified"] is False
     assert (s["N"], s["degree"], s["eps_v_rad_per_s"], s["t_end_s"], s["hold_s"]) == (3, 3, 1e-4, 0.6, None)
     assert _result(u_max=0.4).summary()["u_max_Nm"] == 0.4
+
+
+def test_result_summary_carries_every_field_under_its_key():
+    r = _result(rate_max=4.0, hold=None)
+    r.stages, r.starts = [{"iterations": 2}], [{"success": True, "rms_rad": 1e-3}, {"success": True, "rms_rad": 3e-3}]
+    r.replay_stabilised = {"rms_rad": 1.1e-3, "ratio": 1.1, "peak_torque_Nm": 0.2, "peak_rate_Nm_per_s": 3.0,
+                           "within_limits": False, "within_10pct": True, "agrees_within_tolerance": False,
+                           "rms_correction_Nm": 0.01}
+    r.replay_open, r.replay_backoff = {"rms_rad": 2e-3, "ratio": 2.0}, {"status": "x"}
+    r.mesh, r.inverse_dynamics, r.sequence, r.notes = {"N2": 6}, {"peak_torque_Nm": 1.0}, [{"N": 3}], ["n"]
+    r.rms_achievable_rad, r.achievable_from, r.achievable_reason = 1.2e-3, "backoff", "why"
+    r.verified, r.verification, r.total_wall_s, r.starts_wall_s, r.workers = True, "ok", 9.5, 4.5, 2
+    s = r.summary()
+    assert s == {
+        "status": "Solve_Succeeded", "success": True, "rms_bound_rad": 1e-3, "rms_best_found_rad": 1e-3,
+        "certified": False, "verified": True, "verification": "ok", "rms_replay_rad": 1.1e-3, "replay_ratio": 1.1,
+        "replay_peak_torque_Nm": 0.2, "replay_peak_rate_Nm_per_s": 3.0, "replay_within_limits": False,
+        "replay_within_10pct": True, "replay_agrees_within_tolerance": False, "replay_correction_rms_Nm": 0.01,
+        "rms_replay_open_loop_rad": 2e-3, "replay_open_loop_ratio": 2.0, "backoff_check": {"status": "x"},
+        "rms_achievable_rad": 1.2e-3, "achievable_from": "backoff", "achievable_reason": "why", "iterations": 5,
+        "solve_wall_s": 0.5, "best_start": "homotopy", "total_wall_s": 9.5, "total_iterations": 2,
+        "stages": [{"iterations": 2}], "starts_wall_s": 4.5, "workers": 2, "starts": r.starts,
+        "starts_spread_rad": pytest.approx(2e-3), "mesh_check": {"N2": 6}, "inverse_dynamics": {"peak_torque_Nm": 1.0},
+        "u_max_Nm": 0.4, "rate_max_Nm_per_s": 4.0, "hold_s": None, "N": 3, "degree": 3, "eps_v_rad_per_s": 1e-4,
+        "t_end_s": 0.6, "max_abs_torque_Nm": 0.3, "max_abs_rate_Nm_per_s": pytest.approx(2.0),
+        "binding_limits": [], "mesh_sequence": [{"N": 3}], "interval_s": [pytest.approx(0.1), pytest.approx(0.3)],
+        "notes": ["n"]}
 
 
 # --- verify.py: the replays' records, back-off, mesh check and the achievable value ----------
