@@ -1757,3 +1757,50 @@ def test_replay_integrator_options_follow_the_tolerances(monkeypatch):
     assert opts == {"abstol": 1e-11, "reltol": 1e-9, "max_num_steps": 5000, "show_eval_warnings": False,
                     "max_step_size": pytest.approx(3e-3 / 0.15)}
     assert "max_step_size" not in second[4]
+
+
+def test_parallel_starts_use_a_spawned_pool_sharing_the_best_objective(monkeypatch):
+    """workers > 1: one pool of min(workers, starts) processes started by spawn, each worker
+    initialised with the shared best (a multiprocessing Value) that the finished starts lower.
+    The pool runs inline here (the spawned one is test_ocp.py's parallel-vs-serial test)."""
+    from concurrent.futures import Future
+
+    made, seen = [], []
+
+    class InlinePool:
+        def __init__(self, n, mp_context, initializer, initargs):
+            made.append((n, mp_context, initializer, initargs))
+            initializer(*initargs)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def submit(self, fn, task):
+            fut = Future()
+            fut.set_result(fn(task))
+            return fut
+
+    f = {"homotopy": 5.0, "inverse_dynamics": 3.0, "loop": 4.0}
+
+    def solve_start(task, best):
+        seen.append((task["name"], best, best.value))
+        return {"name": task["name"], "sol": {"f": f[task["name"]], "success": True}, "record": {"name": task["name"]}}
+    monkeypatch.setattr(starts, "process_pool", lambda n, **kw: InlinePool(n, **kw))
+    monkeypatch.setattr(starts, "solve_start", solve_start)
+    monkeypatch.setattr(starts, "_SHARED_BEST", None)
+    tr = SimpleNamespace(mesh=SimpleNamespace(t_end=0.2))
+    records, sols = starts.run_starts(tr, "p", "r", BoundOptions(N=4), starts=("loop", "inverse_dynamics", "homotopy"),
+                                      workers=5)
+    (n, ctx, init, initargs), = made
+    assert n == 3 and ctx.get_start_method() == "spawn" and init is starts._init_worker
+    shared = initargs[0]
+    # Inline, every start is submitted (and so solved) before the first result is collected.
+    assert all(b is shared for _, b, _ in seen) and [v for *_, v in seen] == [math.inf] * 3
+    assert [name for name, *_ in seen] == ["homotopy", "inverse_dynamics", "loop"]
+    assert shared.value == 3.0 and [r["name"] for r in records] == ["loop", "inverse_dynamics", "homotopy"]
+    made.clear()
+    starts.run_starts(tr, "p", "r", BoundOptions(N=4), starts=("loop", "homotopy"), workers=4)
+    assert made[0][0] == 2
