@@ -309,21 +309,22 @@ def test_objective_is_the_mean_square_error_in_square_millirad():
         assert float(f(np.zeros(tr.nw), tr.params(1e-4))) == pytest.approx(want / 1e-6, rel=1e-12)
 
 
-@pytest.mark.parametrize("N", [1, 2, 4])
-def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory(N):
+@pytest.mark.parametrize("N, degree", [(1, 3), (2, 3), (4, 3), (2, 4)])
+def test_collocation_residuals_vanish_on_an_exact_polynomial_trajectory(N, degree):
     """Frictionless plant (F ≈ 1e-8 z), torque ramp u = a + b t: x = (a t²/2 + b t³/6)/m is a cubic,
-    which Radau of degree 3 reproduces exactly; z is the one state off its polynomial, so only
+    which Radau of degree >= 3 reproduces exactly; z is the one state off its polynomial, so only
     the x and v rows are checked (to the 1e-8 N·m of residual friction). N = 1 and 2: the first
     interval starts at x_init, the others at their predecessor's end."""
     plant = Plant(m=M, friction=FRICTIONLESS)
-    tr = _tr(plant=plant, N=N)
+    tr = _tr(plant=plant, N=N, degree=degree)
+    assert tr.mesh.d == degree and tr.nw == 3 * degree * N + N + 1
     a, b = 1e-3, 2e-3
     t = tr.mesh.points()
     X = np.vstack([(a * t**2 / 2 + b * t**3 / 6) / M, (a * t + b * t**2 / 2) / M, np.zeros_like(t)])
     U = a + b * tr.mesh.grid()
     g = ca.Function("g", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"]])
     res = np.asarray(g(tr.pack(X, U), tr.params(1e-4))).reshape(3, -1, order="F")
-    assert np.max(np.abs(res[:2])) < 1e-9
+    assert res.shape == (3, degree * N) and np.max(np.abs(res[:2])) < 1e-9
     # A wrong torque (its ramp 10 % steeper) leaves a residual in v of the order h·Δu/(m v_s).
     bad = np.asarray(g(tr.pack(X, a + 1.1 * b * tr.mesh.grid()), tr.params(1e-4))).reshape(3, -1, order="F")
     assert np.max(np.abs(bad[1])) > 1e-4
