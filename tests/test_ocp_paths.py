@@ -1805,3 +1805,36 @@ def test_parallel_starts_use_a_spawned_pool_sharing_the_best_objective(monkeypat
     made.clear()
     starts.run_starts(tr, "p", "r", BoundOptions(N=4), starts=("loop", "homotopy"), workers=4)
     assert made[0][0] == 2
+
+
+def test_every_reported_wall_time_lies_within_the_call_that_measured_it():
+    """Not a speed test: each duration the bound reports is that of a part of the call, so it is
+    positive and at most the call's own elapsed time (a start time added instead of subtracted,
+    or a clock read in the wrong place, breaks that)."""
+    import time
+
+    from frictionlab.ocp.replay import replay
+
+    t0 = time.perf_counter()
+    res = _di_bound(starts=("inverse_dynamics", "homotopy"), mesh_check=True)
+    elapsed = time.perf_counter() - t0
+    assert 0 < res.starts_wall_s <= res.total_wall_s <= elapsed
+    for s in res.starts:
+        assert 0 < s["wall_s"] <= s["task_wall_s"] <= res.starts_wall_s and 0 <= s["build_wall_s"] <= s["task_wall_s"]
+    for st in res.stages:
+        assert 0 <= st["wall_s"] <= res.total_wall_s, st
+    for lv in res.sequence:
+        assert 0 < lv["solve_wall_s"] <= lv["wall_s"] <= res.total_wall_s
+    assert 0 < res.solve_wall_s <= res.total_wall_s
+    bo = res.replay_backoff
+    assert 0 < bo["wall_s"] and 0 < bo["replay_wall_s"] and bo["wall_s"] + bo["replay_wall_s"] <= res.total_wall_s
+    assert 0 < res.mesh["solve_wall_s"] <= res.mesh["wall_s"] <= res.total_wall_s
+    tr = res.transcription
+    t0 = time.perf_counter()
+    sol = ipopt.solve(tr, res.w, u_max=res.u_max, rate_max=math.inf, eps_v=res.eps_v)
+    elapsed = time.perf_counter() - t0
+    assert 0 < sol["wall_s"] <= elapsed and 0 <= sol["build_wall_s"] <= elapsed - sol["wall_s"]
+    X, U = tr.unpack(res.w)
+    t0 = time.perf_counter()
+    rp = replay(DI_PLANT, DI_REF, tr.mesh, tr.nodes(X), tr.torque_ends(U), u_max=res.u_max)
+    assert 0 < rp["wall_s"] <= time.perf_counter() - t0
