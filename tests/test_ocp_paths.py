@@ -1838,3 +1838,13 @@ def test_every_reported_wall_time_lies_within_the_call_that_measured_it():
     t0 = time.perf_counter()
     rp = replay(DI_PLANT, DI_REF, tr.mesh, tr.nodes(X), tr.torque_ends(U), u_max=res.u_max)
     assert 0 < rp["wall_s"] <= time.perf_counter() - t0
+
+
+def test_bound_hands_its_tolerances_to_every_replay():
+    """tol = rtol 1e-10: the floor is 1e-10 × max|x_r| = 2e-10 rad and every replay (open,
+    stabilised, back-off) reproduces its optimum to 2e-7 (measured; 1.5e-5 at the default
+    tolerances, so a replay run at those fails this)."""
+    res = _di_bound(tol=TIGHT)
+    assert res.replay_open["floor_rad"] == pytest.approx(2e-10, rel=1e-12)
+    for ratio in (res.replay_open["ratio"], res.replay_stabilised["ratio"], res.replay_backoff["ratio"]):
+        assert ratio == pytest.approx(1.0, abs=1e-6)
