@@ -5,6 +5,7 @@ logic and their figures. Full solves only on small fast instances (0.2 s horizon
 intervals, a few Ipopt iterations); the solver's neighbours are stubbed where only what is
 passed to them is pinned."""
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -13,11 +14,11 @@ import numpy as np
 import pytest
 
 from frictionlab.errors import ConfigError
-from frictionlab.integrate import Tolerances
+from frictionlab.integrate import Horizon, Tolerances
 from frictionlab.model import LuGre, Plant
 from frictionlab.model.actuator import Actuator
 from frictionlab.model.reference import Expression, Sine
-from frictionlab.ocp import BoundOptions, SolveError, bound, guess, ipopt, starts, verify
+from frictionlab.ocp import BoundOptions, SolveError, bound, guess, ipopt, ladder, starts, verify
 from frictionlab.ocp import solve as solve_mod
 from frictionlab.ocp.collocation import (Mesh, bisect, low_speed_nodes, make_mesh, mesh_sequence,
                                          radau_coefficients, sample_reference, state_scale, transcribe)
@@ -1377,12 +1378,6 @@ def test_rate_limited_replay_starts_the_applied_torque_at_the_first_command():
 
 # --- ladder.py: the rungs, the bound's row, the frontier's warm/cold logic, the figures --------
 
-import dataclasses  # noqa: E402
-
-from frictionlab.integrate import Horizon  # noqa: E402
-from frictionlab.ocp import ladder  # noqa: E402
-
-
 def test_model_based_case_is_a_pd_with_rejection_fed_by_the_known_lugre_observer():
     from frictionlab.observers.lugre_known import LuGreKnown
 
@@ -1405,7 +1400,10 @@ def test_ladder_horizon_and_rate_default_to_the_scenarios(paper):
 
 
 def _fake_scenario(paper, names=("pd_true", "npd_nl_rej")):
+    """The paper's cases ``names``, its pd_true retuned to kp = 3.5, kd = 0.02 (not the defaults)."""
     cases = [c for c in paper.cases if c.name in names]
+    cases = [dataclasses.replace(c, controller=dataclasses.replace(c.controller, kp=3.5, kd=0.02))
+             if c.name == "pd_true" else c for c in cases]
     return SimpleNamespace(plant=paper.plant, reference=paper.reference, cases=cases, tolerances=paper.tolerances,
                            horizon=Horizon(20.0, 1e-3), actuator=Actuator(rate_max=7.0),
                            case=lambda n: next(c for c in cases if c.name == n))
@@ -1431,14 +1429,14 @@ def test_closed_loop_rows_run_each_present_rung_and_the_best_model_based_gain(pa
     assert [r["case"] for r in rows] == ["pd_true", "npd_nl_rej", "model_based"]
     assert [r["rung"] for r in rows] == ["PD, true states", "NPD + nonlinear ESO + rejection", ladder.MODEL_BASED]
     assert [r["rms_rad"] for r in rows] == [3e-3, 1e-3, 2e-4] and rows[0]["max_abs_torque_Nm"] == 3e-2
-    pd = sc.case("pd_true").controller
-    assert rows[-1]["notes"] == f"PD kp={pd.kp:g}, kd={pd.kd:g} + observer k=1 1/s (best of [0.0, 1.0, 10.0])"
+    assert rows[-1]["notes"] == "PD kp=3.5, kd=0.02 + observer k=1 1/s (best of [0.0, 1.0, 10.0])"
     assert rows[0]["notes"] == "" and rows[0]["result"].case == "pd_true"
     for case, kw in calls:
         assert kw["horizon"] == Horizon(0.5, 1e-3) and kw["tol"] is paper.tolerances
         assert (kw["actuator"].u_max, kw["actuator"].rate_max) == (0.3, 7.0)
     mb = [c for c, _ in calls if c.name == "model_based"]
     assert [c.observer.k for c in mb] == [0.0, 1.0, 10.0] and mb[0].controller.m == paper.plant.m
+    assert (mb[0].controller.kp, mb[0].controller.kd) == (3.5, 0.02)
     calls.clear()
     ladder.closed_loop_rows(sc, u_max=0.3, rate_max=2.0)
     assert calls[0][1]["horizon"] is sc.horizon and calls[0][1]["actuator"].rate_max == 2.0
