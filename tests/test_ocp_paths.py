@@ -1846,3 +1846,32 @@ def test_bound_hands_its_tolerances_to_every_replay():
     assert res.replay_open["floor_rad"] == pytest.approx(2e-10, rel=1e-12)
     for ratio in (res.replay_open["ratio"], res.replay_stabilised["ratio"], res.replay_backoff["ratio"]):
         assert ratio == pytest.approx(1.0, abs=1e-6)
+
+
+def test_stabilised_replay_pulls_the_plant_onto_the_optimisers_polynomials():
+    """u* = 0 but the optimiser's trajectory x* = a t²/2 (given at each interval's start and
+    Radau points, a quadratic its cubic interpolant reproduces): the correction alone drives the
+    axis, and the lag e = x* − x solves m ë + kd ė + kp e = m a from rest (scipy, 1e-12). The RMS
+    against x_r = x* is that of e."""
+    from scipy.integrate import solve_ivp
+
+    from frictionlab.ocp.replay import replay
+
+    mesh, a, kp, kd = _flat_mesh(), 2.0, 0.5, 0.05
+    tau = mesh.tau
+    tn = mesh.grid()[:-1, None] + mesh.widths()[:, None] * tau[None, :]      # (N, d + 1)
+    X_nodes = np.stack([a * tn**2 / 2, a * tn, 0 * tn])
+    zero = np.zeros(10)
+    rp = replay(DI_PLANT, Expression(f"{a}*t**2/2"), mesh, X_nodes, (zero, zero), u_max=1.0, kp=kp, kd=kd, tol=TIGHT)
+    g = mesh.grid()
+    ts = np.linspace(0, 0.2, 2001)
+    sol = solve_ivp(lambda t, y: [y[1], (M * a - kd * y[1] - kp * y[0]) / M], (0, 0.2), [0, 0], t_eval=ts,
+                    rtol=1e-12, atol=1e-15)
+    e = sol.y[0]
+    # Measured: states within 9e-11 rad of a lag up to 9e-3 rad; both RMS within 3e-8 relative
+    # (the trapezoid on 2001 points included), asserted at 1e-9 rad and 1e-5.
+    assert np.allclose(rp["x"], a * g**2 / 2 - np.interp(g, ts, e), rtol=0, atol=1e-9)
+    assert rp["rms_rad"] == pytest.approx(math.sqrt(np.trapezoid(e**2, ts) / 0.2), rel=1e-5)
+    # The correction is the whole torque: its RMS is that of kp e + kd ė.
+    corr = kp * e + kd * sol.y[1]
+    assert rp["rms_correction_Nm"] == pytest.approx(math.sqrt(np.trapezoid(corr**2, ts) / 0.2), rel=1e-5)
