@@ -135,7 +135,10 @@ def test_seed_error_is_the_worst_relative_error_over_three_octaves(real):
     # a seed off by 2^-12 of its mantissa range is worse: K is the tuned constant
     step = 1 << (40 if real == "double" else 11)
     assert falc.seed_error(K + step, real, n=2001) > e and falc.seed_error(K - step, real, n=2001) > e
-    assert falc.seed_error(K, real) == pytest.approx(e, abs=2e-4)   # default n = 200,001: the same max
+    # the default grid: 200,001 points (the worst point moves with the grid by >~1e-10, the two
+    # computations differ by rounding, ~1e-16)
+    xs = np.exp(np.linspace(0.0, math.log(8.0), 200_001))
+    assert falc.seed_error(K, real) == pytest.approx(_seed_error_by_hand(K, real, xs), abs=1e-14)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -1091,6 +1094,7 @@ def test_export_casadi_steps_each_case_with_the_scenarios_sampling(tmp_path):
     for a, b in zip(_eval(saved, 3), _eval(want, 3)):
         np.testing.assert_array_equal(a, b)
     assert "at Ts = 0.0002 s" in made["sample_step_pd_lin_rej.casadi"]
+    assert len(export_casadi(_scenario([lin]), tmp_path / "x" / "y", "ax", 1e-3)) == 7 + 2    # parents made
     kern = ca.Function.load(str(tmp_path / "plain" / "observer_kernel.casadi"))
     assert kern.name() == "ax_observer_kernel"
 
