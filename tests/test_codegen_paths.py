@@ -401,6 +401,10 @@ def test_check_kernel_is_declared_margins_else_jury_at_rest_for_one_to_three_sta
         np.testing.assert_allclose(got, [1 - det, 1 + det, 1 - tr + det, 1 + tr + det], rtol=1e-6, atol=1e-9)
         assert kinds.check_applies(fn, lay, Ts) == (dob.stability(Ts) is None) == bool(np.all(got > 0))
     assert kinds.check_kernel("ax", kinds.layout(observer_kind("ladrc")(), PD())).size1_out(0) == 5   # 3 states
+    one = kinds.check_kernel("ax", kinds.layout(_Undeclared(), PD()))     # 1 state: z = 1 - k·Ts
+    for Ts in (1e-3, 0.019, 0.021):
+        z = 1 - 100.0 * Ts
+        np.testing.assert_allclose(np.asarray(one([100.0, Ts])).ravel(), [1 - z, 1 + z], rtol=1e-14)
 
 
 def test_kernel_functions_report_init_following_and_declared_margins():
@@ -1240,3 +1244,11 @@ def test_declared_stability_margins_are_checked_in_c_at_the_run_time_ts(tmp_path
         assert lib.m_check_params(p.ctypes.data_as(pd)) == want, Ts
     with pytest.raises(ConfigError, match=re.escape("case 'k': codegen at Ts = 0.03 s: observer")):
         generate(sc, tmp_path / "u", Ts=0.03)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Undeclared(_Margined):
+    """_Margined without its margins: codegen checks Jury's criterion on its one state."""
+
+    def stability_margins(self, p, Ts):
+        return None
