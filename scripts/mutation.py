@@ -97,7 +97,7 @@ PACKAGES = {
                                         "tests/test_caught_mutations.py"]),
     "codegen": (["src/frictionlab/codegen/*"],
                 ["tests/test_codegen.py", "tests/test_codegen_fal.py", "tests/test_codegen_limits.py",
-                 "tests/test_codegen_kinds.py", "tests/test_caught_mutations.py",
+                 "tests/test_codegen_kinds.py", "tests/test_codegen_paths.py", "tests/test_caught_mutations.py",
                  "tests/test_caught_mutations_kinds.py"]),
 }
 #: Matches no mutant: ``mutmut run`` then generates the mutants and collects the stats, and stops.
