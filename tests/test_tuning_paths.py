@@ -1,0 +1,849 @@
+"""Broad behaviour of src/frictionlab/tuning, function by function, on tiny problems: the space's
+paths, bounds and bandwidth maps against hand computations, the constraints against polynomial
+arithmetic, the search drivers on cheap objectives (their evaluation counts and outcomes), the
+population's scoring and penalties, the grid, the draws and seeds, the TOML writer, the held-out
+runs, the frontier and report records, the evaluator's counters, Ipopt's multi-start on a
+quadratic, and the exact numbers of every message.
+
+Tolerances: values built from the same float operations as the code are compared exactly or to
+1e-12 relative (reassociation only); optimiser results to the optimiser's own tolerance.
+"""
+
+import dataclasses
+import math
+import re
+import tomllib
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from frictionlab import scenario
+from frictionlab.errors import ConfigError, IntegrationError
+from frictionlab.tuning import constraints as cons
+from frictionlab.tuning import draws, grid, noise, noisy, search, toml_out, validate
+from frictionlab.tuning import optimise as op
+from frictionlab.tuning import space as sp
+
+CASE = "npd_nl_rej"
+#: The paper preset plus a case of other kinds: the LuGre observer (tunable k) and a PID.
+MIXED = ('\n[observers.mb]\nkind = "lugre"\nk = 500.0\n'
+         '\n[controllers.pi]\nkind = "pid"\nkp = 0.5\nki = 0.0\nkd = 0.015\n'
+         '\n[[cases]]\nname = "mb"\nobserver = "mb"\ncontroller = "pi"\n')
+ALLOWED = ("['observers.nonlinear.l1', 'observers.nonlinear.l2', 'observers.nonlinear.l3', 'observers.nonlinear.a', "
+           "'observers.nonlinear.eps', 'controllers.npd.kp', 'controllers.npd.kd', 'controllers.npd.a', "
+           "'controllers.npd.eps']")
+
+
+@pytest.fixture(scope="module")
+def raw(paper):
+    return tomllib.loads(paper.source)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return scenario.parse(scenario.preset_text("paper") + MIXED)
+
+
+def _space(paper, params=None, *, bandwidth=False, case=CASE):
+    return sp.make_space(tomllib.loads(paper.source), paper.case(case), case, params, bandwidth=bandwidth)
+
+
+def _vec(dm) -> np.ndarray:
+    return np.asarray(ca.DM(dm)).ravel()
+
+
+# --- space: paths -----------------------------------------------------------------------------
+
+def test_tunable_fields_are_the_bounds_keys_in_parameter_order(paper, mixed):
+    case = paper.case(CASE)
+    assert sp.tunable(None) == ()
+    assert sp.tunable(case.observer) == ("l1", "l2", "l3", "a", "eps")
+    assert sp.tunable(case.controller) == ("kp", "kd", "a", "eps")
+    mb = mixed.case("mb")
+    assert sp.tunable(mb.observer) == ("k",) and sp.tunable(mb.controller) == ("kp", "ki", "kd")
+
+
+def test_case_keys_read_the_raw_cases(raw):
+    assert sp.case_keys(raw, CASE) == ("nonlinear", "npd")
+    assert sp.case_keys(raw, "pd_true") == (None, "pd")
+    assert sp.case_keys({"cases": [{"name": "x", "controller": "c"}]}, "x") == (None, "c")   # no observer key
+    names = ", ".join(c["name"] for c in raw["cases"])
+    with pytest.raises(ConfigError, match=re.escape(f"--case = 'zz' is not in the scenario; available: {names}")):
+        sp.case_keys(raw, "zz")
+    with pytest.raises(ConfigError, match=r"--case = 'zz' is not in the scenario; available: $"):
+        sp.case_keys({}, "zz")
+
+
+def test_default_paths_per_kind(paper, mixed):
+    assert sp.default_paths(paper.case(CASE)) == ["l1", "l2", "l3", "kp", "kd"]
+    assert sp.default_paths(paper.case("pd_true")) == ["kp", "kd"]
+    assert sp.default_paths(mixed.case("mb")) == ["k", "kp", "ki", "kd"]
+    raw = tomllib.loads(mixed.source)
+    assert sp.parse_paths(None, raw, mixed.case("mb"), "mb") == [
+        "observers.mb.k", "controllers.pi.kp", "controllers.pi.ki", "controllers.pi.kd"]
+    assert sp.parse_paths(None, raw, paper.case("pd_true"), "pd_true") == ["controllers.pd.kp", "controllers.pd.kd"]
+
+
+def test_parse_paths_strips_blanks_and_keeps_the_order(paper, raw):
+    got = sp.parse_paths(" controllers.npd.kd , observers.nonlinear.eps,,", raw, paper.case(CASE), CASE)
+    assert got == ["controllers.npd.kd", "observers.nonlinear.eps"]
+
+
+@pytest.mark.parametrize("text, message", [
+    (" , ", f"--params = ' , ' is invalid: give comma-separated dotted paths, allowed: {ALLOWED}"),
+    ("observers.l1", f"--params: 'observers.l1' is not a parameter path (table.key.field); allowed: {ALLOWED}"),
+    ("a.b.c.d", f"--params: 'a.b.c.d' is not a parameter path (table.key.field); allowed: {ALLOWED}"),
+    ("observers.nonlinear.m", "--params: 'observers.nonlinear.m' cannot be tuned (the inertia the law assumes is a "
+                              f"plant property, not a gain); allowed: {ALLOWED}"),
+    ("controllers.npd.feedforward", "--params: 'controllers.npd.feedforward' cannot be tuned (a structural switch "
+                                    f"(true/false), not a gain); allowed: {ALLOWED}"),
+    ("foo.npd.m", f"--params: unknown parameter path 'foo.npd.m'; allowed: {ALLOWED}"),
+    ("observers.missing.l1", f"--params: unknown parameter path 'observers.missing.l1'; allowed: {ALLOWED}"),
+    ("controllers.pd.kp", f"--params: 'controllers.pd.kp' is not used by case 'npd_nl_rej'; allowed: {ALLOWED}"),
+    ("observers.linear.l1", f"--params: 'observers.linear.l1' is not used by case 'npd_nl_rej'; allowed: {ALLOWED}"),
+    ("observers.nonlinear.zeta", f"--params: unknown parameter path 'observers.nonlinear.zeta'; allowed: {ALLOWED}"),
+    ("controllers.npd.kp, controllers.npd.kp", "--params = 'controllers.npd.kp, controllers.npd.kp' names a "
+                                               "parameter twice"),
+])
+def test_parse_paths_messages(paper, raw, text, message):
+    with pytest.raises(ConfigError, match="^" + re.escape(message) + "$"):
+        sp.parse_paths(text, raw, paper.case(CASE), CASE)
+
+
+@pytest.mark.parametrize("table", ["plant", "friction", "reference", "actuator", "horizon", "tolerances", "sampling"])
+def test_parse_paths_names_the_table_that_is_not_a_gain(paper, raw, table):
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            f"--params: '{table}.x.m' cannot be tuned (a property of the {table}, not a gain); allowed: {ALLOWED}")):
+        sp.parse_paths(f"{table}.x.m", raw, paper.case(CASE), CASE)
+
+
+def test_parse_paths_without_an_observer_allows_only_the_controller(paper, raw):
+    with pytest.raises(ConfigError, match=re.escape(
+            "--params: 'observers.nonlinear.l1' is not used by case 'pd_true'; allowed: ['controllers.pd.kp', "
+            "'controllers.pd.kd', 'controllers.pd.a', 'controllers.pd.eps']")):
+        sp.parse_paths("observers.nonlinear.l1", raw, paper.case("pd_true"), "pd_true")
+
+
+# --- space: values, bounds and the bandwidth maps -----------------------------------------------
+
+def test_bounds_are_the_start_times_and_over_100_within_the_absolute_limits(paper, mixed):
+    s = _space(paper, "observers.nonlinear.l1,observers.nonlinear.a,controllers.npd.eps")
+    assert s.names == ("observers.nonlinear.l1", "observers.nonlinear.a", "controllers.npd.eps")
+    assert s.start == (5.0, 1 / 3, 0.01) and (s.observer_key, s.controller_key, s.bandwidth) == ("nonlinear", "npd", False)
+    assert s.lower == (np.log(0.05), np.log(0.1), np.log(1e-4))      # a: max(1/300, 0.1); eps: max(1e-4, 1e-5)
+    assert s.upper == (np.log(500.0), np.log(1.0), np.log(0.5))      # a: min(100/3, 1); eps: min(1, 0.5)
+    np.testing.assert_array_equal(s.theta0, np.log([5.0, 1 / 3, 0.01]))
+    m = sp.make_space(tomllib.loads(mixed.source), mixed.case("mb"), "mb", "observers.mb.k,controllers.pi.kp",
+                      bandwidth=False)
+    assert m.lower == (np.log(5.0), np.log(0.01)) and m.upper == (np.log(1e4), np.log(50.0))   # k <= 1e4, kp >= 0.01
+
+
+def test_a_gain_at_zero_cannot_be_tuned(mixed):
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            "--params: 'controllers.pi.ki' = 0.0 cannot be tuned: the tuner works on log(value), so the scenario's "
+            "value must be > 0") + "$"):
+        sp.make_space(tomllib.loads(mixed.source), mixed.case("mb"), "mb", "controllers.pi.ki", bandwidth=False)
+
+
+def test_current_value_reads_the_kind_of_the_table(paper):
+    case = paper.case(CASE)
+    assert sp.current_value(case, "observers.nonlinear.l3") == 1000.0
+    assert sp.current_value(case, "controllers.npd.kd") == 0.015
+
+
+def test_bandwidth_start_and_candidates_by_hand(paper):
+    case = paper.case(CASE)
+    kp, kd, a, eps, m = 2.0, 0.015, 1 / 3, 0.01, 0.0025
+    wc_p, wc_d = math.sqrt(kp * eps ** (a - 1) / m), kd / (2 * m)
+    wo_1, wo_2, wo_3 = 5.0 / 3, math.sqrt(500.0 / 3), 1000.0 ** (1 / 3)
+    wo, wc = (wo_1 * wo_2 * wo_3) ** (1 / 3), math.sqrt(wc_p * wc_d)
+    assert sp.bandwidth_start(case) == pytest.approx([wo, wc], rel=1e-12)
+    want = [[o, c] for o in (wo_1, wo_2, wo_3, wo) for c in (wc_p, wc_d, wc)]
+    np.testing.assert_allclose(sp.bandwidth_candidates(case), want, rtol=1e-12)
+    pd = paper.case("pd_true")           # a = 1, no observer
+    wcs = [math.sqrt(2.0 / m), 3.0, math.sqrt(math.sqrt(2.0 / m) * 3.0)]
+    assert sp.bandwidth_start(pd) == pytest.approx([wcs[2]], rel=1e-12)
+    np.testing.assert_allclose(sp.bandwidth_candidates(pd), [[w] for w in wcs], rtol=1e-12)
+    no_kd = dataclasses.replace(pd, controller=dataclasses.replace(pd.controller, kd=0.0))
+    assert sp.bandwidth_candidates(no_kd) == [[math.sqrt(2.0 / m)], [0.0]]   # kd/(2m) = 0 is no candidate
+
+
+def test_bandwidth_applies_to_the_eso_and_pd_kinds_only(paper, mixed):
+    assert sp.bandwidth_applies(paper.case(CASE)) and sp.bandwidth_applies(paper.case("pd_true"))
+    mb = mixed.case("mb")
+    assert not sp.bandwidth_applies(mb)
+    assert not sp.bandwidth_applies(dataclasses.replace(mb, observer=paper.case(CASE).observer))   # ESO + PID
+    assert not sp.bandwidth_applies(dataclasses.replace(paper.case(CASE), observer=mb.observer))   # lugre + NPD
+
+
+def test_bandwidth_space_and_its_refusals(paper, mixed):
+    s = _space(paper, bandwidth=True)
+    w = sp.bandwidth_start(paper.case(CASE))
+    assert s.names == ("bandwidth.w_o", "bandwidth.w_c") and s.start == tuple(w) and s.bandwidth
+    assert s.lower == (np.log(w[0] / 100), np.log(w[1] / 100)) and s.upper == (np.log(w[0] * 100), np.log(w[1] * 100))
+    one = _space(paper, bandwidth=True, case="pd_true")
+    assert one.names == ("bandwidth.w_c",) and one.observer_key is None and len(one.lower) == 1
+    with pytest.raises(ConfigError, match=r"^--bandwidth tunes \(w_o, w_c\) and cannot be combined with --params$"):
+        _space(paper, "controllers.npd.kp", bandwidth=True)
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            "--bandwidth: case 'mb': Gao's bandwidths apply to the eso observer and the pd/npd controller kinds only; "
+            "tune this case's gains with --params") + "$"):
+        sp.make_space(tomllib.loads(mixed.source), mixed.case("mb"), "mb", None, bandwidth=True)
+
+
+def test_loop_gains_place_gaos_poles_and_keep_the_rest(paper):
+    case = paper.case(CASE)
+    s = _space(paper, bandwidth=True)
+    wo, wc = 40.0, 25.0
+    po, pc = sp.loop_gains(s, case, ca.DM(np.log([wo, wc])))
+    a, eps, m = 1 / 3, 0.01, 0.0025
+    np.testing.assert_allclose(_vec(po), [3 * wo, 3 * wo**2, wo**3, a, eps, m], rtol=1e-12)
+    np.testing.assert_allclose(_vec(pc), [m * wc**2 * eps ** (1 - a), 2 * m * wc, a, eps, m, 1.0, 1.0], rtol=1e-12)
+    po, pc = sp.loop_gains(_space(paper, bandwidth=True, case="pd_true"), paper.case("pd_true"), ca.DM([np.log(wc)]))
+    assert _vec(po).size == 0
+    np.testing.assert_allclose(_vec(pc), [m * wc**2, 2 * m * wc, 1.0, 0.01, m, 0.0, 0.0], rtol=1e-12)
+    g = _space(paper, "observers.nonlinear.l2,controllers.npd.a")
+    po, pc = sp.loop_gains(g, case, ca.DM(np.log([7.0, 0.5])))
+    np.testing.assert_allclose(_vec(po), [5.0, 7.0, 1000.0, a, eps, m], rtol=1e-12)
+    np.testing.assert_allclose(_vec(pc), [2.0, 0.015, 0.5, eps, m, 1.0, 1.0], rtol=1e-12)
+
+
+def test_apply_and_changed_entries(paper):
+    case = paper.case(CASE)
+    g = _space(paper, "controllers.npd.kp,observers.nonlinear.l1")
+    new = sp.apply(case, g, np.log([2.0, 6.0]))          # kp unchanged, l1 changed
+    assert new.controller.kp == pytest.approx(2.0, rel=1e-15) and new.observer.l1 == pytest.approx(6.0, rel=1e-15)
+    assert new.observer.l2 == 500.0 and new.controller.feedforward is True and new.name == CASE
+    got = sp.changed_entries(case, g, np.log([2.0, 6.0]))
+    assert got == pytest.approx({"observers.nonlinear.l1": 6.0, "controllers.npd.kp": 2.0}, rel=1e-15)  # named: kept
+    bw = _space(paper, bandwidth=True)
+    got = sp.changed_entries(case, bw, np.log([10.0, 20.0]))
+    want = {"observers.nonlinear.l1": 30.0, "observers.nonlinear.l2": 300.0, "observers.nonlinear.l3": 1000.0,
+            "controllers.npd.kp": 0.0025 * 400 * 0.01 ** (2 / 3), "controllers.npd.kd": 0.1}
+    assert list(got) == list(want) and got == pytest.approx(want, rel=1e-12)
+    none = sp.apply(paper.case("pd_true"), _space(paper, bandwidth=True, case="pd_true"), [np.log(20.0)])
+    assert none.observer is None and none.controller.kd == pytest.approx(0.1, rel=1e-12)
+    assert sp.changed_entries(paper.case("pd_true"), _space(paper, bandwidth=True, case="pd_true"), [np.log(20.0)]) \
+        == pytest.approx({"controllers.pd.kp": 1.0, "controllers.pd.kd": 0.1}, rel=1e-12)
+
+
+# --- constraints against polynomial arithmetic --------------------------------------------------
+
+def _shifted(coeffs, sigma):
+    """Coefficients of p(w − σ) (numpy's polynomial composition)."""
+    return np.poly1d(coeffs)(np.poly1d([1.0, -sigma])).coeffs
+
+
+def _euler(coeffs, h):
+    """Coefficients of h^n·p((z − 1)/h)."""
+    return (np.poly1d(coeffs)(np.poly1d([1 / h, -1 / h])) * h ** (len(coeffs) - 1)).coeffs
+
+
+PO = np.array([6.0, 11.0, 6.0, 0.5, 0.04, 0.0025])      # fal slope 0.04^(-1/2) = 5
+
+
+def test_characteristic_scales_by_fals_slope():
+    assert [float(v) for v in cons.characteristic(PO)] == pytest.approx([30.0, 55.0, 30.0], rel=1e-14)
+    assert [float(v) for v in cons.characteristic(PO, slope=1.0)] == [6.0, 11.0, 6.0]
+    np.testing.assert_allclose(np.sort(cons.poles(PO).real), np.sort(np.roots([1, 30.0, 55.0, 30.0]).real), rtol=1e-12)
+
+
+@pytest.mark.parametrize("sigma, slope", [(1.0, None), (0.5, None), (2.0, 1.0), (1.0, 1.0)])
+def test_continuous_margin_is_routh_on_the_shifted_cubic(sigma, slope):
+    b = np.array([1.0, *[float(v) for v in cons.characteristic(PO, slope)]])
+    _, c2, c1, c0 = _shifted(b, sigma)
+    want = [c2 / b[1], c1 / b[2], c0 / b[3], (c2 * c1 - c0) / (b[1] * b[2])]
+    got = _vec(cons.continuous_margin(PO, sigma, slope) if sigma != 1.0 else cons.continuous_margin(PO, slope=slope))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-13)
+    # (s+1)(s+2)(s+3) at σ = 1: a pole on the margin, c0 = 0 exactly
+    if slope == 1.0 and sigma == 1.0:
+        np.testing.assert_allclose(got, [0.5, 2 / 11, 0.0, 6 / 66], atol=1e-15)
+
+
+@pytest.mark.parametrize("Ts, factor", [(1e-3, None), (2e-2, 1.5), (0.05, 1.0)])
+def test_euler_margin_is_jury_on_the_mapped_cubic(Ts, factor):
+    h = Ts * (cons.TS_MARGIN if factor is None else factor)
+    _, b2, b1, b0 = _euler([1.0, 30.0, 55.0, 30.0], h)
+    jury = b0 * b2 - b1
+    want = [1 + b2 + b1 + b0, 1 - b2 + b1 - b0, 1 - b0**2 - jury, 1 - b0**2 + jury]
+    got = _vec(cons.euler_margin(PO, Ts) if factor is None else cons.euler_margin(PO, Ts, factor))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("Ts, factor", [(1e-3, None), (4e-3, 1.0)])
+def test_controller_margin_is_jury_on_the_mapped_quadratic(Ts, factor):
+    kp, kd, a, eps, m = 2.0, 0.015, 1 / 3, 0.01, 0.0025
+    c1, c0 = kd / m, kp * eps ** (a - 1) / m
+    h = Ts * (cons.TS_MARGIN if factor is None else factor)
+    _, b1, b0 = _euler([1.0, c1, c0], h)
+    want = [(1 - b0) / (h * c1), 1 + b0, (1 - b1 + b0) / 4]
+    pc = [kp, kd, a, eps, m, 1.0, 1.0]
+    got = _vec(cons.controller_margin(pc, Ts) if factor is None else cons.controller_margin(pc, Ts, factor))
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+
+
+def test_observer_constraints_stack_both_slopes_and_the_euler_step():
+    without = _vec(cons.observer_constraints(PO, None))
+    assert without.size == 8
+    np.testing.assert_array_equal(without[:4], _vec(cons.continuous_margin(PO)))
+    np.testing.assert_array_equal(without[4:], _vec(cons.continuous_margin(PO, slope=1.0)))
+    full = _vec(cons.observer_constraints(PO, 1e-3))
+    assert full.size == 12
+    np.testing.assert_array_equal(full[8:], _vec(cons.euler_margin(PO, 1e-3)))
+    assert (cons.DECAY_MARGIN, cons.TS_MARGIN, cons.VALIDATION_TS) == (1.0, 2.0, 1e-4)
+
+
+def test_constraint_function_per_kind_and_sample_time(paper, mixed):
+    case = paper.case(CASE)
+    s = _space(paper)
+    assert op.constraint_function(s, case, None).numel_out(0) == 8
+    assert op.constraint_function(s, case, 1e-4).numel_out(0) == 15      # 12 observer + 3 controller
+    g = op.constraint_function(s, case, 1e-3)
+    po, pc = sp.loop_gains(s, case, ca.DM(s.theta0))
+    want = np.concatenate([_vec(cons.observer_constraints(po, 1e-3)), _vec(cons.controller_margin(pc, 1e-3))])
+    np.testing.assert_allclose(_vec(g(s.theta0)), want, rtol=1e-12)
+    pd = paper.case("pd_true")
+    assert op.constraint_function(_space(paper, case="pd_true"), pd, 1e-4).numel_out(0) == 3
+    assert op.constraint_function(_space(paper, case="pd_true"), pd, None).numel_out(0) == 0
+    mb = mixed.case("mb")
+    ms = sp.make_space(tomllib.loads(mixed.source), mb, "mb", "observers.mb.k,controllers.pi.kp", bandwidth=False)
+    assert op.constraint_function(ms, mb, 1e-4).numel_out(0) == 0         # neither an ESO nor a PD
+
+
+# --- the TOML writer ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("value, text", [
+    (True, "true"), (False, "false"), (3, "3"), (-7, "-7"), (1.5, "1.5"), (1e-5, "1e-05"), (math.inf, "inf"),
+    (-math.inf, "-inf"), (math.nan, "nan"), ('a"b', '"a\\"b"'), ([1, 2.5, "x", True], '[1, 2.5, "x", true]'), ([], "[]"),
+])
+def test_toml_values(value, text):
+    assert toml_out._value(value) == text
+
+
+def test_toml_value_refuses_a_table():
+    with pytest.raises(TypeError, match=r"^cannot write \{'a': 1\} to TOML$"):
+        toml_out._value({"a": 1})
+
+
+def test_dumps_layout():
+    data = {"name": "x", "t": {"a": 1, "sub": {"b": 2}}, "arr": [1, 2], "only": {"s": {"c": 3}}, "empty": {},
+            "cases": [{"name": "c1"}, {"name": "c2", "k": 0.5}]}
+    want = ('# h1\n# h2\nname = "x"\narr = [1, 2]\n\n[t]\na = 1\n\n[t.sub]\nb = 2\n\n[only.s]\nc = 3\n\n[empty]\n'
+            '\n[[cases]]\nname = "c1"\n\n[[cases]]\nname = "c2"\nk = 0.5\n')
+    assert toml_out.dumps(data, "h1\nh2") == want
+    assert toml_out.dumps({"a": 1}) == "a = 1\n"
+    assert tomllib.loads(want) == data
+
+
+def test_tuned_toml_copies_a_shared_table_under_a_fresh_name(paper, mixed):
+    text = paper.source + '\n[observers.nonlinear_tuned]\nl1 = 1.0\nl2 = 2.0\nl3 = 3.0\n'
+    out = toml_out.tuned_toml(text, CASE, {"observers.nonlinear.l1": 7, "controllers.npd.kd": 0.02}, "head line")
+    data = tomllib.loads(out)
+    assert out.startswith("# head line\n")
+    case = next(c for c in data["cases"] if c["name"] == CASE)
+    assert (case["observer"], case["controller"]) == ("nonlinear_tuned2", "npd_tuned")
+    assert data["observers"]["nonlinear_tuned2"] == {**data["observers"]["nonlinear"], "l1": 7.0}
+    assert data["observers"]["nonlinear"]["l1"] == 5.0 and data["observers"]["nonlinear_tuned"]["l1"] == 1.0
+    assert data["controllers"]["npd_tuned"]["kd"] == 0.02 and data["controllers"]["npd"]["kd"] == 0.015
+    assert "l1 = 7.0" in out                                     # written as a float
+    # a table only the tuned case uses is set in place
+    solo = tomllib.loads(toml_out.tuned_toml(mixed.source, "mb", {"observers.mb.k": 20.0}))
+    assert solo["observers"]["mb"]["k"] == 20.0 and "mb_tuned" not in solo["observers"]
+    assert next(c for c in solo["cases"] if c["name"] == "mb")["observer"] == "mb"
+    with pytest.raises(ConfigError):                              # parsed back: a bad value fails here
+        toml_out.tuned_toml(paper.source, CASE, {"observers.nonlinear.l1": -1.0})
+
+
+def test_fresh_names():
+    assert toml_out._fresh({}, "x") == "x"
+    assert toml_out._fresh({"x": 1}, "x") == "x2"
+    assert toml_out._fresh({"x": 1, "x2": 1, "x3": 1}, "x") == "x4"
+
+
+# --- draws ---------------------------------------------------------------------------------------
+
+class _Files:
+    """Stands in for ``importlib.resources.files(...)``: a text, or an exception on reading."""
+
+    def __init__(self, text):
+        self.text = text
+
+    def joinpath(self, *_):
+        return self
+
+    def read_text(self):
+        if isinstance(self.text, Exception):
+            raise self.text
+        return self.text
+
+
+def test_check_count_messages():
+    assert draws.check_count(1) == 1
+    for bad in (0, -2, True, 2.0, "3"):
+        with pytest.raises(ConfigError, match="^" + re.escape(
+                f"--robust = {bad!r} is invalid: must be an integer >= 1 (the number of friction draws)") + "$"):
+            draws.check_count(bad)
+    with pytest.raises(ConfigError, match=r"^number of draws = 0 is invalid"):
+        draws.plant_draws(scenario.load("paper").plant, 0, 1)
+
+
+def test_distribution_reads_the_robustness_preset_and_falls_back(monkeypatch):
+    ranges, why = draws.distribution()
+    assert ranges == {**{f"friction.{k}": (-0.5, 0.5) for k in ("Fc", "Fs", "sigma0", "sigma1", "vs")},
+                      "plant.m": (-0.2, 0.2)}
+    assert why == ("the robustness preset's axes: friction.Fc -50%..+50%, friction.Fs -50%..+50%, friction.sigma0 "
+                   "-50%..+50%, friction.sigma1 -50%..+50%, friction.vs -50%..+50%, plant.m -20%..+20%")
+    default = {f"friction.{k}": (-0.3, 0.3) for k in ("Fc", "Fs", "sigma0", "sigma1", "vs")}
+    for exc in (OSError("gone"), ModuleNotFoundError("gone")):
+        monkeypatch.setattr(draws.resources, "files", lambda pkg, e=exc: _Files(e))
+        assert draws.distribution() == (default, "±30 % on Fc, Fs, σ0, σ1, vs (no robustness preset)")
+    text = ('[[axes]]\npath = "controllers.npd.kp"\nrelative = [-0.1, 0.1]\n'
+            '[[axes]]\npath = "friction.Fc"\nvalues = [0.2, 0.3]\n')
+    monkeypatch.setattr(draws.resources, "files", lambda pkg: _Files(text))
+    assert draws.distribution() == (default, "±30 % on Fc, Fs, σ0, σ1, vs (the robustness preset has no friction axes)")
+    monkeypatch.setattr(draws.resources, "files", lambda pkg: _Files('[[axes]]\npath = "plant.m"\nrelative = [-0.1, 0.25]\n'))
+    assert draws.distribution() == ({"plant.m": (-0.1, 0.25)}, "the robustness preset's axes: plant.m -10%..+25%")
+
+
+def test_plant_draws_redraw_when_fc_exceeds_fs(paper):
+    """Fc × U(1.5, 1.9) against Fs × U(0.8, 1.2): about half the draws have Fc > Fs and are drawn
+    again; the accepted ones are the generator's in order (dict order of the ranges)."""
+    ranges = {"friction.Fc": (0.5, 0.9), "friction.Fs": (-0.2, 0.2), "plant.m": (-0.1, 0.1)}
+    rng, want = np.random.default_rng(7), []
+    fr0, m0 = paper.plant.friction, paper.plant.m
+    while len(want) < 5:
+        r = [rng.uniform(lo, hi) for lo, hi in ranges.values()]
+        if fr0.Fc * (1 + r[0]) <= fr0.Fs * (1 + r[1]):
+            want.append((fr0.Fc * (1 + r[0]), fr0.Fs * (1 + r[1]), m0 * (1 + r[2])))
+    got = draws.plant_draws(paper.plant, 5, 7, ranges)
+    assert [(p.friction.Fc, p.friction.Fs, p.m) for p in got] == want
+    assert all(p.friction.sigma0 == fr0.sigma0 and p.friction.vs == fr0.vs for p in got)
+    assert draws.plant_draws(paper.plant, 3, 2) == draws.plant_draws(paper.plant, 3, 2, draws.distribution()[0])
+    same_m = draws.plant_draws(paper.plant, 2, 2, {"friction.Fs": (0.0, 0.1)})
+    assert all(p.m == m0 and p.friction.Fc == fr0.Fc and fr0.Fs <= p.friction.Fs <= 1.1 * fr0.Fs for p in same_m)
+
+
+# --- held-out validation ------------------------------------------------------------------------
+
+def test_held_out_runs_are_the_documented_set(paper):
+    from frictionlab.integrate import Horizon
+    from frictionlab.model.reference import Sine, Step
+
+    runs = validate.held_out_runs(paper, seed=3, draws=2)
+    assert [r["name"] for r in runs] == ["step", "sine_0.5rad_0.2Hz", "sine_0.05rad_1Hz", "friction_draw_0",
+                                         "friction_draw_1", "sampled_10kHz_2^16"]
+    assert runs[0]["reference"] == Step(amplitude=0.5, t0=0.5, rise=0.2) and runs[0]["horizon"] == Horizon(3.0, 0.001)
+    assert runs[1]["reference"] == Sine(amplitude=0.5, frequency=0.2) and runs[1]["horizon"] == Horizon(10.0, 0.001)
+    assert runs[2]["reference"] == Sine(amplitude=0.05, frequency=1.0) and runs[2]["horizon"] == Horizon(5.0, 0.001)
+    assert [r["plant"] for r in runs[3:5]] == draws.plant_draws(paper.plant, 2, 3 + 10_000)
+    assert runs[3]["reference"] == paper.reference and runs[3]["horizon"] == paper.horizon
+    assert runs[5] == {"name": "sampled_10kHz_2^16", "reference": paper.reference, "horizon": paper.horizon,
+                       "sampled": True}
+    assert len(validate.held_out_runs(paper)) == 3 + 4 + 1
+    smp = scenario.parse(paper.source + "\n[sampling]\nTs = 1e-3\nseed = 5\n")
+    noise_runs = validate.held_out_runs(smp)[8:]
+    assert noise_runs == [{"name": f"noise_seed_{s}", "noise_seed": s} for s in range(1_000_005, 1_000_013)]
+
+
+def test_run_rms_routes_each_kind_of_run(paper, monkeypatch):
+    calls = []
+
+    def fake(kind):
+        def run(*a, **k):
+            calls.append((kind, a, k))
+            return type("R", (), {"metrics": {"rms_rad": 0.25}})()
+        return run
+
+    monkeypatch.setattr(validate, "simulate", fake("continuous"))
+    monkeypatch.setattr(validate, "simulate_sampled", fake("sampled"))
+    monkeypatch.setattr(validate, "simulate_scenario_case", fake("scenario"))
+    case = paper.case(CASE)
+    smp = scenario.parse(paper.source + "\n[sampling]\nTs = 1e-3\nseed = 5\n")
+    runs = validate.held_out_runs(smp, draws=1)
+    assert [validate.run_rms(smp, case, r) for r in (runs[0], runs[3], runs[4], runs[5])] == [0.25] * 4
+    (k0, a0, kw0), (k1, a1, kw1), (k2, a2, kw2), (k3, a3, kw3) = calls
+    assert k0 == "continuous" and a0 == (smp.plant, runs[0]["reference"], case)
+    assert kw0 == {"horizon": runs[0]["horizon"], "tol": smp.tolerances, "actuator": smp.actuator}
+    assert k1 == "continuous" and a1[0] == runs[3]["plant"]
+    assert k2 == "sampled" and a2 == (smp.plant, smp.reference, case)
+    assert kw2 == {"Ts": 1e-4, "horizon": smp.horizon, "encoder_counts": 65536, "actuator": smp.actuator}
+    assert k3 == "scenario" and a3[0].sampling.seed == 1_000_005 and a3[0].sampling.Ts == 1e-3 and a3[1] is case
+
+    def fails(*a, **k):
+        raise IntegrationError("x")
+
+    monkeypatch.setattr(validate, "simulate", fails)
+    assert math.isnan(validate.run_rms(smp, case, runs[0]))
+    monkeypatch.setattr(validate, "simulate_sampled", lambda *a, **k: (_ for _ in ()).throw(ConfigError("y")))
+    assert math.isnan(validate.run_rms(smp, case, runs[4]))
+
+
+def test_validate_pairs_before_and_after_and_passes_the_seed(paper, monkeypatch):
+    monkeypatch.setattr(validate, "run_rms", lambda sc, case, run: (case, run["name"]))
+    got = validate.validate(paper, "B", "A", seed=2)
+    assert list(got) == [r["name"] for r in validate.held_out_runs(paper, seed=2)]
+    assert got["step"] == {"before": ("B", "step"), "after": ("A", "step")}
+    seen = []
+    monkeypatch.setattr(validate, "held_out_runs", lambda sc, seed: seen.append(seed) or [])
+    assert validate.validate(paper, "B", "A") == {} and seen == [0]
+
+
+def test_overfitting_lists_rises_and_failures_but_not_unknown_starts():
+    val = {"up": {"before": 1.0, "after": 2.0}, "same": {"before": 1.0, "after": 1.0},
+           "down": {"before": 1.0, "after": 0.5}, "start_failed": {"before": math.nan, "after": 5.0},
+           "now_fails": {"before": 1.0, "after": math.nan}}
+    assert validate.overfitting(val) == ["up", "now_fails"]
+    flagged = validate.flag_overfit({"noise_seed_1": {"before": 1.0, "after": 1.0}, "step": {"before": 1, "after": 9}},
+                                    1.0 / 1.2 * 1.0000001)
+    assert flagged["noise_seed_1"]["overfit"] is False and "overfit" not in flagged["step"]
+    assert validate.flag_overfit({"noise_seed_1": {"after": 1.0}}, 1.0 / 1.2 * 0.9999999)["noise_seed_1"]["overfit"]
+    assert (validate.HELD_OUT_DRAWS, validate.HELD_OUT_NOISE_SEEDS, validate.SAMPLED_TS, validate.SAMPLED_COUNTS) == \
+        (4, 8, 1e-4, 65536)
+
+
+# --- the noise term -----------------------------------------------------------------------------
+
+SAMPLED = scenario.preset_text("paper") + "\n[sampling]\nTs = 1e-3\nnoise_std = 1e-4\nseed = 3\n"
+
+
+def test_noise_weight_check_messages(paper):
+    smp = scenario.parse(SAMPLED)
+    assert noise.check(paper, 0) == 0.0 and isinstance(noise.check(paper, 0), float)
+    assert noise.check(smp, 2) == 2.0 and isinstance(noise.check(smp, 2), float)
+    for bad in (-1e-9, math.nan, math.inf, True, "1"):
+        with pytest.raises(ConfigError, match="^" + re.escape(
+                f"--noise-weight = {bad!r} is invalid: must be a finite number >= 0") + "$"):
+            noise.check(smp, bad)
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            "--noise-weight = 0.5 needs a [sampling] section in scenario 'paper' (the sampled loop with its noise "
+            "and encoder); it has none") + "$"):
+        noise.check(paper, 0.5)
+
+
+def test_sampled_mse_squares_the_rms_and_maps_failures_to_nan(paper, monkeypatch):
+    case, s = paper.case(CASE), _space(paper, "controllers.npd.kp")
+    seen = []
+
+    def run(sc, c, rms=0.02):
+        seen.append(c)
+        return type("R", (), {"metrics": {"rms_rad": rms}})()
+
+    monkeypatch.setattr(noise, "simulate_scenario_case", run)
+    assert noise.sampled_mse(paper, case, s, [np.log(3.0)]) == pytest.approx(4e-4, rel=1e-15)
+    assert seen[0].controller.kp == pytest.approx(3.0, rel=1e-15)
+    monkeypatch.setattr(noise, "simulate_scenario_case", lambda sc, c: run(sc, c, math.inf))
+    assert math.isnan(noise.sampled_mse(paper, case, s, [0.0]))
+    monkeypatch.setattr(noise, "simulate_scenario_case", lambda sc, c: (_ for _ in ()).throw(IntegrationError("x")))
+    assert math.isnan(noise.sampled_mse(paper, case, s, [0.0]))
+
+
+def test_sampled_mse_gradient_is_a_central_difference_of_step_h(monkeypatch):
+    """On J_s = Σ θ_i³ the central difference is 3θ² + h² exactly (up to rounding)."""
+    monkeypatch.setattr(noise, "sampled_mse", lambda sc, case, space, th: float(np.sum(np.asarray(th) ** 3)))
+    th = np.array([0.5, -1.0])
+    np.testing.assert_allclose(noise.sampled_mse_gradient(None, None, None, th), 3 * th**2 + 1e-4, rtol=1e-9)
+    np.testing.assert_allclose(noise.sampled_mse_gradient(None, None, None, th, h=0.1), 3 * th**2 + 0.01, rtol=1e-9)
+
+
+# --- the sampled objective's bookkeeping ---------------------------------------------------------
+
+def test_noise_seed_checks_and_seed_lists():
+    smp = scenario.parse(SAMPLED)
+    assert noisy.check_seeds(1) == 1 and noisy.check_seeds(1000) == 1000
+    for bad in (0, 1001, True, 2.0):
+        with pytest.raises(ConfigError, match="^" + re.escape(
+                f"--noise-seeds = {bad!r} is invalid: must be an integer from 1 to 1000 (the number of seeded noise "
+                "realisations the objective averages)") + "$"):
+            noisy.check_seeds(bad)
+    assert noisy.tuning_seeds(smp, 4) == (3, 4, 5, 6)
+    assert noisy.held_out_seeds(smp, 2) == (1_000_003, 1_000_004)
+    with pytest.raises(ConfigError, match=r"^the sampled objective needs a \[sampling\] section in scenario 'paper'$"):
+        noisy.prepared(noisy.SampledProblem(scenario.preset_text("paper"), CASE))
+
+
+def test_evaluate_case_pools_the_runs(monkeypatch):
+    """Fake runs (ise, effort, rate_sq, t_sat per plant and seed) over T = 2 s: J is the mean of
+    (ise + w·effort)/T, the RMS the root of the mean ise/T, the rate the root of the mean
+    rate_sq/T, the saturated fraction the mean t_sat/T; any diverged run makes the values NaN."""
+    from types import SimpleNamespace
+
+    table = {("A", 0): (0.1, 1.0, 4.0, 0.2), ("A", 1): (0.3, 2.0, 8.0, 0.0), ("B", 0): (0.5, 0.0, 0.0, 1.0),
+             ("B", 1): (0.7, 4.0, 12.0, 0.4)}
+    diverged = {}
+
+    def run_once(prep, plant, case, seed):
+        ise, eff, rsq, sat = table[(plant, seed)]
+        return {"ise": ise, "effort": eff, "rate_sq": rsq, "t_sat": sat, "diverged": diverged.get((plant, seed), "")}
+
+    monkeypatch.setattr(noisy, "prepared", lambda p: SimpleNamespace(T=2.0, sc=SimpleNamespace(plant="A")))
+    monkeypatch.setattr(noisy, "run_once", run_once)
+    p = noisy.SampledProblem("", "c", plants=("A", "B"), seeds=(0, 1), effort_weight=0.5)
+    got = noisy.evaluate_case(p, None)
+    mse = [0.05, 0.15, 0.25, 0.35]
+    assert got["mse_runs"] == pytest.approx(mse, rel=1e-15)
+    assert got["J"] == pytest.approx(np.mean(mse) + 0.5 * 7.0 / 4 / 2, rel=1e-14)
+    assert got["rms_rad"] == pytest.approx(math.sqrt(0.2), rel=1e-14)
+    assert got["rate_rms_Nm_per_s"] == pytest.approx(math.sqrt(6.0 / 2), rel=1e-14)
+    assert got["saturated_fraction"] == pytest.approx(1.6 / 4 / 2, rel=1e-14) and got["failed"] == ""
+    nominal = noisy.evaluate_case(noisy.SampledProblem("", "c", seeds=(1,)), None)   # no plants: the scenario's
+    assert nominal["mse_runs"] == pytest.approx([0.15]) and nominal["J"] == pytest.approx(0.15)
+    diverged.update({("A", 1): "first", ("B", 1): "second"})
+    bad = noisy.evaluate_case(p, None)
+    assert bad["failed"] == "first" and all(math.isnan(bad[k]) for k in ("J", "rms_rad", "rate_rms_Nm_per_s"))
+    assert bad["saturated_fraction"] == pytest.approx(0.2) and bad["mse_runs"] == pytest.approx(mse)
+
+
+# --- search: options, the population, the drivers -----------------------------------------------
+
+def test_choose_budget_and_rate_checks():
+    with pytest.raises(ConfigError, match=r"^--method = 'newton' is invalid: must be one of auto, gradient, cmaes, de$"):
+        search.choose("newton", sampled=True, noise_weight=0.0)
+    assert search.choose("auto", sampled=True, noise_weight=0.0) == "cmaes"
+    assert search.choose("auto", sampled=False, noise_weight=0.0) == "gradient"     # grid defaults to False
+    assert search.check_budget(2) == 2
+    for bad in (1, 0, True, 2.0, "40"):
+        with pytest.raises(ConfigError, match="^" + re.escape(
+                f"--max-evals = {bad!r} is invalid: must be an integer >= 2 (objective evaluations)") + "$"):
+            search.check_budget(bad)
+    assert search.check_rate(3) == 3.0 and isinstance(search.check_rate(3), float) and search.check_rate(1e-9) == 1e-9
+    for bad in (0, -1.0, math.inf, math.nan, True, "1"):
+        with pytest.raises(ConfigError, match="^" + re.escape(
+                f"--max-torque-rate = {bad!r} is invalid: must be a finite number > 0 [N·m/s] (the tuned loop's RMS "
+                "torque rate limit)") + "$"):
+            search.check_rate(bad)
+
+
+class _Executor:
+    """Records the jobs; scores θ by a table (a dict keyed by the rounded θ) or a function."""
+
+    label = "fake"
+
+    def __init__(self, score):
+        self.score, self.jobs = score, []
+
+    def run(self, jobs):
+        self.jobs.append(jobs)
+        for i, (problem, thetas) in enumerate(jobs):
+            yield i, [self.score(th) for th in thetas]
+
+
+def _g2():
+    """g(θ) = (θ0, 1 − θ1) >= 0."""
+    th = ca.SX.sym("t", 2)
+    return ca.Function("g", [th], [ca.vertcat(th[0], 1 - th[1])])
+
+
+def test_population_scores_penalties_and_feasibility():
+    rows = {0.5: {"J": 3.0, "failed": ""}, 0.25: {"J": 1.0, "failed": "diverged at t = 1 s"},
+            0.125: {"J": math.nan, "failed": ""}, 0.0: {"J": 4.0, "failed": ""}}
+    ex = _Executor(lambda th: rows[float(th[1])])
+    pop = search.Population("P", _g2(), 2.0, None, ex, 2)
+    X = [[1.0, 0.5], [-0.3, 1.2], [1.0, 0.25], [-1e-6, 0.0], [1.0, 0.125]]
+    F = pop(X)
+    assert F == [1.5, 1000.5, search.FAIL, 2.0, search.FAIL]
+    assert [p.feasible for p in pop.points] == [True, False, False, True, False]
+    assert pop.points[1].result == {"J": pytest.approx(math.nan, nan_ok=True), "failed": search.UNSTABLE}
+    assert [p.result for p in pop.points[2:4]] == [rows[0.25], rows[0.0]]
+    # the four runnable points (a violation of exactly FEAS_TOL counts as met) in 2 jobs, interleaved
+    (jobs,) = ex.jobs
+    assert [(p, [list(t) for t in ths]) for p, ths in jobs] == [("P", [[1.0, 0.5], [-1e-6, 0.0]]),
+                                                                ("P", [[1.0, 0.25], [1.0, 0.125]])]
+    assert all(isinstance(p.theta, np.ndarray) for p in pop.points) and pop.wall_s > 0
+    assert pop.best() is pop.points[0]                          # J 3 beats J 4; infeasible ones never count
+    wide = search.Population("P", _g2(), 1.0, None, _Executor(lambda th: rows[0.5]), 8)
+    wide([[1.0, 0.5]] * 3)
+    assert [len(j[1]) for j in wide.ex.jobs[0]] == [1, 1, 1]    # never more jobs than points
+    empty = search.Population("P", _g2(), 1.0, None, _Executor(None), 1)
+    assert empty([[-1.0, 0.0]]) == [1001.0] and empty.ex.jobs == [] and empty.best() is None
+
+
+def test_population_rate_limit_is_an_exact_penalty():
+    rates = {0: 2.0, 1: 3.0, 2: 2.0 * (1 + 1e-7), 3: 2.0 * (1 + 1e-5)}
+    ex = _Executor(lambda th: {"J": 1.0, "failed": "", "rate_rms_Nm_per_s": rates[int(th[0])]})
+    nog = ca.Function("g", [ca.SX.sym("t", 1)], [ca.SX(0, 1)])
+    pop = search.Population("P", nog, 4.0, 2.0, ex, 1)
+    F = pop([[0.0], [1.0], [2.0], [3.0]])
+    assert F == pytest.approx([0.25, 0.25 + 10 * 0.5, 0.25 + 10 * 1e-7, 0.25 + 10 * 1e-5], rel=1e-9)
+    assert [p.feasible for p in pop.points] == [True, False, True, False]
+
+
+def test_feasible_start_projects_inside_the_constraints():
+    th = ca.SX.sym("t", 2)
+    g = ca.Function("g", [th], [th[0] - 1])
+    x0, lo, hi = np.array([0.0, 0.3]), -5 * np.ones(2), 5 * np.ones(2)
+    np.testing.assert_allclose(search.feasible_start(g, x0, lo, hi), [1.0 + search.INSIDE_MARGIN, 0.3], atol=1e-7)
+    inside = np.array([2.0, 0.0])
+    assert search.feasible_start(g, inside, lo, hi) is inside
+    edge = np.array([1.0, 0.0])                                        # g = 0: already met
+    assert search.feasible_start(g, edge, lo, hi) is edge
+    assert search.feasible_start(g, x0, lo, np.array([0.5, 5.0])) is x0   # nothing feasible in the box
+    nog = ca.Function("g", [th], [ca.SX(0, 1)])
+    assert search.feasible_start(nog, x0, lo, hi) is x0
+
+
+class _Pop:
+    """A population on a cheap objective: every θ scored at once, every point kept."""
+
+    def __init__(self, f):
+        self.f, self.points = f, []
+
+    def __call__(self, X):
+        out = []
+        for x in X:
+            x = np.asarray(x, dtype=float)
+            v = self.f(x)
+            self.points.append(search.Point(x, v, {"J": v}, True))
+            out.append(v)
+        return out
+
+
+TARGET = np.array([0.3, -0.2])
+
+
+def _quad(x):
+    return float(np.sum((x - TARGET) ** 2))
+
+
+def _seed_with_signs(signs):
+    """A seed whose first len(signs) ``choice([-1, 1])`` draws are ``signs``."""
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        if [int(rng.choice([-1, 1])) for _ in signs] == list(signs):
+            return seed
+    raise AssertionError(signs)
+
+
+def test_nelder_mead_spends_exactly_its_budget_from_a_seeded_simplex():
+    seed = _seed_with_signs([1, -1])
+    pop = _Pop(_quad)
+    out = search.nelder_mead(pop, np.array([0.0, 0.0]), -np.ones(2), np.ones(2), budget=40, seed=seed)
+    assert len(pop.points) == 40
+    np.testing.assert_array_equal([p.theta for p in pop.points[:3]], [[0.0, 0.0], [0.35, 0.0], [0.0, -0.35]])
+    assert (out.method, out.status, out.generations) == ("nelder-mead", "budget_exhausted", 1)
+    assert out.optimiser_status == "Maximum number of function evaluations has been exceeded. (1 simplex(es))"
+    pop = _Pop(_quad)
+    out = search.nelder_mead(pop, np.array([5.0, 0.0]), -np.ones(2), np.ones(2), budget=400, seed=seed,
+                             sigma0=0.2)
+    assert len(pop.points) == 400 and out.generations > 1                 # restarted after converging
+    assert out.optimiser_status.endswith(f" ({out.generations} simplex(es))")
+    np.testing.assert_array_equal([p.theta for p in pop.points[:3]], [[1.0, 0.0], [1.0, 0.0], [1.0, -0.1]])
+    best = min(pop.points, key=lambda p: p.f).theta
+    np.testing.assert_allclose(best, TARGET, atol=2e-3)                  # xatol 1e-3
+    assert all(np.all(np.abs(p.theta) <= 1.0) for p in pop.points)
+    pop = _Pop(_quad)
+    pop.points.append(search.Point(np.zeros(2), 9.0, {}, True))       # points before the call are not budget
+    search.nelder_mead(pop, np.zeros(2), -np.ones(2), np.ones(2), budget=10, seed=0)
+    assert len(pop.points) == 11
+
+
+def test_cmaes_stops_on_its_budget_or_its_tolerance():
+    import cma
+
+    pop = _Pop(_quad)
+    out = search.cmaes(pop, np.zeros(2), -np.ones(2), np.ones(2), budget=30, seed=0)
+    assert (out.method, out.status, out.optimiser_status, out.generations) == ("cmaes", "budget_exhausted",
+                                                                               "maxfevals 30", 6)
+    assert len(pop.points) == 36                                      # 6 generations of 4 + 3 ln 2 -> 6
+    # the first generation is cma's own with the documented options (seed + 1, σ0, bounds)
+    es = cma.CMAEvolutionStrategy([0.0, 0.0], search.SIGMA0, {"bounds": [[-1, -1], [1, 1]], "seed": 1, "verbose": -9})
+    np.testing.assert_allclose([p.theta for p in pop.points[:6]], np.clip(es.ask(), -1, 1), rtol=1e-12)
+    pop = _Pop(_quad)
+    out = search.cmaes(pop, np.zeros(2), -np.ones(2), np.ones(2), budget=3000, seed=0)
+    assert out.status == "converged" and out.optimiser_status.startswith("tolx 0.001") and len(pop.points) < 3000
+    np.testing.assert_allclose(min(pop.points, key=lambda p: p.f).theta, TARGET, atol=2e-3)
+    out = search.cmaes(_Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=30, seed=0, sigma0=0.1)
+    assert out.generations == 6
+
+
+def test_de_population_and_budget():
+    pop = _Pop(_quad)
+    x0 = np.array([0.1, 0.0])
+    out = search.de(pop, x0, -np.ones(2), np.ones(2), budget=30, seed=4)
+    size = 8                                        # DE_POPSIZE x 2 gains; maxiter = 30 // 8 - 1 = 2
+    assert len(pop.points) == size * 3 and (out.method, out.status, out.generations) == ("de", "budget_exhausted", 2)
+    init = np.clip(x0 + search.SIGMA0 * np.random.default_rng(4).standard_normal((size, 2)), -1, 1)
+    init[0] = x0
+    # scipy scales the population into [0, 1] and back: round-off of 1e-16
+    np.testing.assert_allclose([p.theta for p in pop.points[:size]], init, atol=1e-12)
+    one = _Pop(lambda x: float((x[0] - 0.2) ** 2))
+    out = search.de(one, np.zeros(1), -np.ones(1), np.ones(1), budget=10, seed=0)
+    assert len(one.points) == 10 and out.generations == 1           # size max(5, 4) = 5; maxiter max(1, 0) = 1
+    np.testing.assert_allclose([p.theta for p in one.points[:5]],
+                               np.vstack([[0.0], np.clip(0.7 * np.random.default_rng(0).standard_normal((5, 1)), -1,
+                                                         1)[1:]]), atol=1e-12)
+    pop = _Pop(_quad)
+    out = search.de(pop, np.zeros(2), -np.ones(2), np.ones(2), budget=4000, seed=0)
+    assert out.status == "converged" and out.optimiser_status == "Optimization terminated successfully."
+    np.testing.assert_allclose(min(pop.points, key=lambda p: p.f).theta, TARGET, atol=1e-3)
+
+
+def test_minimise_dispatches_and_checks_the_budget():
+    out = search.minimise("de", _Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=30, seed=4)
+    assert out.method == "de" and out.generations == 2
+    assert search.minimise("cmaes", _Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=30, seed=0).method == "cmaes"
+    with pytest.raises(ConfigError, match=r"^--max-evals = 1 is invalid"):
+        search.minimise("de", _Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=1, seed=0)
+
+
+def test_executor_kinds(paper):
+    from frictionlab.studies.sweep import executors
+    from frictionlab.tuning.objective import Problem
+
+    serial = search.executor(Problem(paper.source, CASE), 1, None)
+    assert isinstance(serial, executors.Serial) and serial.fn is search.continuous_batch
+    assert search.executor(noisy.SampledProblem(SAMPLED, CASE), 0, None).fn is noisy.evaluate_batch
+    pool = search.executor(noisy.SampledProblem(SAMPLED, CASE), 2, None)
+    try:
+        assert isinstance(pool, executors.Pool) and pool.workers == 2 and pool.keep and pool.fn is noisy.evaluate_batch
+    finally:
+        pool.close()
+
+
+# --- the grid ------------------------------------------------------------------------------------
+
+def test_nested_grid_levels():
+    levels = grid.nested_grid([0.0, 10.0], [1.0, 12.0])
+    first, second, third = next(levels), next(levels), next(levels)
+    np.testing.assert_array_equal(first, [[x, y] for y in (10.0, 11.0, 12.0) for x in (0.0, 0.5, 1.0)])
+    assert len(second) == 25 - 9 and len(third) == 81 - 25
+    seen = {tuple(p) for p in first}
+    assert not seen & {tuple(p) for p in second} and [0.25, 10.0] in [list(p) for p in second]
+    one = grid.nested_grid([0.0], [4.0])
+    assert [list(map(float, np.ravel(lv))) for lv in (next(one), next(one), next(one))] == \
+        [[0.0, 2.0, 4.0], [1.0, 3.0], [0.5, 1.5, 2.5, 3.5]]
+
+
+def test_grid_points_are_the_5x5_bandwidth_grid_then_the_candidates(paper):
+    case = paper.case(CASE)
+    space = _space(paper, "observers.nonlinear.l1,controllers.npd.kd")
+    bw = _space(paper, bandwidth=True)
+    g0, g1 = grid.points(space, case, bw)
+    axes = [np.linspace(a, b, 5) for a, b in zip(bw.lower, bw.upper)]
+    full = {tuple(np.round(grid.to_space(space, case, bw, np.array([x, y])), 12)) for x in axes[0] for y in axes[1]}
+    assert {tuple(np.round(t, 12)) for t in g0} == full and len(g0) == len(full)
+    np.testing.assert_array_equal(g0[0], space.upper)                 # the widest bandwidths first (clipped)
+    cands = []
+    for w in sp.bandwidth_candidates(case):
+        t = tuple(np.round(grid.to_space(space, case, bw, np.clip(np.log(w), bw.lower, bw.upper)), 12))
+        if t not in full and t not in cands:
+            cands.append(t)
+    assert [tuple(np.round(t, 12)) for t in g1] == cands and len(cands) > 0
+    np.testing.assert_allclose(np.exp(grid.to_space(space, case, bw, np.log([2.0, 10.0]))), [6.0, 0.05], rtol=1e-12)
+
+
+def test_scan_batches_and_best_distinct():
+    sizes = []
+    grid.scan(lambda X: sizes.append(len(X)), [list(range(10)), list(range(3))], 2)
+    assert sizes == [8, 2, 3]
+    sizes.clear()
+    grid.scan(lambda X: sizes.append(len(X)), [list(range(10))], 0)
+    assert sizes == [4, 4, 2]
+    P = search.Point
+    pts = [P(np.array([1.0]), 0, {"J": 3.0}, True), P(np.array([2.0]), 0, {"J": 1.0}, True),
+           P(np.array([2.0]), 0, {"J": 1.0}, True), P(np.array([3.0]), 0, {"J": 0.5}, False),
+           P(np.array([4.0]), 0, {"J": 2.0}, True)]
+    pop = type("Pop", (), {"points": pts})()
+    assert grid.best_distinct(pop, 2) == [pts[1], pts[4]]
+    assert grid.best_distinct(pop, 9) == [pts[1], pts[4], pts[0]]
+    assert (grid.GRID_POINTS, grid.BATCH, grid.LOCAL_EVALS, grid.BOUND_PUSH) == (25, 4, 60, 1e-6)
