@@ -10,6 +10,7 @@ Tolerances: values built from the same float operations as the code are compared
 """
 
 import dataclasses
+import json
 import math
 import re
 import tomllib
@@ -847,3 +848,434 @@ def test_scan_batches_and_best_distinct():
     assert grid.best_distinct(pop, 2) == [pts[1], pts[4]]
     assert grid.best_distinct(pop, 9) == [pts[1], pts[4], pts[0]]
     assert (grid.GRID_POINTS, grid.BATCH, grid.LOCAL_EVALS, grid.BOUND_PUSH) == (25, 4, 60, 1e-6)
+
+
+# --- Ipopt's multi-start on a quadratic ----------------------------------------------------------
+
+class _QuadEvaluator:
+    """The Evaluator's interface on J(θ) = 1 + |θ − target|² (no simulation)."""
+
+    def __init__(self, target, fail_above=math.inf):
+        self.target, self.fail_above, self.history, self.grads = np.asarray(target, float), fail_above, [], 0
+
+    def value(self, theta):
+        th = np.asarray(theta, dtype=float)
+        if th[0] > self.fail_above:
+            raise IntegrationError("first line\nCVODES failed here")
+        J = 1.0 + float(np.sum((th - self.target) ** 2))
+        self.history.append((th.copy(), J))
+        return J
+
+    def gradient(self, theta):
+        self.grads += 1
+        return 2 * (np.asarray(theta, dtype=float) - self.target)
+
+
+def test_start_points_are_seeded_log_uniform_perturbations(paper):
+    s = _space(paper, case="pd_true")
+    nog = op.constraint_function(s, paper.case("pd_true"), None)
+    pts = op.start_points(s, nog, op.Options(starts=3, seed=5, spread=2.0))
+    rng = np.random.default_rng(5)
+    want = [s.theta0] + [np.clip(s.theta0 + rng.uniform(-np.log(2.0), np.log(2.0), 2), s.lower, s.upper)
+                         for _ in range(2)]
+    np.testing.assert_array_equal(pts, want)
+    assert len(op.start_points(s, nog, op.Options(starts=0))) == 1
+    firsts = [s.theta0 + 0.1, s.theta0 - 0.1, s.theta0]
+    got = op.start_points(s, nog, op.Options(starts=2), first=firsts)
+    np.testing.assert_array_equal(got, firsts[:2])
+    np.testing.assert_array_equal(op.start_points(s, nog, op.Options(starts=1), first=np.array([99.0, -99.0])),
+                                  [[s.upper[0], s.lower[1]]])             # clipped into the box
+    th = ca.SX.sym("t", 2)
+    never = ca.Function("g", [th], [ca.vertcat(-1.0 + 0 * th[0])])       # no point meets it: give up after 200 tries
+    pts = op.start_points(s, never, op.Options(starts=3, seed=1))
+    rng = np.random.default_rng(1)
+    draws_ = [np.clip(s.theta0 + rng.uniform(-np.log(3.0), np.log(3.0), 2), s.lower, s.upper) for _ in range(202)]
+    np.testing.assert_array_equal(pts[1:], draws_[200:])
+
+
+def test_start_points_meet_the_constraints(paper):
+    s = _space(paper)
+    g = op.constraint_function(s, paper.case(CASE), 1e-4)
+    pts = op.start_points(s, g, op.Options(starts=4, seed=3))
+    assert len(pts) == 4 and all(np.all(_vec(g(p)) >= 0) for p in pts[1:])
+    assert all(np.all(np.abs(p - s.theta0) <= np.log(3.0) + 1e-12) for p in pts)
+
+
+def test_multistart_on_a_quadratic_reaches_the_minimum_from_every_start(paper):
+    s = _space(paper, case="pd_true")
+    target = s.theta0 + np.array([0.5, -0.3])
+    ev, said = _QuadEvaluator(target), []
+    runs = op.multistart(ev, s, paper.case("pd_true"), op.Options(starts=2, max_iter=50, Ts=None, tol=1e-10),
+                         scale=2.0, progress=said.append)
+    assert [r.index for r in runs] == [0, 1] and ev.grads > 0
+    np.testing.assert_array_equal(runs[0].theta_start, s.theta0)
+    for r in runs:
+        assert r.status == "Solve_Succeeded" and r.feasible and 0 < r.iterations < 50 and r.wall_s > 0
+        np.testing.assert_allclose(r.theta, target, atol=1e-5)
+        assert r.objective == pytest.approx(1.0, abs=1e-9)
+    assert [re.sub(r"\d+ it|\d+\.\d s", "#", m) for m in said] == ["  start 0: Solve_Succeeded, #, rms 1 rad, #",
+                                                                  "  start 1: Solve_Succeeded, #, rms 1 rad, #"]
+    capped = op.multistart(_QuadEvaluator(target), s, paper.case("pd_true"), op.Options(starts=1, max_iter=1, Ts=None),
+                           scale=1.0)
+    assert (capped[0].status, capped[0].iterations) == ("Maximum_Iterations_Exceeded", 1)
+
+
+def test_multistart_bound_push_moves_a_start_on_a_bound_less(paper):
+    s = _space(paper, case="pd_true")
+    case = paper.case("pd_true")
+    firsts = {}
+    for push in (None, 1e-6):
+        ev = _QuadEvaluator(np.array(s.upper) + 1.0)          # minimum beyond the upper bounds
+        op.multistart(ev, s, case, op.Options(starts=1, max_iter=3, Ts=None, bound_push=push), scale=1.0,
+                      first=np.array(s.upper))
+        firsts[push] = ev.history[0][0]
+    up = np.array(s.upper)
+    assert np.all(up - firsts[1e-6] <= 1e-5 * np.maximum(1, np.abs(up)))      # pushed in by ~1e-6
+    assert np.all(up - firsts[None] >= 1e-3 * np.maximum(1, np.abs(up)))      # Ipopt's default 1e-2
+
+
+def test_multistart_records_a_failed_start(paper):
+    s = _space(paper, case="pd_true")
+    runs = op.multistart(_QuadEvaluator(s.theta0, fail_above=s.theta0[0] - 1), s, paper.case("pd_true"),
+                         op.Options(starts=1, Ts=None), scale=1.0)
+    (r,) = runs
+    assert (r.status, r.iterations, r.feasible) == ("error", 0, False) and math.isnan(r.objective)
+    np.testing.assert_array_equal(r.theta, s.theta0)
+    assert r.error and "\n" not in r.error
+
+
+def test_best_seen_takes_the_lowest_feasible_point_in_the_box(paper):
+    s = _space(paper, case="pd_true")
+    th = ca.SX.sym("t", 2)
+    g = ca.Function("g", [th], [th[0] - s.theta0[0]])       # θ0 >= the start's
+    lo, hi = np.array(s.lower), np.array(s.upper)
+    t0 = s.theta0
+    hist = [(t0 + [0.1, 0], 5.0), (t0 + [-1.1e-6, 0], 1.0), (t0 + [-1e-6, 0], 3.0), (np.array([hi[0] + 1e-13, t0[1]]), 2.0),
+            (np.array([hi[0] + 1e-9, t0[1]]), 0.5), (t0 + [0.2, 0], math.nan)]
+    theta, J, ok = op._best_seen(hist, g, s)
+    assert (J, ok) == (2.0, True) and theta[0] == hi[0] + 1e-13
+    theta, J, ok = op._best_seen([(t0 - 1, 0.1), (np.array([lo[0] - 1e-9, t0[1]]), 0.2)], g, s)
+    assert (J, ok) == (0.2, False)                         # none valid: the last point, infeasible
+
+
+def test_best_start_and_summary(paper):
+    S = op.Start
+    a = S(0, np.zeros(1), np.log([2.0]), 0.04, "Solve_Succeeded", 4, 0.5, True)
+    b = S(1, np.zeros(1), np.zeros(1), 0.01, "Maximum_Iterations_Exceeded", 15, 0.7, False)
+    c = S(2, np.zeros(1), np.zeros(1), math.nan, "error", 0, 0.1, True, "boom")
+    d = S(3, np.zeros(1), np.zeros(1), 0.09, "Solve_Succeeded", 2, 0.2, True)
+    assert op.best([a, b, c, d]) is a
+    with pytest.raises(IntegrationError, match="^" + re.escape(
+            "tune: no start ended at a feasible point with a finite objective: start 1: Maximum_Iterations_Exceeded ; "
+            "start 2: error boom") + "$"):
+        op.best([b, c])
+    assert a.summary(("x",)) == {"start": 0, "status": "Solve_Succeeded", "iterations": 4, "rms_rad": 0.2,
+                                 "objective": 0.04, "feasible": True, "wall_s": 0.5, "from": {"x": 1.0},
+                                 "to": {"x": pytest.approx(2.0, rel=1e-15)}}
+    sc_ = c.summary(("x",))
+    assert sc_["rms_rad"] is None and sc_["error"] == "boom"
+    o = op.Options()
+    assert (o.starts, o.max_iter, o.seed, o.spread, o.Ts, o.tol, o.bound_push) == (3, 15, 0, 3.0, 1e-4, 1e-4, None)
+
+
+# --- the evaluator's counters --------------------------------------------------------------------
+
+@pytest.fixture
+def fake_draws(monkeypatch):
+    """evaluate_draw replaced: J_k = k + Σθ, dJ_k/dθ = k + 1 per component; CVODES 'fails' for θ0 > 10."""
+    from frictionlab.tuning import objective
+
+    def evaluate_draw(problem, k, theta, gradient):
+        th = np.asarray(theta, dtype=float)
+        if th[0] > 10:
+            raise IntegrationError("failed")
+        G = np.full(th.size, k + 1.0)
+        if gradient == "only":
+            return 0.0, G, 0.0
+        return (k + float(np.sum(th)), G if gradient else None, 0.0)
+
+    monkeypatch.setattr(objective, "evaluate_draw", evaluate_draw)
+    return objective
+
+
+def test_evaluator_means_counts_and_reuses_a_repeat(paper, fake_draws):
+    plants = tuple(draws.plant_draws(paper.plant, 2, 0))
+    with fake_draws.Evaluator(fake_draws.Problem(paper.source, CASE, plants=plants)) as ev:
+        assert (ev.n_draws, ev.workers, ev.pool) == (2, 1, None)
+        th = np.array([1.0, 2.0])
+        assert ev.value(th) == 3.5 and ev.value(th.copy()) == 3.5
+        assert (ev.n_value, ev.n_cached, len(ev.history)) == (1, 1, 1)
+        J, G = ev.value_and_gradient(th + 1)
+        assert J == 5.5 and list(G) == [1.5, 1.5] and ev.n_gradient == 1 and len(ev.history) == 2
+        assert list(ev.gradient(th)) == [1.5, 1.5] and ev.n_gradient == 2 and len(ev.history) == 2
+        assert ev.value(th) == 3.5 and ev.n_value == 2            # not the last point: evaluated again
+        assert math.isnan(ev.value(np.array([11.0, 0.0]))) and ev.failures == 2
+        J, G = ev.value_and_gradient(np.array([12.0, 0.0]))
+        assert math.isnan(J) and np.all(np.isnan(G)) and ev.failures == 4
+        assert ev.wall_value > 0 and ev.wall_gradient > 0 and ev.cpu_noise == 0.0
+    assert ev.pool is None
+
+
+def test_evaluator_pool_and_worker_count(paper, fake_draws):
+    plants = tuple(draws.plant_draws(paper.plant, 2, 0))
+    ev = fake_draws.Evaluator(fake_draws.Problem(paper.source, CASE, plants=plants), workers=5)
+    assert ev.workers == 2 and ev.pool is not None
+    ev.close()
+    assert ev.pool is None
+    ev.close()                                                    # twice: nothing left to shut
+    one = fake_draws.Evaluator(fake_draws.Problem(paper.source, CASE), workers=0)
+    assert (one.n_draws, one.workers, one.pool) == (1, 1, None)
+    assert fake_draws.default_workers(0) == 1 and fake_draws.default_workers(1) == 1
+    import os
+    assert fake_draws.default_workers(10**6) == (os.cpu_count() or 1)
+
+
+def test_evaluator_adds_the_weighted_noise_term(paper, fake_draws, monkeypatch):
+    text = paper.source.replace("t_end = 20.0", "t_end = 0.2")
+    monkeypatch.setattr(noise, "sampled_mse", lambda sc, case, space, th: float(np.sum(th)) ** 2)
+    monkeypatch.setattr(noise, "sampled_mse_gradient", lambda sc, case, space, th: 2 * float(np.sum(th)) * np.ones(2))
+    with fake_draws.Evaluator(fake_draws.Problem(text, CASE, "controllers.npd.kp,controllers.npd.kd",
+                                                 noise_weight=0.5)) as ev:
+        th = np.array([1.0, 2.0])
+        assert ev.noise_weight == 0.5
+        assert ev.value(th) == 3.0 + 0.5 * 9.0
+        J, G = ev.value_and_gradient(th)
+        assert J == 7.5 and list(G) == [1.0 + 3.0, 1.0 + 3.0]
+        assert list(ev.gradient(th)) == [4.0, 4.0]
+        assert ev.cpu_noise >= 0.0
+
+
+# --- the frontier --------------------------------------------------------------------------------
+
+def _result(rms, rate, sat=0.0):
+    return {"J": rms**2, "rms_rad": rms, "rate_rms_Nm_per_s": rate, "saturated_fraction": sat, "failed": ""}
+
+
+def test_frontier_trace_warm_starts_each_limit_from_the_last_point(paper, monkeypatch):
+    from frictionlab.tuning import frontier as fr
+
+    s = _space(paper, "controllers.npd.kp,controllers.npd.kd")
+    problem = noisy.SampledProblem("text", CASE, params="controllers.npd.kp,controllers.npd.kd")
+    run = {"problem": problem, "space": s, "case": paper.case(CASE), "theta": s.theta0 + 0.25, "status": "converged",
+           "max_torque_rate": {"start_Nm_per_s": 2.0, "value": 4.0}, "result_after": _result(1e-3, 3.5, 0.1)}
+    calls = []
+
+    def dfr(sc, method, case_name, **kw):
+        calls.append(kw)
+        if kw["max_torque_rate"] == 1.0:
+            raise IntegrationError("none within 1")
+        k = len(calls)
+        return {"theta": s.theta0 + 0.01 * k, "result_after": _result(1e-3 / k, kw["max_torque_rate"] * 0.9),
+                "status": "budget_exhausted"}
+
+    monkeypatch.setattr(search, "derivative_free_run", dfr)
+    monkeypatch.setattr(noisy, "evaluate_case", lambda p, case: _result(2e-3, 2.0))
+    monkeypatch.setattr(fr, "bandwidth_rule", lambda p, case: fr._row("bandwidth_rule", None, _result(5e-3, 1.0), "", {}))
+    said = []
+    rows = fr.trace("SC", CASE, run, method="cmaes", plants=(), effort_weight=0.0, Ts=1e-3, noise_seeds=1,
+                    max_evals=None, workers=1, scheduler=None, seed=3, say=said.append)
+    limits = [f * 2.0 for f in fr.FACTORS]
+    assert fr.FACTORS == (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+    assert [c["max_torque_rate"] for c in calls] == limits
+    assert all(c["max_evals"] == 120 and c["seed"] == 3 and c["params"] == problem.params for c in calls)
+    assert calls[0]["x0"] is None and calls[1]["x0"] is None                     # the first limit found nothing
+    np.testing.assert_array_equal(calls[2]["x0"], s.theta0 + 0.02)              # warm: the previous point
+    np.testing.assert_array_equal(calls[7]["x0"], s.theta0 + 0.07)
+    assert said[0] == "  frontier: limit 1 N·m/s (0.5 x the start's)" and said[7] == "  frontier: limit 12 N·m/s (6 x the start's)"
+    assert [r["kind"] for r in rows] == ["frontier"] * 8 + ["start", "bandwidth_rule", "chosen"]
+    assert rows[0]["status"] == "no feasible point: none within 1" and rows[0]["gains"] == "{}"
+    assert math.isnan(rows[0]["rms_rad"]) and rows[0]["limit_Nm_per_s"] == 1.0
+    assert rows[1] == {"kind": "frontier", "limit_Nm_per_s": 1.5, "rms_rad": 5e-4, "torque_rate_rms_Nm_per_s": 1.35,
+                       "saturated_fraction": 0.0, "status": "budget_exhausted",
+                       "gains": '{"controllers.npd.kp": %r, "controllers.npd.kd": %r}' % tuple(
+                           float(v) for v in np.exp(s.theta0 + 0.02))}
+    assert math.isnan(rows[8]["limit_Nm_per_s"]) and rows[8]["rms_rad"] == 2e-3 and rows[8]["status"] == ""
+    assert json.loads(rows[8]["gains"]) == pytest.approx({"controllers.npd.kp": 2.0, "controllers.npd.kd": 0.015},
+                                                         rel=1e-15)         # exp(log(x)): within an ulp
+    assert rows[10]["limit_Nm_per_s"] == 4.0 and rows[10]["status"] == "converged" and rows[10]["saturated_fraction"] == 0.1
+    for max_evals, budget in ((3, 2), (10, 5), (2, 2)):
+        calls.clear()
+        fr.trace("SC", CASE, run, method="de", plants=(), effort_weight=0.0, Ts=1e-3, noise_seeds=1, max_evals=max_evals,
+                 workers=1, scheduler=None, seed=0, say=said.append)
+        assert {c["max_evals"] for c in calls} == {budget}
+
+
+def test_bandwidth_rule_row_is_the_best_finite_candidate(paper, monkeypatch):
+    from frictionlab.tuning import frontier as fr
+
+    case = paper.case(CASE)
+    problem = noisy.SampledProblem(paper.source, CASE)
+    cands = sp.bandwidth_candidates(case)
+    best = cands[5]
+
+    def score(p, c):
+        l1, kd = c.observer.l1, c.controller.kd
+        if l1 < 4.0:
+            return {**_result(math.nan, math.nan), "J": math.nan}
+        d = abs(l1 - 3 * best[0]) + abs(kd - 2 * case.controller.m * best[1])
+        return {**_result(1e-3 + d, 1.0), "J": 1e-6 + d}
+
+    monkeypatch.setattr(noisy, "evaluate_case", score)
+    row = fr.bandwidth_rule(problem, case)
+    assert row["kind"] == "bandwidth_rule" and row["status"] == "" and row["rms_rad"] == pytest.approx(1e-3)
+    gains = json.loads(row["gains"])
+    assert list(gains) == ["bandwidth.w_o", "bandwidth.w_c"] and list(gains.values()) == pytest.approx(best, rel=1e-12)
+    monkeypatch.setattr(noisy, "evaluate_case", lambda p, c: {**_result(math.nan, math.nan), "J": math.nan})
+    row = fr.bandwidth_rule(problem, case)
+    assert row["status"] == "every candidate diverged" and row["gains"] == "{}" and math.isnan(row["rms_rad"])
+
+
+def _rows():
+    from frictionlab.tuning import frontier as fr
+
+    rows = [fr._row("frontier", 3.0, _result(2e-3, 2.5), "converged", {"k": 1.0}),
+            fr._row("frontier", 1.0, _result(4e-3, 0.9), "converged", {"k": 0.5}),
+            fr._row("frontier", 0.5, fr.NO_RESULT, "no feasible point: x", {}),
+            fr._row("start", None, _result(5e-3, 1.2), "", {}),
+            fr._row("bandwidth_rule", None, _result(6e-3, 3.0), "", {}),
+            fr._row("chosen", 2.0, _result(3e-3, 1.8), "converged", {})]
+    return rows
+
+
+def test_frontier_plot_draws_the_line_and_the_three_marks():
+    import matplotlib.pyplot as plt
+
+    from frictionlab.tuning import frontier as fr
+
+    fig, ax = fr.plot(_rows())
+    try:
+        assert tuple(fig.get_size_inches()) == (6.4, 4.4)
+        line, *marks = ax.lines
+        assert list(line.get_xdata()) == [0.9, 2.5] and list(line.get_ydata()) == pytest.approx([4.0, 2.0])
+        assert (line.get_marker(), line.get_linestyle(), line.get_color()) == ("o", "-", "C0")
+        assert [(m.get_marker(), m.get_color(), m.get_markersize()) for m in marks] == [
+            ("s", "C3", 9), ("^", "C2", 9), ("*", "C1", 12)]
+        assert [(list(m.get_xdata()), list(m.get_ydata())) for m in marks] == [
+            ([1.2], [pytest.approx(5.0)]), ([3.0], [pytest.approx(6.0)]), ([1.8], [pytest.approx(3.0)])]
+        assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+        assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+            "tuned under a torque-rate limit", "starting gains", "bandwidth rule (best candidate)",
+            "chosen (the tuned result)"]
+        assert ax.get_legend().get_texts()[0].get_fontsize() == 8
+        assert ax.xaxis.get_gridlines()[0].get_alpha() == 0.3
+    finally:
+        plt.close(fig)
+    nan_start = [r if r["kind"] != "start" else {**r, "rms_rad": math.nan} for r in _rows()]
+    fig, ax = fr.plot(nan_start)
+    assert len(ax.lines) == 3
+    plt.close(fig)
+
+
+def test_frontier_write_puts_csv_and_png_beside_out(tmp_path):
+    import csv
+    import struct
+
+    from frictionlab.tuning import frontier as fr
+
+    out = tmp_path / "sub" / "t.toml"
+    out.parent.mkdir()
+    assert fr.paths(out) == (out.parent / "frontier.csv", out.parent / "frontier.png")
+    csv_path, png_path = fr.write(_rows(), out)
+    assert (csv_path, png_path) == fr.paths(out)
+    got = list(csv.DictReader(open(csv_path)))
+    assert [r["kind"] for r in got] == ["frontier"] * 3 + ["start", "bandwidth_rule", "chosen"]
+    assert list(got[0]) == list(fr.COLUMNS) and float(got[0]["limit_Nm_per_s"]) == 3.0
+    head = png_path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and struct.unpack(">II", head[16:24]) == (768, 528)   # 120 dpi
+    assert sorted(p.name for p in out.parent.iterdir()) == ["frontier.csv", "frontier.png"]   # no temporary left
+
+
+# --- the derivative-free run end to end (1 s of a sampled loop, a handful of evaluations) ---------
+
+DRIVE = (scenario.preset_text("paper").replace("t_end = 20.0", "t_end = 1.0")
+         + "\n[sampling]\nTs = 1e-3\nencoder_counts = 4096\ndelay = true\nnoise_std = 1e-4\n\n[actuator]\nu_max = 1.0\n")
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return scenario.parse(DRIVE)
+
+
+def _capture_minimise(monkeypatch):
+    seen = {}
+    real = search.minimise
+
+    def minimise(method, pop, x0, lower, upper, **kw):
+        seen.update(pop=pop, x0=np.array(x0), n_before=len(pop.points), kw=kw)
+        return real(method, pop, x0, lower, upper, **kw)
+
+    monkeypatch.setattr(search, "minimise", minimise)
+    return seen
+
+
+def test_derivative_free_run_record_and_message(drive, monkeypatch):
+    seen, said = _capture_minimise(monkeypatch), []
+    r = search.derivative_free_run(drive, "de", CASE, params=None, bandwidth=False, plants=(), effort_weight=0.0,
+                                   Ts=1e-3, noise_seeds=1, max_torque_rate=None, max_evals=8, workers=1, scheduler=None,
+                                   seed=0, say=said.append)
+    own = noisy.evaluate_case(noisy.SampledProblem(DRIVE, CASE, seeds=(0,)), drive.case(CASE))
+    rate = 2.0 * own["rate_rms_Nm_per_s"]
+    assert said[0] == (f"tune {CASE}: de on the sampled objective (1 noise seed(s) x 1 plant(s), Ts = 0.001 s), 5 gains, "
+                       f"budget 8 evaluations; start rms {math.sqrt(own['J']):.5g} rad, torque-rate limit {rate:.4g} "
+                       "N·m/s (2 x the starting gains' RMS torque rate on the objective's loop)")
+    pop = seen["pop"]
+    assert seen["kw"] == {"budget": 8, "seed": 0} and r["problem"].seeds == (0,)
+    # the scenario's kd is unstable at 2 ms: the start and its projection inside are both candidates
+    assert seen["n_before"] == 2 and pop.points[0].result["failed"] == search.UNSTABLE
+    np.testing.assert_array_equal(pop.points[0].theta, r["space"].theta0)
+    np.testing.assert_array_equal(pop.points[1].theta, seen["x0"])
+    assert r["J_start"] == own["J"] and r["max_torque_rate"] == {
+        "value": rate, "source": "2 x the starting gains' RMS torque rate on the objective's loop",
+        "start_Nm_per_s": own["rate_rms_Nm_per_s"], "tuned_Nm_per_s": pop.best().result["rate_rms_Nm_per_s"]}
+    assert pop.rate_limit == rate and pop.J_start == own["J"] and pop.n_jobs == 1
+    assert r["evaluations"] == len(pop.points) == 2 + 20 * 2        # DE: 20 members, maxiter max(1, 8 // 20 - 1)
+    np.testing.assert_array_equal(r["theta"], pop.best().theta)
+    assert r["J_after"] == pop.best().result["J"] and r["objective_rms_rad"] == pop.best().result["rms_rad"]
+    c = r["costs"]
+    assert c["failed_evaluations"] == sum(not p.feasible for p in pop.points)
+    assert c["simulated_evaluations"] == sum(p.result["failed"] != search.UNSTABLE for p in pop.points)
+    assert (c["workers"], c["executor"], c["runs_per_evaluation"]) == (1, "serial", 1)
+    assert c["population_wall_s"] == pop.wall_s and 0 < pop.wall_s <= c["optimiser_wall_s"]
+    (st,) = r["starts"]
+    assert st["from"] == pytest.approx(dict(zip(r["space"].names, np.exp(seen["x0"]))), rel=1e-15)
+    assert st["to"] == pytest.approx(dict(zip(r["space"].names, np.exp(r["theta"]))), rel=1e-15)
+    assert (st["start"], st["iterations"], st["feasible"], st["objective"]) == (0, r["iterations"], True, r["J_after"])
+    assert r["status"] == ("not_improved" if not r["J_after"] < r["J_start"] else "budget_exhausted")
+    assert (r["objective"], r["noise_seeds"], r["check"]) == ("sampled", 1, None)
+    assert re.fullmatch(r"  de: .+; 42 evaluations, 1 generations, best rms [0-9.e-]+ rad, [0-9.]+ s", said[1])
+
+
+def test_derivative_free_bandwidth_run_starts_from_the_best_candidate(drive, monkeypatch):
+    seen, said = _capture_minimise(monkeypatch), []
+    plants = tuple(draws.plant_draws(drive.plant, 2, 0))
+    r = search.derivative_free_run(drive, "cmaes", CASE, params=None, bandwidth=True, plants=plants, effort_weight=0.0,
+                                   Ts=1e-3, noise_seeds=None, max_torque_rate=5.0, max_evals=6, workers=1,
+                                   scheduler=None, seed=0, say=said.append)
+    pop = seen["pop"]
+    n_start = 2 if pop.points[0].result["failed"] == search.UNSTABLE else 1
+    cands = [np.clip(np.log(w), r["space"].lower, r["space"].upper) for w in sp.bandwidth_candidates(drive.case(CASE))]
+    np.testing.assert_array_equal([p.theta for p in pop.points[n_start:n_start + len(cands)]], cands)
+    assert seen["n_before"] == n_start + len(cands)
+    best = min((p for p in pop.points[:seen["n_before"]] if p.feasible), key=lambda p: p.f)
+    np.testing.assert_array_equal(seen["x0"], best.theta)
+    assert r["max_torque_rate"]["value"] == 5.0 and r["max_torque_rate"]["source"] == "--max-torque-rate"
+    assert r["noise_seeds"] == noisy.DEFAULT_NOISE_SEEDS and r["costs"]["runs_per_evaluation"] == 2 * 2
+    assert "(2 noise seed(s) x 2 plant(s), Ts = 0.001 s), 2 gains, budget 6 evaluations" in said[0]
+    assert said[0].endswith(", torque-rate limit 5 N·m/s (--max-torque-rate)")
+
+
+def test_derivative_free_run_refuses_a_failing_start_and_an_empty_result(drive, monkeypatch):
+    kw = dict(params=None, bandwidth=False, plants=(), effort_weight=0.0, Ts=1e-3, noise_seeds=1, max_torque_rate=None,
+              max_evals=8, workers=1, scheduler=None, seed=0, say=lambda s: None)
+    real = noisy.evaluate_case
+    monkeypatch.setattr(noisy, "evaluate_case", lambda p, c: {**real(p, c), "J": math.nan, "failed": "diverged at 0.5 s"})
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            f"tune: case '{CASE}' at the scenario's gains fails on the objective (diverged at 0.5 s); tuning needs a "
+            "start that tracks") + "$"):
+        search.derivative_free_run(drive, "de", CASE, **kw)
+    monkeypatch.setattr(noisy, "evaluate_case", real)
+    monkeypatch.setattr(noisy, "evaluate_batch", lambda job: [{"J": math.nan, "failed": "diverged"} for _ in job[1]])
+    monkeypatch.setattr(search, "minimise", lambda *a, **k: search.Outcome("de", "converged", "", 0))
+    with pytest.raises(IntegrationError, match="^" + re.escape(
+            "tune: de evaluated 2 points and none met the constraints with a finite objective") + "$"):
+        search.derivative_free_run(drive, "de", CASE, **kw)
