@@ -10,6 +10,7 @@ Tolerances: values built from the same float operations as the code are compared
 """
 
 import dataclasses
+import importlib
 import json
 import math
 import re
@@ -27,6 +28,8 @@ from frictionlab.tuning import optimise as op
 from frictionlab.tuning import space as sp
 
 CASE = "npd_nl_rej"
+#: The module (the package exports ``tune``, the function, under the same name).
+tune_mod = importlib.import_module("frictionlab.tuning.tune")
 #: The paper preset plus a case of other kinds: the LuGre observer (tunable k) and a PID.
 MIXED = ('\n[observers.mb]\nkind = "lugre"\nk = 500.0\n'
          '\n[controllers.pi]\nkind = "pid"\nkp = 0.5\nki = 0.0\nkd = 0.015\n'
@@ -1279,3 +1282,275 @@ def test_derivative_free_run_refuses_a_failing_start_and_an_empty_result(drive, 
     with pytest.raises(IntegrationError, match="^" + re.escape(
             "tune: de evaluated 2 points and none met the constraints with a finite objective") + "$"):
         search.derivative_free_run(drive, "de", CASE, **kw)
+
+
+# --- the report ----------------------------------------------------------------------------------
+
+def test_report_text_helpers(paper, mixed):
+    from frictionlab.tuning import report
+
+    assert report._mrad(math.nan) == "diverged" and report._mrad(math.inf) == "diverged"
+    assert report._mrad(0.00125) == "1.250" and report._mrad(0.0) == "0.000"
+    assert report._gains_text(paper.case(CASE)) == "l = (5, 500, 1e+03); kp = 2, kd = 0.015"
+    assert report._gains_text(paper.case("pd_true")) == "no observer; kp = 2, kd = 0.015"
+    assert report._gains_text(mixed.case("mb")) == "k = 500; kp = 0.5, ki = 0, kd = 0.015"
+    assert (report.SWEEP_FACTORS, report.COMPARE_DRAWS) == ((1.0, 2.0, 4.0, 8.0, 16.0, 32.0), 16)
+
+
+def test_rms_of_a_failing_gain_set_is_nan_in_and_out_of_process(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    nan = pytest.approx(math.nan, nan_ok=True)
+    assert report._map([(None, None, None), (None, None, "sampled")], 2) == [nan] * 2
+    assert report._map([(None, None, None)], 1) == [nan] and report._rms((None, None, "sampled")) == nan
+    calls = []
+    monkeypatch.setattr(report, "simulate_sampled", lambda *a, **k: calls.append((a, k)) or type(
+        "R", (), {"metrics": {"rms_rad": 0.5}})())
+    assert report._rms((paper, paper.case(CASE), "sampled")) == 0.5
+    assert calls[0][0] == (paper.plant, paper.reference, paper.case(CASE))
+    assert calls[0][1] == {"Ts": 1e-4, "horizon": paper.horizon, "encoder_counts": 65536, "actuator": paper.actuator}
+    monkeypatch.setattr(report, "simulate", lambda plant, *a, **k: calls.append(plant) or type(
+        "R", (), {"metrics": {"rms_rad": 0.25}})())
+    other = draws.plant_draws(paper.plant, 1, 0)[0]
+    assert report._rms((paper, paper.case(CASE), None)) == 0.25 and report._rms((paper, paper.case(CASE), other)) == 0.25
+    assert calls[1:] == [paper.plant, other]
+
+
+def test_bandwidth_sweep_grid_and_feasibility(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    seen = []
+    monkeypatch.setattr(report, "_map", lambda tasks, workers: seen.append((tasks, workers)) or
+                        [0.001 * (i + 1) for i in range(len(tasks))])
+    rows = report.bandwidth_sweep(paper, CASE, factors=(1.0, 2.0, 4.0), workers=3)
+    w0 = np.array(sp.bandwidth_start(paper.case(CASE)))
+    np.testing.assert_allclose([(r["w_o"], r["w_c"]) for r in rows],
+                               [(w0[0] * fo, w0[1] * fc) for fo in (1.0, 2.0, 4.0) for fc in (1.0, 2.0, 4.0)], rtol=1e-12)
+    assert [r["rms_rad"] for r in rows] == [0.001 * (i + 1) for i in range(9)] and seen[0][1] == 3
+    s = _space(paper, bandwidth=True)
+    g = op.constraint_function(s, paper.case(CASE), 1e-4)
+    assert [r["feasible"] for r in rows] == [bool(np.all(_vec(g(np.log([r["w_o"], r["w_c"]]))) >= 0)) for r in rows]
+    assert rows[4]["case"] == sp.apply(paper.case(CASE), s, np.log(w0 * 2.0))
+    assert [t[0] for t in seen[0][0]] == [paper] * 9 and all(t[2] is None for t in seen[0][0])
+    one = report.bandwidth_sweep(paper, "pd_true", factors=(1.0, 3.0))
+    wc = sp.bandwidth_start(paper.case("pd_true"))[0]
+    assert all(math.isnan(r["w_o"]) for r in one) and [r["w_c"] for r in one] == pytest.approx([wc, 3 * wc], rel=1e-12)
+    smp = scenario.parse(SAMPLED)
+    rows = report.bandwidth_sweep(smp, CASE, factors=(1.0, 8.0))
+    g3 = op.constraint_function(s, smp.case(CASE), 1e-3)
+    assert [r["feasible"] for r in rows] == [bool(np.all(_vec(g3(np.log([r["w_o"], r["w_c"]]))) >= 0)) for r in rows]
+
+
+def test_compare_aggregates_each_gain_set(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    seen = []
+
+    def fake_map(tasks, workers):
+        seen.extend(tasks)
+        return [float(i) for i in range(len(tasks))]
+
+    monkeypatch.setattr(report, "_map", fake_map)
+    rows = report.compare(paper, {"a": "CA", "b": "CB"}, draws=3, seed=2, workers=1)
+    frs = draws.plant_draws(paper.plant, 3, 2 + 10_000)
+    assert [t[1:] for t in seen] == [(c, fr) for c in ("CA", "CB") for fr in (None, "sampled", *frs)]
+    assert rows[0] == {"gains": "a", "rms_nominal_rad": 0.0, "rms_sampled_rad": 1.0, "rms_draws_mean_rad": 3.0,
+                       "rms_draws_worst_rad": 4.0, "rms_draws": [2.0, 3.0, 4.0], "case": "CA"}
+    assert rows[1]["rms_nominal_rad"] == 5.0 and rows[1]["rms_draws_worst_rad"] == 9.0 and rows[1]["gains"] == "b"
+
+
+def test_plot_comparison_bars_dots_and_map():
+    import matplotlib.pyplot as plt
+
+    from frictionlab.tuning import report
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [1e-3, 5e-3]},
+            {"gains": "best bandwidth, unconstrained", "rms_nominal_rad": 1e-3, "rms_draws_mean_rad": 4e-3,
+             "rms_draws": [4e-3, 4e-3]}]
+    sweep = [{"w_o": 1.0, "w_c": 2.0, "rms_rad": 1e-3, "feasible": True},
+             {"w_o": 1.0, "w_c": 4.0, "rms_rad": math.nan, "feasible": False},
+             {"w_o": 3.0, "w_c": 2.0, "rms_rad": 1e-2, "feasible": False},
+             {"w_o": 3.0, "w_c": 4.0, "rms_rad": 1e-1, "feasible": True}]
+    fig, axes = report.plot_comparison(rows, sweep)
+    try:
+        assert tuple(fig.get_size_inches()) == (11, 4) and len(axes) == 2 and len(fig.axes) == 3   # + the colorbar
+        ax = axes[0]
+        bars = ax.patches
+        assert [round(b.get_x() + b.get_width() / 2, 12) for b in bars] == [-0.15, 0.85, 0.15, 1.15]   # centres
+        assert [b.get_width() for b in bars] == pytest.approx([0.3] * 4, rel=1e-12)   # matplotlib's x1 - x0
+        assert [b.get_height() for b in bars] == pytest.approx([2.0, 1.0, 3.0, 4.0])
+        dots = [c.get_offsets() for c in ax.collections]
+        np.testing.assert_allclose(dots[0], [[0.08, 1.0], [0.08, 5.0]])
+        np.testing.assert_allclose(dots[1], [[1.08, 4.0], [1.08, 4.0]])
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["paper", "best bandwidth\nunconstrained"]
+        assert ax.get_xticklabels()[0].get_rotation() == 20 and ax.get_yscale() == "log"
+        im = axes[1].images[0]
+        np.testing.assert_allclose(im.get_array().filled(np.nan), np.log10([[1.0, np.nan], [10.0, 100.0]]))
+        assert [t.get_text() for t in axes[1].texts] == ["1", "unstable", "10*", "1e+02"]
+        assert [t.get_text() for t in axes[1].get_xticklabels()] == ["2", "4"]
+        assert [t.get_text() for t in axes[1].get_yticklabels()] == ["1", "3"]
+        assert im.get_cmap().name == "viridis" and im.origin == "lower"
+    finally:
+        plt.close(fig)
+
+
+# --- tune: its checks, its records ---------------------------------------------------------------
+
+@pytest.mark.parametrize("kw, message", [
+    ({"method": "gradient", "frontier": True},
+     "--frontier needs the sampled objective (the torque rate of the scenario's own loop): a scenario with [sampling] "
+     "and --method cmaes, de or auto (this run: --method gradient, scenario 'paper' has no [sampling])"),
+    ({"method": "grid+gradient", "requested": "auto", "noise_seeds": 3},
+     "--noise-seeds = 3 needs the sampled objective: a scenario with [sampling] and --method cmaes, de or auto (this "
+     "run: --method auto, which runs grid+gradient here, scenario 'paper' has no [sampling])"),
+    ({"method": "cmaes", "max_torque_rate": 2.5},
+     "--max-torque-rate = 2.5 needs the sampled objective: a scenario with [sampling] and --method cmaes, de or auto "
+     "(this run: --method cmaes, scenario 'paper' has no [sampling])"),
+    ({"method": "gradient", "max_evals": 10},
+     "--max-evals = 10 is for the derivative-free methods (--method cmaes or de); this run is --method gradient"),
+    ({"method": "gradient", "scheduler": "tcp://h:1", "requested": "gradient"},
+     "--scheduler = 'tcp://h:1' is for the derivative-free methods (--method cmaes or de); this run is --method gradient"),
+    ({"method": "cmaes", "noise_seeds": 0}, "--noise-seeds = 0 is invalid"),
+    ({"method": "cmaes", "max_torque_rate": -1.0}, "--max-torque-rate = -1.0 is invalid"),
+    ({"method": "de", "max_evals": 1}, "--max-evals = 1 is invalid"),
+])
+def test_method_option_messages(paper, kw, message):
+    args = {"noise_seeds": None, "max_torque_rate": None, "max_evals": None, "scheduler": None, **kw}
+    method, requested, frontier = args.pop("method"), args.pop("requested", None), args.pop("frontier", False)
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        tune_mod._check_method_options(paper, method, args["noise_seeds"], args["max_torque_rate"], args["max_evals"],
+                                       args["scheduler"], frontier, requested)
+
+
+def test_method_options_the_sampled_derivative_free_path_accepts(paper):
+    smp = scenario.parse(SAMPLED)
+    for method in ("cmaes", "de"):
+        assert tune_mod._check_method_options(smp, method, 3, 2.0, 10, "tcp://h:1", True, "auto") is None
+    with pytest.raises(ConfigError, match=r"\(this run: --method gradient\)$"):
+        tune_mod._check_method_options(smp, "gradient", 3, None, None, None)
+    assert tune_mod._check_method_options(paper, "de", None, None, 10, "tcp://h:1") is None   # continuous DE
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"seed": -1}, "--seed = -1 is invalid: must be an integer >= 0"),
+    ({"seed": True}, "--seed = True is invalid: must be an integer >= 0"),
+    ({"seed": 1.0}, "--seed = 1.0 is invalid: must be an integer >= 0"),
+    ({"robust": 0}, "--robust = 0 is invalid"),
+    ({"noise_weight": -1.0}, "--noise-weight = -1.0 is invalid"),
+    ({"method": "newton"}, "--method = 'newton' is invalid"),
+])
+def test_tune_refuses_bad_options_before_simulating(paper, kw, message):
+    from frictionlab.tuning.tune import tune
+
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        tune(paper, CASE, **kw)
+
+
+def test_tune_result_summary(paper):
+    from frictionlab.tuning.tune import TuneResult, _sqrt
+
+    val = {"step": {"before": 1.0, "after": 2.0}, "noise_seed_9": {"before": 1.0, "after": 0.5, "overfit": True}}
+    r = TuneResult(case=CASE, names=("a",), before={"a": 1.0, "b": 3.0}, after={"a": 2.0, "b": 4.0}, rms_before_rad=0.2,
+                   rms_after_rad=0.1, objective_before=0.04, objective_after=-1.0, validation=val, gradient_check=None,
+                   gradient_detail={}, starts=[], status="converged", optimiser_status="maxfevals 6", iterations=3,
+                   wall_s=1.5, robust=0, bandwidth=False, evaluations=7, method="cmaes")
+    s = r.summary()
+    assert s["params"] == {"a": {"before": 1.0, "after": 2.0}, "b": {"before": 3.0, "after": 4.0}}
+    assert s["objective_rms_before_rad"] == 0.2 and math.isnan(s["objective_rms_after_rad"])
+    assert s["overfitting"] == ["step"] and s["overfit"] is True and "frontier" not in s
+    assert (s["method"], s["evaluations"], s["robust_draws"], s["objective"], s["noise_seeds"]) == ("cmaes", 7, 0,
+                                                                                                     "continuous", 0)
+    assert s["draw_distribution"] == draws.distribution()[1] and s["max_torque_rate"] is None
+    assert math.isnan(s["torque_rate_rms_before_Nm_per_s"]) and math.isnan(s["overfit_reference_rad"])
+    quiet = dataclasses.replace(r, validation={"noise_seed_1": {"before": 1, "after": 1, "overfit": False}},
+                                frontier=[{"kind": "start"}])
+    assert quiet.summary()["overfit"] is False and quiet.summary()["frontier"] == [{"kind": "start"}]
+    assert _sqrt(4.0) == 2.0 and _sqrt(0.0) == 0.0 and math.isnan(_sqrt(-1e-300))
+
+
+def test_gradient_path_records(paper):
+    from types import SimpleNamespace
+
+    ev = SimpleNamespace(n_value=4, n_cached=1, n_gradient=3, failures=2, noise_weight=0.5, cpu_noise=0.25)
+    assert tune_mod._evaluator_costs(ev, 6) == {"value_evaluations": 4, "value_repeats_reused": 1,
+                                                "gradient_evaluations": 3, "failed_evaluations": 2, "workers": 6,
+                                                "noise_weight": 0.5, "noise_term_cpu_s": 0.25}
+    s = _space(paper, case="pd_true")
+    runs = [op.Start(0, s.theta0, s.theta0 + 0.1, 0.5, "Solve_Succeeded", 4, 1.0, True),
+            op.Start(1, s.theta0, s.theta0, 0.7, "Maximum_Iterations_Exceeded", 15, 2.0, True)]
+    rec = tune_mod._ipopt_record(s, "CASE", runs[0], 1.0, {"max_relative": 1e-3}, runs, 9, {"c": 1})
+    assert rec["status"] == "converged" and rec["optimiser_status"] == "Solve_Succeeded" and rec["iterations"] == 19
+    assert rec["J_start"] == 1.0 and rec["J_after"] == 0.5 and rec["evaluations"] == 9 and rec["objective"] == "continuous"
+    assert rec["starts"] == [r.summary(s.names) for r in runs] and rec["case"] == "CASE" and rec["costs"] == {"c": 1}
+    np.testing.assert_array_equal(rec["theta"], s.theta0 + 0.1)
+    assert tune_mod._ipopt_record(s, "C", runs[1], 0.7, None, runs, 0, {})["status"] == "not_improved"
+    assert (tune_mod.FD_STEP, tune_mod.GRADIENT_STARTS, tune_mod.HYBRID_STARTS) == (1e-4, 3, 1)
+
+
+def test_cli_rms_is_the_rms_of_the_cli_run(monkeypatch):
+    monkeypatch.setattr(tune_mod, "cli_result", lambda sc, case: type("R", (), {"metrics": {"rms_rad": 0.125}})())
+    assert tune_mod.cli_rms(None, None) == 0.125
+
+
+def test_tuned_gains_section_runs_the_nominal_and_the_robust_tune(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    calls = []
+    monkeypatch.setattr(tune_mod, "tune", lambda sc, case, **kw: calls.append((case, kw)) or f"r{len(calls)}")
+    monkeypatch.setattr(report, "report_section", lambda sc, case, tuned, **kw: (case, tuned, kw))
+    say = print
+    got = report.tuned_gains_section(paper, robust=4, seed=2, bound_rms=1e-5, starts=1, max_iter=3, progress=say)
+    assert got == (CASE, {"nominal-tuned": "r1", "robust-tuned": "r2"}, {"bound_rms": 1e-5, "seed": 2})
+    assert calls == [(CASE, {"seed": 2, "starts": 1, "max_iter": 3, "progress": say}),
+                     (CASE, {"robust": 4, "seed": 2, "starts": 1, "max_iter": 3, "progress": say})]
+    calls.clear()
+    assert report.tuned_gains_section(paper, "pd_nl", robust=0)[1] == {"nominal-tuned": "r1"}
+    assert calls == [("pd_nl", {"seed": 0, "starts": None, "max_iter": 15, "progress": None})]
+
+
+def test_continuous_batch_is_the_mean_over_draws_and_names_a_failure(paper, monkeypatch):
+    from frictionlab.tuning.objective import Problem
+
+    def evaluate_draw(problem, k, theta, gradient):
+        if theta[0] > 10:
+            raise IntegrationError(f"draw {k} failed")
+        assert gradient is False
+        return k + float(np.sum(theta)), None, 0.0
+
+    monkeypatch.setattr(search, "evaluate_draw", evaluate_draw)
+    text = paper.source.replace("t_end = 20.0", "t_end = 0.2")
+    plants = tuple(draws.plant_draws(paper.plant, 3, 0))
+    got = search.continuous_batch((Problem(text, CASE, "controllers.npd.kp", plants=plants), [[1.0], [11.0], [2.0]]))
+    assert got == [{"J": 2.0, "failed": ""}, {"J": pytest.approx(math.nan, nan_ok=True), "failed": "draw 0 failed"},
+                   {"J": 3.0, "failed": ""}]
+
+
+def test_hybrid_run_refuses_a_failing_start_and_an_empty_global_phase(paper, monkeypatch):
+    from frictionlab.tuning.objective import Problem
+
+    text = paper.source.replace("t_end = 20.0", "t_end = 0.2")
+    problem = Problem(text, CASE)
+    monkeypatch.setattr(search, "continuous_batch", lambda job: [{"J": math.inf, "failed": ""} for _ in job[1]])
+    with pytest.raises(ConfigError, match="^" + re.escape(
+            f"tune: case '{CASE}' at the scenario's gains fails on the objective (non-finite); tuning needs a start "
+            "that tracks") + "$"):
+        tune_mod._hybrid_run(problem, 1e-4, (), 1, 1, 1, 0, lambda s: None)
+    calls = []
+
+    def batch(job):
+        calls.append(len(job[1]))
+        return [{"J": 1e-6 if len(calls) == 1 else math.nan, "failed": ""} for _ in job[1]]
+
+    monkeypatch.setattr(search, "continuous_batch", batch)
+    case = paper.case(CASE)
+    raw = tomllib.loads(text)
+    groups = grid.points(sp.make_space(raw, case, CASE, None, bandwidth=False), case,
+                         sp.make_space(raw, case, CASE, None, bandwidth=True))
+    n = sum(map(len, groups))
+    said = []
+    with pytest.raises(IntegrationError, match="^" + re.escape(
+            f"tune: the global phase scored {n} points and none met the constraints with a finite objective") + "$"):
+        tune_mod._hybrid_run(problem, 1e-4, (), 1, 1, 1, 0, said.append)
+    assert said[0].startswith(f"tune {CASE}: 5 gains, 1 draw(s), J0 rms 0.001 rad; global phase: {n} bandwidth-grid "
+                              f"points, then Nelder-Mead (60 evaluations), then Ipopt (1 start(s))")
+    assert sum(calls[1:]) <= n                       # the unstable points are not simulated
