@@ -171,6 +171,8 @@ def test_bandwidth_start_and_candidates_by_hand(paper):
     np.testing.assert_allclose(sp.bandwidth_candidates(pd), [[w] for w in wcs], rtol=1e-12)
     no_kd = dataclasses.replace(pd, controller=dataclasses.replace(pd.controller, kd=0.0))
     assert sp.bandwidth_candidates(no_kd) == [[math.sqrt(2.0 / m)], [0.0]]   # kd/(2m) = 0 is no candidate
+    slow = dataclasses.replace(pd, controller=dataclasses.replace(pd.controller, kd=0.004))
+    assert [w[0] for w in sp.bandwidth_candidates(slow)][:2] == pytest.approx([math.sqrt(2.0 / m), 0.8], rel=1e-12)
 
 
 def test_bandwidth_applies_to_the_eso_and_pd_kinds_only(paper, mixed):
@@ -355,6 +357,10 @@ def test_tuned_toml_copies_a_shared_table_under_a_fresh_name(paper, mixed):
     solo = tomllib.loads(toml_out.tuned_toml(mixed.source, "mb", {"observers.mb.k": 20.0}))
     assert solo["observers"]["mb"]["k"] == 20.0 and "mb_tuned" not in solo["observers"]
     assert next(c for c in solo["cases"] if c["name"] == "mb")["observer"] == "mb"
+    only_ctrl = tomllib.loads(toml_out.tuned_toml(paper.source, CASE, {"controllers.npd.kd": 0.02}))
+    case = next(c for c in only_ctrl["cases"] if c["name"] == CASE)
+    assert (case["observer"], case["controller"]) == ("nonlinear", "npd_tuned")
+    assert only_ctrl["controllers"]["npd_tuned"]["kd"] == 0.02 and "nonlinear_tuned" not in only_ctrl["observers"]
     with pytest.raises(ConfigError):                              # parsed back: a bad value fails here
         toml_out.tuned_toml(paper.source, CASE, {"observers.nonlinear.l1": -1.0})
 
@@ -591,6 +597,8 @@ def test_evaluate_case_pools_the_runs(monkeypatch):
     assert got["rate_rms_Nm_per_s"] == pytest.approx(math.sqrt(6.0 / 2), rel=1e-14)
     assert got["saturated_fraction"] == pytest.approx(1.6 / 4 / 2, rel=1e-14) and got["failed"] == ""
     nominal = noisy.evaluate_case(noisy.SampledProblem("", "c", seeds=(1,)), None)   # no plants: the scenario's
+    still = noisy.evaluate_case(noisy.SampledProblem("", "c", plants=("B",), seeds=(0,)), None)
+    assert still["rate_rms_Nm_per_s"] == 0.0 and still["saturated_fraction"] == 0.5
     assert nominal["mse_runs"] == pytest.approx([0.15]) and nominal["J"] == pytest.approx(0.15)
     diverged.update({("A", 1): "first", ("B", 1): "second"})
     bad = noisy.evaluate_case(p, None)
@@ -660,6 +668,17 @@ def test_population_scores_penalties_and_feasibility():
     assert [len(j[1]) for j in wide.ex.jobs[0]] == [1, 1, 1]    # never more jobs than points
     empty = search.Population("P", _g2(), 1.0, None, _Executor(None), 1)
     assert empty([[-1.0, 0.0]]) == [1001.0] and empty.ex.jobs == [] and empty.best() is None
+
+
+def test_population_wall_time_adds_up_over_generations(monkeypatch):
+    import itertools
+
+    ticks = itertools.count()
+    monkeypatch.setattr(search.time, "perf_counter", lambda: float(next(ticks)) ** 2)   # 0, 1, 4, 9, ...
+    pop = search.Population("P", _g2(), 1.0, None, _Executor(lambda th: {"J": 1.0, "failed": ""}), 1)
+    pop([[1.0, 0.5]])
+    pop([[1.0, 0.5]])
+    assert pop.wall_s == (1 - 0) + (9 - 4)
 
 
 def test_population_rate_limit_is_an_exact_penalty():
@@ -758,6 +777,10 @@ def test_cmaes_stops_on_its_budget_or_its_tolerance():
     np.testing.assert_allclose(min(pop.points, key=lambda p: p.f).theta, TARGET, atol=2e-3)
     out = search.cmaes(_Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=30, seed=0, sigma0=0.1)
     assert out.generations == 6
+    outside = _Pop(_quad)                                        # a start outside the box begins on its edge
+    search.cmaes(outside, np.array([5.0, 0.0]), -np.ones(2), np.ones(2), budget=6, seed=2, sigma0=0.1)
+    es = cma.CMAEvolutionStrategy([1.0, 0.0], 0.1, {"bounds": [[-1, -1], [1, 1]], "seed": 3, "verbose": -9})
+    np.testing.assert_allclose([p.theta for p in outside.points[:6]], np.clip(es.ask(), -1, 1), rtol=1e-12)
 
 
 def test_de_population_and_budget():
@@ -771,8 +794,8 @@ def test_de_population_and_budget():
     # scipy scales the population into [0, 1] and back: round-off of 1e-16
     np.testing.assert_allclose([p.theta for p in pop.points[:size]], init, atol=1e-12)
     one = _Pop(lambda x: float((x[0] - 0.2) ** 2))
-    out = search.de(one, np.zeros(1), -np.ones(1), np.ones(1), budget=10, seed=0)
-    assert len(one.points) == 10 and out.generations == 1           # size max(5, 4) = 5; maxiter max(1, 0) = 1
+    out = search.de(one, np.zeros(1), -np.ones(1), np.ones(1), budget=8, seed=0)
+    assert len(one.points) == 10 and out.generations == 1           # size max(5, 4) = 5; maxiter max(1, 8 // 5 - 1)
     np.testing.assert_allclose([p.theta for p in one.points[:5]],
                                np.vstack([[0.0], np.clip(0.7 * np.random.default_rng(0).standard_normal((5, 1)), -1,
                                                          1)[1:]]), atol=1e-12)
@@ -954,7 +977,7 @@ def test_best_seen_takes_the_lowest_feasible_point_in_the_box(paper):
     lo, hi = np.array(s.lower), np.array(s.upper)
     t0 = s.theta0
     hist = [(t0 + [0.1, 0], 5.0), (t0 + [-1.1e-6, 0], 1.0), (t0 + [-1e-6, 0], 3.0), (np.array([hi[0] + 1e-13, t0[1]]), 2.0),
-            (np.array([hi[0] + 1e-9, t0[1]]), 0.5), (t0 + [0.2, 0], math.nan)]
+            (np.array([hi[0] + 1e-9, t0[1]]), 0.5), (t0 + [0.2, 0], math.nan), (t0 + [0.3, 0], 2.0)]   # a tie: the first
     theta, J, ok = op._best_seen(hist, g, s)
     assert (J, ok) == (2.0, True) and theta[0] == hi[0] + 1e-13
     theta, J, ok = op._best_seen([(t0 - 1, 0.1), (np.array([lo[0] - 1e-9, t0[1]]), 0.2)], g, s)
@@ -1017,6 +1040,26 @@ def test_evaluator_means_counts_and_reuses_a_repeat(paper, fake_draws):
         assert math.isnan(J) and np.all(np.isnan(G)) and ev.failures == 4
         assert ev.wall_value > 0 and ev.wall_gradient > 0 and ev.cpu_noise == 0.0
     assert ev.pool is None
+
+
+def test_evaluator_clocks_add_up(paper, fake_draws, monkeypatch):
+    """The wall and CPU clocks (replaced by counters that tick by one per reading) are sums over calls."""
+    import itertools
+
+    wall, cpu = itertools.count(), itertools.count()
+    monkeypatch.setattr(fake_draws.time, "perf_counter", lambda: float(next(wall)))
+    monkeypatch.setattr(fake_draws.time, "process_time", lambda: float(next(cpu)) ** 2)
+    monkeypatch.setattr(noise, "sampled_mse", lambda sc, case, space, th: 0.0)
+    monkeypatch.setattr(noise, "sampled_mse_gradient", lambda sc, case, space, th: np.zeros(2))
+    text = paper.source.replace("t_end = 20.0", "t_end = 0.2")
+    with fake_draws.Evaluator(fake_draws.Problem(text, CASE, "controllers.npd.kp,controllers.npd.kd",
+                                                 noise_weight=1.0)) as ev:
+        ev.value(np.zeros(2))
+        ev.value(np.ones(2))
+        ev.gradient(np.ones(2))
+        ev.gradient(np.ones(2))
+        assert (ev.wall_value, ev.wall_gradient) == (2.0, 2.0)
+        assert ev.cpu_noise == (1 - 0) + (9 - 4) + (25 - 16) + (49 - 36)
 
 
 def test_evaluator_pool_and_worker_count(paper, fake_draws):
@@ -1161,6 +1204,8 @@ def test_frontier_plot_draws_the_line_and_the_three_marks():
             "chosen (the tuned result)"]
         assert ax.get_legend().get_texts()[0].get_fontsize() == 8
         assert ax.xaxis.get_gridlines()[0].get_alpha() == 0.3
+        from matplotlib.layout_engine import ConstrainedLayoutEngine
+        assert isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine)
     finally:
         plt.close(fig)
     nan_start = [r if r["kind"] != "start" else {**r, "rms_rad": math.nan} for r in _rows()]
@@ -1387,6 +1432,9 @@ def test_plot_comparison_bars_dots_and_map():
         im = axes[1].images[0]
         np.testing.assert_allclose(im.get_array().filled(np.nan), np.log10([[1.0, np.nan], [10.0, 100.0]]))
         assert [t.get_text() for t in axes[1].texts] == ["1", "unstable", "10*", "1e+02"]
+        assert {(t.get_fontsize(), t.get_color()) for t in axes[1].texts} == {(7, "w")}
+        assert [list(c.get_sizes()) for c in ax.collections] == [[10], [10]]
+        assert ax.get_legend().get_texts()[0].get_fontsize() == 8 and ax.get_xticklabels()[0].get_fontsize() == 8
         assert [t.get_text() for t in axes[1].get_xticklabels()] == ["2", "4"]
         assert [t.get_text() for t in axes[1].get_yticklabels()] == ["1", "3"]
         assert im.get_cmap().name == "viridis" and im.origin == "lower"
@@ -1554,3 +1602,90 @@ def test_hybrid_run_refuses_a_failing_start_and_an_empty_global_phase(paper, mon
     assert said[0].startswith(f"tune {CASE}: 5 gains, 1 draw(s), J0 rms 0.001 rad; global phase: {n} bandwidth-grid "
                               f"points, then Nelder-Mead (60 evaluations), then Ipopt (1 start(s))")
     assert sum(calls[1:]) <= n                       # the unstable points are not simulated
+
+
+def test_ipopt_callbacks_divide_value_and_gradient_by_the_scale():
+    ev = _QuadEvaluator(np.array([1.0, -2.0]))
+    F = op._Objective(ev, 2, 4.0)
+    th = ca.MX.sym("t", 2)
+    value_and_jac = ca.Function("vj", [th], [F(th), ca.jacobian(F(th), th)])
+    v, j = value_and_jac([3.0, 0.0])
+    assert float(v) == (1.0 + 4.0 + 4.0) / 4.0
+    np.testing.assert_array_equal(np.asarray(j), [[2 * 2.0 / 4.0, 2 * 2.0 / 4.0]])
+    assert ev.grads == 1 and F.get_n_in() == 1 and F.get_n_out() == 1
+
+
+def test_each_start_is_judged_on_its_own_iterates(paper):
+    """Start 0 begins at the minimum; start 1 far away with one iteration: its best point is its
+    own, not start 0's (the history is shared by the evaluator)."""
+    s = _space(paper, case="pd_true")
+    target = s.theta0 + np.array([0.5, -0.3])
+    runs = op.multistart(_QuadEvaluator(target), s, paper.case("pd_true"), op.Options(starts=2, max_iter=1, Ts=None),
+                         scale=1.0, first=[target, s.theta0 - 2.0])
+    assert runs[0].objective == 1.0 and runs[1].objective > 1.5
+    assert np.all(np.abs(runs[1].theta - target) > 0.5)
+
+
+def _fake_validation(monkeypatch, rows):
+    seen = []
+    monkeypatch.setattr(tune_mod, "validate", lambda sc, before, after, seed: seen.append((sc, before, after, seed)) or
+                        {k: dict(v) for k, v in rows.items()})
+    return seen
+
+
+def test_tune_on_the_sampled_objective_builds_its_result(drive, monkeypatch):
+    """DE with the smallest budget on 1 s of the drive case, the held-out runs replaced: the
+    result's gains, header, RMS, torque rates and the overfit reference, each recomputed here."""
+    from frictionlab.sampled.loop import simulate_scenario_case
+
+    seen_dfr = {}
+    real = search.derivative_free_run
+    monkeypatch.setattr(search, "derivative_free_run", lambda *a, **k: seen_dfr.setdefault("r", real(*a, **k)))
+    seen, said = _fake_validation(monkeypatch, {"noise_seed_7": {"before": 1.0, "after": 1.0}}), []
+    r = tune_mod.tune(drive, CASE, method="de", max_evals=2, noise_seeds=2, max_torque_rate=100.0,
+                      progress=said.append)
+    run = seen_dfr["r"]
+    names = run["space"].names
+    assert r.names == names and r.after == pytest.approx(dict(zip(names, np.exp(run["theta"]))), rel=1e-15)
+    assert r.before == {n: sp.current_value(drive.case(CASE), n) for n in names}
+    header = [f"# Tuned by `frictionlab tune` (de) from scenario 'paper', case '{CASE}', nominal plant."] + \
+             [f"# {n}: {r.before[n]:.6g} -> {r.after[n]:.6g}" for n in names]
+    assert r.toml.splitlines()[:6] == header
+    tuned = scenario.parse(r.toml)
+    m0 = simulate_scenario_case(drive, drive.case(CASE)).metrics
+    m1 = simulate_scenario_case(tuned, tuned.case(CASE)).metrics
+    assert (r.rms_before_rad, r.rms_after_rad) == (m0["rms_rad"], m1["rms_rad"])
+    assert (r.torque_rate_before, r.torque_rate_after) == (m0["rms_torque_rate_Nm_per_s"], m1["rms_torque_rate_Nm_per_s"])
+    assert (r.saturated_before, r.saturated_after) == (m0["saturated_fraction"], m1["saturated_fraction"])
+    assert said[-1] == f"  rms {m0['rms_rad']:.5g} -> {m1['rms_rad']:.5g} rad; validating on held-out runs"
+    (sc_, before, after, seed), = seen
+    assert sc_ is drive and before == drive.case(CASE) and after == tuned.case(CASE) and seed == 0
+    assert r.overfit_reference_rad == run["objective_rms_rad"] != r.rms_after_rad
+    assert r.validation["noise_seed_7"]["overfit"] is (not 1.0 <= 1.2 * run["objective_rms_rad"])
+    assert (r.objective_before, r.objective_after, r.evaluations, r.iterations) == (
+        run["J_start"], run["J_after"], run["evaluations"], run["iterations"])
+    assert (r.method, r.objective, r.noise_seeds, r.robust, r.bandwidth, r.gradient_check) == ("de", "sampled", 2, 0,
+                                                                                               False, None)
+    assert r.max_torque_rate == run["max_torque_rate"] and r.status == run["status"] and r.frontier == []
+    assert r.costs["cpu_s_main_process"] > 0 and r.wall_s >= r.costs["optimiser_wall_s"]
+
+
+def test_tune_on_the_gradient_path_builds_its_costs_and_messages(paper, monkeypatch):
+    """Ipopt, one start, one iteration, on 0.3 s of the paper case over two friction draws in this
+    process: the costs are the evaluator's counters, the messages carry the numbers."""
+    seen, said = _fake_validation(monkeypatch, {}), []
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.3"))
+    r = tune_mod.tune(sc, CASE, method="gradient", robust=2, seed=1, workers=1, starts=1, max_iter=1,
+                      progress=said.append)
+    c = r.costs
+    assert c["gradient_over_forward"] == c["gradient_s"] / c["forward_s"]
+    assert r.evaluations == c["value_evaluations"] + c["gradient_evaluations"] and c["workers"] == 1
+    assert c["optimiser_wall_s"] == sum(s["wall_s"] for s in r.starts) and len(r.starts) == 1
+    assert r.gradient_check == r.gradient_detail["max_relative"] and len(r.gradient_detail["adjoint"]) == 5
+    assert r.robust == 2 and r.starts[0]["iterations"] == r.iterations == 1
+    assert said[0].startswith(f"tune {CASE}: 5 gains, 2 draw(s), J0 rms {math.sqrt(r.objective_before):.5g} rad; "
+                              "forward ")
+    assert said[1] == f"  gradient check at the start: max relative difference {r.gradient_check:.3g}"
+    assert r.toml.splitlines()[0] == (f"# Tuned by `frictionlab tune` (gradient) from scenario 'paper', case '{CASE}', "
+                                      "robust over 2 friction draws (seed 1).")
+    assert seen[0][3] == 1 and r.overfit_reference_rad == r.rms_after_rad
