@@ -19,6 +19,7 @@ import tomllib
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import shared_scope
 
 from frictionlab import scenario
 from frictionlab.errors import ConfigError, IntegrationError
@@ -39,12 +40,12 @@ ALLOWED = ("['observers.nonlinear.l1', 'observers.nonlinear.l2', 'observers.nonl
            "'controllers.npd.eps']")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=shared_scope("module"))   # function-scoped under mutmut, as `paper`
 def raw(paper):
     return tomllib.loads(paper.source)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=shared_scope("module"))   # function-scoped under mutmut, as `paper`
 def mixed():
     return scenario.parse(scenario.preset_text("paper") + MIXED)
 
@@ -1239,7 +1240,7 @@ DRIVE = (scenario.preset_text("paper").replace("t_end = 20.0", "t_end = 1.0")
          + "\n[sampling]\nTs = 1e-3\nencoder_counts = 4096\ndelay = true\nnoise_std = 1e-4\n\n[actuator]\nu_max = 1.0\n")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope=shared_scope("module"))   # function-scoped under mutmut, as `paper`
 def drive():
     return scenario.parse(DRIVE)
 
@@ -1689,3 +1690,28 @@ def test_tune_on_the_gradient_path_builds_its_costs_and_messages(paper, monkeypa
     assert r.toml.splitlines()[0] == (f"# Tuned by `frictionlab tune` (gradient) from scenario 'paper', case '{CASE}', "
                                       "robust over 2 friction draws (seed 1).")
     assert seen[0][3] == 1 and r.overfit_reference_rad == r.rms_after_rad
+
+
+def test_evaluate_draw_names_the_case_the_draw_and_the_gains_when_cvodes_fails(paper, monkeypatch):
+    from frictionlab.tuning import objective
+
+    s = _space(paper, "controllers.npd.kp,controllers.npd.kd")
+
+    def fails(theta):
+        raise RuntimeError("Error in Function::call for 'J_0'\nCVODES returned flag -3")
+
+    b = objective.Built((None, None, s, [None, fails], [None, fails]))      # draw 1 fails
+    b.gs = [None, lambda theta: ca.DM([math.nan, 1.0])]
+    monkeypatch.setattr(objective, "built", lambda problem: b)
+    problem = objective.Problem("", CASE)
+    th = np.log([2.5, 0.0125])
+    head = f"case '{CASE}', friction draw 1: CVODES failed at controllers.npd.kp = 2.5, controllers.npd.kd = 0.0125: "
+    for gradient, tail in ((False, "CVODES returned flag -3"), (True, "CVODES returned flag -3"),
+                           ("only", "non-finite adjoint gradient")):
+        with pytest.raises(IntegrationError, match="^" + re.escape(head + tail) + "$") as info:
+            objective.evaluate_draw(problem, 1, th, gradient)
+        assert info.value.case == CASE
+
+
+def test_derivative_free_options_without_a_budget_pass(paper):
+    assert tune_mod._check_method_options(scenario.parse(SAMPLED), "cmaes", None, None, None, None) is None
