@@ -1715,3 +1715,103 @@ def test_evaluate_draw_names_the_case_the_draw_and_the_gains_when_cvodes_fails(p
 
 def test_derivative_free_options_without_a_budget_pass(paper):
     assert tune_mod._check_method_options(scenario.parse(SAMPLED), "cmaes", None, None, None, None) is None
+
+
+def test_the_solvers_print_nothing(paper, capfd):
+    """Ipopt and CasADi write to the process's stdout (not Python's): the multi-start and the
+    projection inside the constraints run silent (print_level 0, no timing table), and Ipopt's
+    iterations on a quartic from the scenario's gains are its own count (4, measured)."""
+    s = _space(paper, case="pd_true")
+    target = s.theta0 + np.array([0.5, -0.3])
+
+    class Quartic(_QuadEvaluator):
+        def value(self, theta):
+            d = np.asarray(theta, dtype=float) - self.target
+            J = 1.0 + float(np.sum(d**2) + 0.3 * np.sum(d**4))
+            self.history.append((np.array(theta, dtype=float), J))
+            return J
+
+        def gradient(self, theta):
+            d = np.asarray(theta, dtype=float) - self.target
+            return 2 * d + 1.2 * d**3
+
+    capfd.readouterr()
+    (run,) = op.multistart(Quartic(target), s, paper.case("pd_true"), op.Options(starts=1, max_iter=50, Ts=None),
+                           scale=1.0)
+    th = ca.SX.sym("t", 2)
+    search.feasible_start(ca.Function("g", [th], [th[0] - 1]), np.array([0.0, 0.3]), -5 * np.ones(2), 5 * np.ones(2))
+    search.cmaes(_Pop(_quad), np.zeros(2), -np.ones(2), np.ones(2), budget=6, seed=0)
+    assert capfd.readouterr().out == ""
+    assert (run.status, run.iterations) == ("Solve_Succeeded", 4)
+
+
+
+# --- what each driver hands its solver -----------------------------------------------------------
+
+def _spy(monkeypatch, owner, name, note=lambda: None):
+    """Wrap owner.name: record (args, kwargs, note()) of every call, then call the real one."""
+    real, calls = getattr(owner, name), []
+
+    def spy(*a, **k):
+        calls.append((a, k, note()))
+        return real(*a, **k)
+
+    monkeypatch.setattr(owner, name, spy)
+    return calls
+
+
+def test_nelder_mead_restarts_from_the_best_point_with_its_options(monkeypatch):
+    import scipy.optimize
+
+    pop = _Pop(_quad)
+    calls = _spy(monkeypatch, scipy.optimize, "minimize", note=lambda: len(pop.points))
+    seed = _seed_with_signs([-1, 1])
+    search.nelder_mead(pop, np.array([0.9, 0.9]), -np.ones(2), np.ones(2), budget=150, seed=seed, sigma0=0.4)
+    assert len(calls) >= 2 and len(pop.points) == 150
+    rng = np.random.default_rng(seed)
+    for k, (a, kw, done) in enumerate(calls):
+        x = np.array([0.9, 0.9]) if k == 0 else min(pop.points[:done], key=lambda p: p.f).theta
+        np.testing.assert_array_equal(a[1], x)
+        signs = [rng.choice([-1, 1]) for _ in range(2)]
+        simplex = np.vstack([x] + [np.clip(x + 0.2 * signs[i] * np.eye(2)[i], -1, 1) for i in range(2)])
+        np.testing.assert_array_equal(kw["options"]["initial_simplex"], simplex)
+        assert {o: v for o, v in kw["options"].items() if o != "initial_simplex"} == {
+            "xatol": 1e-3, "fatol": 1e-6, "maxfev": 150 - done}
+        assert kw["method"] == "Nelder-Mead" and kw["bounds"] == [(-1.0, 1.0), (-1.0, 1.0)]
+
+
+def test_de_and_cmaes_options(monkeypatch):
+    import cma
+    import scipy.optimize
+
+    de_calls = _spy(monkeypatch, scipy.optimize, "differential_evolution")
+    search.de(_Pop(_quad), np.zeros(2), -np.ones(2), 2 * np.ones(2), budget=30, seed=4)
+    (a, kw, _), = de_calls
+    assert a[1] == [(-1.0, 2.0), (-1.0, 2.0)] and kw["init"].shape == (8, 2)
+    assert {k: v for k, v in kw.items() if k != "init"} == {"maxiter": 2, "polish": False, "updating": "deferred",
+                                                             "vectorized": True, "seed": 4, "tol": 1e-3}
+    es_calls = _spy(monkeypatch, cma, "CMAEvolutionStrategy")
+    search.cmaes(_Pop(_quad), np.array([3.0, 0.5]), -np.ones(2), 2 * np.ones(2), budget=12, seed=6, sigma0=0.3)
+    (a, kw, _), = es_calls
+    assert a[0] == [2.0, 0.5] and a[1] == 0.3
+    assert a[2] == {"bounds": [[-1.0, -1.0], [2.0, 2.0]], "seed": 7, "maxfevals": 12, "verbose": -9, "tolx": 1e-3,
+                    "tolfun": 1e-6, "tolflatfitness": 3}
+
+
+def test_ipopt_options_of_the_multistart_and_of_the_projection(paper, monkeypatch):
+    calls = _spy(monkeypatch, ca, "nlpsol")
+    s = _space(paper, case="pd_true")
+    base = {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 7, "ipopt.tol": 1e-5,
+            "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 3, "ipopt.print_level": 0, "print_time": False,
+            "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive", "ipopt.nlp_scaling_method": "none", "ipopt.max_soc": 0,
+            "ipopt.accept_after_max_steps": 2}
+    for push, extra in ((None, {}), (1e-6, {"ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6})):
+        op.multistart(_QuadEvaluator(s.theta0), s, paper.case("pd_true"),
+                      op.Options(starts=1, max_iter=7, tol=1e-5, Ts=None, bound_push=push), scale=1.0)
+        (name, plugin, nlp, opts), _, _ = calls.pop()
+        assert (name, plugin) == ("tune", "ipopt") and opts == {**base, **extra}
+    th = ca.SX.sym("t", 2)
+    search.feasible_start(ca.Function("g", [th], [th[0] - 1]), np.array([0.0, 0.3]), -5 * np.ones(2), 5 * np.ones(2))
+    (name, plugin, nlp, opts), _, _ = calls.pop()
+    assert (name, plugin) == ("inside", "ipopt")
+    assert opts == {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200}
