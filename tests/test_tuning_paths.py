@@ -1815,3 +1815,85 @@ def test_ipopt_options_of_the_multistart_and_of_the_projection(paper, monkeypatc
     (name, plugin, nlp, opts), _, _ = calls.pop()
     assert (name, plugin) == ("inside", "ipopt")
     assert opts == {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200}
+
+
+# --- the gradient paths' plumbing, on a cheap objective --------------------------------------------
+
+SHORT = scenario.preset_text("paper").replace("t_end = 20.0", "t_end = 0.2")
+
+
+def _hybrid(paper, monkeypatch, J_ipopt, *, feasible=True, starts=2):
+    """``_hybrid_run`` with J(θ) = 1e-6·(1 + |θ − θ*|²) for every run (θ* = the start + 0.2) and
+    Ipopt replaced by one start that ends at J_ipopt; returns (record, pop, multistart's call, messages)."""
+    from frictionlab.tuning.objective import Problem
+
+    problem = Problem(SHORT, CASE)
+    theta0 = _space(paper).theta0
+    target = theta0 + 0.2
+
+    def J(th):
+        return 1e-6 * (1 + float(np.sum((np.asarray(th) - target) ** 2)))
+
+    monkeypatch.setattr(search, "continuous_batch", lambda job: [{"J": J(th), "failed": ""} for th in job[1]])
+    pops, ms = [], {}
+    real_scan = grid.scan
+    monkeypatch.setattr(grid, "scan", lambda pop, groups, workers: (pops.append(pop), real_scan(pop, groups, workers)))
+
+    def multistart(ev, space, case, opts, *, scale, progress, first):
+        ms.update(opts=opts, scale=scale, first=first, n_points=len(pops[0].points))
+        ev.n_value, ev.n_gradient, ev.wall_gradient = 2, 1, 0.6
+        return [op.Start(0, first[0], first[0] + 0.001, J_ipopt, "Solve_Succeeded", 3, 0.1, feasible)]
+
+    monkeypatch.setattr(op, "multistart", multistart)
+    monkeypatch.setattr(tune_mod, "gradient_check", lambda problem, theta: {"max_relative": 0.5, "at": theta})
+    said = []
+    rec = tune_mod._hybrid_run(problem, 1e-4, (), None, starts, 4, 3, said.append)
+    return rec, pops[0], ms, said, J(theta0)
+
+
+def test_hybrid_run_phases_costs_and_messages(paper, monkeypatch):
+    rec, pop, ms, said, J0 = _hybrid(paper, monkeypatch, 1e-9)
+    space = _space(paper)
+    c = rec["costs"]
+    n_global = c["global_evaluations"]
+    groups = grid.points(space, paper.case(CASE), _space(paper, bandwidth=True))
+    assert n_global == sum(map(len, groups)) and ms["n_points"] == len(pop.points)
+    assert c["local_evaluations"] == len(pop.points) - n_global and 60 <= c["local_evaluations"] <= 66
+    tops = grid.best_distinct(type("P", (), {"points": pop.points[:n_global]})(), 2)
+    found = pop.best()
+    assert c["global_best_rms_rad"] == math.sqrt(tops[0].result["J"]) and c["local_best_rms_rad"] == math.sqrt(
+        found.result["J"])
+    assert ms["scale"] == found.result["J"] and len(ms["first"]) == 2
+    np.testing.assert_array_equal(ms["first"][0], found.theta)
+    np.testing.assert_array_equal(ms["first"][1], tops[1].theta)
+    o = ms["opts"]
+    assert (o.starts, o.max_iter, o.seed, o.Ts, o.bound_push) == (2, 4, 3, 1e-4, 1e-6)
+    assert c["gradient_s"] == 0.6 and c["gradient_over_forward"] == 0.6 / c["forward_s"]
+    assert (c["value_evaluations"], c["gradient_evaluations"], c["workers"]) == (2, 1, 1)
+    assert rec["evaluations"] == len(pop.points) + 2 + 1
+    assert c["optimiser_wall_s"] == pytest.approx(c["global_wall_s"] + c["local_wall_s"] + 0.1, rel=1e-12)
+    assert c["local_status"].endswith("simplex(es))")
+    # Ipopt's end is the best: it is the result
+    assert rec["J_start"] == J0 and rec["J_after"] == 1e-9 and rec["status"] == "converged" and rec["iterations"] == 3
+    np.testing.assert_array_equal(rec["theta"], found.theta + 0.001)
+    assert rec["check"]["max_relative"] == 0.5
+    np.testing.assert_array_equal(rec["check"]["at"], space.theta0)              # at the start, not the result
+    assert said[0] == (f"tune {CASE}: 5 gains, 1 draw(s), J0 rms {math.sqrt(J0):.5g} rad; global phase: {n_global} "
+                       "bandwidth-grid points, then Nelder-Mead (60 evaluations), then Ipopt (2 start(s))")
+    assert said[1].startswith(f"  global phase: best rms {math.sqrt(tops[0].result['J']):.5g} rad, ")
+    assert said[2].startswith(f"  local phase: best rms {math.sqrt(found.result['J']):.5g} rad, ")
+    assert said[3] == "  gradient check at the start: max relative difference 0.5"
+
+
+def test_hybrid_run_keeps_the_derivative_free_point_when_ipopt_ends_worse(paper, monkeypatch):
+    rec, pop, ms, said, J0 = _hybrid(paper, monkeypatch, 1.0)
+    found = pop.best()
+    np.testing.assert_array_equal(rec["theta"], found.theta)
+    assert rec["J_after"] == found.result["J"] and rec["optimiser_status"] == "Solve_Succeeded"
+    assert rec["status"] == ("converged" if found.result["J"] < J0 else "not_improved")
+    assert rec["iterations"] == 3                                # the Ipopt start still counts its iterations
+    rec, pop, ms, said, J0 = _hybrid(paper, monkeypatch, 1e-12, feasible=False, starts=1)
+    found = pop.best()
+    assert rec["optimiser_status"] == "no feasible Ipopt end" and rec["J_after"] == found.result["J"]
+    assert rec["status"] == ("budget_exhausted" if found.result["J"] < J0 else "not_improved") and len(ms["first"]) == 1
+
