@@ -1897,3 +1897,47 @@ def test_hybrid_run_keeps_the_derivative_free_point_when_ipopt_ends_worse(paper,
     assert rec["optimiser_status"] == "no feasible Ipopt end" and rec["J_after"] == found.result["J"]
     assert rec["status"] == ("budget_exhausted" if found.result["J"] < J0 else "not_improved") and len(ms["first"]) == 1
 
+
+
+def test_bandwidth_first_scores_the_feasible_candidates(paper, monkeypatch):
+    from frictionlab.tuning.objective import Problem
+
+    problem = Problem(SHORT, CASE, None, True, (), 0.25, 0.5)
+    case, space = paper.case(CASE), _space(paper, bandwidth=True)
+    g = op.constraint_function(space, case, 1e-4)
+    cands = [np.clip(np.log(w), space.lower, space.upper) for w in sp.bandwidth_candidates(case)]
+    ok = [c for c in cands if np.all(_vec(g(c)) >= 0)]
+    assert 0 < len(ok) < len(cands)
+    best = ok[-1]
+
+    class Ev:
+        def __init__(self, J):
+            self.J, self.seen = J, []
+
+        def value(self, th):
+            self.seen.append(np.array(th))
+            return self.J(np.asarray(th))
+
+    plain = []
+
+    class Own:
+        def __init__(self, p, *, workers):
+            plain.append((p, workers))
+
+        def __enter__(self):
+            return Ev(lambda th: 7.0)
+
+        def __exit__(self, *exc):
+            return None
+
+    monkeypatch.setattr(tune_mod, "Evaluator", Own)
+    ev = Ev(lambda th: 1.0 + float(np.sum((th - best) ** 2)))
+    th, J_first, J_start = tune_mod._bandwidth_first(ev, problem, space, case, 1e-4, 3)
+    np.testing.assert_array_equal(ev.seen, ok)                     # infeasible candidates are not run
+    np.testing.assert_array_equal(th, best)
+    assert (J_first, J_start) == (1.0, 7.0)
+    assert plain == [(Problem(SHORT, CASE, None, False, (), 0.25, 0.5), 3)]
+    ev = Ev(lambda th: math.nan)
+    th, J_first, J_start = tune_mod._bandwidth_first(ev, problem, space, case, 1e-4, 1)
+    np.testing.assert_array_equal(th, space.theta0) and np.testing.assert_array_equal(ev.seen[-1], space.theta0)
+    assert math.isnan(J_first) and len(ev.seen) == len(ok) + 1

@@ -372,7 +372,9 @@ def _bandwidth_first(ev, problem: Problem, space, case, Ts, workers: int):
         th = np.clip(np.log(w), space.lower, space.upper)
         if gfun.numel_out(0) == 0 or np.all(np.asarray(gfun(th)).ravel() >= 0):
             scored.append((ev.value(th), tuple(th)))
-    J_first, th_first = min((s for s in scored if math.isfinite(s[0])), default=(ev.value(space.theta0), tuple(space.theta0)))
+    finite = [s for s in scored if math.isfinite(s[0])]
+    # θ0 only when no candidate is finite (min's default= would run it every time)
+    J_first, th_first = min(finite) if finite else (ev.value(space.theta0), tuple(space.theta0))
     plain = Problem(problem.scenario_text, problem.case, None, False, problem.plants, problem.effort_weight,
                     problem.noise_weight)
     with Evaluator(plain, workers=workers) as own:
