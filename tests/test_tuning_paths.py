@@ -1941,3 +1941,74 @@ def test_bandwidth_first_scores_the_feasible_candidates(paper, monkeypatch):
     th, J_first, J_start = tune_mod._bandwidth_first(ev, problem, space, case, 1e-4, 1)
     np.testing.assert_array_equal(th, space.theta0) and np.testing.assert_array_equal(ev.seen[-1], space.theta0)
     assert math.isnan(J_first) and len(ev.seen) == len(ok) + 1
+
+
+def test_report_section_text_and_variants(paper, mixed, monkeypatch):
+    from types import SimpleNamespace
+
+    from frictionlab.tuning import report
+
+    case = paper.case(CASE)
+    c1 = dataclasses.replace(case, controller=dataclasses.replace(case.controller, kp=3.0))
+    c2 = dataclasses.replace(case, controller=dataclasses.replace(case.controller, kp=4.0))
+    sweep = [{"w_o": 10.0, "w_c": 20.0, "rms_rad": 2e-3, "feasible": True, "case": c1},
+             {"w_o": 40.0, "w_c": 80.0, "rms_rad": 1e-3, "feasible": False, "case": c2},
+             {"w_o": 50.0, "w_c": 90.0, "rms_rad": math.nan, "feasible": True, "case": case}]
+    seen = {}
+    monkeypatch.setattr(report, "bandwidth_sweep", lambda sc, name, workers: seen.setdefault("sweep", workers) and sweep)
+
+    def compare(sc, variants, *, draws, seed, workers):
+        seen.update(variants=variants, draws=draws, seed=seed, workers=workers)
+        return [{"gains": k, "rms_nominal_rad": 1e-3 * (i + 1), "rms_draws_mean_rad": 2e-3, "rms_draws_worst_rad": 3e-3,
+                 "rms_sampled_rad": math.nan if i == 0 else 4e-3, "rms_draws": [2e-3], "case": v}
+                for i, (k, v) in enumerate(variants.items())]
+
+    monkeypatch.setattr(report, "compare", compare)
+    tuned = SimpleNamespace(toml=toml_out.tuned_toml(paper.source, CASE, {"controllers.npd.kd": 0.02}))
+    md, (fig, axes), rows = report.report_section(paper, CASE, {"tuned": tuned, "by hand": c1}, bound_rms=2.5e-6,
+                                                  draws=3, seed=4, workers=5)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    assert seen["sweep"] == 5 and (seen["draws"], seen["seed"], seen["workers"]) == (3, 4, 5)
+    assert list(seen["variants"]) == ["paper", "tuned", "by hand", "best bandwidth", "best bandwidth, unconstrained"]
+    v = seen["variants"]
+    assert v["paper"] == case and v["tuned"].controller.kd == 0.02 and v["by hand"] is c1
+    assert v["best bandwidth"] is c1 and v["best bandwidth, unconstrained"] is c2
+    lines = md.splitlines()
+    assert lines[:2] == ["## Tuned gains", ""]
+    assert lines[2] == (f"Case `{CASE}`: RMS tracking error on the nominal plant and over 3 held-out friction draws "
+                        f"({draws.distribution()[1]}; seed 10004), and in the sampled loop at 10 kHz with a 2^16 "
+                        "encoder. Best bandwidth: ω_o = 10, ω_c = 20 rad/s, the best of a 3-point sweep that satisfies "
+                        "the tuner's stability constraints (unconstrained best: ω_o = 40, ω_c = 80 rad/s).")
+    table = [ln for ln in lines if ln.startswith("| ")]
+    assert [c.strip() for c in table[1].split("|")[1:-1]] == ["paper", "l = (5, 500, 1e+03); kp = 2, kd = 0.015",
+                                                             "1.000", "2.000", "3.000", "diverged"]
+    assert [c.strip() for c in table[2].split("|")[1:-1]][2:] == ["2.000", "2.000", "3.000", "4.000"]
+    assert [c.strip() for c in table[-1].split("|")[1:3]] == ["optimal-control bound", "(any controller, friction known)"]
+    assert table[-1].split("|")[3].strip() == "0.0025" and rows[0]["gains"] == "paper"
+    sweep[1]["feasible"] = True                                  # the best is feasible: one bandwidth row
+    md, (fig, _), _ = report.report_section(paper, CASE, {}, workers=1)
+    plt.close(fig)
+    assert list(seen["variants"]) == ["paper", "best bandwidth"] and seen["draws"] == 16 and seen["seed"] == 0
+    assert "unconstrained" not in md and "optimal-control bound" not in md and "seed 10000)" in md
+
+
+def test_bandwidth_tune_records_the_knobs_and_the_gains_they_set(paper, monkeypatch):
+    _fake_validation(monkeypatch, {})
+    sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.3"))
+    r = tune_mod.tune(sc, CASE, bandwidth=True, starts=1, max_iter=1, workers=1)
+    knobs = ("bandwidth.w_o", "bandwidth.w_c")
+    assert r.names == knobs and list(r.after)[:2] == list(knobs)
+    start = sp.bandwidth_start(paper.case(CASE))
+    assert [r.before[k] for k in knobs] == start
+    gains = [k for k in r.after if not k.startswith("bandwidth.")]
+    assert gains == ["observers.nonlinear.l1", "observers.nonlinear.l2", "observers.nonlinear.l3", "controllers.npd.kp",
+                     "controllers.npd.kd"]
+    assert {k: r.before[k] for k in gains} == {k: sp.current_value(paper.case(CASE), k) for k in gains}
+    wo, wc = r.after["bandwidth.w_o"], r.after["bandwidth.w_c"]
+    assert r.after["observers.nonlinear.l2"] == pytest.approx(3 * wo**2, rel=1e-12)
+    assert r.after["controllers.npd.kd"] == pytest.approx(2 * 0.0025 * wc, rel=1e-12)
+    head = r.toml.splitlines()
+    assert head[1:8] == [f"# {k}: {r.before[k]:.6g} -> {r.after[k]:.6g}" for k in r.after]
+    tuned = tomllib.loads(r.toml)
+    assert "bandwidth" not in tuned and tuned["observers"]["nonlinear_tuned"]["l2"] == r.after["observers.nonlinear.l2"]
