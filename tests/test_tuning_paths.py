@@ -1030,8 +1030,8 @@ def test_evaluator_means_counts_and_reuses_a_repeat(paper, fake_draws):
     with fake_draws.Evaluator(fake_draws.Problem(paper.source, CASE, plants=plants)) as ev:
         assert (ev.n_draws, ev.workers, ev.pool) == (2, 1, None)
         th = np.array([1.0, 2.0])
-        assert ev.value(th) == 3.5 and ev.value(th.copy()) == 3.5
-        assert (ev.n_value, ev.n_cached, len(ev.history)) == (1, 1, 1)
+        assert ev.value(th) == 3.5 and ev.value(th.copy()) == 3.5 and ev.value(th) == 3.5
+        assert (ev.n_value, ev.n_cached, len(ev.history)) == (1, 2, 1)
         J, G = ev.value_and_gradient(th + 1)
         assert J == 5.5 and list(G) == [1.5, 1.5] and ev.n_gradient == 1 and len(ev.history) == 2
         assert list(ev.gradient(th)) == [1.5, 1.5] and ev.n_gradient == 2 and len(ev.history) == 2
@@ -1847,7 +1847,11 @@ def _hybrid(paper, monkeypatch, J_ipopt, *, feasible=True, starts=2):
     monkeypatch.setattr(op, "multistart", multistart)
     monkeypatch.setattr(tune_mod, "gradient_check", lambda problem, theta: {"max_relative": 0.5, "at": theta})
     said = []
+    import time
+
+    t0 = time.perf_counter()
     rec = tune_mod._hybrid_run(problem, 1e-4, (), None, starts, 4, 3, said.append)
+    rec["elapsed"] = time.perf_counter() - t0
     return rec, pops[0], ms, said, J(theta0)
 
 
@@ -1872,6 +1876,7 @@ def test_hybrid_run_phases_costs_and_messages(paper, monkeypatch):
     assert (c["value_evaluations"], c["gradient_evaluations"], c["workers"]) == (2, 1, 1)
     assert rec["evaluations"] == len(pop.points) + 2 + 1
     assert c["optimiser_wall_s"] == pytest.approx(c["global_wall_s"] + c["local_wall_s"] + 0.1, rel=1e-12)
+    assert 0 < c["global_wall_s"] and 0 < c["local_wall_s"] and c["global_wall_s"] + c["local_wall_s"] <= rec["elapsed"]
     assert c["local_status"].endswith("simplex(es))")
     # Ipopt's end is the best: it is the result
     assert rec["J_start"] == J0 and rec["J_after"] == 1e-9 and rec["status"] == "converged" and rec["iterations"] == 3
