@@ -509,6 +509,7 @@ def test_overfitting_lists_rises_and_failures_but_not_unknown_starts():
                                     1.0 / 1.2 * 1.0000001)
     assert flagged["noise_seed_1"]["overfit"] is False and "overfit" not in flagged["step"]
     assert validate.flag_overfit({"noise_seed_1": {"after": 1.0}}, 1.0 / 1.2 * 0.9999999)["noise_seed_1"]["overfit"]
+    assert validate.flag_overfit({"noise_seed_1": {"after": 1.2}}, 1.0)["noise_seed_1"]["overfit"] is False   # 1.2 x: not yet
     assert (validate.HELD_OUT_DRAWS, validate.HELD_OUT_NOISE_SEEDS, validate.SAMPLED_TS, validate.SAMPLED_COUNTS) == \
         (4, 8, 1e-4, 65536)
 
