@@ -1642,11 +1642,19 @@ def test_tune_on_the_sampled_objective_builds_its_result(drive, monkeypatch):
 
     seen_dfr = {}
     real = search.derivative_free_run
-    monkeypatch.setattr(search, "derivative_free_run", lambda *a, **k: seen_dfr.setdefault("r", real(*a, **k)))
+    def dfr(*a, **k):
+        seen_dfr.update(args=(a, dict(k)), r=real(*a, **k))
+        return seen_dfr["r"]
+
+    monkeypatch.setattr(search, "derivative_free_run", dfr)
     seen, said = _fake_validation(monkeypatch, {"noise_seed_7": {"before": 1.0, "after": 1.0}}), []
     r = tune_mod.tune(drive, CASE, method="de", max_evals=2, noise_seeds=2, max_torque_rate=100.0,
                       progress=said.append)
     run = seen_dfr["r"]
+    a, k = seen_dfr["args"]
+    assert a == (drive, "de", CASE) and k.pop("say") is not None
+    assert k == {"params": None, "bandwidth": False, "plants": (), "effort_weight": 0.0, "Ts": 1e-3, "noise_seeds": 2,
+                 "max_torque_rate": 100.0, "max_evals": 2, "workers": None, "scheduler": None, "seed": 0}
     names = run["space"].names
     assert r.names == names and r.after == pytest.approx(dict(zip(names, np.exp(run["theta"]))), rel=1e-15)
     assert r.before == {n: sp.current_value(drive.case(CASE), n) for n in names}
@@ -1677,8 +1685,13 @@ def test_tune_on_the_gradient_path_builds_its_costs_and_messages(paper, monkeypa
     process: the costs are the evaluator's counters, the messages carry the numbers."""
     seen, said = _fake_validation(monkeypatch, {}), []
     sc = scenario.parse(paper.source.replace("t_end = 20.0", "t_end = 0.3"))
+    calls = _spy(monkeypatch, tune_mod, "_gradient_run")
     r = tune_mod.tune(sc, CASE, method="gradient", robust=2, seed=1, workers=1, starts=1, max_iter=1,
-                      progress=said.append)
+                      effort_weight=1, progress=said.append)
+    (problem, Ts, plants, workers, starts, max_iter, seed, bandwidth, _), _, _ = calls[0]
+    assert plants == tuple(draws.plant_draws(sc.plant, 2, 1)) and problem.plants == plants
+    assert (Ts, workers, starts, max_iter, seed, bandwidth) == (1e-4, 1, 1, 1, 1, False)
+    assert problem.effort_weight == 1.0 and isinstance(problem.effort_weight, float) and problem.noise_weight == 0.0
     c = r.costs
     assert c["gradient_over_forward"] == c["gradient_s"] / c["forward_s"]
     assert r.evaluations == c["value_evaluations"] + c["gradient_evaluations"] and c["workers"] == 1
