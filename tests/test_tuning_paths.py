@@ -1958,7 +1958,8 @@ def test_bandwidth_first_scores_the_feasible_candidates(paper, monkeypatch):
     assert plain == [(Problem(SHORT, CASE, None, False, (), 0.25, 0.5), 3)]
     ev = Ev(lambda th: math.nan)
     th, J_first, J_start = tune_mod._bandwidth_first(ev, problem, space, case, 1e-4, 1)
-    np.testing.assert_array_equal(th, space.theta0) and np.testing.assert_array_equal(ev.seen[-1], space.theta0)
+    np.testing.assert_array_equal(th, space.theta0)
+    np.testing.assert_array_equal(ev.seen[-1], space.theta0)          # the fallback is evaluated, once
     assert math.isnan(J_first) and len(ev.seen) == len(ok) + 1
 
 
