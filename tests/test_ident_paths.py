@@ -1,0 +1,1000 @@
+"""Broad tests of frictionlab.ident (issue 23): each public and private function's result pinned
+exactly against an independent computation (numpy/scipy, closed forms, hand-built inputs), every
+branch and boundary, the numbers inside the error messages. Logs are small and synthetic; the
+few fits are fixed-parameter, not optimised, or capped at a few iterations."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+import scipy.integrate as si
+import scipy.signal as ss
+import scipy.stats as st
+
+from frictionlab.errors import ConfigError
+from frictionlab.ident import logs as logs_mod
+from frictionlab.ident.logs import Log, log_text, read_log
+
+PAPER_P = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
+
+
+def _log(n=50, Ts=1e-3, y=None, u=None, **kw):
+    t = np.arange(n) * Ts
+    return Log(t=t, y=np.sin(t) if y is None else np.asarray(y, float),
+               u=np.cos(t) if u is None else np.asarray(u, float), **kw)
+
+
+def _csv(tmp_path, text, name="a.csv"):
+    p = tmp_path / name
+    p.write_bytes(text.encode() if isinstance(text, str) else text)
+    return p
+
+
+def _rows(n, Ts=1e-3):
+    return "".join(f"{k * Ts!r},{1e-4 * k!r},{0.1 + 1e-3 * k!r}\n" for k in range(n))
+
+
+# ---------------------------------------------------------------- logs: the Log and validate
+
+
+def test_sample_time_is_the_mean_interval_and_the_quantum_the_grid_step():
+    # 11 rows over 0.5 s: Ts = 0.05 exactly; y on a grid of 0.25 with steps of 1 and 3 quanta
+    t = np.linspace(0.0, 0.5, 11)
+    y = 0.25 * np.array([0, 1, 1, 4, 4, 5, 8, 8, 9, 9, 10])
+    lg = Log(t=t, y=y, u=np.ones(11))
+    assert lg.Ts == pytest.approx(0.05, rel=1e-15)
+    assert lg.quantum == 0.25
+    # a change of 1.0005 quanta is off the grid by 5e-4 < 1e-3: still a grid
+    assert Log(t=t, y=np.r_[y[:-1], y[-2] + 0.25 * 1.0005], u=np.ones(11)).quantum == 0.25
+    # 1.002 quanta (2e-3 off): not a grid, an ideal sensor
+    assert Log(t=t, y=np.r_[y[:-1], y[-2] + 0.25 * 1.002], u=np.ones(11)).quantum == 0.0
+    # a constant position (no change) and changes at round-off level (1e-13 < 1e-12) alike: 0
+    assert Log(t=t, y=np.zeros(11), u=np.ones(11)).quantum == 0.0
+    assert Log(t=t, y=1e-13 * np.arange(11), u=np.ones(11)).quantum == 0.0
+    # a change of exactly the 1e-12 threshold is not counted; 2e-12 is the quantum
+    assert Log(t=t, y=2e-12 * np.arange(11), u=np.ones(11)).quantum == pytest.approx(2e-12, rel=1e-3)
+
+
+def test_a_log_of_exactly_min_rows_is_accepted_one_fewer_refused_with_the_count():
+    assert logs_mod.MIN_ROWS == 11
+    _log(11)
+    with pytest.raises(ConfigError, match=r"^<log>: 10 data row\(s\) is too short: a log needs at least 11 rows "
+                                          r"\(the fit's velocity estimate filters over 11 samples\)$"):
+        _log(10)
+
+
+def test_unequal_columns_are_named_with_their_lengths():
+    t = np.arange(12) * 1e-3
+    with pytest.raises(ConfigError, match=re.escape("x: columns have unequal lengths {'t': 12, 'y': 12, 'u': 11}; "
+                                                    "every row needs t, y and u")):
+        Log(t=t, y=t, u=t[:-1], name="x")
+
+
+@pytest.mark.parametrize("col", ["t", "y", "u"])
+def test_a_non_finite_value_names_its_row_column_and_value(col):
+    d = {"t": np.arange(20) * 1e-3, "y": np.zeros(20), "u": np.zeros(20)}
+    d[col] = d[col].copy()
+    d[col][13] = -np.inf
+    with pytest.raises(ConfigError, match=re.escape(f"f: row 14, column {col} = -inf is invalid: must be a finite "
+                                                    f"number (an empty cell reads as nan)")):
+        Log(**d, name="f")
+
+
+def test_time_that_does_not_increase_names_both_rows_and_times():
+    t = np.arange(20) * 1e-3
+    t[5] = t[4]
+    with pytest.raises(ConfigError, match=re.escape("f: row 6: t = 0.004 is not after row 5's t = 0.004; "
+                                                    "time must increase strictly")):
+        Log(t=t, y=np.zeros(20), u=np.zeros(20), name="f")
+    t = np.arange(20) * 1e-3
+    t[0] = 0.0015                                    # row 2 before row 1
+    with pytest.raises(ConfigError, match=re.escape("row 2: t = 0.001 is not after row 1's t = 0.0015")):
+        Log(t=t, y=np.zeros(20), u=np.zeros(20), name="f")
+
+
+def test_sample_jitter_up_to_one_percent_is_one_sample_time_beyond_it_names_the_interval():
+    assert logs_mod.TS_JITTER == 0.01
+    n, Ts = 101, 1e-3
+    # One interval longer by d and the next shorter by d keeps the mean at Ts exactly (t[-1] unchanged).
+    def log_with(d):
+        t = np.arange(n) * Ts
+        t[50] += d
+        return Log(t=t, y=np.zeros(n), u=np.zeros(n), name="j")
+    log_with(0.0099 * Ts)
+    with pytest.raises(ConfigError, match=re.escape("j: row 51: sample interval 0.0010101 s differs from the mean "
+                                                    "Ts = 0.001 s by more than 1 %; logs must be uniformly sampled")):
+        log_with(0.0101 * Ts)
+
+
+def test_an_unknown_kind_is_refused_and_an_absent_one_accepted():
+    assert _log(kind="").kind == ""
+    for k in logs_mod.KINDS:
+        assert _log(kind=k).kind == k
+    with pytest.raises(ConfigError, match=re.escape("k.csv: kind = 'ramp' is invalid: must be one of "
+                                                    "['stribeck', 'presliding', 'excitation'] or absent")):
+        _log(kind="ramp", name="k.csv")
+
+
+# ---------------------------------------------------------------- logs: reading CSV
+
+
+def test_read_log_takes_columns_by_header_name_in_any_order_with_extra_columns(tmp_path):
+    n = 12
+    body = "".join(f"{0.5 + k},{k * 1e-3!r},7,{2e-4 * k!r}\n" for k in range(n))
+    p = _csv(tmp_path, "# kind: stribeck\n#   axis :  2 \n# a comment without a colon\n\nu, t , extra,y\n" + body)
+    lg = read_log(p)
+    np.testing.assert_array_equal(lg.t, np.arange(n) * 1e-3)
+    np.testing.assert_array_equal(lg.y, 2e-4 * np.arange(n))
+    np.testing.assert_array_equal(lg.u, 0.5 + np.arange(n))
+    assert lg.kind == "stribeck" and lg.name == str(p)
+    assert lg.meta == {"kind": "stribeck", "axis": "2"}
+
+
+def test_comments_and_blank_lines_between_rows_take_the_row_by_row_path_with_the_same_numbers(tmp_path):
+    lines = _rows(30).splitlines(keepends=True)
+    text = "t,y,u\n" + "".join(lines[:10]) + "# note: mid\n\n   \n" + "".join(lines[10:])
+    lg = read_log(_csv(tmp_path, text))
+    ref = read_log(_csv(tmp_path, "t,y,u\n" + "".join(lines), "b.csv"))
+    for c in ("t", "y", "u"):
+        np.testing.assert_array_equal(getattr(lg, c), getattr(ref, c))
+    assert len(lg.t) == 30 and lg.meta == {"note": "mid"}
+
+
+def test_rows_spanning_several_parse_blocks_are_all_read_in_order(tmp_path, monkeypatch):
+    monkeypatch.setattr(logs_mod, "BLOCK_LINES", 7)
+    lines = _rows(40).splitlines(keepends=True)
+    # block 3 (lines 15-21 after the header) holds a quoted field: that block goes row by row
+    lines[16] = '"' + lines[16].split(",")[0] + '",' + ",".join(lines[16].split(",")[1:])
+    lg = read_log(_csv(tmp_path, "t,y,u\n" + "".join(lines)))
+    np.testing.assert_array_equal(lg.t, np.arange(40) * 1e-3)
+    np.testing.assert_array_equal(lg.y, 1e-4 * np.arange(40))
+
+
+def test_exactly_max_rows_are_read_and_one_more_names_its_row_and_line(tmp_path, monkeypatch):
+    monkeypatch.setattr(logs_mod, "MAX_ROWS", 20)
+    monkeypatch.setattr(logs_mod, "BLOCK_LINES", 8)
+    assert len(read_log(_csv(tmp_path, "t,y,u\n" + _rows(20))).t) == 20
+    with pytest.raises(ConfigError, match=re.escape("a.csv: row 21 (line 22): more than 20 data rows, the limit "
+                                                    "for a log; split it or decimate it")):
+        read_log(_csv(tmp_path, "t,y,u\n" + _rows(21)))
+
+
+def test_a_file_of_only_comments_has_no_header(tmp_path):
+    p = _csv(tmp_path, "# kind: stribeck\n\n# x: 1\n")
+    with pytest.raises(ConfigError, match=re.escape(f"{p}: no header line; the first non-comment line must name "
+                                                    f"the columns t,y,u")):
+        read_log(p)
+
+
+def test_missing_file_and_directory_are_named(tmp_path):
+    with pytest.raises(ConfigError, match=re.escape(f"{tmp_path / 'nope.csv'}: no such log file")):
+        read_log(tmp_path / "nope.csv")
+    with pytest.raises(ConfigError, match=re.escape(f"{tmp_path}: cannot read the log (Is a directory)")):
+        read_log(tmp_path)
+
+
+def test_a_line_longer_than_max_line_is_refused_a_line_of_exactly_max_line_is_not(tmp_path):
+    L = logs_mod.MAX_LINE
+    head = "t,y,u," + "x" * (L - 6)                  # the header line alone is L bytes (+ newline)
+    assert len(head) == L
+    row = "".join(f"{k * 1e-3!r},0,0.1,1\n" for k in range(12))
+    assert len(read_log(_csv(tmp_path, head + "\n" + row)).t) == 12
+    long_head = head + "x"                           # L + 1 bytes before the newline
+    with pytest.raises(ConfigError, match=rf"a\.csv: line 1 is longer than {L} bytes; a log row is t,y,u"):
+        read_log(_csv(tmp_path, long_head + "\n" + row))
+
+
+def test_nul_and_non_utf8_bytes_name_line_and_byte(tmp_path):
+    good = ("t,y,u\n" + _rows(12)).encode()
+    lines = good.split(b"\n")
+    lines[2] = lines[2][:3] + b"\0" + lines[2][3:]
+    with pytest.raises(ConfigError, match=r"a\.csv: line 3, byte 4 is a NUL byte; a log is a CSV text file$"):
+        read_log(_csv(tmp_path, b"\n".join(lines)))
+    lines = good.split(b"\n")
+    lines[4] = lines[4][:5] + b"\xff" + lines[4][5:]
+    with pytest.raises(ConfigError, match=r"a\.csv: line 5, byte 6 = b'\\xff' is not UTF-8 text; a log is a CSV "
+                                          r"text file$"):
+        read_log(_csv(tmp_path, b"\n".join(lines)))
+
+
+def test_a_byte_order_mark_is_dropped_on_the_first_line_only(tmp_path):
+    bom = b"\xef\xbb\xbf"
+    text = ("t,y,u\n" + _rows(12)).encode()
+    assert len(read_log(_csv(tmp_path, bom + text)).t) == 12
+    lines = text.split(b"\n")
+    lines[1] = bom + lines[1]
+    with pytest.raises(ConfigError, match=re.escape("row 1 (line 2), column t = '\\ufeff0.0' is not a number")):
+        read_log(_csv(tmp_path, b"\n".join(lines)))
+
+
+def test_row_errors_name_row_line_column_and_value(tmp_path):
+    base = _rows(12).splitlines()
+
+    def bad(k, text):
+        lines = list(base)
+        lines[k] = text
+        return _csv(tmp_path, "t,y,u\n" + "\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=r"row 4 \(line 5\), column u = 'x1' is not a number$"):
+        read_log(bad(3, "0.003,0.0003,x1"))
+    with pytest.raises(ConfigError, match=r"a\.csv: row 5, column y = inf is invalid: must be a finite number "
+                                          r"\(line 6\)$"):
+        read_log(bad(4, "0.004,inf,0.1"))
+    with pytest.raises(ConfigError, match=r"row 6 \(line 7\) has 4 fields, the header 3 \(t,y,u\); every row has "
+                                          r"one field per column$"):
+        read_log(bad(5, "0.005,0.0005,0.1,9"))
+    with pytest.raises(ConfigError, match=r"row 7 \(line 8\), column t is empty"):
+        read_log(bad(6, " ,0.0006,0.1"))
+    with pytest.raises(ConfigError, match=r"a\.csv: line 9 is not CSV \("):
+        read_log(bad(7, '0.007,"0.0007"x,0.1'))
+
+
+def test_log_text_is_kind_then_meta_then_repr_exact_rows():
+    lg = _log(11, y=np.arange(11) / 3, u=np.full(11, 0.1), kind="excitation", meta={"kind": "x", "seed": "4", "a": "b"})
+    text = log_text(lg)
+    lines = text.splitlines()
+    assert lines[:4] == ["# kind: excitation", "# seed: 4", "# a: b", "t,y,u"]
+    assert lines[5] == f"{1e-3!r},{1 / 3!r},0.1" and len(lines) == 15 and text.endswith("\n")
+    assert log_text(_log(11, meta={"seed": "1"})).splitlines()[0] == "# seed: 1"
+
+
+def test_written_log_reads_back_bit_for_bit(tmp_path):
+    rng = np.random.default_rng(1)
+    lg = _log(30, y=rng.normal(size=30), u=rng.normal(size=30), kind="stribeck", meta={"seed": "9"})
+    logs_mod.write_log(lg, tmp_path / "w.csv")
+    back = read_log(tmp_path / "w.csv")
+    for c in ("t", "y", "u"):
+        np.testing.assert_array_equal(getattr(back, c), getattr(lg, c))
+    assert back.kind == "stribeck"
+    assert back.meta == {"kind": "stribeck", "seed": "9"}
+
+
+# ---------------------------------------------------------------- logs: unit and sign checks
+
+
+def test_torque_magnitudes_split_at_the_largest_gap_and_name_the_odd_group():
+    assert logs_mod.UNIT_FACTOR == 100.0
+    t = np.arange(20) * 1e-3
+    mk = lambda name, r: Log(t=t, y=np.zeros(20), u=np.full(20, r), name=name)
+    logs_mod.check_torque_magnitudes([mk("one", 1e-9)])                    # one log: nothing to compare
+    logs_mod.check_torque_magnitudes([mk("a", 1.0), mk("b", 100.0)])       # exactly 100x: one axis
+    with pytest.raises(ConfigError, match=re.escape("c: column u (RMS 0.001 N·m) is 300x smaller than in the other "
+                                                    "logs (a (0.3 N·m), b (0.5 N·m)); the logs of one axis agree "
+                                                    "within 100x")):
+        logs_mod.check_torque_magnitudes([mk("a", 0.3), mk("b", 0.5), mk("c", -1e-3)])
+    with pytest.raises(ConfigError, match=re.escape("c: column u (RMS 500 N·m) is 1e+03x larger than in the other "
+                                                    "logs (a (0.3 N·m), b (0.5 N·m))")):
+        logs_mod.check_torque_magnitudes([mk("a", 0.3), mk("b", 0.5), mk("c", 500.0)])
+    with pytest.raises(ConfigError, match=re.escape("torque RMS of b (101 N·m) is 101x that of a (1 N·m); one group "
+                                                    "is in the wrong unit: the logs of one axis agree within 100x: u "
+                                                    "must be in N·m in every log (mN·m, or A without the torque "
+                                                    "constant?)")):
+        logs_mod.check_torque_magnitudes([mk("b", 101.0), mk("a", 1.0)])
+    with pytest.raises(ConfigError, match=r"^z: column u is zero throughout; the torque applied \[N·m\] is needed$"):
+        logs_mod.check_torque_magnitudes([mk("a", 1.0), mk("z", 0.0)])
+
+
+def test_torque_unit_check_compares_the_rms_torque_with_m_times_the_90th_percentile_acceleration():
+    """y = a·t²/2 exactly: every window acceleration is a (the smoothing of a parabola changes only
+    its constant); m·a = 1e-3·100 = 0.1 N·m: the bound is 0.02 of it."""
+    t = np.arange(200) * 1e-3
+    y = 0.5 * 100.0 * t**2
+    mk = lambda u: Log(t=t, y=y, u=np.full(200, u), name="p")
+    logs_mod.check_torque_unit(mk(0.00201), 1e-3)
+    with pytest.raises(ConfigError, match=re.escape("p: column u (RMS 0.00199) is 50.3x smaller than the inertia "
+                                                    "times the accelerations the encoder saw (m = 0.001 kg·m², "
+                                                    "m·|a|_90 = 0.1 N·m); u must be in N·m")):
+        logs_mod.check_torque_unit(mk(0.00199), 1e-3)
+    with pytest.raises(ConfigError, match="p: column u .* than the reference inertia times"):
+        logs_mod.check_torque_unit(mk(1e-5), 1e-3, what="the reference inertia")
+    for m in (0.0, -1.0, math.inf, math.nan):                # no inertia to compare with: no check
+        logs_mod.check_torque_unit(mk(1e-9), m)
+
+
+def test_torque_unit_check_needs_three_ten_ms_windows():
+    """At 1 kHz the window is w = 10 samples: 29 samples (under 3 windows) are not checked, 30 are
+    not either (3 window means, one acceleration: fewer than 3), 50 are (3 accelerations). At
+    10 kHz the window is round(0.01/Ts) = 100 samples: 299 are not checked, 500 are."""
+    for Ts, n, checked in ((1e-3, 29, False), (1e-3, 30, False), (1e-3, 50, True), (1e-4, 299, False),
+                           (1e-4, 500, True)):
+        t = np.arange(n) * Ts
+        lg = Log(t=t, y=50.0 * t**2, u=np.full(n, 1e-6), name="w")
+        if checked:
+            with pytest.raises(ConfigError, match="w: column u"):
+                logs_mod.check_torque_unit(lg, 1e-3)
+        else:
+            logs_mod.check_torque_unit(lg, 1e-3)
+
+
+def test_torque_sign_check_is_the_share_of_the_work_of_u_over_the_next_interval():
+    """y steps of one quantum up each sample (q = 1e-3, 300 steps > 200 quanta); u[k] acts over
+    [t[k], t[k+1]]: the work share is Σu[:-1]·dy / Σ|u[:-1]|·|dy|."""
+    n, q = 301, 1e-3
+    t = np.arange(n) * 1e-3
+    y = q * np.arange(n)
+    # share exactly −0.5 is accepted (the check is strict); below it refused
+    u = np.r_[np.full(75, 1.0), np.full(225, -1.0), 1e6]     # the last torque acts on nothing
+    share = float(u[:-1] @ np.diff(y)) / float(np.abs(u[:-1]) @ np.abs(np.diff(y)))
+    assert share == -0.5
+    logs_mod.check_torque_sign(Log(t=t, y=y, u=u, name="s"))
+    u2 = np.r_[np.full(74, 1.0), np.full(226, -1.0), 1e6]
+    work = float(u2[:-1] @ np.diff(y))
+    with pytest.raises(ConfigError, match=re.escape(f"s: the torque does negative work on the axis (sum u·dy = "
+                                                    f"{work:.3g} J, {100 * work / 0.3:.3g} % of sum |u·dy|)")):
+        logs_mod.check_torque_sign(Log(t=t, y=y, u=u2, name="s"))
+    # under 200 quanta of travel: not checked, whatever the sign
+    short = Log(t=t[:200], y=y[:200], u=-np.ones(200), name="s")
+    assert np.sum(np.abs(np.diff(short.y))) < 200 * q
+    logs_mod.check_torque_sign(short)
+    # exactly 200 quanta of travel is checked
+    with pytest.raises(ConfigError, match="negative work"):
+        logs_mod.check_torque_sign(Log(t=t[:201], y=y[:201], u=-np.ones(201), name="s"))
+
+
+def test_sample_rates_within_one_percent_are_one_rate_and_beyond_name_both_logs():
+    a = _log(20, Ts=1e-3, name="a")
+    logs_mod.check_sample_rates([a, _log(20, Ts=1.0099e-3, name="b"), _log(20, Ts=0.9901e-3, name="c")])
+    with pytest.raises(ConfigError, match=re.escape("c: sampled at 500 Hz (Ts = 0.002 s), a at 1000 Hz (Ts = 0.001 "
+                                                    "s); the logs of one identification must share one sample rate")):
+        logs_mod.check_sample_rates([a, _log(20, Ts=1.0e-3, name="b"), _log(20, Ts=2e-3, name="c")])
+    with pytest.raises(ConfigError, match="b: sampled at"):
+        logs_mod.check_sample_rates([a, _log(20, Ts=1.0102e-3, name="b")])
+
+
+# ---------------------------------------------------------------- params
+
+
+def test_parse_fix_reads_names_and_values_and_refuses_each_bad_entry_by_name():
+    from frictionlab.ident.params import parse_fix
+
+    assert parse_fix(None) == {} and parse_fix([]) == {}
+    assert parse_fix([" Fc = 0.2", "sigma1=0", "sigma2=0", "Fs=0.2"]) == {"Fc": 0.2, "sigma1": 0.0, "sigma2": 0.0,
+                                                                          "Fs": 0.2}
+    cases = [
+        (["m"], "--fix 'm' is invalid: must be NAME=VALUE with NAME one of ['m', 'sigma0', 'sigma1', 'sigma2', 'Fc', "
+                "'Fs', 'vs']"),
+        (["m=abc"], "--fix 'm=abc': value 'abc' is not a number"),
+        (["m=0"], "--fix 'm=0': m = 0 is invalid: must be finite and > 0 [kg m^2]"),
+        (["vs=inf"], "--fix 'vs=inf': vs = inf is invalid: must be finite and > 0 [rad/s]"),
+        (["sigma1=-1"], "--fix 'sigma1=-1': sigma1 = -1 is invalid: must be finite and >= 0 [N m s/rad]"),
+        (["sigma0=nan"], "--fix 'sigma0=nan': sigma0 = nan is invalid: must be finite and > 0 [N m/rad]"),
+        (["Fc=0.1", "Fc=0.2"], "--fix 'Fc=0.2': Fc is fixed twice"),
+        (["Fc=0.3", "Fs=0.2"], "--fix Fc = 0.3 > Fs = 0.2 is invalid: the Coulomb level must be <= the static one"),
+    ]
+    for items, msg in cases:
+        with pytest.raises(ConfigError, match="^" + re.escape(msg) + "$"):
+            parse_fix(items)
+
+
+def test_plant_vector_and_vector_plant_are_inverse_in_param_names_order():
+    from frictionlab.ident.params import PARAM_NAMES, plant_vector, vector_plant
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    assert PARAM_NAMES == ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")
+    plant = Plant(m=0.003, friction=LuGre(sigma0=300.0, sigma1=2.0, sigma2=0.01, Fc=0.2, Fs=0.3, vs=0.05))
+    v = plant_vector(plant)
+    assert v.dtype == float and v.tolist() == [0.003, 300.0, 2.0, 0.01, 0.2, 0.3, 0.05]
+    assert vector_plant(v) == plant and vector_plant(list(v)) == plant
+
+
+def test_physical_bounds_of_fixed_values_are_closed_and_named_with_the_numbers():
+    from frictionlab.ident.params import check_fix_physical
+
+    p = {"m": 0.0025, "sigma0": 400.0, "sigma1": 1.0, "sigma2": 0.0, "Fc": 0.2, "Fs": 0.3, "vs": 0.1}
+    hi = 10 * 2 * math.sqrt(400.0 * 0.0025)                          # 20 N·m·s/rad
+    assert hi == 20.0
+    check_fix_physical({"sigma1": 20.0}, p, m_data=None, u_max=1.0)
+    with pytest.raises(ConfigError, match=re.escape("--fix sigma1=20.1 is outside the physical bounds [0, 20] "
+                                                    "N m s/rad: above 10x the critical damping 2·sqrt(sigma0·m) of "
+                                                    "sigma0 = 400, m = 0.0025")):
+        check_fix_physical({"sigma1": 20.1}, p, m_data=None, u_max=1.0)
+    # m within [m_data/10, 10·m_data], both ends included; m_data None: not checked
+    check_fix_physical({"m": 0.02}, p, m_data=0.002, u_max=1.0)
+    check_fix_physical({"m": 0.0002}, p, m_data=0.002, u_max=1.0)
+    check_fix_physical({"m": 1e6}, p, m_data=None, u_max=1.0)
+    for m in (0.0201, 0.000199):
+        with pytest.raises(ConfigError, match=re.escape(f"--fix m={m:g} is outside the physical bounds [0.0002, 0.02] "
+                                                        f"kg m^2: the logs' accelerating windows imply m = 0.002 "
+                                                        f"(within 10x)")):
+            check_fix_physical({"m": m}, p, m_data=0.002, u_max=1.0)
+    check_fix_physical({"Fc": 1.5}, p, m_data=None, u_max=1.0)
+    with pytest.raises(ConfigError, match=re.escape("--fix Fc=1.51 is outside the physical bounds (0, 1.5] N m: above "
+                                                    "1.5x the largest torque logged (1 N·m), yet the axis slid")):
+        check_fix_physical({"Fc": 1.51}, p, m_data=None, u_max=1.0)
+    check_fix_physical({}, p, m_data=0.002, u_max=1e-9)             # nothing fixed: nothing checked
+
+
+# ---------------------------------------------------------------- checks
+
+
+def _grid_log(n=400, Ts=2.0**-10, q=1e-4, name="g"):
+    """A log on a grid of q, sampled at exactly 1024 Hz (Ts = 2^-10 s), with no steady run."""
+    t = np.arange(n) * Ts
+    return Log(t=t, y=q * np.floor(np.arange(n) / 4), u=np.zeros(n), name=name)
+
+
+def _check(logs, p, evidence=None, which=None):
+    from frictionlab.ident.checks import data_checks
+
+    out = data_checks(logs, p, evidence)
+    return out if which is None else next(c for c in out if c["check"] == which)
+
+
+def test_encoder_check_boundaries_at_ten_and_two_counts():
+    lg = _grid_log()
+    q = lg.quantum
+    assert q == pytest.approx(1e-4, rel=1e-9)
+    for counts, ok, blind in ((10.0, True, []), (9.99, False, []), (2.0, False, []), (1.99, False, ["sigma0", "sigma1"])):
+        p = {**PAPER_P, "sigma0": PAPER_P["Fs"] / (counts * q)}
+        c = _check([lg], p, which="encoder_vs_presliding")
+        assert (c["ok"], c["blind"]) == (ok, blind), counts
+        assert c["sentence"].startswith(f"encoder quantum {q:.3g} rad vs presliding range Fs/sigma0 = "
+                                        f"{counts * q:.3g} rad: {counts:.3g} counts")
+    ideal = Log(t=lg.t, y=np.sin(lg.t), u=lg.u)
+    c = _check([ideal], PAPER_P, which="encoder_vs_presliding")
+    assert c == {"check": "encoder_vs_presliding", "ok": True, "blind": [],
+                 "sentence": f"encoder: no quantisation detected; presliding range Fs/sigma0 = {0.39 / 280:.3g} rad"}
+
+
+def test_encoder_check_takes_the_coarsest_quantum_of_the_logs():
+    fine, coarse = _grid_log(q=1e-5), _grid_log(q=1e-3)
+    c = _check([fine, coarse], PAPER_P, which="encoder_vs_presliding")
+    assert c["sentence"].startswith(f"encoder quantum {1e-3:.3g} rad") and c["blind"] == ["sigma0", "sigma1"]
+
+
+def test_the_presliding_logs_own_travel_overrules_a_start_that_passes():
+    lg = _grid_log(q=1e-6)                       # 1393 counts over Fs/sigma0: fine by the start
+    for seen, ok in ((9.5, False), (10.0, True)):
+        c = _check([lg], PAPER_P, {"presliding_counts": seen, "log": "pre.csv"}, which="encoder_vs_presliding")
+        assert c["ok"] is ok and c["blind"] == ([] if ok else ["sigma0", "sigma1"])
+        if not ok:
+            assert c["sentence"].endswith(" counts — but the presliding log pre.csv spans only 9.5 counts: sigma0 and "
+                                          "sigma1 cannot be seen; use a finer encoder or a presliding log with >= 10 "
+                                          "counts of travel below breakaway")
+    # already blind by the start: the log's count adds nothing
+    p = {**PAPER_P, "sigma0": PAPER_P["Fs"] / (1.5 * 1e-6)}
+    c = _check([lg], p, {"presliding_counts": 1.0, "log": "pre.csv"}, which="encoder_vs_presliding")
+    assert "but the presliding log" not in c["sentence"] and c["blind"] == ["sigma0", "sigma1"]
+
+
+def test_rate_check_counts_samples_per_resonance_period_with_its_boundaries():
+    lg = _grid_log()                                  # fs = 1024 Hz exactly
+    for fr, ok, blind, tail in ((102.4, True, [], ""),
+                                (128.0, False, [], " — under 10 samples per period: sigma1 is poorly resolved"),
+                                (512.0, False, [], " — under 10 samples per period: sigma1 is poorly resolved"),
+                                (513.0, False, ["sigma0", "sigma1"],
+                                 " — below Nyquist: the resonance, sigma1 and sigma0 cannot be seen")):
+        c = _check([lg], PAPER_P, {"resonance_hz": fr}, which="rate_vs_resonance")
+        assert (c["ok"], c["blind"]) == (ok, blind), fr
+        assert c["sentence"] == (f"sample rate 1024 Hz vs presliding resonance sqrt(sigma0/m)/2pi = {fr:.3g} Hz (from the "
+                                 f"presliding travel and the sliding inertia): {1024 / fr:.3g} samples per period" + tail)
+    # without evidence: the start's sqrt(sigma0/m)/2pi, and the fastest log's rate
+    slow = _grid_log(Ts=2.0**-9)
+    c = _check([slow, lg], PAPER_P, which="rate_vs_resonance")
+    fr = math.sqrt(280 / 0.0025) / (2 * math.pi)
+    assert c["sentence"] == (f"sample rate 1024 Hz vs presliding resonance sqrt(sigma0/m)/2pi = {fr:.3g} Hz: "
+                             f"{1024 / fr:.3g} samples per period")
+
+
+def test_an_unexcited_resonance_is_its_own_check_naming_the_band_to_drive():
+    lg = _grid_log()
+    ev = {"resonance_hz": 100.0, "excited": False, "log": "pre.csv", "band_fraction": 0.0012}
+    c = _check([lg], PAPER_P, ev, which="resonance_excited")
+    assert c == {"check": "resonance_excited", "ok": False, "blind": ["sigma1"], "sentence": (
+        "pre.csv: its torque puts 0.12 % of its power near the presliding resonance (100 Hz): the resonance is not "
+        "excited, so sigma1 (the bristle damping) cannot be seen; add a chirp through it, below breakaway (e.g. "
+        "0.15·Fs from 25 to 256 Hz, as frictionlab experiment --kind presliding)")}
+    # the upper end is 4·f_r where that is under a quarter of the rate
+    c = _check([lg], PAPER_P, {**ev, "resonance_hz": 40.0}, which="resonance_excited")
+    assert "from 10 to 160 Hz" in c["sentence"]
+    names = lambda ev: [c["check"] for c in _check([lg], PAPER_P, ev)]
+    assert names({**ev, "excited": True}) == ["encoder_vs_presliding", "rate_vs_resonance", "steady_vs_stribeck"]
+    assert "resonance_excited" in names({**ev, "resonance_hz": 512.0})          # ratio exactly 2
+    assert "resonance_excited" not in names({**ev, "resonance_hz": 513.0})      # below Nyquist: blind anyway
+    assert "resonance_excited" not in names({k: v for k, v in ev.items() if k != "excited"})
+
+
+def test_steady_check_is_the_slowest_steady_window_against_vs():
+    t = np.arange(1000) * 1e-3
+    steady = Log(t=t, y=-0.05 * t, u=np.full(1000, -0.3), name="s")      # one steady run at -0.05 rad/s
+    for vs, ok in ((0.051, True), (0.049, False)):
+        c = _check([steady], {**PAPER_P, "vs": vs}, which="steady_vs_stribeck")
+        assert c["ok"] is ok and c["blind"] == []
+        assert c["sentence"].startswith(f"slowest steady velocity 0.05 rad/s vs Stribeck velocity vs = {vs:.3g} rad/s")
+        assert c["sentence"].endswith("" if ok else " — no steady run below vs: Fs and vs are seen in transients only; "
+                                                    "add slower constant-velocity runs")
+    still = Log(t=t, y=np.zeros(1000), u=np.zeros(1000))
+    c = _check([still], PAPER_P, which="steady_vs_stribeck")
+    assert c["ok"] is False and c["sentence"].startswith("slowest steady velocity inf rad/s")
+
+
+def test_breakaway_needs_more_than_two_hundred_quanta_of_travel():
+    from frictionlab.ident.checks import check_breakaway
+
+    q, n = 2.0**-13, 400                          # binary: the grid and its steps are exact
+    t = np.arange(n) * 1e-3
+    ramp = lambda counts, name: Log(t=t, y=q * np.floor(np.linspace(0, counts, n)), u=np.zeros(n), name=name)
+    assert np.ptp(ramp(200, "a").y) == 200 * ramp(200, "a").quantum
+    check_breakaway([ramp(200, "a"), ramp(201, "b")])
+    with pytest.raises(ConfigError, match=r"^a, b: too short or too still to contain a breakaway \(every log moves less "
+                                          r"than 200 encoder quanta or lasts under 0\.2 s\); Fc, Fs and vs need at least "
+                                          r"one log in which the axis slides \(a stribeck or excitation log\)$"):
+        check_breakaway([ramp(200, "a"), ramp(100, "b")])
+    # an ideal sensor: the quantum is taken as 1e-9 rad
+    check_breakaway([Log(t=t, y=2.1e-7 * t / t[-1], u=np.zeros(n))])
+    with pytest.raises(ConfigError):
+        check_breakaway([Log(t=t, y=1.9e-7 * np.sin(t / t[-1] * np.pi / 2), u=np.zeros(n))])
+
+
+# ---------------------------------------------------------------- experiments
+
+
+def _plant(**fr):
+    from frictionlab.model.friction import LuGre
+    from frictionlab.model.plant import Plant
+
+    return Plant(m=0.0025, friction=LuGre(**{"sigma2": 0.005, **fr}))
+
+
+def test_setup_refuses_each_bad_field_with_its_value():
+    from frictionlab.ident.experiments import Setup
+
+    Setup(Ts=0.01)
+    Setup(Ts=1e-6, encoder_counts=None, noise_std=0.0, torque_noise_std=0.0)
+    for Ts in (0.0, -1e-3, 0.0100001, math.inf, "1e-3"):
+        with pytest.raises(ConfigError, match=re.escape(f"sampling.Ts = {Ts!r} is invalid for an identification "
+                                                        f"experiment: must be in (0, 0.01] s")):
+            Setup(Ts=Ts)
+    for s in (-1e-9, math.nan, math.inf):
+        with pytest.raises(ConfigError, match=re.escape(f"torque noise = {s!r} is invalid: must be a finite number >= 0 "
+                                                        f"[N·m]")):
+            Setup(torque_noise_std=s)
+    with pytest.raises(ConfigError, match="sampling.encoder_counts = 0 is invalid"):
+        Setup(encoder_counts=0)
+    with pytest.raises(ConfigError, match="sampling.noise_std = -1 is invalid"):
+        Setup(noise_std=-1)
+
+
+def test_smoothstep_is_the_quintic_clipped_to_the_unit_interval():
+    from frictionlab.ident.experiments import _smooth
+
+    s = np.array([-1.0, 0.0, 0.25, 0.5, 0.75, 1.0, 2.0])
+    ref = np.array([0.0, 0.0, 0.103515625, 0.5, 0.896484375, 1.0, 1.0])     # 6s^5 - 15s^4 + 10s^3
+    np.testing.assert_allclose(_smooth(s), ref, rtol=0, atol=1e-15)
+
+
+def test_stribeck_levels_are_geometric_from_half_vs_to_twenty_vs_or_two():
+    from frictionlab.ident.experiments import stribeck_levels
+
+    np.testing.assert_allclose(stribeck_levels(_plant(vs=0.01)), np.geomspace(0.005, 2.0, 10), rtol=1e-15)
+    np.testing.assert_allclose(stribeck_levels(_plant(vs=0.2), n=4), [0.1, 0.1 * 40 ** (1 / 3), 0.1 * 40 ** (2 / 3), 4.0],
+                               rtol=1e-12)
+
+
+def test_stribeck_rows_hold_each_level_after_a_smooth_move_fast_to_slow_both_ways():
+    from frictionlab.ident.experiments import stribeck_levels, stribeck_rows
+
+    plant, Ts, hold, move = _plant(vs=0.1), 1e-3, 0.05, 0.02
+    rows = stribeck_rows(plant, Ts, hold=hold, move=move)
+    lv = stribeck_levels(plant)[::-1]
+    targets = [0.0, *lv, *(-lv), 0.0]
+    zmax = 0.39 / 280.0
+    nm = 20
+    lengths = [nm + round((hold if b == 0.0 else max(hold, 4 * zmax / abs(b))) / Ts) for b in targets[1:]]
+    assert lengths[0] == 70 and lengths[9] == 20 + round(4 * zmax / 0.05 / Ts)      # the slowest level held longer
+    starts = np.r_[0, np.cumsum(lengths)[:-1]]
+    vr = rows["vr"]
+    assert len(vr) == sum(lengths) and set(rows) == {"xr", "vr", "uff", "kp", "kd"}
+    for a, b, s, L in zip(targets[:-1], targets[1:], starts, lengths):
+        assert vr[s] == pytest.approx(a, abs=1e-15)              # each segment starts at the old level
+        np.testing.assert_allclose(vr[s + nm:s + L], b, rtol=1e-15, atol=1e-15)   # and holds the new one
+    np.testing.assert_allclose(rows["xr"], si.cumulative_trapezoid(vr, dx=Ts, initial=0.0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rows["uff"], 0.0025 * np.gradient(vr, Ts), rtol=1e-15, atol=1e-15)
+    kd = 0.8 * 0.0025 / Ts
+    np.testing.assert_array_equal(rows["kd"], np.full(len(vr), kd))
+    np.testing.assert_allclose(rows["kp"], kd**2 / (4 * 0.0025), rtol=1e-15)
+    # the defaults: 0.5 s holds, 0.1 s moves
+    d = stribeck_rows(plant, Ts)["vr"]
+    assert len(d) == sum(100 + round((0.5 if b == 0.0 else max(0.5, 4 * zmax / abs(b))) / Ts) for b in targets[1:])
+
+
+def test_presliding_rows_are_a_triangle_to_half_fs_then_a_logarithmic_chirp():
+    from frictionlab.ident.experiments import presliding_rows
+
+    for Ts, f1 in ((1e-3, 200.0), (2e-3, 125.0)):
+        u = presliding_rows(_plant(), Ts)["uff"]
+        t = np.arange(len(u)) * Ts
+        assert len(u) == round(4.4 / Ts)
+        rest = (t < 0.2 - Ts / 2) | (t > 4.2 + Ts / 2)
+        assert np.all(u[rest] == 0.0)
+        k = lambda s: round(s / Ts)
+        assert u[k(0.7)] == pytest.approx(0.195, rel=1e-9) and u[k(1.7)] == pytest.approx(-0.195, rel=1e-9)
+        assert u[k(0.45)] == pytest.approx(0.0975, rel=1e-9)                     # a quarter way up
+        tc = t - 2.2
+        mid = (tc >= 0.1) & (tc <= 1.9)
+        # scipy's logarithmic chirp cos(phase − 90°) = sin(phase), f0 = 2 Hz to f1 over 2 s
+        ref = 0.15 * 0.39 * ss.chirp(tc[mid], f0=2.0, t1=2.0, f1=f1, method="logarithmic", phi=-90)
+        np.testing.assert_allclose(u[mid], ref, rtol=0, atol=1e-9)
+        assert np.max(np.abs(u[(tc > 0) & (tc < 0.1)])) < 0.15 * 0.39              # the envelope's rise
+        assert u[k(2.2)] == 0.0 and abs(u[k(2.2) + 1]) < 1e-6
+
+
+def test_excitation_rows_are_seven_seconds_with_the_papers_damping():
+    from frictionlab.ident.experiments import excitation_rows
+
+    rows = excitation_rows(_plant(), 1e-3)
+    assert {k: len(v) for k, v in rows.items()} == {"xr": 7000, "vr": 7000, "kp": 7000, "kd": 7000}
+    np.testing.assert_array_equal(rows["kd"], 0.015)
+    t = np.arange(4000) * 1e-3
+    np.testing.assert_allclose(rows["xr"][:4000], 0.4 * np.sin(np.pi * t), atol=1e-15)
+    np.testing.assert_allclose(rows["vr"][4000:], 0.1)
+    x_end = 0.4 * math.sin(np.pi * 3.999) + 0.4 * np.pi * math.cos(np.pi * 3.999) * 1e-3
+    np.testing.assert_allclose(rows["xr"][4000:], x_end + 0.1 * np.arange(3000) * 1e-3, rtol=1e-12, atol=1e-15)
+
+
+def test_make_experiment_refuses_unknown_kinds_and_bad_seeds():
+    from frictionlab.ident.experiments import make_experiment
+
+    with pytest.raises(ConfigError, match=re.escape("--kind = 'chirp' is invalid: must be one of ['stribeck', "
+                                                    "'presliding', 'excitation']")):
+        make_experiment(_plant(), "chirp")
+    for seed in (-1, True, 1.0, "1"):
+        with pytest.raises(ConfigError, match=re.escape(f"--seed = {seed!r} is invalid: must be an integer >= 0")):
+            make_experiment(_plant(), "presliding", seed=seed)
+
+
+@pytest.fixture(scope="module")
+def noisy_presliding():
+    from frictionlab.ident.experiments import Setup, make_experiment
+
+    setup = Setup(encoder_counts=None, noise_std=1e-5, torque_noise_std=2e-3)
+    return make_experiment(_plant(), "presliding", setup, seed=3, states=True), setup
+
+
+def test_experiment_noise_is_drawn_from_the_seed_and_kind_position_then_torque(noisy_presliding):
+    """Ideal encoder: y − x is the position noise; open loop: u − u_ff is the torque noise, both
+    the draws of default_rng([seed, index of the kind]) in that order."""
+    from frictionlab.ident.experiments import presliding_rows
+
+    (log, truth), setup = noisy_presliding
+    N = len(log.t)
+    rng = np.random.default_rng([3, 1])
+    n_y, w_u = rng.standard_normal(N) * 1e-5, rng.standard_normal(N) * 2e-3
+    np.testing.assert_allclose(log.y - truth["states"][0], n_y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(log.u - presliding_rows(_plant(), 1e-3)["uff"], w_u, rtol=0, atol=1e-15)
+
+
+def test_experiment_truth_and_meta_describe_the_run(noisy_presliding):
+    (log, truth), setup = noisy_presliding
+    X = truth.pop("states")
+    assert X.shape == (3, 4400) and np.all(X[:, 0] == 0.0)
+    assert truth == {"kind": "presliding", "params": {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005,
+                                                      "Fc": 0.22, "Fs": 0.39, "vs": 0.1},
+                     "x0": [0.0, 0.0, 0.0], "Ts": 1e-3, "encoder_counts": None, "noise_std": 1e-5,
+                     "torque_noise_std": 2e-3, "seed": 3, "max_abs_v": float(np.max(np.abs(X[1]))),
+                     "max_abs_z_over_zmax": float(np.max(np.abs(X[2])) / (0.39 / 280.0))}
+    assert 0.1 < truth["max_abs_z_over_zmax"] < 1.0          # presliding: below breakaway
+    truth["states"] = X
+    assert log.meta == {"Ts": "0.001", "encoder_counts": "None", "seed": "3",
+                        "source": "frictionlab experiment (synthetic)"}
+    assert log.kind == "presliding" and log.name == "presliding"
+
+
+def test_experiment_positions_are_on_the_encoder_grid():
+    from frictionlab.ident.experiments import Setup, make_experiment
+
+    log, truth = make_experiment(_plant(), "excitation", Setup(encoder_counts=4096), seed=0, states=True)
+    q = 2 * np.pi / 4096
+    np.testing.assert_allclose(log.y, q * np.floor(truth["states"][0] / q + 0.5), rtol=0, atol=1e-12)
+    assert truth["encoder_counts"] == 4096 and log.meta["encoder_counts"] == "4096"
+    assert "states" not in make_experiment(_plant(), "presliding")[1]
+
+
+def test_truth_sidecar_is_beside_the_log_as_indented_json(tmp_path):
+    import json
+
+    from frictionlab.ident.experiments import truth_path, write_truth
+
+    assert truth_path("a/b.csv") == type(tmp_path)("a/b.truth.json")
+    assert truth_path(tmp_path / "x.y.csv") == tmp_path / "x.y.truth.json"
+    write_truth({"a": 1, "b": [1, 2]}, tmp_path / "log.csv")
+    assert (tmp_path / "log.truth.json").read_text() == json.dumps({"a": 1, "b": [1, 2]}, indent=2) + "\n"
+
+
+# ---------------------------------------------------------------- runner
+
+
+def _lugre_rhs(p):
+    def f(x, u):
+        v, z = x[1], x[2]
+        g = p["Fc"] + (p["Fs"] - p["Fc"]) * math.exp(-(v / p["vs"]) ** 2)
+        zd = v - p["sigma0"] * abs(v) / g * z
+        F = p["sigma0"] * z + p["sigma1"] * zd + p["sigma2"] * v
+        return np.array([v, (u - F) / p["m"], zd])
+    return f
+
+
+def _zoh_replay(p, x0, u, Ts):
+    """Exact (scipy, rtol 1e-11) states at every sample for torques u held per sample."""
+    f = _lugre_rhs(p)
+    xs, x = [], np.asarray(x0, float)
+    for uk in u:
+        xs.append(x)
+        x = si.solve_ivp(lambda t, s: f(s, uk), (0, Ts), x, method="DOP853", rtol=1e-11, atol=1e-14).y[:, -1]
+    return np.array(xs).T, x
+
+
+def test_runner_closes_the_loop_on_the_true_states_and_matches_an_exact_replay():
+    """120 samples (two full blocks of 50 and a padded one), a PD on the true states from a
+    non-zero x0: u[k] = u_ff + kp·(x_r − x) + kd·(v_r − v) + w; the states match scipy's replay of
+    the logged torque (RK4 at 20 substeps of 50 µs)."""
+    from frictionlab.ident.runner import run
+
+    p, Ts, N = {**PAPER_P, "vs": 0.1}, 1e-3, 120
+    rng = np.random.default_rng(2)
+    rows = {"xr": 1e-4 * np.ones(N), "vr": np.full(N, 0.01), "uff": 0.05 * np.sin(np.arange(N) / 10),
+            "kp": np.full(N, 50.0), "kd": np.full(N, 0.2), "w_u": 1e-3 * rng.normal(size=N)}
+    x0 = (2e-4, -0.01, 1e-4)
+    out = run(_plant(vs=0.1), Ts, rows, qstep=0.0, x0=x0)
+    assert set(out) == {"t", "y", "u", "u_true", "x", "v", "z"} and all(len(v) == N for v in out.values())
+    np.testing.assert_array_equal(out["t"], np.arange(N) * Ts)
+    assert (out["x"][0], out["v"][0], out["z"][0]) == x0
+    u_ref = rows["uff"] + 50.0 * (1e-4 - out["x"]) + 0.2 * (0.01 - out["v"]) + rows["w_u"]
+    np.testing.assert_allclose(out["u"], u_ref, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(out["u_true"], out["u"])
+    np.testing.assert_array_equal(out["y"], out["x"])                      # qstep 0: the ideal sensor
+    X, _ = _zoh_replay(p, x0, out["u"], Ts)
+    # x and z to 1e-9 rad; v to 2e-8 rad/s: RK4 is first order locally across the kink of |v| where
+    # the velocity reverses inside a sample (measured 6e-9 there, 1e-12 elsewhere)
+    np.testing.assert_allclose(out["x"], X[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(out["v"], X[1], rtol=0, atol=2e-8)
+    np.testing.assert_allclose(out["z"], X[2], rtol=0, atol=1e-9)
+
+
+def test_runner_rounds_position_plus_noise_to_the_encoder_grid_and_missing_rows_are_zero():
+    from frictionlab.ident.runner import run
+
+    N, q = 60, 1e-3
+    n_y = np.linspace(-0.0026, 0.0031, N)
+    out = run(_plant(), 1e-3, {"n_y": n_y}, qstep=q)
+    np.testing.assert_array_equal(out["u"], 0.0)                           # no torque rows: u = 0, at rest
+    np.testing.assert_array_equal(out["x"], 0.0)
+    np.testing.assert_allclose(out["y"], q * np.floor(n_y / q + 0.5), rtol=0, atol=1e-15)
+    assert out["y"][0] == -0.003 and out["y"][-1] == pytest.approx(0.003)
+
+
+# ---------------------------------------------------------------- initial
+
+
+def test_windows_fit_a_parabola_per_half_overlapping_window():
+    """y = 0.3 + 2t + 5t² exactly: each window's velocity is the derivative at its centre sample
+    and its acceleration 10, to round-off; u's mean and the steady flag per window."""
+    from frictionlab.ident.initial import windows
+
+    n, Ts = 300, 1e-3
+    t = np.arange(n) * Ts
+    lg = Log(t=t, y=0.3 + 2 * t + 5 * t**2, u=0.1 + 0.02 * t)
+    W = windows(lg, 0.1)                                   # w = 100 samples, hop 50
+    assert W.shape == ((n - 100) // 50 + 1, 4)
+    starts = np.arange(0, n - 100 + 1, 50)
+    np.testing.assert_allclose(W[:, 0], 2 + 10 * t[starts + 50], rtol=1e-9)
+    np.testing.assert_allclose(W[:, 1], 10.0, rtol=1e-7)
+    np.testing.assert_allclose(W[:, 2], [np.mean(lg.u[s:s + 100]) for s in starts], rtol=1e-12)
+    assert np.all(W[:, 3] == 0.0)                          # |a|·dur = 0.99 > 5 % of v: accelerating
+    # windows of at least 10 samples, however short asked: 0.004 s -> 10, hop 5
+    assert len(windows(lg, 0.004)) == (n - 10) // 5 + 1
+    assert len(windows(lg, 0.02)) == (n - 20) // 10 + 1
+
+
+def test_a_window_is_steady_when_it_travels_eight_quanta_at_constant_velocity_and_torque():
+    from frictionlab.ident.initial import windows
+
+    n, Ts, q = 200, 1e-3, 2.0**-14
+    t = np.arange(n) * Ts
+    dur = 99 * Ts                                          # a window's time span (100 samples)
+    fine = lambda v, u: Log(t=t, y=v * t, u=u, name="s")    # ideal sensor: quantum taken as 1e-9
+    assert np.all(windows(fine(8e-6 / dur, np.full(n, 0.3)), 0.1)[:, 3] == 1.0)
+    # torque drift: |du| over the window <= 1 % of the mean torque
+    slope_ok, slope_bad = 0.0099 * 0.3 / dur, 0.0101 * 0.3 / dur
+    W_ok = windows(fine(0.5, 0.3 + slope_ok * (t - t[50])), 0.1)
+    W_bad = windows(fine(0.5, 0.3 + slope_bad * (t - t[50])), 0.1)
+    assert W_ok[0, 3] == 1.0 and W_bad[0, 3] == 0.0
+    # travel of 8 quanta of the encoder's grid: a ramp of 8.1 counts over the window fits a travel
+    # of 8.17 quanta (steady), one of 7.9 counts 7.996 (not)
+    grid = lambda counts: Log(t=t, y=q * np.round(counts * t / dur), u=np.full(n, 0.3), name="g")
+    assert windows(grid(8.1), 0.1)[0, 3] == 1.0 and windows(grid(7.9), 0.1)[0, 3] == 0.0
+    # acceleration: |a|·dur <= 5 % of |v|
+    acc = lambda a: Log(t=t, y=0.5 * (t - t[50]) + 0.5 * a * (t - t[50]) ** 2, u=np.full(n, 0.3), name="a")
+    assert windows(acc(0.049 * 0.5 / dur), 0.1)[0, 3] == 1.0 and windows(acc(0.051 * 0.5 / dur), 0.1)[0, 3] == 0.0
+    assert windows(acc(-0.051 * 0.5 / dur), 0.1)[0, 3] == 0.0
+
+
+def test_static_map_is_the_models_steady_friction():
+    from frictionlab.ident.initial import static_map
+
+    v = np.array([-1.0, -0.05, 0.0, 0.02, 0.3])
+    Fc, Fs, vs, s2 = 0.2, 0.35, 0.05, 0.01
+    ref = np.sign(v) * (Fc + (Fs - Fc) * np.exp(-(v / vs) ** 2)) + s2 * v
+    np.testing.assert_allclose(static_map(v, Fc, Fs, vs, s2), ref, rtol=1e-15)
+
+
+def test_static_map_fit_recovers_the_map_of_one_direction_with_a_falling_branch():
+    """Exact points, positive velocities only, dense near vs: the robust fit returns the truth."""
+    from frictionlab.ident.initial import fit_static_map
+
+    Fc, Fs, vs, s2 = 0.3, 0.5, 0.04, 0.02
+    v = np.geomspace(0.01, 3.0, 16)
+    F = Fc + (Fs - Fc) * np.exp(-(v / vs) ** 2) + s2 * v
+    assert fit_static_map(v, F) == pytest.approx((Fc, Fs, vs, s2), rel=1e-5)
+    # a negative viscous trend is clipped to σ2 = 0
+    got = fit_static_map(v, Fc + (Fs - Fc) * np.exp(-(v / vs) ** 2) - 0.01 * v)
+    assert got[3] == 0.0
+
+
+def _zoh_linear(m, c, k, u, Ts):
+    """m·θ'' + c·θ' + k·θ = u, u held per sample: θ at every sample by the exact matrix exponential."""
+    import scipy.linalg as sla
+
+    A = np.array([[0.0, 1.0], [-k / m, -c / m]])
+    E = sla.expm(np.block([[A, np.array([[0.0], [1.0 / m]])], [np.zeros((1, 3))]]) * Ts)
+    Ad, Bd = E[:2, :2], E[:2, 2]
+    x, y = np.zeros(2), []
+    for uk in u:
+        y.append(x[0])
+        x = Ad @ x + Bd * uk
+    return np.array(y)
+
+
+def test_presliding_fit_recovers_mass_stiffness_and_damping_of_a_resonant_response():
+    """A linear spring-mass-damper (m 0.0025, k 280, c 1.0: damping ratio 0.6, 53 Hz) driven by a
+    sum of sines through its resonance, exact ZOH: m, σ0 = k and σ1 = c − σ2."""
+    from frictionlab.ident.initial import presliding_fit
+
+    Ts, n = 1e-3, 800
+    t = np.arange(n) * Ts
+    u = 0.05 * (np.sin(2 * np.pi * 20 * t) + np.sin(2 * np.pi * 55 * t) + np.sin(2 * np.pi * 110 * t))
+    y = _zoh_linear(0.0025, 1.0, 280.0, u, Ts)
+    lg = Log(t=t, y=y + 1e-3, u=u + 0.2, name="pre")        # offsets: the fit takes y, u from their start
+    m, k, s1 = presliding_fit(lg, 0.001, 0.2, 0.39)
+    # 1e-4: least_squares' default tolerances stop there (measured 1.6e-5 on m)
+    assert (m, k, s1) == pytest.approx((0.0025, 280.0, 0.8), rel=1e-4)
+    # a viscous start above the bristle damping leaves 5 % of it
+    assert presliding_fit(lg, 0.001, 2.0, 0.39)[2] == pytest.approx(0.05 * 1.0, rel=1e-4)
+
+
+def test_presliding_travel_is_none_for_a_short_rise_or_a_backwards_one():
+    from frictionlab.ident.initial import presliding_travel
+
+    q, k = 2.0**-14, np.arange(200)
+    # the rise to 0.5·Fs within 29 samples (the first over 0.5·Fs at sample 29): too short
+    lg = Log(t=k * 1e-3, y=q * (k // 2), u=k / 56, name="r")
+    assert presliding_travel(lg, 1.0) == (None, pytest.approx(14.0))
+    # 2 counts over the rise: under 3
+    lg = Log(t=k * 1e-3, y=q * np.minimum(k // 40, 2), u=0.004 * k, name="r")
+    assert presliding_travel(lg, 1.0) == (None, pytest.approx(2.0))
+    # position moving against the torque: no positive stiffness
+    lg = Log(t=k * 1e-3, y=-q * (k // 5), u=0.002 * k, name="r")
+    k_sec, counts = presliding_travel(lg, 1.0)
+    assert k_sec is None and counts == pytest.approx(39.0)
+
+
+def test_resonance_excitation_is_the_band_share_of_the_torque_power_and_its_density_over_the_top_band():
+    """Two tones on exact bins (2000 samples at 1 kHz: 0.5 Hz bins): 50 Hz (amplitude 1) in the
+    band [f_r/2, 2f_r] of f_r = 50, 450 Hz (0.01) in the top fifth (>= 400 Hz)."""
+    from frictionlab.ident.initial import resonance_excitation
+
+    n, Ts = 2000, 1e-3
+    t = np.arange(n) * Ts
+    u = np.sin(2 * np.pi * 50 * t) + 0.01 * np.sin(2 * np.pi * 450 * t)
+    frac, over = resonance_excitation(Log(t=t, y=np.zeros(n), u=u), 50.0)
+    f = np.fft.rfftfreq(n, Ts)
+    P = np.abs(np.fft.rfft(u - np.polyval(np.polyfit(t, u, 1), t))) ** 2
+    P[1:-1] *= 2
+    band, top = (f >= 25) & (f <= 100), f >= 400
+    assert band.sum() == 151 and top.sum() == 201
+    assert frac == pytest.approx(P[band].sum() / P[1:].sum(), rel=1e-9)
+    assert frac == pytest.approx(1 / 1.0001, rel=1e-3)        # the detrend leaks 1e-4 of the tone
+    assert over == pytest.approx(P[band].mean() / P[top].mean(), rel=1e-6)
+    assert over == pytest.approx((1 / 151) / (1e-4 / 201), rel=1e-3)
+    # a torque without power; a band between the bins holds none
+    assert resonance_excitation(Log(t=t, y=np.zeros(n), u=np.zeros(n)), 50.0) == (0.0, 0.0)
+    assert resonance_excitation(Log(t=t, y=np.zeros(n), u=u), 0.2) == (0.0, 0.0)
+
+
+# ---------------------------------------------------------------- fit: the pure parts
+
+
+def test_fastest_rate_is_the_largest_of_the_bristle_the_damping_and_the_resonance():
+    from frictionlab.ident.fit import fastest_rate
+
+    p = {"m": 0.01, "sigma0": 100.0, "sigma1": 0.0, "sigma2": 0.0, "Fc": 0.5, "Fs": 0.25, "vs": 0.1}
+    assert fastest_rate(p, 2.0) == pytest.approx(100 * 2 / 0.25)                 # σ0·vmax/min(Fc, Fs)
+    assert fastest_rate(p, 0.0) == pytest.approx(100.0)                          # √(σ0/m)
+    assert fastest_rate({**p, "sigma1": 3.0, "sigma2": 1.0}, 0.0) == pytest.approx(7 / 0.01)
+    assert fastest_rate({**p, "m": -0.01}, 0.0) == pytest.approx(100.0)           # magnitudes of a bad trial
+    assert fastest_rate({**p, "Fc": -0.2}, 1.0) == pytest.approx(100 / 0.2)
+    assert fastest_rate({**p, "sigma0": -100.0, "m": 1.0}, 2.0) == pytest.approx(800.0)
+    assert fastest_rate({**p, "m": 0.0, "sigma0": 0.0}, 0.0) == 0.0               # no division by zero
+
+
+def test_substeps_meet_the_step_bound_and_rk4_stability_with_margin_up_to_the_cap():
+    from frictionlab.ident.fit import MAX_SUBSTEPS, substeps
+
+    assert MAX_SUBSTEPS == 32
+    slow = {"m": 1.0, "sigma0": 1.0, "sigma1": 0.0, "sigma2": 0.0, "Fc": 1.0, "Fs": 1.0, "vs": 0.1}
+    assert substeps(1e-3, 250e-6, slow, 0.0) == 4                 # Ts/h = 4 (to 1e-9)
+    assert substeps(1e-3, 3e-4, slow, 0.0) == 4                   # ceil(3.33)
+    assert substeps(1e-3, 1.0, slow, 0.0) == 1
+    # rate 10000 1/s (σ0·vmax/Fc): ceil(1.5·1e-3·1e4/2.78) = 6
+    fast = {**slow, "sigma0": 1e4}
+    assert substeps(1e-3, 1.0, fast, 1.0) == math.ceil(1.5 * 10 / 2.78) == 6
+    assert substeps(1e-3, 1.0, {**slow, "sigma0": 1e6}, 1.0) == 32
+    assert substeps(1e-3, 1e-5, {**slow, "sigma0": 1e6}, 1.0) == 100   # the step bound is not capped
+
+
+def test_chatter_runs_are_runs_of_intervals_with_two_loaded_crossings_joined_over_short_gaps():
+    """M = 10: intervals 1, 2, 3 with two loaded crossings each (a run of 3, 6 crossings);
+    interval 6 with two crossings at a load of exactly CHATTER_LOAD (not loaded); interval 7 with
+    one loaded crossing (a clean reversal); intervals 9, 13 (4 crossings), 17, each gap under 5
+    intervals, joined (9 to 18, 8 crossings); interval 23 with two, 5 after the run's end: alone,
+    too short; intervals 30, 31 (a run of 2): too short."""
+    from frictionlab.ident.fit import CHATTER_LOAD, chatter_runs
+
+    p = {"m": 1.0, "sigma0": 1.0, "sigma1": 0.0, "sigma2": 0.0, "Fc": 1.0, "Fs": 1.0, "vs": 0.1}   # g = 1
+    N, M = 400, 10
+    cross = {13, 15, 23, 25, 33, 35, 63, 65, 75, 93, 95, 133, 134, 136, 137, 173, 175, 233, 235, 303, 305, 313, 315}
+    v = np.cumprod([(-1.0 if i in cross else 1.0) for i in range(N)])
+    z = np.full(N, 0.6)
+    z[60:70] = CHATTER_LOAD
+    xs = np.vstack([np.zeros(N), v, z])
+    assert chatter_runs(xs, p, M) == [(1, 4, 6), (9, 18, 8)]
+    # a log length off the interval grid: the last partial interval still counts
+    assert chatter_runs(xs[:, :395], p, M) == [(1, 4, 6), (9, 18, 8)]
+    # the load is |z|·σ0/g(v): with g = 1.3, z = 0.6 loads 0.46, under CHATTER_LOAD
+    assert chatter_runs(xs, {**p, "Fc": 1.3, "Fs": 1.3}, M) == []
+
+
+def test_state_guess_is_the_position_its_savgol_velocity_and_the_implicit_euler_bristle():
+    """A constant velocity v: the Savitzky-Golay derivative is v exactly, and the implicit Euler
+    bristle z_k = (z_{k−1} + Ts·v)/(1 + Ts·r) from 0 is (v/r)·(1 − (1 + Ts·r)^−k), r = σ0|v|/g(v)."""
+    from frictionlab.ident.fit import state_guess
+
+    p = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.0, "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
+    Ts, n, v = 1e-3, 60, -0.05
+    t = np.arange(n) * Ts
+    lg = Log(t=t, y=0.1 + v * t, u=np.zeros(n))
+    X = state_guess(lg, p)
+    g = 0.22 + 0.17 * math.exp(-(v / 0.1) ** 2)
+    r = 280.0 * abs(v) / g
+    k = np.arange(n)
+    np.testing.assert_array_equal(X[0], lg.y)
+    np.testing.assert_allclose(X[1], v, rtol=1e-9)
+    np.testing.assert_allclose(X[2], (v / r) * (1 - (1 + Ts * r) ** -k), rtol=1e-9, atol=1e-15)
+    # a sine: the velocity is scipy's quadratic Savitzky-Golay derivative over 11 samples
+    lg = Log(t=t, y=np.sin(20 * t), u=np.zeros(n))
+    np.testing.assert_allclose(state_guess(lg, p)[1], ss.savgol_filter(lg.y, 11, 2, deriv=1, delta=Ts), rtol=1e-12)
+
+
+def test_interval_function_is_rk4_of_the_lugre_axis_with_the_torque_held_per_sample():
+    """8 samples from a sliding state: the positions (and, with ``states``, every state) agree with
+    scipy's exact replay to RK4's error at 4 substeps (measured 1e-11 rad; bound 1e-9)."""
+    from frictionlab.ident.fit import interval_function
+
+    p = {"m": 0.0025, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.005, "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
+    M, Ts = 8, 1e-3
+    u = 0.3 + 0.05 * np.arange(M)
+    x0 = [0.01, 0.2, 0.5e-3]
+    X, x_end = _zoh_replay(p, x0, u, Ts)
+    P = [p[k] for k in ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")]
+    xe, y = interval_function(M, 4)(x0, P, u.reshape(1, -1), Ts)
+    np.testing.assert_allclose(np.asarray(y).ravel(), X[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(xe).ravel(), x_end, rtol=1e-6, atol=1e-9)
+    F = interval_function(M, 4, states=True)
+    assert F.name_out() == ["x_end", "y", "xs"] and interval_function(M, 4).name_out() == ["x_end", "y"]
+    _, y2, xs = F(x0, P, u.reshape(1, -1), Ts)
+    np.testing.assert_allclose(np.asarray(xs), X, rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(np.asarray(y2), np.asarray(y))
+    # more substeps: closer to the exact end state
+    xe8 = np.asarray(interval_function(M, 8)(x0, P, u.reshape(1, -1), Ts)[0]).ravel()
+    assert np.abs(xe8 - x_end).max() < np.abs(np.asarray(xe).ravel() - x_end).max()
