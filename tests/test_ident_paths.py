@@ -998,3 +998,207 @@ def test_interval_function_is_rk4_of_the_lugre_axis_with_the_torque_held_per_sam
     # more substeps: closer to the exact end state
     xe8 = np.asarray(interval_function(M, 8)(x0, P, u.reshape(1, -1), Ts)[0]).ravel()
     assert np.abs(xe8 - x_end).max() < np.abs(np.asarray(xe).ravel() - x_end).max()
+
+
+# ---------------------------------------------------------------- fit: evaluated and short fits
+
+
+@pytest.fixture(scope="module")
+def excitation():
+    """The paper axis's noise-free excitation experiment (2^16 counts, seed 0) and its truth."""
+    from frictionlab.ident.experiments import make_experiment
+
+    return make_experiment(_plant(), "excitation", seed=0, states=True)
+
+
+def _cut(log, a, b, name):
+    return Log(t=log.t[a:b], y=log.y[a:b], u=log.u[a:b], kind=log.kind, name=name)
+
+
+def test_an_evaluated_fit_lays_out_one_node_per_interval_and_log_and_scales_the_residuals(excitation):
+    """Two logs (400 and 410 samples, intervals of 20: 20 + 21 nodes, the second log's first node
+    41 − 21 = 20), evaluated at the true parameters and states: the residuals are the true position
+    minus the encoder's to the fit model's RK4 error, the continuity defects below 1 % of σ_r."""
+    from frictionlab.ident.fit import fit
+
+    log, truth = excitation
+    p, X = truth["params"], truth["states"]
+    logs = [_cut(log, 0, 400, "a"), _cut(log, 400, 810, "b")]
+    res = fit(logs, p, optimise=False, states=[X[:, :400], X[:, 400:810]])
+    j = res.jac
+    q = 2 * np.pi / 65536
+    assert (res.status, res.continuity, res.iterations, res.success) == ("evaluated", "exact", 0, True)
+    assert res.free == tuple(p) and res.params == p
+    assert (j["nf"], j["K"], j["first"], j["n_eps"], j["s_u"], j["stages"]) == (7, 41, [0, 20], 0, None, [])
+    assert math.isinf(j["W"]) and j["eps"].size == 0
+    assert j["sig_r"] == pytest.approx(q / math.sqrt(12), rel=1e-9)
+    np.testing.assert_allclose(j["node_scale"], [1.0, 1.0, p["Fs"] / p["sigma0"]], rtol=1e-15)
+    np.testing.assert_allclose(j["gscale"], np.array([1.0, 20 * 1e-3, 1.0]) / j["sig_r"], rtol=1e-12)
+    assert j["Jr"].shape == (810, 7 + 3 * 41) and j["Jg"].shape == (3 * 39, 7 + 3 * 41)   # 39 links
+    # the decision vector: θ = 0, then the node states (scaled) at every 20th sample of each log
+    nodes = j["w"][7:].reshape(41, 3).T * j["node_scale"][:, None]
+    np.testing.assert_allclose(nodes, np.hstack([X[:, 0:400:20], X[:, 400:810:20]]), rtol=1e-12, atol=1e-18)
+    assert np.all(j["w"][:7] == 0.0)
+    assert [r.size for r in res.residuals] == [400, 410]
+    for r, (a, b) in zip(res.residuals, ((0, 400), (400, 810))):
+        np.testing.assert_allclose(r, X[0, a:b] - log.y[a:b], rtol=0, atol=1e-3 * q)
+    np.testing.assert_allclose(np.vstack(res.x0), np.vstack([X[:, 0], X[:, 400]]), rtol=1e-12, atol=1e-18)
+    assert np.max(np.abs(j["g"])) < 1e-2
+
+
+def test_fixed_values_replace_the_start_and_zero_damping_starts_become_small_positive(excitation):
+    from frictionlab.ident.fit import fit
+
+    log, truth = excitation
+    p = {**truth["params"], "sigma1": 0.0, "sigma2": 0.0}
+    res = fit([_cut(log, 0, 100, "a")], p, fixed={"Fc": 0.25, "vs": 0.02}, optimise=False)
+    assert res.free == ("m", "sigma0", "sigma1", "sigma2", "Fs")
+    assert res.params["sigma1"] == pytest.approx(1e-3 * math.sqrt(280 * 0.0025), rel=1e-15)
+    assert res.params["sigma2"] == pytest.approx(1e-4 * 0.25, rel=1e-15)     # of the fixed Fc
+    assert (res.params["Fc"], res.params["vs"]) == (0.25, 0.02)
+    assert res.jac["Jr"].shape == (100, 5 + 3 * 5)
+    # an ideal sensor: σ_r from a quantum of 1e-5 rad
+    ideal = Log(t=log.t[:100], y=truth["states"][0, :100], u=log.u[:100])
+    assert fit([ideal], truth["params"], optimise=False).jac["sig_r"] == pytest.approx(1e-5 / math.sqrt(12), rel=1e-12)
+
+
+def test_a_warm_start_is_the_evaluated_point_and_an_applied_torque_one_gets_zero_torque_errors(excitation):
+    from frictionlab.ident.fit import fit
+
+    log, truth = excitation
+    p = truth["params"]
+    lg = _cut(log, 0, 103, "a")                           # 6 intervals; the last of 3 samples: 1 block
+    base = fit([lg], p, optimise=False)
+    w = base.jac["w"].copy()
+    w[0], w[4] = math.log(1.1), math.log(0.9)              # m and Fc
+    res = fit([lg], p, optimise=False, warm=w, torque_noise=0.01)
+    assert res.params["m"] == pytest.approx(1.1 * p["m"], rel=1e-12)
+    assert res.params["Fc"] == pytest.approx(0.9 * p["Fc"], rel=1e-12)
+    assert res.jac["n_eps"] == 5 * 4 + 1 and res.jac["s_u"] == 0.01
+    np.testing.assert_array_equal(res.jac["w"], np.r_[w, np.zeros(21)])
+    with pytest.raises(ValueError, match=r"^warm start of 5 values for 46 decision variables$"):   # 7 + 3·6 + 21
+        fit([lg], p, optimise=False, warm=np.zeros(5), torque_noise=0.01)
+
+
+def test_torque_errors_are_one_per_five_samples_of_an_interval_and_move_only_that_interval(excitation):
+    """The errors-in-variables fit's Jacobian column of block j is −s_u/√n_j times the positions'
+    derivative with respect to the torques of its samples: zero before the block's first sample
+    is integrated and after its interval; by finite differences of the interval model (1e-4)."""
+    from frictionlab.ident.fit import H_FIT, fit, interval_function, substeps
+    from frictionlab.ident.uncertainty import _sparse
+
+    log, truth = excitation
+    p, X = truth["params"], truth["states"]
+    lg = _cut(log, 1000, 1040, "a")                       # 2 intervals, 4 blocks each
+    s_u = 0.004
+    res = fit([lg], p, optimise=False, states=[X[:, 1000:1040]], torque_noise=s_u)
+    plain = fit([lg], p, optimise=False, states=[X[:, 1000:1040]])
+    assert res.jac["n_eps"] == 8
+    np.testing.assert_array_equal(res.residuals[0], plain.residuals[0])   # ε = 0: the logged torque
+    J = _sparse(res.jac["Jr"]).toarray()
+    assert J.shape == (40, 7 + 6 + 8)
+    col = J[:, 7 + 6 + 1]                                  # block 1: samples 5-9 of interval 0
+    assert np.all(col[:6] == 0.0) and np.all(col[20:] == 0.0) and np.all(np.abs(col[7:20]) > 0)
+    n = substeps(1e-3, H_FIT, p, float(np.max(np.abs(X[1, 1000:1040:20]))))
+    F = interval_function(20, n)
+    P = [p[k] for k in ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")]
+    du = 1e-6
+    U = lg.u[:20].copy()
+    y0 = np.asarray(F(X[:, 1000], P, U.reshape(1, -1), 1e-3)[1]).ravel()
+    U[5:10] -= s_u * du / math.sqrt(5)
+    y1 = np.asarray(F(X[:, 1000], P, U.reshape(1, -1), 1e-3)[1]).ravel()
+    np.testing.assert_allclose(col[:20], (y1 - y0) / du / res.jac["sig_r"], rtol=1e-4, atol=1e-6 * np.abs(col).max())
+
+
+def test_fit_threads_give_the_same_numbers(excitation):
+    from frictionlab.ident.fit import fit
+
+    log, truth = excitation
+    lg = _cut(log, 0, 200, "a")
+    one = fit([lg], truth["params"], optimise=False)
+    two = fit([lg], truth["params"], optimise=False, threads=2)
+    np.testing.assert_array_equal(one.residuals[0], two.residuals[0])
+    np.testing.assert_array_equal(one.jac["g"], two.jac["g"])
+
+
+def _fc_problem(excitation, n=400):
+    log, truth = excitation
+    p = truth["params"]
+    return _cut(log, 0, n, f"exc{n}"), {**p, "Fc": 1.1 * p["Fc"]}, {k: v for k, v in p.items() if k != "Fc"}, p
+
+
+def test_a_fit_that_cannot_start_its_penalised_stage_names_status_counts_stage_and_start(excitation):
+    from frictionlab.ident.fit import FitError, fit
+
+    lg, start, fixed, _ = _fc_problem(excitation)
+    msg = ("output-error fit did not converge: Ipopt status Maximum_Iterations_Exceeded after 0 iterations (1 log(s), "
+           "400 samples, free ['Fc']; stages [{'W': 1.0, 'status': 'Maximum_Iterations_Exceeded', 'iterations': 0}]); "
+           "failed in the penalised-continuity stage (weight 1.0) from the start {m=0.0025, sigma0=280, sigma1=1, "
+           "sigma2=0.005, Fc=0.242, Fs=0.39, vs=0.1}; what might help: --fix a parameter you know")
+    with pytest.raises(FitError, match="^" + re.escape(msg)) as exc:
+        fit([lg], start, fixed=fixed, max_iter=0)
+    assert (exc.value.status, exc.value.iterations) == ("Maximum_Iterations_Exceeded", 0)
+    # no homotopy and no warm start: no stage ran at all
+    with pytest.raises(FitError, match=re.escape("after 0 iterations (1 log(s), 400 samples, free ['Fc']; stages []); "
+                                                 "failed in the penalised-continuity stage (weight None) from")):
+        fit([lg], start, fixed=fixed, homotopy=())
+    # a warm start straight to the exact stage that fails there says so
+    w = fit([lg], start, fixed=fixed, optimise=False).jac["w"]
+    # (both EXACT_ATTEMPTS, capped at max_iter)
+    stage = "{'W': None, 'status': 'Maximum_Iterations_Exceeded', 'iterations': 0}"
+    with pytest.raises(FitError, match=re.escape(f"stages [{stage}, {stage}]); failed in the exact-continuity stage "
+                                                 f"from the warm start from the start {{m=0.0025")):
+        fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0)
+
+
+def test_the_homotopy_weights_run_in_order_then_the_exact_stage(excitation, capfd):
+    from frictionlab.ident.fit import fit
+
+    lg, start, fixed, p = _fc_problem(excitation)
+    res = fit([lg], start, fixed=fixed, homotopy=(1.0, 100.0), progress=True)
+    assert [s["W"] for s in res.jac["stages"]] == [1.0, 100.0, None]
+    assert res.continuity == "exact" and math.isinf(res.jac["W"])
+    assert res.iterations == sum(s["iterations"] for s in res.jac["stages"]) > 0
+    assert res.status == res.jac["stages"][-1]["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-4)
+    out = capfd.readouterr().out
+    assert out.count("Number of Iterations....") == 3                       # progress: Ipopt's own report
+    fit([lg], start, fixed=fixed, optimise=False)
+    assert capfd.readouterr().out == ""
+
+
+def test_without_the_exact_stage_the_estimate_is_the_penalised_one_labelled(excitation):
+    from frictionlab.ident.fit import fit
+
+    lg, start, fixed, p = _fc_problem(excitation)
+    pen = fit([lg], start, fixed=fixed, exact=False)
+    assert pen.continuity == "penalised" and pen.jac["W"] == 1.0
+    assert [s["W"] for s in pen.jac["stages"]] == [1.0]
+    assert pen.iterations == pen.jac["stages"][0]["iterations"] and pen.status == pen.jac["stages"][0]["status"]
+    # an exact attempt that fails on a log without chatter keeps it, on the record, with the
+    # penalised stage's status
+    failed = fit([lg], start, fixed=fixed, exact_attempts=((0, {}),))
+    assert failed.continuity == "penalised" and failed.params == pen.params
+    assert [(s["W"], s["status"]) for s in failed.jac["stages"]] == [(1.0, pen.status), (None, "Maximum_Iterations_Exceeded")]
+    assert failed.status == pen.status and "excluded" not in failed.jac
+
+
+def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_windows(excitation):
+    """800 samples, Fc free, the caller's exact attempt capped at 0 iterations: the last attempt
+    (EXACT_ATTEMPTS' first, not the caller's) on the log without its chattering run converges;
+    its segments are whole intervals either side of the run, each its own log."""
+    from frictionlab.ident.fit import CHATTER_CROSSINGS, CHATTER_RUN, fit
+
+    lg, start, fixed, p = _fc_problem(excitation, 800)
+    res = fit([lg], start, fixed=fixed, exact_attempts=((0, {}),))
+    assert res.continuity == "exact"
+    st_ = res.jac["stages"]
+    assert [s["W"] for s in st_] == [1.0, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
+    assert res.iterations == sum(s["iterations"] for s in st_)
+    (ex_,) = res.jac["excluded"]
+    a, b = round(ex_["t0"] / 1e-3), round(ex_["t1"] / 1e-3) + 1
+    assert ex_["log"] == "exc800" and a % 20 == 0 and b % 20 == 0 and b - a >= 20 * CHATTER_RUN
+    assert ex_["crossings"] >= CHATTER_CROSSINGS * CHATTER_RUN
+    assert [r.size for r in res.residuals] == [a, 800 - b] and res.jac["first"] == [0, a // 20]
+    assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
+    assert res.wall_s > 0
