@@ -1202,3 +1202,495 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert [r.size for r in res.residuals] == [a, 800 - b] and res.jac["first"] == [0, a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
     assert res.wall_s > 0
+
+
+# ---------------------------------------------------------------- uncertainty
+
+
+def _result(Jr, Jg, r, *, W=None, nf=3, n_logs=1, params=None, free=("m", "sigma0", "sigma1"), **jac):
+    from frictionlab.ident.fit import FitResult
+
+    params = params or dict(PAPER_P)
+    j = {"nf": nf, "K": n_logs, "first": list(range(n_logs)), "Jr": Jr, "Jg": Jg, "W": W, "sig_r": 1.0, **jac}
+    return FitResult(params=params, free=free, status="evaluated", continuity="exact", iterations=0, success=True,
+                     wall_s=0.0, residuals=[r], x0=[np.zeros(3)] * n_logs, jac=j)
+
+
+def test_passivity_is_strict_and_reads_estimates_or_numbers():
+    from frictionlab.ident.uncertainty import passivity
+
+    p = {"sigma1": 2.0, "sigma2": 1.0, "Fc": 0.2, "Fs": 0.3}        # σ1(Fs − Fc)/Fc = 1 (to round-off)
+    p["sigma2"] = p["sigma1"] * (p["Fs"] - p["Fc"]) / p["Fc"]
+    assert passivity(p) is False
+    assert passivity({**p, "sigma2": p["sigma2"] * (1 + 1e-12)}) is True
+    assert passivity({k: {"estimate": v} for k, v in {**p, "sigma2": 2.0}.items()}) is True
+
+
+def test_weak_sentence_names_the_mix_its_spread_and_the_pins():
+    from frictionlab.ident.uncertainty import PINNED_BY, weak_sentence
+
+    s = weak_sentence(["vs", "Fs"], 0.5, 2.0)
+    assert s == (f"the data barely see vs and Fs (95 % spread a factor {math.exp(1.0):.3g} along this direction of JᵀJ); "
+                 f"what would pin it: vs: {PINNED_BY['vs']}; Fs: {PINNED_BY['Fs']}")
+    assert weak_sentence([], math.inf, 2.0) == ("the data barely see the parameters (95 % spread unbounded along this "
+                                                "direction of JᵀJ); what would pin it: ")
+    assert f"a factor {math.exp(50):.3g} " in weak_sentence(["m"], 1e3, 2.0)       # capped at e^50
+    assert weak_sentence(["x"], 0.1, 1.0).endswith("what would pin it: ")
+
+
+def test_the_equilibrated_refined_solver_is_the_inverse_of_a_badly_scaled_kkt_matrix():
+    import scipy.sparse as sp
+
+    from frictionlab.ident.uncertainty import _theta_block_of_inverse, solver
+
+    rng = np.random.default_rng(4)
+    J = rng.normal(size=(30, 6)) * np.array([1e-4, 1e-2, 1, 1e2, 1e4, 1.0])
+    G = rng.normal(size=(2, 6))
+    A = np.block([[J.T @ J, G.T], [G, np.zeros((2, 2))]])
+    B = rng.normal(size=(8, 3))
+    X = solver(sp.csc_matrix(A))(B)
+    ref = np.linalg.solve(A, B)
+    np.testing.assert_allclose(X, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    C = _theta_block_of_inverse(sp.csc_matrix(A), 3)
+    inv = np.linalg.inv(A)[:3, :3]
+    np.testing.assert_allclose(C, 0.5 * (inv + inv.T), rtol=1e-8, atol=1e-14 * np.abs(inv).max())
+    np.testing.assert_array_equal(C, C.T)
+
+
+def test_normal_matrix_is_the_kkt_or_the_penalised_weighted_sum_with_the_torque_errors_prior():
+    from frictionlab.ident.uncertainty import normal_matrix
+
+    rng = np.random.default_rng(7)
+    Jr, Jg = rng.normal(size=(12, 8)), rng.normal(size=(3, 8))
+    H = 2.0 * Jr.T @ Jr
+    H = H + 1e-12 * H.diagonal().max() * np.eye(8)
+    H[6, 6] += 5.0
+    H[7, 7] += 5.0
+    res = _result(Jr, Jg, np.zeros(12), n_eps=2)
+    A = normal_matrix(res, 2.0, 5.0).toarray()
+    np.testing.assert_allclose(A, np.block([[H, Jg.T], [Jg, np.zeros((3, 3))]]), rtol=1e-14, atol=1e-14)
+    res.jac["W"] = 10.0
+    A = normal_matrix(res, 2.0, 5.0).toarray()
+    Hp = 2.0 * Jr.T @ Jr + 10.0 * Jg.T @ Jg
+    Hp = Hp + 1e-12 * Hp.diagonal().max() * np.eye(8)
+    Hp[6:, 6:] += 5.0 * np.eye(2)
+    np.testing.assert_allclose(A, Hp, rtol=1e-14, atol=1e-12)
+    # no continuity rows and no torque errors: the ridged JᵀJ alone (default weights 1)
+    A = normal_matrix(_result(Jr, np.zeros((0, 8)), np.zeros(12))).toarray()
+    F = Jr.T @ Jr
+    np.testing.assert_allclose(A, F + 1e-12 * F.diagonal().max() * np.eye(8), rtol=1e-14, atol=1e-14)
+    res.jac["W"] = math.inf                                    # an infinite weight is exact continuity
+    assert normal_matrix(res, 2.0, 5.0).shape == (11, 11)
+
+
+def test_theta_covariance_counts_residuals_and_parameters_with_initial_states():
+    from frictionlab.ident.uncertainty import theta_covariance
+
+    rng = np.random.default_rng(8)
+    Jr = rng.normal(size=(25, 2 + 6))
+    C, n, p = theta_covariance(_result(Jr, np.zeros((0, 8)), np.zeros(25), nf=2, n_logs=2, free=("m", "Fc")))
+    assert (n, p) == (25, 2 + 3 * 2)
+    F = Jr.T @ Jr
+    ref = np.linalg.inv(F + 1e-12 * F.diagonal().max() * np.eye(8))[:2, :2]
+    np.testing.assert_allclose(C, ref, rtol=1e-9)
+
+
+def test_summary_intervals_are_t_times_the_log_std_identifiable_up_to_exactly_one_hundred_percent():
+    from frictionlab.ident.uncertainty import MAX_REL_HALF_WIDTH, _summary
+
+    assert MAX_REL_HALF_WIDTH == 1.0
+    params = {**PAPER_P}
+    res = _result(np.eye(3), np.zeros((0, 3)), np.zeros(3), params=params, free=("m", "sigma0", "Fc"))
+    res.jac["sig_r"] = 1e-4
+    C = np.array([[0.25, 0.1, 0.0], [0.1, 0.2500001, np.inf], [0.0, np.inf, 0.01]])
+    V = np.array([[1.0, 0.0, 0.3], [0.0, 1.0, 0.29], [0.0, 0.0, 0.91]])
+    out = _summary(res, C, 4.0, 2.0, np.array([0.0625, 0.0625001, 0.001]), V, 17)
+    m, s0, fc = (out["params"][k] for k in ("m", "sigma0", "Fc"))
+    assert m == {"estimate": 0.0025, "std": 0.00125, "ci95_low": 0.0, "ci95_high": 0.005, "identifiable": True}
+    assert s0["identifiable"] is False and s0["ci95_low"] == 0.0 and s0["ci95_high"] is None
+    assert s0["std"] == pytest.approx(280 * math.sqrt(0.2500001), rel=1e-12)
+    assert fc == {"estimate": 0.22, "std": pytest.approx(0.022), "ci95_low": pytest.approx(0.176),
+                  "ci95_high": pytest.approx(0.264), "identifiable": True}
+    assert out["params"]["vs"] == {"estimate": 0.1, "std": 0.0, "ci95_low": 0.1, "ci95_high": 0.1, "identifiable": True,
+                                   "fixed": True}
+    assert out["correlation"]["names"] == ["m", "sigma0", "Fc"]
+    R = np.array(out["correlation"]["matrix"])
+    np.testing.assert_allclose(R, [[1.0, round(0.1 / math.sqrt(0.25 * 0.2500001), 6), 0.0],
+                                   [round(0.1 / math.sqrt(0.25 * 0.2500001), 6), 1.0, 0.0], [0.0, 0.0, 1.0]], atol=0)
+    assert out["s_rad"] == pytest.approx(2e-4) and out["dof"] == 17 and out["t"] == 2.0
+    assert out["cov_eigenvalues"] == [0.0625, 0.0625001, 0.001]
+    # weak: t·√(s²·μ) > 1 only for the second direction; its components >= 0.3 in size
+    (w,) = out["weak"]
+    assert w["direction"] == {"sigma0": 1.0} and w["log_std"] == pytest.approx(math.sqrt(4 * 0.0625001))
+    assert w["sentence"].startswith("the data barely see sigma0 (95 % spread a factor ")
+    out = _summary(res, C, 4.0, 2.0, np.array([0.0, 0.0, 1.0]), V, 17)
+    assert out["weak"][0]["direction"] == {"m": 0.3, "Fc": 0.91}
+    assert out["weak"][0]["sentence"].startswith("the data barely see Fc and m ")
+    out = _summary(res, C, 4.0, 2.0, np.array([0.0, 0.0, math.inf]), V, 17)
+    assert out["weak"][0]["log_std"] is None and "unbounded" in out["weak"][0]["sentence"]
+
+
+def test_uncertainty_level_sets_the_student_t_quantile_and_dof_is_at_least_one():
+    from frictionlab.ident.uncertainty import uncertainty
+
+    rng = np.random.default_rng(9)
+    Jr = rng.normal(size=(10, 6))
+    r = rng.normal(size=10)
+    u = uncertainty(_result(Jr, np.zeros((0, 6)), r), level=0.9)
+    assert u["dof"] == 4 and u["t"] == pytest.approx(st.t.ppf(0.95, 4), rel=1e-12)
+    assert u["s_rad"] == pytest.approx(math.sqrt(r @ r / 4), rel=1e-12)
+    few = uncertainty(_result(Jr[:5], np.zeros((0, 6)), r[:5]))
+    assert few["dof"] == 1 and few["t"] == pytest.approx(st.t.ppf(0.975, 1), rel=1e-12)
+
+
+def test_uncertainty_of_an_errors_in_variables_fit_takes_the_variance_components():
+    """With ``vce``: s² = 1/a_r, dof = round(n − p − r_w), and the covariance is the inverse of the
+    normal matrix weighted by (a_r, a_e), not rescaled by the residuals."""
+    from frictionlab.ident.uncertainty import uncertainty
+
+    rng = np.random.default_rng(10)
+    n, n_e = 30, 4
+    Jr = np.hstack([rng.normal(size=(n, 1 + 3)), 0.3 * rng.normal(size=(n, n_e))])
+    res = _result(Jr, np.zeros((0, 8)), rng.normal(size=n), nf=1, free=("m",), n_eps=n_e,
+                  vce={"a_r": 2.5, "a_e": 4.0, "redundancy": 2.6, "s_u": 0.1})
+    u = uncertainty(res)
+    H = 2.5 * Jr.T @ Jr
+    H = H + 1e-12 * H.diagonal().max() * np.eye(8) + np.diag([0.0] * 4 + [4.0] * n_e)
+    C = np.linalg.inv(H)[0, 0]
+    assert u["dof"] == round(30 - 4 - 2.6) == 23 and u["s_rad"] == pytest.approx(1 / math.sqrt(2.5), rel=1e-12)
+    assert u["params"]["m"]["std"] == pytest.approx(0.0025 * math.sqrt(C), rel=1e-8)
+
+
+# ---------------------------------------------------------------- torque noise
+
+
+def test_torque_floor_is_the_normal_mad_of_the_second_difference_over_root_six_least_over_logs():
+    from frictionlab.ident.torque_noise import torque_floor
+
+    rng = np.random.default_rng(12)
+    t = np.arange(500) * 1e-3
+    logs = [Log(t=t, y=np.zeros(500), u=np.sin(t) + s * rng.normal(size=500), name=str(s)) for s in (0.02, 0.01, 0.05)]
+    ref = min(st.median_abs_deviation(np.diff(lg.u, 2), scale="normal") / math.sqrt(6) for lg in logs)
+    assert torque_floor(logs) == pytest.approx(ref, rel=1e-5)         # 1.4826 for 1/Φ⁻¹(3/4) = 1.482602
+    assert torque_floor(logs) == pytest.approx(0.01, rel=0.15)
+
+
+def _vce_reference(Jr, Jg, r0, e0, g0, W, nf, n_logs, probes=32, iterations=30, rtol=1e-3):
+    """Variance-component estimation by dense numpy (module docstring of torque_noise): the
+    same fixed point, the same Rademacher probes for the trace."""
+    n_e, nw = e0.size, Jr.shape[1]
+    n, p = r0.size, nf + 3 * n_logs
+    Z = np.random.default_rng(0).choice([-1.0, 1.0], size=(n_e, probes))
+    a_r, a_e = (n - p) / (r0 @ r0), 1.0
+    exact = W is None
+    for it in range(1, iterations + 1):
+        H = a_r * Jr.T @ Jr + (0 if exact else W * Jg.T @ Jg)
+        H = H + 1e-12 * H.diagonal().max() * np.eye(nw)
+        H[nw - n_e:, nw - n_e:] += a_e * np.eye(n_e)
+        grad = a_r * Jr.T @ r0
+        grad[nw - n_e:] += a_e * e0
+        if exact:
+            A = np.block([[H, Jg.T], [Jg, np.zeros((Jg.shape[0],) * 2)]])
+            rhs = -np.r_[grad, g0]
+        else:
+            A, rhs = H, -(grad + W * Jg.T @ g0)
+        Ainv = np.linalg.inv(A)
+        d = (Ainv @ rhs)[:nw]
+        r1, e1 = r0 + Jr @ d, e0 + d[nw - n_e:]
+        tr = float(np.sum(Z * (Ainv[nw - n_e:nw, nw - n_e:nw] @ Z))) / probes
+        r_w = min(max(n_e - a_e * tr, 1.0), n - p - 1.0)
+        a_e_new, a_r_new = min(r_w / max(e1 @ e1, 1e-300), 1e12), (n - p - r_w) / (r1 @ r1)
+        done = abs(a_e_new / a_e - 1) < rtol and abs(a_r_new / a_r - 1) < rtol
+        a_e, a_r = a_e_new, a_r_new
+        if done:
+            break
+    return {"a_r": a_r, "a_e": a_e, "redundancy": r_w, "iterations": it}
+
+
+@pytest.mark.parametrize("W", [None, 50.0], ids=["exact", "penalised"])
+def test_variance_components_are_the_fixed_point_of_the_group_redundancies(W):
+    """A linearised errors-in-variables problem (1 parameter, one log's initial state, 12 torque
+    errors, 2 continuity rows), against the same estimator by dense numpy."""
+    from frictionlab.ident.torque_noise import variance_components
+
+    rng = np.random.default_rng(13)
+    n, n_e = 60, 12
+    Jr = np.hstack([rng.normal(size=(n, 4)), 0.5 * rng.normal(size=(n, n_e))])
+    Jg = rng.normal(size=(2, 4 + n_e))
+    r0, e0, g0 = 0.7 * rng.normal(size=n), 0.4 * rng.normal(size=n_e), 0.01 * rng.normal(size=2)
+    res = _result(Jr, Jg, r0, W=W, nf=1, free=("m",), n_eps=n_e, eps=e0, g=g0, s_u=0.02)
+    res.jac["sig_r"] = 1e-3
+    res.residuals = [r0 * 1e-3]
+    vc = variance_components(res)
+    ref = _vce_reference(Jr, Jg, r0, e0, g0, W, 1, 1)
+    assert vc["iterations"] == ref["iterations"] > 1
+    for k in ("a_r", "a_e", "redundancy"):
+        assert vc[k] == pytest.approx(ref[k], rel=1e-7), k
+    assert vc["s_u"] == pytest.approx(0.02 / math.sqrt(ref["a_e"]), rel=1e-7)
+    assert vc["s_r_rad"] == pytest.approx(1e-3 / math.sqrt(ref["a_r"]), rel=1e-7)
+    one = variance_components(res, iterations=1)
+    assert one["iterations"] == 1 and one["a_r"] == pytest.approx(_vce_reference(Jr, Jg, r0, e0, g0, W, 1, 1,
+                                                                               iterations=1)["a_r"], rel=1e-7)
+    loose = variance_components(res, rtol=0.5)
+    assert loose["iterations"] == _vce_reference(Jr, Jg, r0, e0, g0, W, 1, 1, rtol=0.5)["iterations"] < ref["iterations"]
+    few = variance_components(res, probes=4)
+    assert few["redundancy"] == pytest.approx(_vce_reference(Jr, Jg, r0, e0, g0, W, 1, 1, probes=4)["redundancy"],
+                                              rel=1e-7)
+
+
+class _FakeFits:
+    """Stands in for ``fit`` and ``variance_components`` in torque_noise: records every fit's
+    keywords and returns results whose variance components are the given s_u sequence."""
+
+    def __init__(self, s_u_seq, fail_at=()):
+        self.calls, self.s_u_seq, self.fail_at = [], list(s_u_seq), set(fail_at)
+
+    def fit(self, logs, p0, **kw):
+        from frictionlab.ident.fit import FitError, FitResult
+
+        i = len(self.calls)
+        self.calls.append(kw)
+        if i in self.fail_at:
+            raise FitError("output-error fit did not converge: no; what might help: more", status="x", iterations=3)
+        n_e = 4 if kw.get("torque_noise") else 0
+        w = np.r_[np.full(3, float(i)), np.linspace(-9.5, 9.5, n_e)]
+        return FitResult(params={}, free=(), status="s", continuity="exact" if kw.get("exact", True) else "penalised",
+                         iterations=10 + i, success=True, wall_s=0.0, residuals=[], x0=[],
+                         jac={"w": w, "n_eps": n_e})
+
+    def vc(self, res):
+        return {"s_u": self.s_u_seq.pop(0), "redundancy": 1.0}
+
+
+def _run_measured(monkeypatch, fake, **kw):
+    from frictionlab.ident import torque_noise as tn
+
+    monkeypatch.setattr(tn, "fit", fake.fit)
+    monkeypatch.setattr(tn, "variance_components", fake.vc)
+    t = np.arange(20) * 1e-3
+    return tn.fit_measured([Log(t=t, y=np.zeros(20), u=np.sin(50 * t))], {}, **kw)
+
+
+def test_measured_fit_starts_at_the_applied_penalised_fit_and_refits_warm_while_s_u_moves(monkeypatch):
+    from frictionlab.ident.torque_noise import EPS_BOUND, MAX_FITS, REFIT_TOL, torque_floor
+
+    assert MAX_FITS == 3 and REFIT_TOL == math.log(1.2)
+    fake = _FakeFits([0.02, 0.024])                 # 2x: refit at 0.02; then 1.2x exactly: stop
+    res = _run_measured(monkeypatch, fake, s_u=0.01, interval=7)
+    assert fake.calls[0] == {"exact": False, "interval": 7}
+    assert fake.calls[1]["torque_noise"] == 0.01 and fake.calls[1]["homotopy"] == () and fake.calls[1]["interval"] == 7
+    np.testing.assert_array_equal(fake.calls[1]["warm"], np.zeros(3))   # the applied fit's w
+    # the refit: at the estimate, its torque errors rescaled by 0.01/0.02 and kept inside 0.9·EPS_BOUND
+    assert fake.calls[2]["torque_noise"] == 0.02 and fake.calls[2]["homotopy"] == ()
+    np.testing.assert_allclose(fake.calls[2]["warm"], np.r_[np.ones(3), np.clip(np.linspace(-9.5, 9.5, 4) * 0.5,
+                                                                                 -0.9 * EPS_BOUND, 0.9 * EPS_BOUND)])
+    assert len(fake.calls) == 3
+    assert res.jac["torque_noise_fits"] == [
+        {"s_u_fit": 0.01, "s_u_estimate": 0.02, "iterations": 11 + 10, "continuity": "exact"},
+        {"s_u_fit": 0.02, "s_u_estimate": 0.024, "iterations": 12 + 21, "continuity": "exact"}]
+    assert res.iterations == 33 and res.jac["vce"] == {"s_u": 0.024, "redundancy": 1.0}
+    # clipping: a rescale by 10 would leave the bound
+    fake = _FakeFits([0.001, 0.001])
+    _run_measured(monkeypatch, fake, s_u=0.01)
+    np.testing.assert_array_equal(fake.calls[2]["warm"][3:], [-9.0, -9.0, 9.0, 9.0])   # ±9.5, ±3.17 times 10
+    # the default start is the torque floor of the logs
+    t = np.arange(20) * 1e-3
+    floor = torque_floor([Log(t=t, y=np.zeros(20), u=np.sin(50 * t))])
+    fake = _FakeFits([floor])
+    _run_measured(monkeypatch, fake)
+    assert fake.calls[1]["torque_noise"] == floor and len(fake.calls) == 2
+
+
+def test_measured_fit_stops_after_max_fits_or_a_failed_refit_and_falls_back_when_the_first_fails(monkeypatch):
+    fake = _FakeFits([0.02, 0.04, 0.08, 0.16])
+    res = _run_measured(monkeypatch, fake, s_u=0.01)
+    assert len(fake.calls) == 1 + 3 and [h["s_u_fit"] for h in res.jac["torque_noise_fits"]] == [0.01, 0.02, 0.04]
+    assert res.jac["vce"]["s_u"] == 0.08
+    fake = _FakeFits([0.02, 0.04], fail_at={2})
+    res = _run_measured(monkeypatch, fake, s_u=0.01)
+    assert len(res.jac["torque_noise_fits"]) == 1 and res.jac["vce"]["s_u"] == 0.02 and res.iterations == 21
+    fake = _FakeFits([], fail_at={1})
+    res = _run_measured(monkeypatch, fake, s_u=0.01)
+    assert res.continuity == "penalised" and res.iterations == 10
+    assert res.jac["torque_noise_failed"] == "output-error fit did not converge: no"
+    assert "vce" not in res.jac and "torque_noise_fits" not in res.jac
+
+
+# ---------------------------------------------------------------- model_toml
+
+
+def test_drop_tables_keeps_the_top_lines_and_the_other_tables_blocks():
+    from frictionlab.ident.model_toml import _drop_tables
+
+    text = "\n".join(["# c", 'name = "x"', "", "[plant]", "m = 1", "[ cases.a ]  # note", "k = 2", "[[cases]]",
+                      "j = 3", "[friction]", "Fc = 1", "  [[ extra ]]", "e = 4"])
+    top, blocks = _drop_tables(text, {"plant", "friction"})
+    assert top == ["# c", 'name = "x"', ""]
+    assert blocks == [["[ cases.a ]  # note", "k = 2"], ["[[cases]]", "j = 3"], ["  [[ extra ]]", "e = 4"]]
+    assert _drop_tables(text, set()) == (top, [["[plant]", "m = 1"], blocks[0], blocks[1], ["[friction]", "Fc = 1"],
+                                               blocks[2]])
+
+
+def test_interval_numbers_are_six_significant_digits_or_unbounded():
+    from frictionlab.ident.model_toml import _fmt
+
+    assert _fmt(None) == "unbounded" and _fmt(0.123456789) == "0.123457" and _fmt(2.0) == "2" and _fmt(1e-9) == "1e-09"
+
+
+def test_model_text_heads_with_source_and_notes_and_takes_the_rest_from_the_base():
+    from frictionlab import scenario
+    from frictionlab.ident.model_toml import model_text
+
+    est = {k: {"estimate": v, "identifiable": True, "ci95_low": 0.5 * v, "ci95_high": 2 * v} for k, v in PAPER_P.items()}
+    text = model_text(est, base="paper_drive", notes=["a", "b"])
+    lines = text.splitlines()
+    assert lines[0] == "# Identified by frictionlab identify from logs; base scenario 'paper_drive' for the rest."
+    assert lines[3:7] == ["# note: a", "# note: b", 'name = "identified"', 'description = "LuGre axis identified from logs"']
+    assert "[plant]" in lines and lines[lines.index("[plant]") + 1] == "m = 0.0025    # [kg m^2] 95 % CI [0.00125, 0.005]"
+    sc, base = scenario.parse(text), scenario.load("paper_drive")
+    assert [c.name for c in sc.cases] == [c.name for c in base.cases]
+    # the base's own name, description and comment lines are not carried over
+    head = lines[:lines.index("[plant]")]
+    assert sum(ln.startswith("name =") for ln in head) == 1 and sum(ln.startswith("description =") for ln in head) == 1
+    assert [ln for ln in head if ln.startswith("#")] == lines[:5]
+    base_top = [ln for ln in base.source.splitlines()[:base.source.splitlines().index("[plant]")]
+                if ln.strip() and not ln.startswith("#") and not re.match(r"\s*(name|description)\s*=", ln)]
+    assert head[7:] == base_top + [""]
+    assert text.endswith("\n") and not text.endswith("\n\n")
+    bad = {**est, "m": {"estimate": -1.0, "identifiable": True, "ci95_low": -2.0, "ci95_high": 0.0}}
+    with pytest.raises(ConfigError):
+        model_text(bad)
+
+
+# ---------------------------------------------------------------- identify
+
+
+def _at_truth(excitation, n=400, **kw):
+    from frictionlab.ident.identify import identify
+
+    log, truth = excitation
+    lg = _cut(log, 0, n, f"exc{n}")
+    kw.setdefault("fit_options", {"optimise": False})
+    return identify([lg], start=(truth["params"], [truth["states"][:, :n]]), **kw), lg, truth
+
+
+def test_identify_refuses_an_unknown_noise_model_and_no_logs():
+    from frictionlab.ident.identify import identify
+
+    with pytest.raises(ConfigError, match=r"^torque_noise: 'white' is not one of applied, measured$"):
+        identify([_log()], torque_noise="white")
+    with pytest.raises(ConfigError, match=r"^identify needs at least one log$"):
+        identify([])
+
+
+def test_identify_at_the_truth_reports_every_field_of_the_evaluated_fit(excitation):
+    from frictionlab.ident.fit import fit
+    from frictionlab.ident.uncertainty import passivity, uncertainty
+
+    out, lg, truth = _at_truth(excitation)
+    p = truth["params"]
+    res = fit([lg], p, optimise=False, states=[truth["states"][:, :400]])
+    unc = uncertainty(res)
+    assert (out["status"], out["continuity"], out["iterations"], out["stages"]) == ("evaluated", "exact", 0, [])
+    assert out["notes"] == ["started at the given parameters and states, not the two-step initial values"]
+    assert out["initial"] == p and out["validation_rms_rad"] is None
+    assert out["model_params"] == unc["params"]
+    for k, e in out["params"].items():
+        assert e == {kk: unc["params"][k][kk] for kk in ("estimate", "std", "ci95_low", "ci95_high", "identifiable")}
+    assert out["correlation"] == unc["correlation"] and out["weak"] == unc["weak"] and out["s_rad"] == unc["s_rad"]
+    assert out["residual_rms_rad"] == pytest.approx(float(np.sqrt(np.mean(res.residuals[0] ** 2))), rel=1e-12)
+    assert out["passivity"] is passivity(out["params"])
+    assert out["torque_noise"] == {"model": "applied", "std_Nm": None, "redundancy": None, "fits": [], "converged": None}
+    assert [c["check"] for c in out["checks"]] == ["encoder_vs_presliding", "rate_vs_resonance", "steady_vs_stribeck"]
+    assert out["wall_s"] >= out["fit_wall_s"] >= 0
+
+
+def test_identify_turns_fit_and_validation_failures_into_config_errors(excitation, monkeypatch):
+    from frictionlab.ident import identify as id_mod
+    from frictionlab.ident.fit import FitError
+
+    log, truth = excitation
+    p = truth["params"]
+    with pytest.raises(ConfigError, match=r"^output-error fit did not converge: Ipopt status Maximum_Iterations_Exceeded "
+                                          r"after 0 iterations"):
+        _at_truth(excitation, fit_options={"max_iter": 0})
+
+    def diverges(lg, est, **kw):
+        raise FitError(f"{lg.name}: the identified model diverged near t = 0.1 s", status="simulation", iterations=0)
+    monkeypatch.setattr(id_mod, "simulate_log", diverges)
+    with pytest.raises(ConfigError, match=r"^validation: val: the identified model diverged near t = 0\.1 s$"):
+        _at_truth(excitation, validate=[_cut(log, 400, 800, "val")])
+    assert p
+
+
+def test_identify_notes_a_penalised_estimate(excitation):
+    from frictionlab.ident.identify import PENALISED_NOTE, identify
+
+    log, truth = excitation
+    p = truth["params"]
+    lg = _cut(log, 0, 400, "exc400")
+    out = identify([lg], fixed={k: v for k, v in p.items() if k != "Fc"}, fit_options={"exact": False},
+                   start=({**p, "Fc": 1.1 * p["Fc"]}, [truth["states"][:, :400]]))
+    assert out["continuity"] == "penalised" and out["notes"][-1] == PENALISED_NOTE
+    assert out["params"]["m"]["std"] == 0.0 and out["initial"]["Fc"] == pytest.approx(1.1 * p["Fc"])
+    assert out["initial"]["m"] == p["m"]
+
+
+def test_identify_names_the_windows_the_exact_stage_left_out(excitation):
+    from frictionlab.ident.identify import EXCLUDED_NOTE, identify
+
+    log, truth = excitation
+    p = truth["params"]
+    out = identify([_cut(log, 0, 800, "exc800")], fixed={k: v for k, v in p.items() if k != "Fc"},
+                   fit_options={"exact_attempts": ((0, {}),)}, start=({**p, "Fc": 1.1 * p["Fc"]}, None))
+    assert out["continuity"] == "exact"
+    (note,) = [n for n in out["notes"] if n.startswith(EXCLUDED_NOTE)]
+    assert re.fullmatch(re.escape(EXCLUDED_NOTE) + r": exc800 \d\.\d{3}-\d\.\d{3} s \(\d+ crossings\)", note), note
+
+
+def test_identify_reports_the_measured_models_variance_components_or_its_failure(excitation, monkeypatch):
+    from frictionlab.ident import identify as id_mod
+    from frictionlab.ident.fit import fit
+
+    log, truth = excitation
+    seen = {}
+
+    def measured(logs, p0, **kw):
+        seen.update(kw)
+        res = fit(logs, p0, **kw)
+        res.jac["vce"] = {"s_u": 0.0123, "redundancy": 4.5, "a_r": 1.0, "a_e": 1.0}
+        res.jac["torque_noise_fits"] = [{"s_u_fit": 0.01}]
+        return res
+    monkeypatch.setattr(id_mod, "fit_measured", measured)
+    out, _, _ = _at_truth(excitation, torque_noise="measured")
+    assert out["torque_noise"] == {"model": "measured", "std_Nm": 0.0123, "redundancy": 4.5,
+                                   "fits": [{"s_u_fit": 0.01}], "converged": True}
+    assert seen["optimise"] is False and seen["fixed"] == {} and len(seen["states"]) == 1
+
+    def failed(logs, p0, **kw):
+        res = fit(logs, p0, **kw)
+        res.jac["torque_noise_failed"] = "why"
+        return res
+    monkeypatch.setattr(id_mod, "fit_measured", failed)
+    out, _, _ = _at_truth(excitation, torque_noise="measured")
+    assert out["torque_noise"]["converged"] is False and out["torque_noise"]["std_Nm"] is None
+    assert out["notes"][-1] == f"{id_mod.MEASURED_FAILED_NOTE}: why"
+
+
+def test_identify_checks_the_units_against_a_fixed_inertia_first(excitation):
+    from frictionlab.ident.identify import identify
+
+    log, truth = excitation
+    lg = _cut(log, 0, 400, "exc400")
+    milli = Log(t=lg.t, y=lg.y, u=lg.u / 1000, name="milli")
+    # the fixed m is the reference, whatever m_ref says
+    with pytest.raises(ConfigError, match=r"^milli: column u .* \(m = 0\.0025 kg·m²"):
+        identify([milli], fixed={"m": 0.0025}, m_ref=1e-9)
+    # a fixed m skips the inertia-band check against m_ref (the start's m is the fixed one)
+    out = identify([lg], fixed={"m": 0.0025}, m_ref=1.0, fit_options={"optimise": False},
+                   start=(truth["params"], [truth["states"][:, :400]]))
+    assert out["params"]["m"]["estimate"] == 0.0025
+    # sample rates before torque magnitudes: two faults, the first named
+    slow = Log(t=2 * lg.t, y=lg.y, u=1e3 * lg.u, name="slow")
+    with pytest.raises(ConfigError, match="^slow: sampled at 500 Hz"):
+        identify([lg, slow])
