@@ -1156,7 +1156,11 @@ def test_the_homotopy_weights_run_in_order_then_the_exact_stage(excitation, capf
 
     lg, start, fixed, p = _fc_problem(excitation)
     res = fit([lg], start, fixed=fixed, homotopy=(1.0, 100.0), progress=True)
-    assert [s["W"] for s in res.jac["stages"]] == [1.0, 100.0, None]
+    # Ipopt's acceptable stop (3 iterations changing the objective by < 1e-6): 7, 6 and 5
+    # iterations (measured; deterministic here: MUMPS, no threads)
+    ok = "Solved_To_Acceptable_Level"
+    assert res.jac["stages"] == [{"W": 1.0, "status": ok, "iterations": 7}, {"W": 100.0, "status": ok, "iterations": 6},
+                                 {"W": None, "status": ok, "iterations": 5}]
     assert res.continuity == "exact" and math.isinf(res.jac["W"])
     assert res.iterations == sum(s["iterations"] for s in res.jac["stages"]) > 0
     assert res.status == res.jac["stages"][-1]["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -1173,7 +1177,7 @@ def test_without_the_exact_stage_the_estimate_is_the_penalised_one_labelled(exci
     lg, start, fixed, p = _fc_problem(excitation)
     pen = fit([lg], start, fixed=fixed, exact=False)
     assert pen.continuity == "penalised" and pen.jac["W"] == 1.0
-    assert [s["W"] for s in pen.jac["stages"]] == [1.0]
+    assert pen.jac["stages"] == [{"W": 1.0, "status": "Solved_To_Acceptable_Level", "iterations": 7}]
     assert pen.iterations == pen.jac["stages"][0]["iterations"] and pen.status == pen.jac["stages"][0]["status"]
     # an exact attempt that fails on a log without chatter keeps it, on the record, with the
     # penalised stage's status
@@ -1194,11 +1198,14 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert res.continuity == "exact"
     st_ = res.jac["stages"]
     assert [s["W"] for s in st_] == [1.0, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
+    assert [s["iterations"] for s in st_] == [7, 0, 6]              # measured, as in the homotopy test
     assert res.iterations == sum(s["iterations"] for s in st_)
     (ex_,) = res.jac["excluded"]
     a, b = round(ex_["t0"] / 1e-3), round(ex_["t1"] / 1e-3) + 1
     assert ex_["log"] == "exc800" and a % 20 == 0 and b % 20 == 0 and b - a >= 20 * CHATTER_RUN
     assert ex_["crossings"] >= CHATTER_CROSSINGS * CHATTER_RUN
+    # the model's chatter at the penalised solution, where the sine's reversal at 0.5 s sticks (measured)
+    assert ex_ == {"log": "exc800", "t0": 0.48, "t1": 0.679, "crossings": 14}
     assert [r.size for r in res.residuals] == [a, 800 - b] and res.jac["first"] == [0, a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
     assert res.wall_s > 0
@@ -1694,3 +1701,250 @@ def test_identify_checks_the_units_against_a_fixed_inertia_first(excitation):
     slow = Log(t=2 * lg.t, y=lg.y, u=1e3 * lg.u, name="slow")
     with pytest.raises(ConfigError, match="^slow: sampled at 500 Hz"):
         identify([lg, slow])
+
+
+# ---------------------------------------------------------------- initial estimates
+
+
+_STATIC = {"Fc": 0.2, "Fs": 0.3, "vs": 0.01, "sigma2": 0.01}
+
+
+def _accelerating(m, n=1000, sign=1.0, name="acc"):
+    """y = t + 10t² (v = 1 + 20t, a = 20), u = sign·m·a + Fc + σ2·v: the static map of _STATIC
+    (its Stribeck term is e^−10⁴ at v >= 1) plus the inertial torque."""
+    t = np.arange(n) * 1e-3
+    return Log(t=t, y=t + 10 * t**2, u=sign * m * 20 + 0.2 + 0.01 * (1 + 20 * t), name=name)
+
+
+def _linear_presliding(chirp=True, name="pre"):
+    """A spring-mass-damper (m 0.0025, k 280, c 1: 53 Hz) driven by a ramp to 0.25 N·m (through
+    0.5·Fs = 0.15) and, with ``chirp``, a chirp of 0.05 N·m from 20 to 150 Hz; exact ZOH."""
+    t = np.arange(2000) * 1e-3
+    u = np.where(t < 0.5, 0.5 * t, 0.25)
+    if chirp:
+        u = u + np.where(t > 0.7, 0.05 * ss.chirp(np.clip(t - 0.7, 0, None), 20, 1.3, 150, method="logarithmic",
+                                                  phi=-90), 0.0)
+    return Log(t=t, y=_zoh_linear(0.0025, 1.0, 280.0, u, 1e-3), u=u, kind="presliding", name=name)
+
+
+def test_inertia_starts_from_the_accelerating_windows_by_least_squares():
+    """m = Σa·(u − F(v))/Σa² over the 65 windows of 30 ms: each window's mean torque is F at the
+    mean velocity of its samples, half a sample before its centre, so m − σ2·Ts/2 exactly. No
+    presliding log: σ0 = Fs/(20 quanta) with the quantum floored at 1e-5, σ1 = √(σ0·m)."""
+    from frictionlab.ident.initial import initial_estimates
+
+    p, notes = initial_estimates([_accelerating(0.003)], _STATIC)
+    m = 0.003 - 0.01 * 1e-3 / 2
+    assert p["m"] == pytest.approx(m, rel=1e-9) and p["_m_dynamic"] == p["m"]
+    assert p["sigma0"] == pytest.approx(0.3 / (20 * 1e-5), rel=1e-12)
+    assert p["sigma1"] == pytest.approx(math.sqrt(p["sigma0"] * p["m"]), rel=1e-12)
+    assert {k: p[k] for k in _STATIC} == _STATIC and p["_evidence"] == {}
+    assert notes == [
+        "only 0 steady windows (0 +, 0 −): Fc from the median moving torque, Fs = 1.5 Fc, vs = 0.1 rad/s, sigma2 = 0 "
+        "as crude starts; add a stribeck log",
+        "m from 65 accelerating windows",
+        "no presliding log: sigma0 = Fs/(20 quanta), sigma1 = sqrt(sigma0 m) as crude starts; add a presliding log "
+        "(torques below breakaway)",
+        f"inertia from the accelerating windows: {p['m']:.4g} kg·m² (torque-unit check)"]
+    # a fixed m is the start (σ1 from it), the windows' m still reported for the unit check
+    q, _ = initial_estimates([_accelerating(0.003)], {**_STATIC, "m": 0.004})
+    assert q["m"] == 0.004 and q["_m_dynamic"] == pytest.approx(m, rel=1e-9)
+    assert q["sigma1"] == pytest.approx(math.sqrt(q["sigma0"] * 0.004), rel=1e-12)
+    # the quantum of an encoder log sets σ0's start: 20 quanta of 2^-10 rad over Fs
+    coarse = Log(t=np.arange(1000) * 1e-3, y=2.0**-10 * np.round(_accelerating(0.003).y * 2**10),
+                 u=_accelerating(0.003).u, name="c")
+    assert initial_estimates([coarse], _STATIC)[0]["sigma0"] == pytest.approx(0.3 / (20 * 2.0**-10), rel=1e-9)
+
+
+def test_no_inertia_start_without_five_positive_accelerating_windows_faster_than_five_vs():
+    from frictionlab.ident.initial import initial_estimates
+
+    msg = r"neither accelerating motion nor a presliding response: m cannot be started"
+    with pytest.raises(ConfigError, match=msg):
+        initial_estimates([_accelerating(0.003, sign=-1.0)], _STATIC)         # m < 0: not a start
+    with pytest.raises(ConfigError, match=msg):
+        initial_estimates([_accelerating(0.003)], {**_STATIC, "vs": 5.0})     # every |v| <= 5·vs = 25
+    # 4 windows (89 samples) are too few, 5 (90) enough
+    with pytest.raises(ConfigError, match=msg):
+        initial_estimates([_accelerating(0.003, n=89)], _STATIC)
+    p, notes = initial_estimates([_accelerating(0.003, n=90)], _STATIC)
+    assert "m from 5 accelerating windows" in notes
+
+
+def test_a_driven_presliding_log_gives_sigma0_sigma1_and_m_from_its_resonance():
+    from frictionlab.ident.initial import initial_estimates, presliding_travel, resonance_excitation
+
+    pre = _linear_presliding()
+    p, notes = initial_estimates([_accelerating(0.003), pre], _STATIC)
+    # the linear response fitted exactly (least_squares' tolerance: 1e-5)
+    assert (p["m"], p["sigma0"], p["sigma1"]) == pytest.approx((0.0025, 280.0, 1.0 - 0.01), rel=1e-5)
+    assert "sigma0, sigma1 from the presliding response of pre, m from its resonance" in notes
+    assert not [n for n in notes if n.startswith("start out of bounds")]
+    ev = p["_evidence"]
+    k_sec, counts = presliding_travel(pre, 0.3)
+    assert ev["secant_stiffness"] == k_sec == pytest.approx(280.0, rel=0.03)     # quasi-static travel
+    m_win = 0.003 - 0.01 * 1e-3 / 2
+    assert ev["resonance_hz"] == pytest.approx(math.sqrt(1.4 * k_sec / m_win) / (2 * math.pi), rel=1e-9)
+    frac, over = resonance_excitation(pre, ev["resonance_hz"])
+    assert (ev["band_fraction"], ev["band_over_noise"]) == (frac, over) and frac > 0.1 and ev["excited"] is True
+    assert ev["log"] == "pre" and ev["presliding_counts"] == pytest.approx(np.ptp(pre.y) / 1e-12)
+
+
+def test_a_resonance_inertia_far_from_the_windows_is_named_and_not_taken():
+    from frictionlab.ident.initial import initial_estimates
+
+    p, notes = initial_estimates([_accelerating(0.005), _linear_presliding()], _STATIC)
+    m_win = 0.005 - 0.01 * 1e-3 / 2
+    assert p["m"] == pytest.approx(m_win, rel=1e-9)
+    mp = 0.0025
+    (note,) = [n for n in notes if n.startswith("start out of bounds")]
+    assert re.fullmatch(rf"start out of bounds: m = 0\.0025 kg·m² from the resonance of pre is 0\.5\d*x the m = "
+                        rf"{m_win:.4g} from the accelerating windows; kept the latter", note), note
+    assert mp / m_win < 1 / 1.5
+    # a fixed m is kept whatever the resonance says, with no note about it
+    p, notes = initial_estimates([_accelerating(0.005), _linear_presliding()], {**_STATIC, "m": 0.005})
+    assert p["m"] == 0.005 and not [n for n in notes if "start out of bounds" in n or "m from its resonance" in n]
+    assert p["sigma0"] == pytest.approx(280.0, rel=1e-5)
+
+
+def test_an_undriven_presliding_log_holds_m_and_starts_sigma1_at_half_critical():
+    from frictionlab.ident.initial import initial_estimates
+
+    p, notes = initial_estimates([_accelerating(0.003), _linear_presliding(chirp=False)], _STATIC)
+    ev = p["_evidence"]
+    m_win = 0.003 - 0.01 * 1e-3 / 2
+    assert ev["excited"] is False and ev["band_fraction"] < 0.01
+    assert p["m"] == pytest.approx(m_win, rel=1e-9)
+    assert p["sigma0"] == pytest.approx(280.0, rel=1e-4)
+    assert p["sigma1"] == pytest.approx(math.sqrt(p["sigma0"] * m_win), rel=1e-12)
+    assert (f"sigma0, sigma1 from the presliding response of pre with m held at {m_win:.4g} (its torque puts "
+            f"{100 * ev['band_fraction']:.2g} % of its power near the resonance {ev['resonance_hz']:.3g} Hz: not "
+            f"excited; sigma1 started at sqrt(sigma0 m))") in notes
+
+
+def test_starts_outside_the_physical_bounds_are_replaced_and_named(monkeypatch):
+    from frictionlab.ident import initial as ini
+
+    logs = [_accelerating(0.003), _linear_presliding()]
+    real = ini.presliding_travel
+    monkeypatch.setattr(ini, "presliding_travel", lambda lg, Fs: (20.0, real(lg, Fs)[1]))
+    p, notes = ini.initial_estimates(logs, _STATIC)
+    assert p["sigma0"] == pytest.approx(1.4 * 20.0, rel=1e-12)
+    (note,) = [n for n in notes if n.startswith("start out of bounds: sigma0")]
+    assert re.fullmatch(r"start out of bounds: sigma0 = 280 N·m/rad from the presliding fit of pre contradicts its "
+                        r"travel \(\S+ counts up to 0\.5·Fs: secant stiffness 20, sigma0 within \[0\.7, 10\]x it\); "
+                        r"started at 28", note), note
+    # within [0.7, 10]x the secant kept, just outside replaced (the fitted 280 is exact to 1e-8)
+    for k_sec, kept in ((28.01, True), (27.99, False), (399.9, True), (400.1, False)):
+        monkeypatch.setattr(ini, "presliding_travel", lambda lg, Fs, k=k_sec: (k, real(lg, Fs)[1]))
+        p, notes = ini.initial_estimates(logs, {**_STATIC, "m": 0.0025})
+        assert p["sigma0"] == (pytest.approx(280.0, rel=1e-5) if kept else pytest.approx(1.4 * k_sec, rel=1e-12)), k_sec
+    monkeypatch.setattr(ini, "presliding_travel", real)
+    monkeypatch.setattr(ini, "presliding_fit", lambda lg, m0, s2, Fs, fit_m: (0.0025, 280.0, 100.0))
+    p, notes = ini.initial_estimates(logs, _STATIC)
+    s1_max = 10 * 2 * math.sqrt(280.0 * 0.0025)
+    assert p["sigma1"] == pytest.approx(s1_max, rel=1e-12)
+    assert (f"start out of bounds: sigma1 = 100 N·m·s/rad from the presliding fit is {100 / (s1_max / 10):.3g}x "
+            f"critical damping 2·sqrt(sigma0·m); started at 10x critical ({s1_max:.3g})") in notes
+    # Fs below Fc: the start is Fs = 1.001·Fc inside, the note says so; a fixed Fs is still returned
+    p, notes = ini.initial_estimates([_accelerating(0.003)], {**_STATIC, "Fs": 0.1})
+    assert "start out of bounds: Fs = 0.1 < Fc = 0.2 from the static map; started at Fs = Fc" in notes
+    assert p["Fs"] == 0.1 and p["sigma0"] == pytest.approx(0.2 * 1.001 / (20 * 1e-5), rel=1e-12)
+
+
+def test_the_static_map_start_is_fitted_on_the_steady_windows_of_both_directions():
+    """Constant-velocity segments at ±(0.005 ... 1) rad/s, 0.5 s each, their torque the static map
+    exactly: the windows inside a segment are steady, those across a change are not, and the fit
+    returns the map."""
+    from frictionlab.ident.initial import initial_estimates
+
+    Fc, Fs, vs, s2 = 0.2, 0.3, 0.02, 0.01
+    levels = [0.005, 0.01, 0.02, 0.04, 0.1, 0.3, 1.0]
+    vel = np.repeat([s * v for s in (1, -1) for v in levels], 500)
+    t = np.arange(vel.size) * 1e-3
+    y = np.r_[0.0, np.cumsum(vel[:-1]) * 1e-3]
+    u = np.sign(vel) * (Fc + (Fs - Fc) * np.exp(-(vel / vs) ** 2)) + s2 * vel
+    p, notes = initial_estimates([Log(t=t, y=y, u=u, name="st")], {"m": 0.003})
+    assert (p["Fc"], p["Fs"], p["vs"], p["sigma2"]) == pytest.approx((Fc, Fs, vs, s2), rel=1e-4)
+    (note,) = [n for n in notes if n.startswith("static map from")]
+    n_pos, n_neg = map(int, re.fullmatch(r"static map from \d+ steady windows \((\d+) positive, (\d+) negative "
+                                         r"velocities\)", note).groups())
+    # per segment of 500 samples: 9 of the 0.1 s windows (hop 50) and 1 to 2 of the 0.4 s (hop 200)
+    assert n_pos == n_neg and 7 * 9 <= n_pos <= 7 * 11
+
+
+def test_the_evaluated_residuals_and_defects_are_the_interval_models_at_the_nodes(excitation):
+    """The fit's assembly against the interval model run by hand node by node: residual j of
+    interval k is its predicted position minus the encoder's, defect k the scaled gap
+    (δx/σ_r, δv·M·Ts/σ_r, δz/σ_r) between its end state and node k+1, links only within a log."""
+    from frictionlab.ident.fit import H_FIT, fit, interval_function, substeps
+
+    log, truth = excitation
+    p, X = truth["params"], truth["states"]
+    logs = [_cut(log, 0, 100, "a"), _cut(log, 100, 190, "b")]
+    # the nodes off the truth: the defects are not round-off
+    rng = np.random.default_rng(14)
+    states = [X[:, 0:100] + 1e-6 * rng.normal(size=(3, 100)), X[:, 100:190] + 1e-6 * rng.normal(size=(3, 90))]
+    res = fit(logs, p, optimise=False, states=states)
+    nodes = [s[:, ::20] for s in states]
+    n = substeps(1e-3, H_FIT, p, float(max(np.max(np.abs(nd[1])) for nd in nodes)))
+    F = interval_function(20, n)
+    P = [p[k] for k in ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")]
+    sig_r = res.jac["sig_r"]
+    gscale = np.array([1.0, 20e-3, 1.0]) / sig_r
+    r_ref, g_ref = [], []
+    for lg, nd in zip(logs, nodes):
+        U = np.r_[lg.u, np.zeros(20 * nd.shape[1] - lg.u.size)]
+        ys, ends = [], []
+        for k in range(nd.shape[1]):
+            xe, y = F(nd[:, k], P, U[20 * k:20 * k + 20].reshape(1, -1), 1e-3)
+            ys.append(np.asarray(y).ravel())
+            ends.append(np.asarray(xe).ravel())
+        r_ref.append(np.concatenate(ys)[:lg.t.size] - lg.y)
+        g_ref += [gscale * (ends[k] - nd[:, k + 1]) for k in range(nd.shape[1] - 1)]
+    for r, ref in zip(res.residuals, r_ref):
+        np.testing.assert_allclose(r, ref, rtol=1e-9, atol=1e-15)
+    g_ref = np.concatenate(g_ref)
+    assert g_ref.size == 3 * (4 + 4) and np.abs(g_ref).max() > 1e-3
+    np.testing.assert_allclose(res.jac["g"], g_ref, rtol=1e-8, atol=1e-9 * np.abs(g_ref).max())
+
+
+def test_a_log_of_one_interval_has_no_continuity_and_its_uncertainty_is_the_plain_least_squares(excitation):
+    from frictionlab.ident.fit import fit
+    from frictionlab.ident.uncertainty import _sparse, reduced_jacobian, theta_covariance
+
+    log, truth = excitation
+    lg = _cut(log, 2000, 2015, "one")
+    res = fit([lg], truth["params"], optimise=False, states=[truth["states"][:, 2000:2015]],
+              fixed={k: truth["params"][k] for k in ("sigma1", "sigma2", "Fc", "Fs", "vs")})
+    assert res.jac["Jg"].shape == (0, 2 + 3) and res.jac["g"].size == 0
+    J, nf = reduced_jacobian(res)                         # every column independent: no elimination
+    np.testing.assert_array_equal(J, _sparse(res.jac["Jr"]).toarray())
+    assert nf == 2
+    C, n, p = theta_covariance(res)
+    F = J.T @ J
+    ref = np.linalg.inv(F + 1e-12 * F.diagonal().max() * np.eye(5))[:2, :2]
+    assert (n, p) == (15, 5)
+    np.testing.assert_allclose(C, 0.5 * (ref + ref.T), rtol=1e-6)
+
+
+def test_a_block_of_blank_lines_reads_as_no_rows(tmp_path, monkeypatch):
+    monkeypatch.setattr(logs_mod, "BLOCK_LINES", 5)
+    lines = _rows(20).splitlines(keepends=True)
+    lg = read_log(_csv(tmp_path, "t,y,u\n" + "".join(lines[:4]) + "\n" * 12 + "".join(lines[4:])))
+    np.testing.assert_array_equal(lg.t, np.arange(20) * 1e-3)
+    np.testing.assert_array_equal(lg.u, 0.1 + 1e-3 * np.arange(20))
+
+
+def test_identify_refuses_a_non_finite_estimate(excitation, monkeypatch):
+    from frictionlab.ident import identify as id_mod
+
+    real = id_mod.fit
+
+    def nan_fit(logs, p0, **kw):
+        res = real(logs, p0, **kw)
+        res.params = {**res.params, "vs": math.nan}
+        return res
+    monkeypatch.setattr(id_mod, "fit", nan_fit)
+    with pytest.raises(ConfigError, match=r"^identify: the fit returned a non-finite estimate$"):
+        _at_truth(excitation, fixed={"vs": 0.1})
