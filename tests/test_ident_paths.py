@@ -1866,11 +1866,10 @@ def test_the_static_map_start_is_fitted_on_the_steady_windows_of_both_directions
     u = np.sign(vel) * (Fc + (Fs - Fc) * np.exp(-(vel / vs) ** 2)) + s2 * vel
     p, notes = initial_estimates([Log(t=t, y=y, u=u, name="st")], {"m": 0.003})
     assert (p["Fc"], p["Fs"], p["vs"], p["sigma2"]) == pytest.approx((Fc, Fs, vs, s2), rel=1e-4)
-    (note,) = [n for n in notes if n.startswith("static map from")]
-    n_pos, n_neg = map(int, re.fullmatch(r"static map from \d+ steady windows \((\d+) positive, (\d+) negative "
-                                         r"velocities\)", note).groups())
-    # per segment of 500 samples: 9 of the 0.1 s windows (hop 50) and 1 to 2 of the 0.4 s (hop 200)
-    assert n_pos == n_neg and 7 * 9 <= n_pos <= 7 * 11
+    # per segment of 500 samples (starting at 500j): the 0.1 s windows (100 samples, hop 50) that
+    # start at 500j + 0, 50, ..., 400 (9), the 0.4 s ones (400, hop 200) whose start, a multiple of
+    # 200, is within 500j + [0, 100] (one each): 7·10 per direction
+    assert "static map from 140 steady windows (70 positive, 70 negative velocities)" in notes
 
 
 def test_the_evaluated_residuals_and_defects_are_the_interval_models_at_the_nodes(excitation):
@@ -1948,3 +1947,40 @@ def test_identify_refuses_a_non_finite_estimate(excitation, monkeypatch):
     monkeypatch.setattr(id_mod, "fit", nan_fit)
     with pytest.raises(ConfigError, match=r"^identify: the fit returned a non-finite estimate$"):
         _at_truth(excitation, fixed={"vs": 0.1})
+
+
+def test_validation_replay_is_the_model_from_the_datas_first_state_to_its_rk4_step():
+    """150 samples of an ideal-sensor excitation log (v reverses nowhere in them): the replay from
+    state_guess's first state against scipy's exact replay of the same torques; RK4's error
+    scales as h⁴ (measured 5e-9 rad at 250 µs, 8e-12 at 50 µs); the shooting interval changes
+    nothing (the replay is one chain)."""
+    from frictionlab.ident.experiments import Setup, make_experiment
+    from frictionlab.ident.fit import FitError, simulate_log, state_guess
+
+    log, truth = make_experiment(_plant(), "excitation", Setup(encoder_counts=None), seed=0)
+    p = truth["params"]
+    lg = _cut(log, 500, 650, "val")
+    X, _ = _zoh_replay(p, state_guess(lg, p)[:, 0], lg.u, 1e-3)
+    y = simulate_log(lg, p)
+    assert np.abs(y - X[0]).max() < 2e-8
+    assert np.abs(simulate_log(lg, p, h_max=50e-6) - X[0]).max() < 1e-10
+    np.testing.assert_array_equal(simulate_log(lg, p, interval=7), y)
+    with pytest.raises(FitError, match=r"^val: the identified model diverged near t = 0\.501 s in the validation "
+                                       r"simulation$") as exc:
+        simulate_log(lg, {**p, "m": -1e-9})
+    assert (exc.value.status, exc.value.iterations) == ("simulation", 0)
+
+
+def test_the_steady_check_reads_both_window_lengths():
+    """A 0.2 s run at 0.05 rad/s before 1 s at 0.5: only the 0.1 s windows fit inside the slow run.
+    A slow ramp of 3 counts per 0.1 s: only the 0.4 s windows travel 8 counts."""
+    t = np.arange(1200) * 1e-3
+    vel = np.where(t < 0.2, 0.05, 0.5)
+    short = Log(t=t, y=np.r_[0.0, np.cumsum(vel[:-1]) * 1e-3], u=np.where(t < 0.2, 0.25, 0.3), name="short")
+    c = _check([short], {**PAPER_P, "vs": 0.1}, which="steady_vs_stribeck")
+    assert c["sentence"].startswith("slowest steady velocity 0.05 rad/s") and c["ok"] is True
+    q = 2.0**-14
+    slow = Log(t=t, y=q * np.round(0.002 * t / q), u=np.full(1200, 0.25), name="slow")
+    c = _check([slow], {**PAPER_P, "vs": 0.1}, which="steady_vs_stribeck")
+    # (the fit of a rounded ramp: 0.00199)
+    assert float(c["sentence"].split()[3]) == pytest.approx(0.002, rel=0.01), c["sentence"]
