@@ -1984,3 +1984,48 @@ def test_the_steady_check_reads_both_window_lengths():
     c = _check([slow], {**PAPER_P, "vs": 0.1}, which="steady_vs_stribeck")
     # (the fit of a rounded ramp: 0.00199)
     assert float(c["sentence"].split()[3]) == pytest.approx(0.002, rel=0.01), c["sentence"]
+
+
+def test_a_file_of_exactly_max_bytes_is_read_one_byte_more_refused(tmp_path, monkeypatch):
+    p = _csv(tmp_path, "t,y,u\n" + _rows(12))
+    size = p.stat().st_size
+    monkeypatch.setattr(logs_mod, "MAX_BYTES", size)
+    assert len(read_log(p).t) == 12
+    monkeypatch.setattr(logs_mod, "MAX_BYTES", size - 1)
+    monkeypatch.setattr(logs_mod, "MAX_ROWS", 77)
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(p))}: file size {size} bytes is too large: the limit for a "
+                                          rf"log is {size - 1} bytes \(about 77 rows\); split it or decimate it$"):
+        read_log(p)
+
+
+def test_identify_checks_the_validation_logs_units_and_sign_with_the_fitted_ones():
+    from frictionlab.ident.identify import identify
+
+    good = _accelerating(0.003)
+    milli = Log(t=good.t, y=good.y, u=good.u / 1000, name="val_mNm")
+    with pytest.raises(ConfigError, match=r"^torque RMS of acc \(0\.374 N·m\) is 1e\+03x that of val_mNm \(0\.000374 N·m\)"):
+        identify([good], validate=[milli])
+    flipped = Log(t=good.t, y=-good.y, u=good.u, name="val_flipped")
+    with pytest.raises(ConfigError, match=r"^val_flipped: the torque does negative work"):
+        identify([good], validate=[flipped])
+    # the same torque moving the axis 1000x as far: too small for m_ref times those accelerations
+    with pytest.raises(ConfigError, match=r"^val_far: column u \(RMS 0\.374\) is \S+x smaller than the inertia"):
+        identify([good], validate=[Log(t=good.t, y=1000 * good.y, u=good.u, name="val_far")], m_ref=0.003)
+
+
+def test_identify_bounds_fixed_values_by_the_logs_before_fitting():
+    """From the starts: the largest logged torque (0.4698 N·m) bounds a fixed Fc, the windows'
+    inertia (0.003 − σ2·Ts/2) a fixed m."""
+    from frictionlab.ident.identify import identify
+
+    lg = _accelerating(0.003)
+    u_max = float(np.max(np.abs(lg.u)))
+    assert u_max == pytest.approx(0.003 * 20 + 0.2 + 0.01 * (1 + 20 * 0.999), rel=1e-12)
+    with pytest.raises(ConfigError, match=re.escape(f"--fix Fc=10 is outside the physical bounds (0, {1.5 * u_max:.3g}] "
+                                                    f"N m: above 1.5x the largest torque logged ({u_max:.3g} N·m)")):
+        identify([lg], fixed={**_STATIC, "Fc": 10.0, "Fs": 10.0, "m": 0.003})   # m: friction above u has no m
+    m = 0.003 - 0.01 * 1e-3 / 2
+    with pytest.raises(ConfigError, match=re.escape(f"--fix m=0.1 is outside the physical bounds [{m / 10:.3g}, "
+                                                    f"{m * 10:.3g}] kg m^2: the logs' accelerating windows imply m = "
+                                                    f"{m:.3g} (within 10x)")):
+        identify([lg], fixed={**_STATIC, "m": 0.1})
