@@ -2029,3 +2029,30 @@ def test_identify_bounds_fixed_values_by_the_logs_before_fitting():
                                                     f"{m * 10:.3g}] kg m^2: the logs' accelerating windows imply m = "
                                                     f"{m:.3g} (within 10x)")):
         identify([lg], fixed={**_STATIC, "m": 0.1})
+
+
+def test_a_later_homotopy_stage_that_fails_leaves_the_last_converged_one(excitation):
+    """Weights 1 then 1e9 with 7 iterations allowed: the second stage stops at the cap; without
+    the exact stage the estimate, weight and status are the first stage's, bit for bit."""
+    from frictionlab.ident.fit import fit
+
+    lg, start, fixed, _ = _fc_problem(excitation)
+    res = fit([lg], start, fixed=fixed, homotopy=(1.0, 1e9), max_iter=7, exact=False)
+    ok = "Solved_To_Acceptable_Level"
+    assert res.jac["stages"] == [{"W": 1.0, "status": ok, "iterations": 7},
+                                 {"W": 1e9, "status": "Maximum_Iterations_Exceeded", "iterations": 7}]
+    assert (res.status, res.jac["W"], res.continuity, res.iterations) == (ok, 1.0, "penalised", 14)
+    assert res.params == fit([lg], start, fixed=fixed, exact=False).params
+
+
+def test_a_segment_beside_a_chattering_run_shorter_than_min_rows_is_left_out_too(excitation):
+    """The chattering run of the 800-sample log ends at sample 680: a log of 691 samples keeps the
+    11 after it as a segment of its own, one of 690 drops the 10."""
+    from frictionlab.ident.fit import fit
+
+    _, start, fixed, _ = _fc_problem(excitation)
+    log, _ = excitation
+    for n, sizes in ((691, [480, 11]), (690, [480])):
+        res = fit([_cut(log, 0, n, f"exc{n}")], start, fixed=fixed, exact_attempts=((0, {}),))
+        assert res.continuity == "exact" and [r.size for r in res.residuals] == sizes, n
+        assert res.jac["excluded"] == [{"log": f"exc{n}", "t0": 0.48, "t1": 0.679, "crossings": 14}]
