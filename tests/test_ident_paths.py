@@ -2056,3 +2056,26 @@ def test_a_segment_beside_a_chattering_run_shorter_than_min_rows_is_left_out_too
         res = fit([_cut(log, 0, n, f"exc{n}")], start, fixed=fixed, exact_attempts=((0, {}),))
         assert res.continuity == "exact" and [r.size for r in res.residuals] == sizes, n
         assert res.jac["excluded"] == [{"log": f"exc{n}", "t0": 0.48, "t1": 0.679, "crossings": 14}]
+
+
+def test_torque_unit_check_takes_the_90th_percentile_of_the_smoothed_accelerations():
+    """y = 5t³ + 2t: the acceleration 30t grows along the log; the 10 ms window means, subsampled,
+    their second differences over (10 ms)², and numpy's 90th percentile of them give m·|a|_90."""
+    Ts, n, m = 1e-3, 400, 1e-3
+    t = np.arange(n) * Ts
+    y = 5 * t**3 + 2 * t
+    ys = np.array([np.mean(y[i:i + 10]) for i in range(0, n - 9, 10)])
+    a90 = float(np.percentile(np.abs(np.diff(ys, 2)) / (10 * Ts) ** 2, 90))
+    # 38 accelerations, linear in the window index: the 90th percentile is at index 0.9·37, whose
+    # centre sample is 10·(33.3 + 1) + 4.5: 30·0.3475 rad/s²
+    assert a90 == pytest.approx(30 * 0.3475, rel=1e-9)
+    with pytest.raises(ConfigError, match=re.escape(f"m·|a|_90 = {m * a90:.3g} N·m)")):
+        logs_mod.check_torque_unit(Log(t=t, y=y, u=np.full(n, 1e-6), name="c"), m)
+
+
+def test_torque_unit_windows_are_at_least_five_samples():
+    """At Ts = 4 ms, 10 ms is 2.5 samples: the window is 5, so 25 samples give five window means
+    and three accelerations: checked."""
+    t = np.arange(25) * 4e-3
+    with pytest.raises(ConfigError, match="slow: column u"):
+        logs_mod.check_torque_unit(Log(t=t, y=50.0 * t**2, u=np.full(25, 1e-6), name="slow"), 1e-3)
