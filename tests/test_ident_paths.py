@@ -2079,3 +2079,20 @@ def test_torque_unit_windows_are_at_least_five_samples():
     t = np.arange(25) * 4e-3
     with pytest.raises(ConfigError, match="slow: column u"):
         logs_mod.check_torque_unit(Log(t=t, y=50.0 * t**2, u=np.full(25, 1e-6), name="slow"), 1e-3)
+
+
+def test_a_resonance_above_a_quarter_of_the_sample_rate_is_not_excited_whatever_the_band_holds():
+    """At 4 kHz a fixed m of 8e-6 puts the start's resonance √(1.4·k_sec/m)/2π near 1.1 kHz, above
+    0.25/Ts = 1 kHz; a chirp from 400 to 1500 Hz fills its band, far above the noise-free top."""
+    from frictionlab.ident.initial import initial_estimates
+
+    Ts = 2.5e-4
+    t = np.arange(8000) * Ts
+    u = np.where(t < 0.5, 0.5 * t, 0.25) + np.where(t > 0.7, 0.05 * ss.chirp(np.clip(t - 0.7, 0, None), 400, 1.3,
+                                                                              1500, method="logarithmic"), 0.0)
+    pre = Log(t=t, y=_zoh_linear(0.0025, 1.0, 280.0, u, Ts), u=u, kind="presliding", name="fast")
+    p, _ = initial_estimates([pre], {**_STATIC, "m": 8e-6})
+    ev = p["_evidence"]
+    assert 1000.0 < ev["resonance_hz"] < 2000.0
+    assert ev["band_fraction"] >= 0.01 and ev["band_over_noise"] >= 100.0
+    assert ev["excited"] is False
