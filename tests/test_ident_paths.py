@@ -1165,6 +1165,7 @@ def test_the_homotopy_weights_run_in_order_then_the_exact_stage(excitation, capf
     assert res.iterations == sum(s["iterations"] for s in res.jac["stages"]) > 0
     assert res.status == res.jac["stages"][-1]["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-4)
+    assert 0 < res.wall_s < 600
     out = capfd.readouterr().out
     assert out.count("Number of Iterations....") == 3                       # progress: Ipopt's own report
     fit([lg], start, fixed=fixed, optimise=False)
@@ -1208,7 +1209,7 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert ex_ == {"log": "exc800", "t0": 0.48, "t1": 0.679, "crossings": 14}
     assert [r.size for r in res.residuals] == [a, 800 - b] and res.jac["first"] == [0, a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
-    assert res.wall_s > 0
+    assert 0 < res.wall_s < 600                          # the whole fit's time (a generous hang bound)
 
 
 # ---------------------------------------------------------------- uncertainty
@@ -1414,6 +1415,24 @@ def _vce_reference(Jr, Jg, r0, e0, g0, W, nf, n_logs, probes=32, iterations=30, 
     return {"a_r": a_r, "a_e": a_e, "redundancy": r_w, "iterations": it}
 
 
+def test_torque_errors_the_positions_do_not_see_keep_a_redundancy_of_one_and_the_largest_weight():
+    """Torque-error columns of zero: nothing determines them (tr = n_e/a_e, r_w = 0, floored at 1)
+    and, at zero, their sum of squares is 0: a_e is A_E_MAX, s_u 1e-6 of the fit's."""
+    from frictionlab.ident.torque_noise import A_E_MAX, variance_components
+
+    rng = np.random.default_rng(15)
+    n, n_e = 40, 6
+    Jr = np.hstack([rng.normal(size=(n, 4)), np.zeros((n, n_e))])
+    r0 = rng.normal(size=n)
+    res = _result(Jr, np.zeros((0, 4 + n_e)), r0, nf=1, free=("m",), n_eps=n_e, eps=np.zeros(n_e), g=np.zeros(0),
+                  s_u=0.02)
+    vc = variance_components(res)
+    assert A_E_MAX == 1e12
+    assert vc["redundancy"] == 1.0 and vc["a_e"] == A_E_MAX and vc["s_u"] == pytest.approx(0.02 * 1e-6, rel=1e-12)
+    ref = _vce_reference(Jr, np.zeros((0, 4 + n_e)), r0, np.zeros(n_e), np.zeros(0), None, 1, 1)
+    assert vc["a_r"] == pytest.approx(ref["a_r"], rel=1e-9) and vc["iterations"] == ref["iterations"]
+
+
 @pytest.mark.parametrize("W", [None, 50.0], ids=["exact", "penalised"])
 def test_variance_components_are_the_fixed_point_of_the_group_redundancies(W):
     """A linearised errors-in-variables problem (1 parameter, one log's initial state, 12 torque
@@ -1609,7 +1628,7 @@ def test_identify_at_the_truth_reports_every_field_of_the_evaluated_fit(excitati
     assert out["passivity"] is passivity(out["params"])
     assert out["torque_noise"] == {"model": "applied", "std_Nm": None, "redundancy": None, "fits": [], "converged": None}
     assert [c["check"] for c in out["checks"]] == ["encoder_vs_presliding", "rate_vs_resonance", "steady_vs_stribeck"]
-    assert out["wall_s"] >= out["fit_wall_s"] >= 0
+    assert 600 > out["wall_s"] >= out["fit_wall_s"] >= 0         # seconds (a generous hang bound)
 
 
 def test_identify_turns_fit_and_validation_failures_into_config_errors(excitation, monkeypatch):
@@ -1884,9 +1903,10 @@ def test_the_evaluated_residuals_and_defects_are_the_interval_models_at_the_node
     # the nodes off the truth: the defects are not round-off
     rng = np.random.default_rng(14)
     states = [X[:, 0:100] + 1e-6 * rng.normal(size=(3, 100)), X[:, 100:190] + 1e-6 * rng.normal(size=(3, 90))]
-    res = fit(logs, p, optimise=False, states=states)
+    res = fit(logs, p, optimise=False, states=states, h_max=1e-4)        # 10 substeps, not H_FIT's 4
     nodes = [s[:, ::20] for s in states]
-    n = substeps(1e-3, H_FIT, p, float(max(np.max(np.abs(nd[1])) for nd in nodes)))
+    n = substeps(1e-3, 1e-4, p, float(max(np.max(np.abs(nd[1])) for nd in nodes)))
+    assert n == 10 and substeps(1e-3, H_FIT, p, 1.0) == 4
     F = interval_function(20, n)
     P = [p[k] for k in ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")]
     sig_r = res.jac["sig_r"]
@@ -2096,3 +2116,17 @@ def test_a_resonance_above_a_quarter_of_the_sample_rate_is_not_excited_whatever_
     assert 1000.0 < ev["resonance_hz"] < 2000.0
     assert ev["band_fraction"] >= 0.01 and ev["band_over_noise"] >= 100.0
     assert ev["excited"] is False
+
+
+def test_a_fit_with_every_parameter_fixed_has_no_free_direction(excitation):
+    from frictionlab.ident.fit import fit
+    from frictionlab.ident.uncertainty import uncertainty
+
+    log, truth = excitation
+    p = truth["params"]
+    res = fit([_cut(log, 0, 100, "a")], p, fixed=p, optimise=False, states=[truth["states"][:, :100]])
+    assert res.free == () and res.jac["Jr"].shape == (100, 3 * 5)
+    u = uncertainty(res)
+    assert u["weak"] == [] and u["correlation"] == {"names": [], "matrix": []} and u["cov_eigenvalues"] == []
+    assert all(u["params"][k]["fixed"] and u["params"][k]["std"] == 0.0 for k in p)
+    assert u["dof"] == 100 - 3
