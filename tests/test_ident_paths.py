@@ -2130,3 +2130,15 @@ def test_a_fit_with_every_parameter_fixed_has_no_free_direction(excitation):
     assert u["weak"] == [] and u["correlation"] == {"names": [], "matrix": []} and u["cov_eigenvalues"] == []
     assert all(u["params"][k]["fixed"] and u["params"][k]["std"] == 0.0 for k in p)
     assert u["dof"] == 100 - 3
+
+
+def test_without_accelerating_windows_the_longest_presliding_log_gives_m():
+    from frictionlab.ident.initial import initial_estimates
+
+    pre = _linear_presliding()
+    short = Log(t=pre.t[:1500], y=pre.y[:1500], u=pre.u[:1500], kind="presliding", name="short")
+    p, notes = initial_estimates([short, pre], _STATIC)
+    assert (p["m"], p["sigma0"]) == pytest.approx((0.0025, 280.0), rel=1e-5)
+    assert "_m_dynamic" not in p and p["_evidence"]["log"] == "pre" and "resonance_hz" not in p["_evidence"]
+    assert "sigma0, sigma1 from the presliding response of pre, m from its resonance" in notes
+    assert not [n for n in notes if n.startswith("inertia from the accelerating windows")]
