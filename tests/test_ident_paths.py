@@ -2142,3 +2142,14 @@ def test_without_accelerating_windows_the_longest_presliding_log_gives_m():
     assert "_m_dynamic" not in p and p["_evidence"]["log"] == "pre" and "resonance_hz" not in p["_evidence"]
     assert "sigma0, sigma1 from the presliding response of pre, m from its resonance" in notes
     assert not [n for n in notes if n.startswith("inertia from the accelerating windows")]
+
+
+def test_the_steady_check_needs_a_velocity_strictly_below_vs():
+    from frictionlab.ident.initial import windows
+
+    t = np.arange(1000) * 1e-3
+    lg = Log(t=t, y=-0.05 * t, u=np.full(1000, -0.3), name="s")
+    W = np.vstack([windows(lg, ws) for ws in (0.1, 0.4)])
+    vmin = float(np.min(np.abs(W[W[:, 3] > 0][:, 0])))
+    assert _check([lg], {**PAPER_P, "vs": vmin}, which="steady_vs_stribeck")["ok"] is False
+    assert _check([lg], {**PAPER_P, "vs": float(np.nextafter(vmin, 1.0))}, which="steady_vs_stribeck")["ok"] is True
