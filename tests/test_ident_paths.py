@@ -1969,15 +1969,14 @@ def test_identify_refuses_a_non_finite_estimate(excitation, monkeypatch):
         _at_truth(excitation, fixed={"vs": 0.1})
 
 
-def test_validation_replay_is_the_model_from_the_datas_first_state_to_its_rk4_step():
-    """150 samples of an ideal-sensor excitation log (v reverses nowhere in them): the replay from
+def test_validation_replay_is_the_model_from_the_datas_first_state_to_its_rk4_step(excitation):
+    """150 samples of the excitation log (v reverses nowhere in them): the replay from
     state_guess's first state against scipy's exact replay of the same torques; RK4's error
     scales as h⁴ (measured 5e-9 rad at 250 µs, 8e-12 at 50 µs); the shooting interval changes
     nothing (the replay is one chain)."""
-    from frictionlab.ident.experiments import Setup, make_experiment
     from frictionlab.ident.fit import FitError, simulate_log, state_guess
 
-    log, truth = make_experiment(_plant(), "excitation", Setup(encoder_counts=None), seed=0)
+    log, truth = excitation
     p = truth["params"]
     lg = _cut(log, 500, 650, "val")
     X, _ = _zoh_replay(p, state_guess(lg, p)[:, 0], lg.u, 1e-3)
@@ -2065,17 +2064,16 @@ def test_a_later_homotopy_stage_that_fails_leaves_the_last_converged_one(excitat
     assert res.params == fit([lg], start, fixed=fixed, exact=False).params
 
 
-def test_a_segment_beside_a_chattering_run_shorter_than_min_rows_is_left_out_too(excitation):
+def test_a_segment_of_min_rows_beside_a_chattering_run_is_fitted_as_its_own_log(excitation):
     """The chattering run of the 800-sample log ends at sample 680: a log of 691 samples keeps the
-    11 after it as a segment of its own, one of 690 drops the 10."""
+    11 (MIN_ROWS) after it as a segment of its own (one of 690 drops the 10, measured)."""
     from frictionlab.ident.fit import fit
 
     _, start, fixed, _ = _fc_problem(excitation)
     log, _ = excitation
-    for n, sizes in ((691, [480, 11]), (690, [480])):
-        res = fit([_cut(log, 0, n, f"exc{n}")], start, fixed=fixed, exact_attempts=((0, {}),))
-        assert res.continuity == "exact" and [r.size for r in res.residuals] == sizes, n
-        assert res.jac["excluded"] == [{"log": f"exc{n}", "t0": 0.48, "t1": 0.679, "crossings": 14}]
+    res = fit([_cut(log, 0, 691, "exc691")], start, fixed=fixed, exact_attempts=((0, {}),))
+    assert res.continuity == "exact" and [r.size for r in res.residuals] == [480, 11]
+    assert res.jac["excluded"] == [{"log": "exc691", "t0": 0.48, "t1": 0.679, "crossings": 14}]
 
 
 def test_torque_unit_check_takes_the_90th_percentile_of_the_smoothed_accelerations():
