@@ -2151,3 +2151,24 @@ def test_the_steady_check_needs_a_velocity_strictly_below_vs():
     vmin = float(np.min(np.abs(W[W[:, 3] > 0][:, 0])))
     assert _check([lg], {**PAPER_P, "vs": vmin}, which="steady_vs_stribeck")["ok"] is False
     assert _check([lg], {**PAPER_P, "vs": float(np.nextafter(vmin, 1.0))}, which="steady_vs_stribeck")["ok"] is True
+
+
+def test_a_start_that_diverges_is_refused_naming_the_non_finite_count_the_substeps_and_the_start(excitation):
+    """m = 1e-9 at the paper's σ1: (2σ1 + σ2)/m = 2e9 1/s, far past RK4's limit at the cap of 32
+    substeps; the count is that of the non-finite residuals and defects of the same start
+    evaluated without Ipopt."""
+    from frictionlab.ident.fit import FitError, fit, substeps
+
+    log, truth = excitation
+    lg = _cut(log, 0, 20, "a")
+    start = {**truth["params"], "m": 1e-9}
+    fixed = {k: start[k] for k in ("sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs")}
+    ev = fit([lg], start, fixed=fixed, optimise=False, interval=5)      # short intervals: a small model
+    bad = int(np.sum(~np.isfinite(ev.residuals[0])) + np.sum(~np.isfinite(ev.jac["g"])))
+    assert bad > 0 and substeps(1e-3, 250e-6, start, 1.0) == 32
+    with pytest.raises(FitError, match="^" + re.escape(
+            f"output-error fit cannot start: the model diverges at the start ({bad} non-finite residuals or defects "
+            f"with 32 RK4 substeps per sample; start {{m=1e-09, sigma0=280, sigma1=1, sigma2=0.005, Fc=0.22, "
+            f"Fs=0.39, vs=0.1}}); what might help: --fix a parameter")) as exc:
+        fit([lg], start, fixed=fixed, interval=5)
+    assert (exc.value.status, exc.value.iterations) == ("start", 0)
