@@ -2172,3 +2172,28 @@ def test_a_start_that_diverges_is_refused_naming_the_non_finite_count_the_subste
             f"Fs=0.39, vs=0.1}}); what might help: --fix a parameter")) as exc:
         fit([lg], start, fixed=fixed, interval=5)
     assert (exc.value.status, exc.value.iterations) == ("start", 0)
+
+
+def test_a_blind_parameter_is_overruled_in_the_params_the_model_params_and_the_weak_list(excitation):
+    """The excitation log re-rounded to 2^13 counts (7.7e-4 rad, Fs/σ0 = 1.4e-3 rad is 1.8 counts):
+    the data check calls σ0 and σ1 blind; identify drops their intervals and appends one weak direction
+    each, after the intervals' own."""
+    from frictionlab.ident.identify import identify
+    from frictionlab.ident.uncertainty import PINNED_BY
+
+    log, truth = excitation
+    X = truth["states"][:, :1000]                         # 1 s: 0.24 rad of travel, over 200 quanta
+    q = 2 * np.pi / 8192
+    coarse = Log(t=log.t[:1000], y=q * np.round(X[0] / q), u=log.u[:1000], name="coarse")
+    out = identify([coarse], fit_options={"optimise": False}, start=(truth["params"], [X]))
+    enc = out["checks"][0]
+    assert enc["check"] == "encoder_vs_presliding" and enc["blind"] == ["sigma0", "sigma1"]
+    blind = [{"direction": {k: 1.0}, "log_std": None,
+              "sentence": f"{k} is not identifiable from these data whatever its interval says (data check); what "
+                          f"would pin it: {PINNED_BY[k]}"} for k in ("sigma0", "sigma1")]
+    assert out["weak"][-2:] == blind
+    for k in ("sigma0", "sigma1"):
+        assert out["params"][k] == {"estimate": truth["params"][k], "std": None, "ci95_low": 0.0, "ci95_high": None,
+                                    "identifiable": False}
+        assert out["model_params"][k]["identifiable"] is False and out["model_params"][k]["ci95_high"] is None
+    assert out["params"]["m"]["identifiable"] is True
