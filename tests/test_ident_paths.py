@@ -1189,17 +1189,19 @@ def test_without_the_exact_stage_the_estimate_is_the_penalised_one_labelled(exci
 
 
 def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_windows(excitation):
-    """800 samples, Fc free, the caller's exact attempt capped at 0 iterations: the last attempt
-    (EXACT_ATTEMPTS' first, not the caller's) on the log without its chattering run converges;
-    its segments are whole intervals either side of the run, each its own log."""
+    """A calm log (1.7-2.1 s, no reversal) then 800 samples with the 0.5 s reversal, Fc free, the
+    caller's exact attempt capped at 0 iterations: the last attempt (EXACT_ATTEMPTS' first, not
+    the caller's) on the logs without the chattering run converges; the second log's segments are
+    whole intervals either side of the run, each its own log, the calm log whole."""
     from frictionlab.ident.fit import CHATTER_CROSSINGS, CHATTER_RUN, fit
 
     lg, start, fixed, p = _fc_problem(excitation, 800)
-    res = fit([lg], start, fixed=fixed, exact_attempts=((0, {}),))
+    log, _ = excitation
+    res = fit([_cut(log, 1700, 2100, "calm"), lg], start, fixed=fixed, exact_attempts=((0, {}),))
     assert res.continuity == "exact"
     st_ = res.jac["stages"]
     assert [s["W"] for s in st_] == [1.0, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
-    assert [s["iterations"] for s in st_] == [7, 0, 6]              # measured, as in the homotopy test
+    assert [s["iterations"] for s in st_] == [9, 0, 6]              # measured, as in the homotopy test
     assert res.iterations == sum(s["iterations"] for s in st_)
     (ex_,) = res.jac["excluded"]
     a, b = round(ex_["t0"] / 1e-3), round(ex_["t1"] / 1e-3) + 1
@@ -1207,7 +1209,7 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert ex_["crossings"] >= CHATTER_CROSSINGS * CHATTER_RUN
     # the model's chatter at the penalised solution, where the sine's reversal at 0.5 s sticks (measured)
     assert ex_ == {"log": "exc800", "t0": 0.48, "t1": 0.679, "crossings": 14}
-    assert [r.size for r in res.residuals] == [a, 800 - b] and res.jac["first"] == [0, a // 20]
+    assert [r.size for r in res.residuals] == [400, a, 800 - b] and res.jac["first"] == [0, 20, 20 + a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
     assert 0 < res.wall_s < 600                          # the whole fit's time (a generous hang bound)
 
