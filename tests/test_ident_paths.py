@@ -1643,12 +1643,15 @@ def test_identify_turns_fit_and_validation_failures_into_config_errors(excitatio
                                           r"after 0 iterations"):
         _at_truth(excitation, fit_options={"max_iter": 0})
 
+    replayed = []
+
     def diverges(lg, est, **kw):
+        replayed.append((lg.name, est, kw))
         raise FitError(f"{lg.name}: the identified model diverged near t = 0.1 s", status="simulation", iterations=0)
     monkeypatch.setattr(id_mod, "simulate_log", diverges)
     with pytest.raises(ConfigError, match=r"^validation: val: the identified model diverged near t = 0\.1 s$"):
         _at_truth(excitation, validate=[_cut(log, 400, 800, "val")])
-    assert p
+    assert replayed == [("val", p, {})]                   # the estimates (here the truth), default options
 
 
 def test_identify_notes_a_penalised_estimate(excitation):
