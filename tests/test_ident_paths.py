@@ -1369,6 +1369,8 @@ def test_uncertainty_of_an_errors_in_variables_fit_takes_the_variance_components
     C = np.linalg.inv(H)[0, 0]
     assert u["dof"] == round(30 - 4 - 2.6) == 23 and u["s_rad"] == pytest.approx(1 / math.sqrt(2.5), rel=1e-12)
     assert u["params"]["m"]["std"] == pytest.approx(0.0025 * math.sqrt(C), rel=1e-8)
+    res.jac["vce"]["redundancy"] = 25.6                   # n − p − r_w = 0.4: at least one degree of freedom
+    assert uncertainty(res)["dof"] == 1
 
 
 # ---------------------------------------------------------------- torque noise
