@@ -2071,16 +2071,17 @@ def test_a_later_homotopy_stage_that_fails_leaves_the_last_converged_one(excitat
     assert res.params == fit([lg], start, fixed=fixed, exact=False).params
 
 
-def test_a_segment_of_min_rows_beside_a_chattering_run_is_fitted_as_its_own_log(excitation):
+def test_a_segment_beside_a_chattering_run_is_fitted_as_its_own_log_from_min_rows_on(excitation):
     """The chattering run of the 800-sample log ends at sample 680: a log of 691 samples keeps the
-    11 (MIN_ROWS) after it as a segment of its own (one of 690 drops the 10, measured)."""
+    11 (MIN_ROWS) after it as a segment of its own, one of 690 drops the 10."""
     from frictionlab.ident.fit import fit
 
     _, start, fixed, _ = _fc_problem(excitation)
     log, _ = excitation
-    res = fit([_cut(log, 0, 691, "exc691")], start, fixed=fixed, exact_attempts=((0, {}),))
-    assert res.continuity == "exact" and [r.size for r in res.residuals] == [480, 11]
-    assert res.jac["excluded"] == [{"log": "exc691", "t0": 0.48, "t1": 0.679, "crossings": 14}]
+    for n, sizes in ((691, [480, 11]), (690, [480])):
+        res = fit([_cut(log, 0, n, f"exc{n}")], start, fixed=fixed, exact_attempts=((0, {}),))
+        assert res.continuity == "exact" and [r.size for r in res.residuals] == sizes, n
+        assert res.jac["excluded"] == [{"log": f"exc{n}", "t0": 0.48, "t1": 0.679, "crossings": 14}]
 
 
 def test_torque_unit_check_takes_the_90th_percentile_of_the_smoothed_accelerations():
