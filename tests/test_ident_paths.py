@@ -611,6 +611,7 @@ def test_presliding_rows_are_a_triangle_to_half_fs_then_a_logarithmic_chirp():
         k = lambda s: round(s / Ts)
         assert u[k(0.7)] == pytest.approx(0.195, rel=1e-9) and u[k(1.7)] == pytest.approx(-0.195, rel=1e-9)
         assert u[k(0.45)] == pytest.approx(0.0975, rel=1e-9)                     # a quarter way up
+        assert u[k(2.0)] == pytest.approx(-0.4 * 0.195, rel=1e-9)                # on the way back: 4·0.9 − 4
         tc = t - 2.2
         mid = (tc >= 0.1) & (tc <= 1.9)
         # scipy's logarithmic chirp cos(phase − 90°) = sin(phase), f0 = 2 Hz to f1 over 2 s
@@ -1742,13 +1743,14 @@ def _accelerating(m, n=1000, sign=1.0, name="acc"):
     return Log(t=t, y=t + 10 * t**2, u=sign * m * 20 + 0.2 + 0.01 * (1 + 20 * t), name=name)
 
 
-def _linear_presliding(chirp=True, name="pre"):
+def _linear_presliding(chirp=True, name="pre", amplitude=0.05, noise=0.0):
     """A spring-mass-damper (m 0.0025, k 280, c 1: 53 Hz) driven by a ramp to 0.25 N·m (through
-    0.5·Fs = 0.15) and, with ``chirp``, a chirp of 0.05 N·m from 20 to 150 Hz; exact ZOH."""
+    0.5·Fs = 0.15), with ``chirp`` a chirp of ``amplitude`` N·m from 20 to 150 Hz, and white torque
+    of std ``noise`` (seeded); exact ZOH."""
     t = np.arange(2000) * 1e-3
-    u = np.where(t < 0.5, 0.5 * t, 0.25)
+    u = np.where(t < 0.5, 0.5 * t, 0.25) + noise * np.random.default_rng(16).normal(size=t.size)
     if chirp:
-        u = u + np.where(t > 0.7, 0.05 * ss.chirp(np.clip(t - 0.7, 0, None), 20, 1.3, 150, method="logarithmic",
+        u = u + np.where(t > 0.7, amplitude * ss.chirp(np.clip(t - 0.7, 0, None), 20, 1.3, 150, method="logarithmic",
                                                   phi=-90), 0.0)
     return Log(t=t, y=_zoh_linear(0.0025, 1.0, 280.0, u, 1e-3), u=u, kind="presliding", name=name)
 
@@ -2205,3 +2207,15 @@ def test_a_blind_parameter_is_overruled_in_the_params_the_model_params_and_the_w
                                     "identifiable": False}
         assert out["model_params"][k]["identifiable"] is False and out["model_params"][k]["ci95_high"] is None
     assert out["params"]["m"]["identifiable"] is True
+
+
+def test_a_resonance_is_excited_only_with_both_the_band_share_and_the_margin_over_noise():
+    """A chirp of 0.005 N·m (a hundredth of the power of 0.05) beside the ramp: both its band share
+    and its margin over the top band fall short. The chirp of 0.05 with white torque of 0.01 N·m:
+    its band holds a fifth of the power, but at 36x the noise's density, not 100x."""
+    from frictionlab.ident.initial import EXCITED_FRACTION, EXCITED_OVER_NOISE, initial_estimates
+
+    for pre, share_ok in ((_linear_presliding(amplitude=0.005), False), (_linear_presliding(noise=0.01), True)):
+        ev = initial_estimates([_accelerating(0.003), pre], _STATIC)[0]["_evidence"]
+        assert (ev["band_fraction"] >= EXCITED_FRACTION) is share_ok and ev["band_over_noise"] < EXCITED_OVER_NOISE
+        assert ev["excited"] is False
