@@ -441,3 +441,17 @@ def test_summary_lists_failed_runs_in_the_order_the_spec_defines_its_cases(tmp_p
     text = summarise(tmp_path / "out").read_text()
     listed = re.findall(r"(?m)^- sample (\d+), `(\w+)`", text)
     assert listed == [("0", "pd_true"), ("0", "npd_nl_rej"), ("1", "pd_true"), ("1", "npd_nl_rej")]
+
+
+def test_summarise_a_sweep_before_its_first_batch_is_stored(tmp_path):
+    """summarise(out) reads the table at any moment: with the plan written and no run stored yet
+    it writes a summary of 0 runs (an empty per-case table), not a KeyError."""
+    from frictionlab.studies.sweep.store import Store, schema
+
+    spec = load(write_spec(tmp_path, draws=2, cases=("pd_true",)))
+    rows = plan(spec, spec.available)
+    with Store(tmp_path / "out", spec.to_dict()) as store:
+        store.write_plan(rows, schema([a.path for a in spec.axes], rows))
+    text = summarise(tmp_path / "out").read_text()
+    assert "0 runs stored, 0 failed, 0 diverged" in text
+    assert "| case | runs | ok | failed | median [mrad] | p90 [mrad] | p99 [mrad] | worst [mrad] | diverged |" in text

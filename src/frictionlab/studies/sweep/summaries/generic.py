@@ -21,7 +21,8 @@ def case_stats(table: pd.DataFrame, cases, metric: str = "rms_rad") -> pd.DataFr
         rows.append({"case": case, "runs": len(sub), "ok": int(ok.size), "failed": int(len(sub) - ok.size - diverged),
                      "median": q[0], "p90": q[1], "p99": q[2], "worst": ok.max() if ok.size else np.nan,
                      "diverged": diverged})
-    return pd.DataFrame(rows)
+    # the columns also without cases (a sweep summarised before its first batch is stored)
+    return pd.DataFrame(rows, columns=["case", "runs", "ok", "failed", "median", "p90", "p99", "worst", "diverged"])
 
 
 def markdown_table(df: pd.DataFrame, formats: dict) -> str:
