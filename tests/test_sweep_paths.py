@@ -1251,3 +1251,122 @@ def test_a_damaged_batch_is_quarantined_under_a_new_name_when_its_name_is_taken(
     assert (out / "quarantine" / "part-9.parquet").read_text() == "older"
     assert len(list((out / "quarantine").iterdir())) == 2 and not list((out / "runs").iterdir())
     executors.Dask("tcp://h:1").close()  # nothing to release: the client lives inside run()
+
+
+def test_spec_level_cases_become_the_exact_tables_of_a_runs_scenario(tmp_path):
+    """[model_based] (the lugre observer with k, a linear PD with feedforward and rejection, the
+    nominal friction and m), [define] by name (no observer: "none"), an inline controller taking
+    kp, kd from the run's (overridden) npd table and knowing the true plant (no m pinned), and
+    inline observer and controller tables knowing the nominal m."""
+    short_scenario(tmp_path)
+    spec = parse('scenario = "short.toml"\n[design]\ndraws = 2\n' + FC_AXIS + "[model_based.mb]\nk = 3.0\n"
+                 '[define.d]\ncontroller = "pd"\n[define.g]\ncontroller = {kind = "pd"}\ngains_of = "npd"\nknows = "true"\n'
+                 '[define.h]\ncontroller = {kind = "pd"}\nobserver = {kind = "eso", l1 = 1.0, l2 = 2.0, l3 = 3.0}\n'
+                 'rejection = true\n', base_dir=tmp_path)
+    data = scenario_data(planning.context(spec), {"controllers.npd.kp": 3.0}, seed=1)
+    assert data["cases"][-4:] == [{"name": "mb", "rejection": True, "observer": "_mb", "controller": "_mb"},
+                                  {"name": "d", "rejection": False, "observer": "none", "controller": "pd"},
+                                  {"name": "g", "rejection": False, "observer": "none", "controller": "_g"},
+                                  {"name": "h", "rejection": True, "observer": "_h", "controller": "_h"}]
+    assert data["observers"]["_mb"] == {"sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.0, "Fc": 0.22, "Fs": 0.39,
+                                        "vs": 0.1, "kind": "lugre", "k": 3.0}
+    assert data["observers"]["_h"] == {"m": 0.0025, "kind": "eso", "l1": 1.0, "l2": 2.0, "l3": 3.0}
+    assert data["controllers"]["_mb"] == {"m": 0.0025, "kind": "pd", "a": 1.0, "feedforward": True, "kp": 2.0, "kd": 0.015}
+    assert data["controllers"]["_g"] == {"kind": "pd", "kp": 3.0, "kd": 0.015}
+    assert data["controllers"]["_h"] == {"m": 0.0025, "kind": "pd"}
+    assert spec.model_based[0] == spec_mod.ModelBased("mb", k=3.0)
+    assert dataclasses.asdict(spec_mod.ModelBased("x")) == {"name": "x", "parameters": "nominal", "controller": "pd",
+                                                            "k": 1.0, "feedforward": True}
+
+
+def test_spec_defaults_when_keys_are_left_out(tmp_path):
+    short_scenario(tmp_path)
+    spec = parse('scenario = "short.toml"\n[design]\ndraws = 2\n' + FC_AXIS, base_dir=tmp_path)
+    assert (spec.name, spec.description, spec.design, spec.seed, spec.pin_nominal, spec.on_invariant) == (
+        "sweep", "", "lhs", 0, True, "clip")
+    assert (spec.trajectories, spec.model_based, spec.defined, spec.summary) == ((), (), (), {"kind": "table"})
+    assert parse(FC_AXIS.join(["[design]\ndraws = 2\n", ""])).scenario == "paper"
+    over = parse('scenario = "short.toml"\n[design]\ndraws = 2\nseed = 4\n' + FC_AXIS, base_dir=tmp_path, draws=8, seed=6)
+    assert (over.draws, over.seed) == (8, 6)
+    bare = spec_mod.SweepSpec(name="n", description="", scenario="s", scenario_text="", cases=("a",), available=("a",),
+                              axes=(), design="lhs", draws=1, seed=0)
+    assert (bare.pin_nominal, bare.on_invariant, bare.summary, bare.model_based, bare.defined, bare.trajectories,
+            bare.source) == (True, "clip", {"kind": "table"}, (), (), (), "")
+    ax = Axis("p", 1.0)
+    assert (ax.values, ax.lo, ax.hi, ax.distribution, ax.levels, ax.integer, ax.scales) == (
+        None, None, None, "uniform", None, False, ())
+    ints = _parse(tmp_path, axes='[[axes]]\npath = "tolerances.max_num_steps"\nabsolute = [1000, 5000]\n' + FC_AXIS)
+    assert [a.integer for a in ints.axes] == [True, False]
+    assert all(type(r["tolerances.max_num_steps"]) is int and 1000 <= r["tolerances.max_num_steps"] <= 5000
+               for r in plan(ints))
+
+
+def test_manifest_records_versions_format_and_creation_time_and_plan_columns(tmp_path):
+    import casadi
+    import scipy
+
+    import frictionlab
+
+    spec = _parse(tmp_path)
+    rows = plan(spec)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / ".lock").write_text("")
+    (out / ".tmp").mkdir()  # what a writer killed before its manifest leaves: not "foreign"
+    with store_mod.Store(out, spec.to_dict()) as st:
+        st.write_plan(rows, store_mod.schema(["friction.Fc"], rows))
+    m = store_mod.read_manifest(out)
+    assert m["versions"] == {"frictionlab": frictionlab.__version__, "python": __import__("platform").python_version(),
+                             "casadi": casadi.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
+                             "pyarrow": pa.__version__, "pandas": pd.__version__}
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", m["created_utc"]) and m["batches"] == {}
+    plan_table = pq.read_table(out / "plan.parquet")
+    assert plan_table.schema.names == ["run_id", "sample_id", "case", "friction.Fc", "seed", "adjusted", "overrides"]
+    assert [plan_table.schema.field(n).type for n in ("seed", "adjusted", "overrides")] == [pa.int64(), pa.string(),
+                                                                                          pa.string()]
+    pq.write_table(pa.table({"x": [1]}), out / "plan.parquet")  # not this spec's plan
+    with pytest.warns(DataWarning, match=re.escape(f"{str(out / 'plan.parquet')!r} is damaged or not this spec's plan: "
+                                                   f"written again")):
+        with store_mod.Store(out, spec.to_dict()) as st:
+            st.write_plan(rows, store_mod.schema(["friction.Fc"], rows))
+    assert store_mod.plan_ids(out) == {r["run_id"] for r in rows}
+
+
+def test_scan_without_a_schema_holds_later_batches_to_the_first_sound_ones():
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        runs = Path(d)
+        _batch(runs / "part-1.parquet", ["a"], x=[1])
+        _batch(runs / "part-2.parquet", ["b"], y=[1])
+        _batch(runs / "part-3.parquet", ["c"], x=[2])
+        sound, bad = store_mod.scan(runs)
+        assert [p.name for p, _ in sound] == ["part-1.parquet", "part-3.parquet"]
+        assert [(p.name, w) for p, w in bad] == [("part-2.parquet", "its columns are not this sweep's")]
+
+
+def test_an_unkept_pool_shuts_its_workers_down_after_each_run():
+    pool = executors.Pool(1, fn=len)
+    assert list(pool.run([[1, 2, 3]])) == [(0, 3)] and pool._ex is None and pool.restarts == 0
+
+
+def test_sweep_table_plot_draws_the_metric_and_kind_asked_for_on_the_given_axes(tmp_path):
+    from frictionlab.plotting import plt
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    _batch(runs / "part-1.parquet", ["a0", "a1", "b0"], sample_id=[0, 1, 0], case=["a", "a", "b"],
+           status=["ok", "ok", "ok"], rms_rad=[1.0, 2.0, 3.0], max_abs_error_rad=[4.0, 5.0, 6.0])
+    t = read(tmp_path)
+    fig, ax = t.plot()
+    try:
+        assert ax.get_xlabel() == "rms_rad" and [list(ln.get_xdata()) for ln in ax.lines] == [[1.0, 2.0], [3.0]]
+    finally:
+        plt.close(fig)
+    fig, given = plt.subplots()
+    try:
+        assert t.plot("max_abs_error_rad", kind="box", ax=given) == (fig, given)
+        assert given.get_xlabel() == "max_abs_error_rad (whiskers: p1-p99)"
+    finally:
+        plt.close(fig)
