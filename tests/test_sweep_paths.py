@@ -505,6 +505,11 @@ def test_sweep_requires_dask_for_a_scheduler_and_salib_for_sobol_designs_or_summ
     assert calls == [("dask", "--scheduler (a Dask cluster)"),
                      ("sobol", "sweep 's' (design.kind = 'saltelli', summary 'table')"),
                      ("sobol", "sweep 't' (design.kind = 'lhs', summary 'sensitivity')")]
+    calls.clear()
+    monkeypatch.setattr(engine, "require", lambda extra, what: calls.append(extra))
+    short_scenario(tmp_path, t_end=0.3)
+    sweep(parse(_text(design='kind = "lhs"\ndraws = 1'), base_dir=tmp_path), tmp_path / "d")
+    assert calls == []  # neither a cluster nor Sobol: no optional extra needed
 
 
 def test_sweep_batches_counts_progress_and_resume(tmp_path, capsys):
@@ -1370,3 +1375,63 @@ def test_sweep_table_plot_draws_the_metric_and_kind_asked_for_on_the_given_axes(
         assert given.get_xlabel() == "max_abs_error_rad (whiskers: p1-p99)"
     finally:
         plt.close(fig)
+
+
+# ---------------------------------------------------------------- the Dask executor's resubmits
+
+
+@pytest.fixture(scope="module")
+def inproc_cluster():
+    """A dask scheduler and one single-threaded worker in this process (inproc transport, ~1 s; its
+    HTTP server on a free port)."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cl:
+        yield cl.scheduler_address
+
+
+def _flaky(folder):
+    """A batch function that loses its worker (an OSError, as a dropped connection) on its first
+    ``job`` attempts and then returns [job, attempt]; the attempts are counted in files."""
+    def flaky(job):
+        path = folder / str(job)
+        n = int(path.read_text()) if path.exists() else 0
+        path.write_text(str(n + 1))
+        if n < job:
+            raise OSError(f"lost {job}")
+        return [job, n]
+    return flaky
+
+
+def test_dask_resubmits_a_lost_batch_up_to_max_resubmits_times(inproc_cluster, tmp_path):
+    (tmp_path / "a").mkdir()
+    ex = executors.Dask(inproc_cluster, fn=_flaky(tmp_path / "a"))
+    assert sorted(ex.run([0, 1, 2, 3])) == [(0, [0, 0]), (1, [1, 1]), (2, [2, 2]), (3, [3, 3])]
+    assert ex.requeued == 0 + 1 + 2 + 3
+    (tmp_path / "b").mkdir()
+    two = executors.Dask(inproc_cluster, fn=_flaky(tmp_path / "b"), max_resubmits=2)
+    assert list(two.run([2])) == [(0, [2, 2])] and two.requeued == 2  # the second resubmit is the last allowed
+    with pytest.raises(OSError, match="^lost 3$"):
+        list(two.run([3]))
+    assert two.requeued == 2 + 2
+
+
+def _cancel_self(job):
+    """Cancel this task's future for every client (as a cluster that drops a batch): the future
+    ends "cancelled", with no exception to raise."""
+    import time
+
+    from distributed import Future, get_client, get_worker
+
+    client = get_client()
+    client.cancel([Future(get_worker().get_current_task(), client=client)], force=True)
+    time.sleep(0.2)
+    return [job]
+
+
+@pytest.mark.parametrize("max_resubmits", [0, 1])
+def test_dask_names_a_batch_the_cluster_dropped_on_every_try(inproc_cluster, max_resubmits):
+    ex = executors.Dask(inproc_cluster, fn=_cancel_self, max_resubmits=max_resubmits)
+    with pytest.raises(RuntimeError, match=re.escape(f"sweep: batch 0 ended 'cancelled' on the cluster "
+                                                     f"{max_resubmits + 1} times")):
+        list(ex.run([7]))
+    assert ex.requeued == max_resubmits
