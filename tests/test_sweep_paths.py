@@ -1435,3 +1435,36 @@ def test_dask_names_a_batch_the_cluster_dropped_on_every_try(inproc_cluster, max
                                                      f"{max_resubmits + 1} times")):
         list(ex.run([7]))
     assert ex.requeued == max_resubmits
+
+
+def test_defaults_of_the_batch_size_the_analysis_and_the_robustness_options():
+    assert engine.batch_size(1000, 1) == 20 and engine.batch_size(10**6, 64) == 20
+    _, _, y = _saltelli_table()
+    assert sobol.analyse_matrix(["p", "q"], y, seed=4) == sobol.analyse_matrix(["p", "q"], y, num_resamples=1000, seed=4)
+    assert robustness.OPTIONS == {"metric": "rms_rad", "baseline": "mb_nominal", "oracle": "mb_true", "runaway": 1.0}
+    assert generic.OPTIONS == {"metric": "rms_rad"}
+
+
+def test_robustness_summary_of_the_oracle_alone_has_no_figure_limits_or_note(tmp_path, monkeypatch):
+    from frictionlab import plotting
+
+    limits = []
+    real = plotting.plot_sweep
+    monkeypatch.setattr(plotting, "plot_sweep", lambda *a, **k: limits.append(k["limits"]) or real(*a, **k))
+    table = _robust()
+    text = robustness.summarise(table[table["case"] == "mb_true"], _sspec(["mb_true"]), tmp_path,
+                                robustness.OPTIONS).read_text()
+    assert limits == [None, None] and "The figures show" not in text
+    assert "\n\n![ECDF](robustness_ecdf.png)\n\n![box](robustness_box.png)\n\n## Which drift" in text
+
+
+def test_pinning_gives_a_model_knowing_observer_the_nominal_friction_not_the_draw(tmp_path):
+    path = short_scenario(tmp_path)
+    path.write_text(path.read_text() + '\n[observers.lg]\nkind = "lugre"\nk = 2.0\n')
+    spec = parse(_text(), base_dir=tmp_path)
+    ctx = planning.context(spec)
+    data = scenario_data(ctx, {"friction.Fc": 0.3}, seed=0)
+    assert data["observers"]["lg"] == {"kind": "lugre", "k": 2.0, "sigma0": 280.0, "sigma1": 1.0, "sigma2": 0.0,
+                                       "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
+    assert scenario_data({**ctx, "pin_nominal": False}, {"friction.Fc": 0.3}, seed=0)["observers"]["lg"] == {
+        "kind": "lugre", "k": 2.0}
