@@ -528,6 +528,7 @@ def test_sweep_batches_counts_progress_and_resume(tmp_path, capsys):
         "runs": 6, "done": 6, "skipped": 0, "failed": 2, "diverged": 0, "out": str(tmp_path / "a"),
         "executor": "serial", "requeued": 0}
     assert 0 < info["wall_s"] < 600 and len(list((tmp_path / "a" / "runs").iterdir())) == 3
+    assert all(re.fullmatch(r"part-\d{20}-[0-9a-f]{8}\.parquet", p.name) for p in (tmp_path / "a" / "runs").iterdir())
     assert len(store_mod.plan_ids(tmp_path / "a")) == 7 * 3  # the plan holds every case the spec defines
     assert list(table["case"]) == ["pd_true", "pd_lin"] * 3 and list(table["sample_id"]) == [0, 0, 1, 1, 2, 2]
     sweep(spec, tmp_path / "b", batch=4, progress=False)
@@ -562,6 +563,7 @@ def test_make_picks_the_executor_and_labels_it():
     assert isinstance(executors.make(), executors.Serial) and executors.make(1).label == "serial"
     assert isinstance(executors.make(1, pool=False), executors.Serial)
     assert isinstance(executors.make(3, pool=False), executors.Serial)
+    assert isinstance(executors.make(2), executors.Pool)  # more than one worker: a pool
     p = executors.make(3)
     assert isinstance(p, executors.Pool) and p.label == f"process pool (3 workers, {executors.DEFAULT_START_METHOD})"
     assert (p.workers, p.max_restarts, p.restarts, p.requeued, p.keep) == (3, 3, 0, 0, False)
@@ -679,8 +681,15 @@ def test_store_refuses_a_second_writer_a_foreign_directory_and_writes_a_done_bat
         done = [{**r, "status": "ok", "error": "", **{k: 1.0 for k in METRICS}} for r in rows[:2]]
         assert st.write(done) == done and st.write(done) == [] and st.is_done(rows[0]["run_id"])
         assert not st.is_done(rows[2]["run_id"])
+        traj = {**done[0], "run_id": rows[2]["run_id"], "_trajectory": {"t": np.array([0.0, 1.0]), "x": np.array([2.0, 3.0])}}
+        assert st.write([traj]) == [{k: v for k, v in traj.items() if k != "_trajectory"}]
+    kept = pq.read_table(tmp_path / "o" / "trajectories" / f"{rows[2]['run_id']}.parquet").to_pydict()
+    assert kept == {"t": [0.0, 1.0], "x": [2.0, 3.0]}
+    with store_mod.Store(tmp_path / "one", d) as st:  # a plan of one run
+        st.write_plan(rows[:1], store_mod.schema(["friction.Fc"], rows[:1]))
+    assert store_mod.plan_ids(tmp_path / "one") == {rows[0]["run_id"]}
     manifest = store_mod.read_manifest(tmp_path / "o")
-    assert list(manifest["batches"].values()) == [2] and manifest["format"] == 2
+    assert list(manifest["batches"].values()) == [2, 1] and manifest["format"] == 2
     assert manifest["spec_hash"] == spec.hash and manifest["spec"] == d
     other = dataclasses.replace(spec, seed=1, draws=5).to_dict()
     with pytest.raises(ConfigError, match=re.escape("they differ in ['draws', 'seed']): use another --out")):
@@ -1093,6 +1102,7 @@ def test_sobol_plot_panels_bars_error_bars_ticks_and_zero_line():
             assert ax.get_title() == case
             bars = ax.patches
             assert [b.get_height() for b in bars] == pytest.approx([r["S1"] for r in src] + [r["ST"] for r in src])
+            assert [b.get_width() for b in bars] == pytest.approx([0.4] * 4)
             assert [b.get_x() + b.get_width() / 2 for b in bars] == pytest.approx([-0.2, 0.8, 0.2, 1.2])
             errs = [c.errorbar.lines[2][0].get_segments() for c in ax.containers if hasattr(c, "errorbar")]
             half = [(seg[1][1] - seg[0][1]) / 2 for e in errs for seg in e]
@@ -1331,10 +1341,13 @@ def test_manifest_records_versions_format_and_creation_time_and_plan_columns(tmp
                                                                                           pa.string()]
     pq.write_table(pa.table({"x": [1]}), out / "plan.parquet")  # not this spec's plan
     with pytest.warns(DataWarning, match=re.escape(f"{str(out / 'plan.parquet')!r} is damaged or not this spec's plan: "
-                                                   f"written again")):
+                                                   f"written again")) as record:
         with store_mod.Store(out, spec.to_dict()) as st:
             st.write_plan(rows, store_mod.schema(["friction.Fc"], rows))
+    assert [w.filename for w in record] == [__file__]  # attributed to write_plan's caller
     assert store_mod.plan_ids(out) == {r["run_id"] for r in rows}
+    # the manifest as written: indented JSON with sorted keys
+    assert (out / "manifest.json").read_text() == json.dumps(m, indent=1, sort_keys=True)
 
 
 def test_scan_without_a_schema_holds_later_batches_to_the_first_sound_ones():
@@ -1393,6 +1406,10 @@ def _flaky(folder):
     """A batch function that loses its worker (an OSError, as a dropped connection) on its first
     ``job`` attempts and then returns [job, attempt]; the attempts are counted in files."""
     def flaky(job):
+        from distributed import get_worker
+
+        with open(folder / "keys", "a") as fh:
+            fh.write(get_worker().get_current_task() + "\n")
         path = folder / str(job)
         n = int(path.read_text()) if path.exists() else 0
         path.write_text(str(n + 1))
@@ -1407,6 +1424,9 @@ def test_dask_resubmits_a_lost_batch_up_to_max_resubmits_times(inproc_cluster, t
     ex = executors.Dask(inproc_cluster, fn=_flaky(tmp_path / "a"))
     assert sorted(ex.run([0, 1, 2, 3])) == [(0, [0, 0]), (1, [1, 1]), (2, [2, 2]), (3, [3, 3])]
     assert ex.requeued == 0 + 1 + 2 + 3
+    keys = (tmp_path / "a" / "keys").read_text().split()
+    assert sorted(re.fullmatch(r"frictionlab-sweep-[0-9a-f]{12}-(\d)-try(\d)", k).groups() for k in keys) == [
+        (str(i), str(t)) for i in range(4) for t in range(i + 1)]  # a new key per try
     (tmp_path / "b").mkdir()
     two = executors.Dask(inproc_cluster, fn=_flaky(tmp_path / "b"), max_resubmits=2)
     assert list(two.run([2])) == [(0, [2, 2])] and two.requeued == 2  # the second resubmit is the last allowed
