@@ -1194,17 +1194,22 @@ def test_sensitivity_summary_csv_figures_and_text_against_salib(tmp_path, monkey
 
 
 def test_summarise_reads_the_stored_sweep_and_orders_its_cases_as_the_spec_defines_them(tmp_path):
+    """Cases in the order the spec defines them (pd_true before pd_lin, not alphabetical) in the
+    table and in the failed-run list; the output directory made with its parents."""
     short_scenario(tmp_path, t_end=0.3)
-    text = _text(top='name = "ord"', design='kind = "lhs"\ndraws = 2').replace('cases = ["pd_true"]',
-                                                                                 'cases = ["pd_lin", "pd_true"]')
+    text = _text(top='name = "ord"\non_invariant = "fail"', design='kind = "grid"',
+                 axes='[[axes]]\npath = "friction.Fc"\nvalues = [0.2, 0.5]\n').replace(
+        'cases = ["pd_true"]', 'cases = ["pd_lin", "pd_true"]')
     (tmp_path / "spec.toml").write_text(text)
-    sweep(tmp_path / "spec.toml", tmp_path / "out")
-    summary = summarise(tmp_path / "out")
-    assert summary == tmp_path / "out" / "summary.md"
+    out = tmp_path / "a" / "b" / "out"
+    sweep(tmp_path / "spec.toml", out)
+    summary = summarise(out)
+    assert summary == out / "summary.md"
     body = summary.read_text()
-    assert body.startswith("# Sweep `ord`\n") and "4 runs stored, 0 failed, 0 diverged" in body
-    assert body.index("| `pd_true` | 2 |") < body.index("| `pd_lin` | 2 |")  # the scenario's order
-    assert (tmp_path / "out" / "ecdf.png").is_file()
+    assert body.startswith("# Sweep `ord`\n") and "4 runs stored, 2 failed, 0 diverged" in body
+    assert body.index("| `pd_true` | 2 | 1 | 1 |") < body.index("| `pd_lin` | 2 | 1 | 1 |")  # the scenario's order
+    assert body.index("- sample 1, `pd_true` (") < body.index("- sample 1, `pd_lin` (")
+    assert (out / "ecdf.png").is_file()
 
 
 def test_a_sampled_run_is_the_sampled_loop_of_its_scenario_with_the_run_seed(tmp_path):
