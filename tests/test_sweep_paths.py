@@ -1493,3 +1493,24 @@ def test_pinning_gives_a_model_knowing_observer_the_nominal_friction_not_the_dra
                                        "Fc": 0.22, "Fs": 0.39, "vs": 0.1}
     assert scenario_data({**ctx, "pin_nominal": False}, {"friction.Fc": 0.3}, seed=0)["observers"]["lg"] == {
         "kind": "lugre", "k": 2.0}
+
+
+def test_sweep_by_path_passes_draws_seed_and_cases_to_the_spec(tmp_path):
+    short_scenario(tmp_path, t_end=0.3)
+    (tmp_path / "spec.toml").write_text(_text().replace('cases = ["pd_true"]', 'cases = ["pd_true", "pd_lin"]'))
+    table = sweep(tmp_path / "spec.toml", tmp_path / "o", draws=1, seed=5, cases=["pd_lin"])
+    assert list(table["case"]) == ["pd_lin"] and list(table["seed"]) == [planning.run_seed(5, 0)]
+    assert store_mod.read_manifest(tmp_path / "o")["spec"]["draws"] == 1
+
+
+def test_a_sweep_on_a_cluster_sizes_its_batches_for_two_workers(inproc_cluster, tmp_path):
+    """9 runs on a scheduler: batches of batch_size(9, 2) = 2 runs (5 files), the same rows as serial."""
+    short_scenario(tmp_path, t_end=0.3)
+    spec = parse(_text(design='kind = "grid"', axes='[[axes]]\npath = "friction.Fc"\nabsolute = [0.1, 0.3]\n'
+                                                    'levels = 9\n'), base_dir=tmp_path)
+    table = sweep(spec, tmp_path / "d", scheduler=inproc_cluster)
+    assert table.attrs["sweep"]["executor"] == f"dask ({inproc_cluster})"
+    assert len(list((tmp_path / "d" / "runs").iterdir())) == 5
+    serial = sweep(spec, tmp_path / "s")
+    cols = ["run_id", "status", *METRICS[:-1]]
+    pd.testing.assert_frame_equal(table[cols], serial[cols])
