@@ -1447,7 +1447,7 @@ def _cancel_self(job):
 
     from distributed import Future, get_client, get_worker
 
-    client = get_client()
+    client = get_client()  # the worker's client: the process default only while the in-process cluster lives
     client.cancel([Future(get_worker().get_current_task(), client=client)], force=True)
     time.sleep(0.2)
     return [job]
