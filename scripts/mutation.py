@@ -81,7 +81,8 @@ TABLE = [
 PACKAGES = {
     "sweep": (["src/frictionlab/studies/sweep/*"],
               ["tests/test_sweep.py", "tests/test_sweep_parallel.py", "tests/test_sweep_store.py",
-               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_caught_mutations.py",
+               "tests/test_divergence.py", "tests/test_sensitivity.py", "tests/test_sweep_paths.py",
+               "tests/test_caught_mutations.py",
                "tests/test_caught_mutations_kinds.py"]),
     "ident": (["src/frictionlab/ident/*"],
               ["tests/test_ident.py", "tests/test_ident_logs.py", "tests/test_ident_generator.py",
