@@ -1349,7 +1349,11 @@ def test_manifest_records_versions_format_and_creation_time_and_plan_columns(tmp
                                                    f"written again")) as record:
         with store_mod.Store(out, spec.to_dict()) as st:
             st.write_plan(rows, store_mod.schema(["friction.Fc"], rows))
-    assert [w.filename for w in record] == [__file__]  # attributed to write_plan's caller
+    assert len(record) == 1
+    # attributed to write_plan's caller; in mutmut's tree each function is wrapped in a
+    # trampoline whose frames sit between the two, so the stack level cannot be checked there
+    if not hasattr(store_mod, "_mutmut_mutated"):
+        assert record[0].filename == __file__
     assert store_mod.plan_ids(out) == {r["run_id"] for r in rows}
     # the manifest as written: indented JSON with sorted keys
     assert (out / "manifest.json").read_text() == json.dumps(m, indent=1, sort_keys=True)
