@@ -162,16 +162,19 @@ def draw(names, k: int, seed: int) -> list[str]:
     return names if not k or k >= len(names) else sorted(random.Random(seed).sample(names, k))
 
 
-def run_package(name: str, k: int, seed: int, max_children: int, workdir: Path) -> dict:
+def run_package(name: str, k: int, seed: int, max_children: int, workdir: Path, retest_timeouts: bool = False) -> dict:
     """mutmut over a seeded simple random sample of k of package ``name``'s mutants (all when
-    k = 0 or k >= their number) in a scratch tree; returns {mutant: status} of the sample."""
+    k = 0 or k >= their number) in a scratch tree; returns {mutant: status} of the sample.
+    ``retest_timeouts``: run the sample's timeouts again too (a hang of the harness, not of the
+    mutant, would otherwise stay counted as a kill)."""
     tree = package_tree(name, workdir)
     if not (tree / "mutants").is_dir() or not results(tree):
         mutmut(tree, "run", "--max-children", "1", NO_MUTANT)       # generate + stats; the filter then stops it
     status = results(tree)
     chosen = draw(status, k, seed)
     # survivors of an earlier run are re-tested against the current tests
-    todo = [n for n in chosen if status[n] in ("not checked", "survived", "no tests", "suspicious")]
+    again = ("not checked", "survived", "no tests", "suspicious") + (("timeout",) if retest_timeouts else ())
+    todo = [n for n in chosen if status[n] in again]
     print(f"{name}: {len(status)} mutants, sample of {len(chosen)} (seed {seed}), {len(todo)} to run", flush=True)
     if todo:
         mutmut(tree, "run", "--max-children", str(max_children), *todo)
@@ -322,6 +325,8 @@ def main(argv=None) -> int:
                         "--sample K: a seeded simple random sample of K of its mutants)")
     p.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "frictionlab-mutation",
                    help="where --package keeps its scratch trees (kept between runs: a rerun resumes)")
+    p.add_argument("--retest-timeouts", action="store_true",
+                   help="--package: run the sample's timed-out mutants again (after a fix to a test that hung)")
     args = p.parse_args(argv)
     if args.table:
         return run_table(args.pytest_args, args.row)
@@ -329,7 +334,8 @@ def main(argv=None) -> int:
         worst = 0.0
         for name in args.package:
             status = (results(package_tree(name, args.workdir)) if args.results_only else
-                      run_package(name, args.sample, args.seed, args.max_children or 1, args.workdir))
+                      run_package(name, args.sample, args.seed, args.max_children or 1, args.workdir,
+                                  args.retest_timeouts))
             if args.results_only:
                 status = {n: status[n] for n in draw(status, args.sample, args.seed)}
             worst = max(worst, print_package_score(name, status, equivalent_names()))

@@ -28,6 +28,14 @@ def shared_scope(default: str):
     return lambda fixture_name, config: "function" if os.environ.get("MUTANT_UNDER_TEST") else default
 
 
+def skip_in_mutmut_worker(what: str) -> None:
+    """Skip under mutmut's forked workers (MUTANT_UNDER_TEST set): an in-process Dask cluster
+    started there hung (seen with py-spy: ``as_completed`` waiting forever), and mutmut counts
+    the hang as a kill by timeout, which would credit the test with mutants it never judged."""
+    if os.environ.get("MUTANT_UNDER_TEST"):
+        pytest.skip(f"{what}: an in-process Dask cluster hangs in mutmut's forked workers")
+
+
 @pytest.fixture(scope=shared_scope("session"))
 def paper():
     """The shipped ``paper`` preset, parsed once per session."""

@@ -16,6 +16,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import skip_in_mutmut_worker
 from sweep_support import short_scenario
 
 from frictionlab.errors import ConfigError, DataWarning
@@ -1406,6 +1407,7 @@ def test_sweep_table_plot_draws_the_metric_and_kind_asked_for_on_the_given_axes(
 def inproc_cluster():
     """A dask scheduler and one single-threaded worker in this process (inproc transport, ~1 s; its
     HTTP server on a free port)."""
+    skip_in_mutmut_worker("the Dask executor on an in-process cluster")
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cl:
         yield cl.scheduler_address

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import skip_in_mutmut_worker
 
 from frictionlab import cli, scenario
 from frictionlab.sampled.loop import simulate_sampled, simulate_scenario_case
@@ -295,6 +296,7 @@ def test_derivative_free_on_the_continuous_objective_is_judged_on_cvodes_J():
 def test_scheduler_runs_the_population_on_dask_as_serial(short):
     """--scheduler: the generations go to a Dask cluster (in-process here) through the sweep's
     Dask executor, and the tune ends where the serial one does, bit for bit."""
+    skip_in_mutmut_worker("tune on an in-process Dask cluster")
     distributed = pytest.importorskip("distributed")
     sc = scenario.parse(short)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
