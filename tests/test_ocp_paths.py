@@ -1875,3 +1875,82 @@ def test_stabilised_replay_pulls_the_plant_onto_the_optimisers_polynomials():
     # The correction is the whole torque: its RMS is that of kp e + kd ė.
     corr = kp * e + kd * sol.y[1]
     assert rp["rms_correction_Nm"] == pytest.approx(math.sqrt(np.trapezoid(corr**2, ts) / 0.2), rel=1e-5)
+
+
+# --- seed-3 survivors -------------------------------------------------------------------------
+
+def test_low_speed_nodes_do_not_refine_where_the_speed_equals_the_threshold():
+    """x_r = t/2 + max(t − 1/2, 0)²: |ẋ_r| = 1/2 exactly on [0, 1/2], faster after. At v_low = 1/2
+    nothing is below the threshold, so the grid is uniform; counting |ẋ_r| = v_low as slow would
+    pack 3/4 of the intervals into [0, 1/2]."""
+    g = low_speed_nodes(Expression("0.5*t + fmax(t - 0.5, 0)**2"), 1.0, 8, 3.0, 0.5)
+    assert np.allclose(g, np.linspace(0, 1, 9), atol=1e-12)
+    # Just above that speed the stretch is slow: 6 of the 8 intervals in it (as for x_r = t²).
+    slow = low_speed_nodes(Expression("0.5*t + fmax(t - 0.5, 0)**2"), 1.0, 8, 3.0, 0.5 + 1e-9)
+    assert slow[6] == pytest.approx(0.5, abs=3e-3)
+
+
+def test_ipopt_solver_built_with_progress_gets_ipopts_print_level(monkeypatch):
+    """progress=True reaches Ipopt's options: print level 5 at the given frequency (0 without)."""
+    real, seen = ca.nlpsol, []
+
+    def nlpsol(name, kind, nlp, opts):
+        seen.append(opts)
+        return real(name, kind, nlp, opts)
+    monkeypatch.setattr(ca, "nlpsol", nlpsol)
+    tr = _tr()
+    ipopt.solver(tr, progress=True, print_every=7)
+    ipopt.solver(tr, progress=False, print_every=7)
+    assert [(o["ipopt"]["print_level"], o["ipopt"]["print_frequency_iter"]) for o in seen] == [(5, 7), (0, 7)]
+    assert isinstance(seen[0]["iteration_callback"], ipopt._Monitor)
+
+
+def test_stabilised_replay_rate_adds_the_corrections_derivative_to_the_ramps():
+    """u = r t − kp x − kd v around x* = 0 on a frictionless axis: du/dt = r − kp v − kd a, which
+    starts at r and falls as the correction opposes the ramp (r + kp v + kd a would grow to
+    about 2r). Checked against the closed loop integrated by scipy, its torque differenced."""
+    from scipy.integrate import solve_ivp
+
+    from frictionlab.ocp.replay import SAMPLES, replay
+
+    mesh, r, kp, kd = _flat_mesh(), 0.05, 0.5, 0.05
+    g = mesh.grid()
+    rp = replay(DI_PLANT, Expression("0*t"), mesh, np.zeros((3, 10, 4)), (r * g[:-1], r * g[1:]), u_max=1.0,
+                kp=kp, kd=kd, tol=TIGHT)
+    sol = solve_ivp(lambda t, y: [y[1], (r * t - kp * y[0] - kd * y[1]) / M], (0, 0.2), [0, 0], dense_output=True,
+                    rtol=1e-12, atol=1e-15)
+
+    def torque(t):
+        x, v = sol.sol(t)
+        return r * t - kp * x - kd * v
+    ts = np.linspace(0, 0.2, 20001)
+    du = np.diff(torque(ts)) / np.diff(ts)
+    assert du[-1] < 0.5 * r                      # the correction's derivative matters at the end
+    assert rp["peak_rate_Nm_per_s"] == pytest.approx(np.max(np.abs(du)), rel=1e-3)
+    # The torque's peak over the replay's samples (8 per interval).
+    samples = (g[:-1, None] + 0.02 * np.arange(1, SAMPLES + 1)[None, :] / SAMPLES).ravel()
+    assert rp["peak_torque_Nm"] == pytest.approx(np.max(np.abs(torque(samples))), rel=1e-6)
+
+
+def test_failed_backoff_stage_takes_the_resolves_wall_time_alone(monkeypatch):
+    """A back-off re-solve that fails (warm, then cold) has no replay: its ledger stage is the two
+    solves' 0.75 s each, nothing added for the replay that did not run."""
+    _scripted(monkeypatch, verify, ["Restoration_Failed"])
+    res = _di_bound()
+    bo = res.replay_backoff
+    assert bo["status"] == "Restoration_Failed" and "replay_wall_s" not in bo
+    assert res.stages[-1] == {"stage": "backoff", "N": 20, "status": "Restoration_Failed", "iterations": 3,
+                              "wall_s": 1.5, "rms_rad": None}
+
+
+def test_bound_hands_its_workers_to_the_starts(monkeypatch):
+    """The caller's workers reach run_starts (stopped there, so no pool is spawned)."""
+    seen = {}
+
+    def run_starts(*a, **kw):
+        seen.update(kw)
+        raise _Stop
+    monkeypatch.setattr(solve_mod, "run_starts", run_starts)
+    with pytest.raises(_Stop):
+        _di_bound(workers=3)
+    assert seen.get("workers") == 3 and seen["t_end"] == T_DI
