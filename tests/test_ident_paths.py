@@ -2219,3 +2219,76 @@ def test_a_resonance_is_excited_only_with_both_the_band_share_and_the_margin_ove
         ev = initial_estimates([_accelerating(0.003), pre], _STATIC)[0]["_evidence"]
         assert (ev["band_fraction"] >= EXCITED_FRACTION) is share_ok and ev["band_over_noise"] < EXCITED_OVER_NOISE
         assert ev["excited"] is False
+
+
+# --- seed-3 survivors (issue 23, docs/mutation.md): mutants the tests above let live
+
+def _spy_least_squares(monkeypatch):
+    """Every call of scipy's least_squares as (x0, kwargs); the real solver still runs."""
+    import scipy.optimize as so
+
+    calls, real = [], so.least_squares
+
+    def spy(fun, x0, **kw):
+        calls.append((np.array(x0, dtype=float), kw))
+        return real(fun, x0, **kw)
+
+    monkeypatch.setattr(so, "least_squares", spy)
+    return calls
+
+
+def test_static_map_starts_fs_minus_fc_at_one_percent_of_fc_without_a_falling_branch(monkeypatch):
+    """No Stribeck hump (F = Fc + σ2·v): Fs0 is its floor 1.01·Fc0, so every grid start holds
+    Fs − Fc = 0.01·Fc0. (The max with 1e-3·Fc0 beside it cannot bind: Fs0 >= 1.01·Fc0.)"""
+    from frictionlab.ident.initial import fit_static_map
+
+    calls = _spy_least_squares(monkeypatch)
+    v = np.geomspace(0.01, 3.0, 16)
+    fit_static_map(v, 0.05 + 0.002 * v)
+    assert len(calls) == 12
+    for x0, _ in calls:
+        assert math.exp(x0[0]) == pytest.approx(0.05, rel=1e-9)
+        assert math.exp(x0[1]) == pytest.approx(0.01 * 0.05, rel=1e-6)
+
+
+def test_presliding_fit_hands_least_squares_unit_parameter_scales_within_its_bounds(monkeypatch):
+    """x_scale = 1: θ is log m, the damping share in [0, 1] and log k, all of order one (scipy's
+    default scales by the Jacobian instead); the bounds are the share's [1e-6, 1] and ±10 on the logs."""
+    from frictionlab.ident.initial import presliding_fit
+
+    calls = _spy_least_squares(monkeypatch)
+    Ts, n = 1e-3, 200
+    u = 0.05 * np.sin(2 * np.pi * 20 * np.arange(n) * Ts)
+    lg = Log(t=np.arange(n) * Ts, y=_zoh_linear(0.0025, 1.0, 280.0, u, Ts), u=u, name="pre")
+    presliding_fit(lg, 0.001, 0.2, 0.39)
+    ((x0, kw),) = calls
+    k0 = math.log(np.max(np.abs(u)) / np.max(np.abs(lg.y)))
+    np.testing.assert_allclose(x0, [math.log(0.001), 0.05, k0], rtol=1e-12)
+    assert kw["method"] == "trf" and kw["x_scale"] == 1.0
+    np.testing.assert_allclose(kw["bounds"], [[math.log(0.001) - 10, 1e-6, k0 - 10],
+                                              [math.log(0.001) + 10, 1.0, k0 + 10]], rtol=1e-12)
+
+
+def test_a_window_travelling_exactly_eight_quanta_is_steady():
+    """Ts = 2^-10 s, q = 2^-14 rad, 17 samples of a staircase of eight one-count steps: the fitted
+    velocity is 2^-5 rad/s exactly, so the travel over the 16 intervals is exactly 8 q."""
+    from frictionlab.ident.initial import windows
+
+    Ts, q = 2.0**-10, 2.0**-14
+    counts = np.r_[0, np.cumsum(np.isin(np.arange(16), (0, 1, 2, 6, 8, 10, 11, 12)))]
+    lg = Log(t=Ts * np.arange(17), y=q * counts, u=np.full(17, 0.3), name="w")
+    assert lg.quantum == q
+    ((v, _, _, steady),) = windows(lg, 17 * Ts)
+    assert abs(v) * 16 * Ts == 8 * q and steady == 1.0
+
+
+def test_torque_sign_check_runs_on_exactly_sign_travel_quanta_of_travel():
+    """q = 2^-10: 200 steps of one quantum sum to exactly SIGN_TRAVEL·q, so the log is checked and
+    a torque against the motion refused; one step fewer is not checked."""
+    q = 2.0**-10
+    y = q * np.arange(logs_mod.SIGN_TRAVEL + 1)
+    lg = _log(len(y), y=y, u=-np.ones(len(y)), name="s")
+    assert np.sum(np.abs(np.diff(lg.y))) == logs_mod.SIGN_TRAVEL * lg.quantum
+    with pytest.raises(ConfigError, match="^s: the torque does negative work on the axis"):
+        logs_mod.check_torque_sign(lg)
+    logs_mod.check_torque_sign(_log(len(y) - 1, y=y[:-1], u=-np.ones(len(y) - 1), name="s"))

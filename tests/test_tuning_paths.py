@@ -2032,3 +2032,51 @@ def test_bandwidth_tune_records_the_knobs_and_the_gains_they_set(paper, monkeypa
     assert head[1:8] == [f"# {k}: {r.before[k]:.6g} -> {r.after[k]:.6g}" for k in r.after]
     tuned = tomllib.loads(r.toml)
     assert "bandwidth" not in tuned and tuned["observers"]["nonlinear_tuned"]["l2"] == r.after["observers.nonlinear.l2"]
+
+
+# --- seed-3 survivors (issue 23, docs/mutation.md): mutants the tests above let live
+
+def test_compare_without_a_seed_draws_the_held_out_plants_of_seed_zero(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    seeds = []
+    monkeypatch.setattr(report, "plant_draws", lambda plant, n, seed: seeds.append((n, seed)) or ["draw"] * n)
+    monkeypatch.setattr(report, "_map", lambda tasks, workers: [0.0] * len(tasks))
+    report.compare(paper, {"a": "CA"}, draws=3, workers=1)
+    assert seeds == [(3, 0 + draws.HELD_OUT_OFFSET)]
+
+
+def test_plot_comparison_labels_the_rms_axis_in_mrad():
+    import matplotlib.pyplot as plt
+
+    from frictionlab.tuning import report
+
+    rows = [{"gains": "paper", "rms_nominal_rad": 2e-3, "rms_draws_mean_rad": 3e-3, "rms_draws": [1e-3]}]
+    fig, axes = report.plot_comparison(rows, [{"w_o": 1.0, "w_c": 2.0, "rms_rad": 1e-3, "feasible": True}])
+    try:
+        assert axes[0].get_ylabel() == "RMS tracking error [mrad]" and axes[1].get_ylabel() == "ω_o [rad/s]"
+    finally:
+        plt.close(fig)
+
+
+def test_derivative_free_bandwidth_candidates_outside_the_box_are_scored_clipped_to_it(drive, monkeypatch):
+    """Two candidates a million times above and below the rule's first: they are evaluated on
+    the upper and the lower bound, after the start (and its projection) and the real candidates."""
+    real = sp.bandwidth_candidates
+    monkeypatch.setattr(sp, "bandwidth_candidates",
+                        lambda case: real(case) + [[1e6 * w for w in real(case)[0]], [1e-6 * w for w in real(case)[0]]])
+
+    class Scored(Exception):
+        pass
+
+    def minimise(method, pop, *a, **kw):
+        raise Scored([p.theta for p in pop.points])
+
+    monkeypatch.setattr(search, "minimise", minimise)
+    with pytest.raises(Scored) as got:
+        search.derivative_free_run(drive, "cmaes", CASE, params=None, bandwidth=True, plants=(), effort_weight=0.0,
+                                   Ts=1e-3, noise_seeds=1, max_torque_rate=None, max_evals=6, workers=1,
+                                   scheduler=None, seed=0, say=lambda s: None)
+    space = _space(drive, bandwidth=True)
+    (thetas,) = got.value.args
+    np.testing.assert_array_equal(thetas[-2:], [space.upper, space.lower])
