@@ -2269,16 +2269,20 @@ def test_presliding_fit_hands_least_squares_unit_parameter_scales_within_its_bou
                                               [math.log(0.001) + 10, 1.0, k0 + 10]], rtol=1e-12)
 
 
-def test_a_window_travelling_exactly_eight_quanta_is_steady():
-    """Ts = 2^-10 s, q = 2^-14 rad, 17 samples of a staircase of eight one-count steps: the fitted
-    velocity is 2^-5 rad/s exactly, so the travel over the 16 intervals is exactly 8 q."""
-    from frictionlab.ident.initial import windows
+def test_a_window_travelling_exactly_eight_quanta_is_steady(monkeypatch):
+    """Ts = 2^-10 s, q = 2^-14 rad, 17 samples: a window whose fitted velocity is 2^-5 rad/s
+    travels exactly 8 q over its 16 intervals and is steady (the limit is inclusive). The fit is
+    replaced by its exact answer (v = 2^-5, no acceleration, constant torque) so that the
+    boundary does not hang on how a LAPACK build rounds the least squares."""
+    from frictionlab.ident import initial
 
     Ts, q = 2.0**-10, 2.0**-14
     counts = np.r_[0, np.cumsum(np.isin(np.arange(16), (0, 1, 2, 6, 8, 10, 11, 12)))]
     lg = Log(t=Ts * np.arange(17), y=q * counts, u=np.full(17, 0.3), name="w")
     assert lg.quantum == q
-    ((v, _, _, steady),) = windows(lg, 17 * Ts)
+    exact = {2: np.array([0.0, 2.0**-5, 0.0]), 1: np.array([0.0, 0.3])}       # y(t), then u(t)
+    monkeypatch.setattr(initial.np, "polyfit", lambda x, y, deg: exact[deg])
+    ((v, _, _, steady),) = initial.windows(lg, 17 * Ts)
     assert abs(v) * 16 * Ts == 8 * q and steady == 1.0
 
 
