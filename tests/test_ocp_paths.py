@@ -1954,3 +1954,23 @@ def test_bound_hands_its_workers_to_the_starts(monkeypatch):
     with pytest.raises(_Stop):
         _di_bound(workers=3)
     assert seen.get("workers") == 3 and seen["t_end"] == T_DI
+
+
+# --- seed-4 survivors -------------------------------------------------------------------------
+
+def test_frontier_no_limit_label_sits_on_the_top_edge_of_the_axes():
+    """x in data, y in axes fraction: the label stays on the top edge whatever the RMS range
+    (y = 1 in data coordinates would be far above these 1e-4 rad)."""
+    from frictionlab.plotting import plt
+
+    rows = [{"u_max_Nm": u, "rung": ladder.BOUND, "rms_rad": v} for u, v in ((0.4, 1e-4), (math.inf, 2e-4))]
+    fig, ax = ladder.plot_frontier(rows)
+    try:
+        (ann,) = [t for t in ax.texts if t.get_text() == "no limit"]
+        assert ann.xycoords == ("data", "axes fraction") and ann.xy == (0.5, 1)
+        fig.canvas.draw()
+        box, axes = ann.get_window_extent(), ax.get_window_extent()
+        assert box.y0 == pytest.approx(axes.y1, abs=1.0) and (box.x0 + box.x1) / 2 == pytest.approx(
+            ax.transData.transform((0.5, 1e-4))[0], abs=1.0)
+    finally:
+        plt.close(fig)

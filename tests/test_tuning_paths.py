@@ -2080,3 +2080,68 @@ def test_derivative_free_bandwidth_candidates_outside_the_box_are_scored_clipped
     space = _space(drive, bandwidth=True)
     (thetas,) = got.value.args
     np.testing.assert_array_equal(thetas[-2:], [space.upper, space.lower])
+
+
+# --- seed-4 survivors (issue 23, docs/mutation.md): mutants the tests above let live
+
+def test_multistart_with_a_sample_time_ends_inside_the_euler_constraints(paper):
+    """The scenario's gains are the quadratic's minimum and meet the continuous margins, but the
+    controller's Euler margin fails at Ts = 1 ms: Ipopt must leave them for the Euler boundary."""
+    s, case = _space(paper), paper.case(CASE)
+    euler = op.constraint_function(s, case, 1e-3)
+    assert np.all(_vec(op.constraint_function(s, case, None)(s.theta0)) >= 0) and np.min(_vec(euler(s.theta0))) < -1
+    (r,) = op.multistart(_QuadEvaluator(s.theta0), s, case, op.Options(starts=1, Ts=1e-3), scale=1.0)
+    assert r.status == "Solve_Succeeded" and r.feasible
+    assert np.min(_vec(euler(r.theta))) >= -op.FEAS_TOL
+
+
+def test_compare_worst_draw_includes_the_first_draw(paper, monkeypatch):
+    from frictionlab.tuning import report
+
+    # per gain set: nominal, sampled, then the three draws, the first of them the worst
+    monkeypatch.setattr(report, "_map", lambda tasks, workers: [1.0, 2.0, 9.0, 3.0, 4.0])
+    (row,) = report.compare(paper, {"a": "CA"}, draws=3, seed=0, workers=1)
+    assert row["rms_draws_worst_rad"] == 9.0 and row["rms_draws"] == [9.0, 3.0, 4.0]
+
+
+class _Stopped(Exception):
+    """Raised by ``_stop_at``'s stand-in with the (args, kwargs) it was called with."""
+
+
+def _stop_at(monkeypatch, owner, name):
+    def stop(*a, **k):
+        raise _Stopped(a, k)
+
+    monkeypatch.setattr(owner, name, stop)
+
+
+DF_KW = dict(params=None, bandwidth=False, effort_weight=0.0, Ts=1e-3, max_torque_rate=None, max_evals=8, seed=0,
+             say=lambda s: None)
+
+
+def test_derivative_free_run_samples_the_robust_plant_draws(drive, monkeypatch):
+    """The sampled problem (the objective every worker evaluates) carries the friction draws."""
+    plants = tuple(draws.plant_draws(drive.plant, 2, 0))
+    _stop_at(monkeypatch, noisy, "prepared")                    # before anything is compiled or run
+    with pytest.raises(_Stopped) as got:
+        search.derivative_free_run(drive, "de", CASE, plants=plants, noise_seeds=2, workers=1, scheduler=None, **DF_KW)
+    ((problem,), _) = got.value.args
+    assert problem.plants == plants and problem.seeds == noisy.tuning_seeds(drive, 2)
+
+
+def test_derivative_free_run_on_a_dask_scheduler_scores_in_batches_of_64(drive, monkeypatch):
+    """With a scheduler the population is split into 64 jobs (the cluster's width is unknown),
+    else into one per worker; the executor is stubbed (no Dask cluster, see conftest)."""
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(noisy, "prepared", lambda p: SimpleNamespace(case=drive.case(CASE), space=_space(drive)))
+    monkeypatch.setattr(noisy, "evaluate_case", lambda p, c: {"J": 1.0, "failed": "", "rate_rms_Nm_per_s": 1.0})
+    made = []
+    monkeypatch.setattr(search, "executor", lambda problem, n, scheduler: made.append((n, scheduler)) or "EX")
+    _stop_at(monkeypatch, search, "Population")
+    for workers, scheduler, n_jobs in ((2, "tcp://127.0.0.1:8786", 64), (3, None, 3)):
+        with pytest.raises(_Stopped) as got:
+            search.derivative_free_run(drive, "de", CASE, plants=(), noise_seeds=1, workers=workers,
+                                       scheduler=scheduler, **DF_KW)
+        (problem, g, J_start, rate, ex, n), _ = got.value.args
+        assert made.pop() == (workers, scheduler) and (ex, n) == ("EX", n_jobs)
