@@ -100,3 +100,19 @@ def test_mutmut_of_a_fresh_tree_imports_the_mutated_copy(tmp_path, monkeypatch):
     r = M["mutmut"](tmp_path, "run")
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(tmp_path / "mutants" / "src" / "probe_pkg" / "__init__.py")
+
+
+@pytest.mark.parametrize("retest, rerun", [(False, ["a_survived", "c_unchecked"]),
+                                           (True, ["a_survived", "b_timeout", "c_unchecked"])])
+def test_package_rerun_retests_survivors_and_timeouts_only_when_asked(tmp_path, monkeypatch, retest, rerun):
+    """A rerun of a sample runs its survivors and unchecked mutants again; its timeouts (which a
+    hang of the harness produces as well as an endless mutant) only with ``retest_timeouts``."""
+    (tmp_path / "mutants").mkdir()
+    g = M["run_package"].__globals__
+    status = {"a_survived": "survived", "b_timeout": "timeout", "c_unchecked": "not checked", "d_killed": "killed"}
+    runs = []
+    monkeypatch.setitem(g, "package_tree", lambda name, workdir: tmp_path)
+    monkeypatch.setitem(g, "results", lambda tree: dict(status))
+    monkeypatch.setitem(g, "mutmut", lambda tree, *args: runs.append(args[3:]))
+    M["run_package"]("sweep", 0, 0, 1, tmp_path, retest_timeouts=retest)
+    assert runs[0] == tuple(rerun)
