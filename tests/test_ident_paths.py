@@ -2296,3 +2296,63 @@ def test_torque_sign_check_runs_on_exactly_sign_travel_quanta_of_travel():
     with pytest.raises(ConfigError, match="^s: the torque does negative work on the axis"):
         logs_mod.check_torque_sign(lg)
     logs_mod.check_torque_sign(_log(len(y) - 1, y=y[:-1], u=-np.ones(len(y) - 1), name="s"))
+
+
+# --- seed-4 survivors (issue 23, docs/mutation.md): mutants the tests above let live
+
+def test_an_exact_attempts_own_ipopt_options_reach_its_solver(excitation, monkeypatch):
+    """Warm start, no homotopy, max_iter 0: the two exact attempts each build one solver, and the
+    second's option dict (EXACT_ATTEMPTS' "no scaling" retry) is in its Ipopt options, the first's
+    empty one adds nothing."""
+    import casadi as ca
+
+    from frictionlab.ident.fit import FitError, fit
+
+    lg, start, fixed, _ = _fc_problem(excitation)
+    w = fit([lg], start, fixed=fixed, optimise=False).jac["w"]
+    seen, real = [], ca.nlpsol
+
+    def spy(name, plugin, nlp, opts):
+        seen.append(dict(opts["ipopt"]))
+        return real(name, plugin, nlp, opts)
+
+    monkeypatch.setattr(ca, "nlpsol", spy)
+    with pytest.raises(FitError, match="failed in the exact-continuity stage from the warm start"):
+        fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0,
+            exact_attempts=((40, {}), (25, {"nlp_scaling_method": "none"})))
+    assert [o.get("nlp_scaling_method") for o in seen] == [None, "none"]
+    assert [o["max_iter"] for o in seen] == [0, 0]
+
+
+def test_static_map_floors_a_negative_fc_start_at_a_thousandth_of_the_largest_torque(monkeypatch):
+    """F = 0.01·v·|v| (no Coulomb level, convex): the straight line through the faster half has a
+    negative intercept (−0.0139), so every grid start's Fc is the floor 1e-3·max|F| = 9e-5."""
+    from frictionlab.ident.initial import fit_static_map
+
+    calls = _spy_least_squares(monkeypatch)
+    v = np.geomspace(0.01, 3.0, 16)
+    v = np.r_[-v, v]
+    F = 0.01 * v * np.abs(v)
+    fit_static_map(v, F)
+    assert len(calls) == 12
+    for x0, _ in calls:
+        assert math.exp(x0[0]) == pytest.approx(1e-3 * float(np.max(np.abs(F))), rel=1e-12)
+
+
+def test_a_presliding_log_travelling_exactly_ten_quanta_is_fitted_nine_is_not():
+    """q = 2^-12 rad: a presliding log stepping up one quantum at a time to 10 q (np.ptp exact)
+    is a response and gets the presliding fit; stopping at 9 q it is quantisation, named with
+    its count, and σ0, σ1 get the crude starts. m fixed: no accelerating windows here."""
+    from frictionlab.ident.initial import initial_estimates
+
+    q, n = 2.0**-12, 400
+    t = np.arange(n) * 1e-3
+    u = np.minimum(t, 0.25)
+    for top, fitted in ((10, True), (9, False)):
+        lg = Log(t=t, y=q * np.minimum(np.arange(n) // 20, top), u=u, kind="presliding", name="pre")
+        assert lg.quantum == q and np.ptp(lg.y) == top * q
+        p, notes = initial_estimates([lg], {**_STATIC, "m": 0.0025})
+        assert any(n_.startswith("sigma0, sigma1 from the presliding response of pre") for n_ in notes) is fitted
+        too_few = f"the presliding log spans {top} encoder quanta: too few to fit; crude starts for sigma0, sigma1"
+        assert (too_few in notes) is not fitted
+        assert p["_evidence"]["presliding_counts"] == top
