@@ -36,6 +36,19 @@ def skip_in_mutmut_worker(what: str) -> None:
         pytest.skip(f"{what}: an in-process Dask cluster hangs in mutmut's forked workers")
 
 
+class Stopped(Exception):
+    """Raised by ``stop_at``'s stand-in with the (args, kwargs) it was called with."""
+
+
+def stop_at(monkeypatch, owner, name: str) -> None:
+    """Replace ``owner.name`` by a stand-in that raises ``Stopped(args, kwargs)``: a test reads
+    what a call hands on, and nothing after that call runs (no pool, no compile)."""
+    def stop(*a, **k):
+        raise Stopped(a, k)
+
+    monkeypatch.setattr(owner, name, stop)
+
+
 @pytest.fixture(scope=shared_scope("session"))
 def paper():
     """The shipped ``paper`` preset, parsed once per session."""

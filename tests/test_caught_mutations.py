@@ -11,6 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import Stopped, stop_at
 import scipy.integrate as si
 import scipy.linalg as sla
 import scipy.stats as st
@@ -1750,24 +1751,14 @@ def test_ladder_figure_labels_its_axis_and_keeps_its_labels_inside():
     assert 0 <= box.x0 < 0.05 * W and box.x1 <= W and 0 <= box.y0 < 0.05 * H and box.y1 <= H
 
 
-class _BoundCalled(Exception):
-    pass
-
-
 def _bound_kwargs(monkeypatch, run):
     """The keyword arguments the ladder's ``bound`` is called with by ``run()`` (stopped there)."""
     from frictionlab.ocp import ladder
 
-    seen = {}
-
-    def fake(*args, **kw):
-        seen.update(kw)
-        raise _BoundCalled
-
-    monkeypatch.setattr(ladder, "bound", fake)
-    with pytest.raises(_BoundCalled):
+    stop_at(monkeypatch, ladder, "bound")
+    with pytest.raises(Stopped) as got:
         run(ladder)
-    return seen
+    return got.value.args[1]
 
 
 def test_ladder_and_frontier_bounds_skip_the_mesh_check_unless_asked(paper, monkeypatch):

@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import Stopped, stop_at
 
 from frictionlab.errors import ConfigError
 from frictionlab.integrate import Horizon, Tolerances
@@ -1472,10 +1473,6 @@ def test_bound_row_says_unverified_no_achievable_value_and_exact_tracking():
                                                               rms_bound_rad=1.0))["notes"]
 
 
-class _Stop(Exception):
-    pass
-
-
 def test_run_ladder_hands_its_settings_and_the_best_rung_to_the_bound(paper, monkeypatch):
     seen = {}
     best_res = SimpleNamespace(metrics={"rms_rad": 1e-4})
@@ -1945,14 +1942,10 @@ def test_failed_backoff_stage_takes_the_resolves_wall_time_alone(monkeypatch):
 
 def test_bound_hands_its_workers_to_the_starts(monkeypatch):
     """The caller's workers reach run_starts (stopped there, so no pool is spawned)."""
-    seen = {}
-
-    def run_starts(*a, **kw):
-        seen.update(kw)
-        raise _Stop
-    monkeypatch.setattr(solve_mod, "run_starts", run_starts)
-    with pytest.raises(_Stop):
+    stop_at(monkeypatch, solve_mod, "run_starts")
+    with pytest.raises(Stopped) as got:
         _di_bound(workers=3)
+    _, seen = got.value.args
     assert seen.get("workers") == 3 and seen["t_end"] == T_DI
 
 

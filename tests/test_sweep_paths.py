@@ -16,7 +16,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import skip_in_mutmut_worker
+from conftest import Stopped, skip_in_mutmut_worker, stop_at
 from sweep_support import short_scenario
 
 from frictionlab.errors import ConfigError, DataWarning
@@ -483,26 +483,15 @@ def test_sweep_argument_refusals(tmp_path):
     assert not (tmp_path / "o").exists() or not list((tmp_path / "o" / "runs").iterdir())
 
 
-class _Stop(Exception):
-    pass
-
-
 def test_sweep_requires_dask_for_a_scheduler_and_salib_for_sobol_designs_or_summaries(tmp_path, monkeypatch):
     calls = []
-
-    def require(extra, what):
-        calls.append((extra, what))
-        raise _Stop
-
-    monkeypatch.setattr(engine, "require", require)
-    with pytest.raises(_Stop):
-        sweep(_parse(tmp_path), tmp_path / "a", scheduler="tcp://127.0.0.1:1")
+    stop_at(monkeypatch, engine, "require")
     salt = _parse(tmp_path, top='name = "s"', design='kind = "saltelli"\ndraws = 2')
-    with pytest.raises(_Stop):
-        sweep(salt, tmp_path / "b")
     summ = _parse(tmp_path, top='name = "t"\nsummary = "sensitivity"')
-    with pytest.raises(_Stop):
-        sweep(summ, tmp_path / "c")
+    for spec, out, kw in ((_parse(tmp_path), "a", {"scheduler": "tcp://127.0.0.1:1"}), (salt, "b", {}), (summ, "c", {})):
+        with pytest.raises(Stopped) as got:
+            sweep(spec, tmp_path / out, **kw)
+        calls.append(got.value.args[0])
     assert calls == [("dask", "--scheduler (a Dask cluster)"),
                      ("sobol", "sweep 's' (design.kind = 'saltelli', summary 'table')"),
                      ("sobol", "sweep 't' (design.kind = 'lhs', summary 'sensitivity')")]

@@ -19,7 +19,7 @@ import tomllib
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import shared_scope
+from conftest import Stopped, shared_scope, stop_at
 
 from frictionlab import scenario
 from frictionlab.errors import ConfigError, IntegrationError
@@ -2104,17 +2104,6 @@ def test_compare_worst_draw_includes_the_first_draw(paper, monkeypatch):
     assert row["rms_draws_worst_rad"] == 9.0 and row["rms_draws"] == [9.0, 3.0, 4.0]
 
 
-class _Stopped(Exception):
-    """Raised by ``_stop_at``'s stand-in with the (args, kwargs) it was called with."""
-
-
-def _stop_at(monkeypatch, owner, name):
-    def stop(*a, **k):
-        raise _Stopped(a, k)
-
-    monkeypatch.setattr(owner, name, stop)
-
-
 DF_KW = dict(params=None, bandwidth=False, effort_weight=0.0, Ts=1e-3, max_torque_rate=None, max_evals=8, seed=0,
              say=lambda s: None)
 
@@ -2122,8 +2111,8 @@ DF_KW = dict(params=None, bandwidth=False, effort_weight=0.0, Ts=1e-3, max_torqu
 def test_derivative_free_run_samples_the_robust_plant_draws(drive, monkeypatch):
     """The sampled problem (the objective every worker evaluates) carries the friction draws."""
     plants = tuple(draws.plant_draws(drive.plant, 2, 0))
-    _stop_at(monkeypatch, noisy, "prepared")                    # before anything is compiled or run
-    with pytest.raises(_Stopped) as got:
+    stop_at(monkeypatch, noisy, "prepared")                    # before anything is compiled or run
+    with pytest.raises(Stopped) as got:
         search.derivative_free_run(drive, "de", CASE, plants=plants, noise_seeds=2, workers=1, scheduler=None, **DF_KW)
     ((problem,), _) = got.value.args
     assert problem.plants == plants and problem.seeds == noisy.tuning_seeds(drive, 2)
@@ -2138,9 +2127,9 @@ def test_derivative_free_run_on_a_dask_scheduler_scores_in_batches_of_64(drive, 
     monkeypatch.setattr(noisy, "evaluate_case", lambda p, c: {"J": 1.0, "failed": "", "rate_rms_Nm_per_s": 1.0})
     made = []
     monkeypatch.setattr(search, "executor", lambda problem, n, scheduler: made.append((n, scheduler)) or "EX")
-    _stop_at(monkeypatch, search, "Population")
+    stop_at(monkeypatch, search, "Population")
     for workers, scheduler, n_jobs in ((2, "tcp://127.0.0.1:8786", 64), (3, None, 3)):
-        with pytest.raises(_Stopped) as got:
+        with pytest.raises(Stopped) as got:
             search.derivative_free_run(drive, "de", CASE, plants=(), noise_seeds=1, workers=workers,
                                        scheduler=scheduler, **DF_KW)
         (problem, g, J_start, rate, ex, n), _ = got.value.args
