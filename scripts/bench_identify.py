@@ -163,22 +163,28 @@ def summarise(rows, name, counts):
     print(f"  fit wall median {np.median([r['fit_wall_s'] for r in rows]):.1f} s, "
           f"iterations median {np.median([r['iterations'] for r in rows]):.0f}")
     cont = [r.get("continuity", "penalised") for r in rows]
-    print(f"  continuity exact in {cont.count('exact')} of {n}")
-    print(f"  {'param':<8}{'median |rel err|':>18}{'target':>9}{'CI covers truth':>17}{'median CI half-width':>22}"
-          f"{'identifiable':>14}")
+    print(f"  continuity exact in {cont.count('exact')} of {n}"
+          + "".join(f", {c} in {cont.count(c)}" for c in ("one-step", "penalised") if c in cont))
+    # Coverage counts the data sets where the parameter is flagged identifiable: a flagged one
+    # claims no interval (an unbounded one covers anything).
+    print(f"  {'param':<8}{'median |rel err|':>18}{'target':>9}{'CI covers truth (of identifiable)':>35}"
+          f"{'median CI half-width':>22}{'identifiable':>14}")
     for k in PARAM_NAMES:
         med = float(np.median([abs(r[k]["rel_err"]) for r in rows]))
-        cov = np.mean([r[k]["covered"] for r in rows])
-        idf = np.mean([r[k]["identifiable"] for r in rows])
-        hw = [r[k]["rel_half_width"] for r in rows if r[k]["rel_half_width"] is not None]
+        ident = [r for r in rows if r[k]["identifiable"]]
+        cov = (f"{100 * np.mean([r[k]['covered'] for r in ident]):.0f}% ({sum(r[k]['covered'] for r in ident)}"
+               f"/{len(ident)})" if ident else "- (0 identifiable)")
+        idf = len(ident) / n
+        hw = [r[k]["rel_half_width"] for r in ident if r[k]["rel_half_width"] is not None]
         hw_s = f"{100 * np.median(hw):.3g}%" if hw else "-"
         tgt = "-" if TARGET[k] is None else f"{100 * TARGET[k]:.0f}%"
-        print(f"  {k:<8}{100 * med:>17.3g}%{tgt:>9}{100 * cov:>16.0f}%{hw_s:>22}{100 * idf:>13.0f}%")
-    for kind in ("exact", "penalised"):
+        print(f"  {k:<8}{100 * med:>17.3g}%{tgt:>9}{cov:>35}{hw_s:>22}{100 * idf:>13.0f}%")
+    for kind in ("exact", "one-step", "penalised"):
         sub = [r for r in rows if r.get("continuity", "penalised") == kind]
         if sub and len(sub) < n:
-            print(f"  {kind} continuity only ({len(sub)}): CI covers truth "
-                  + ", ".join(f"{k} {100 * np.mean([r[k]['covered'] for r in sub]):.0f}%" for k in PARAM_NAMES)
+            print(f"  {kind} continuity only ({len(sub)}): CI covers truth (of identifiable) "
+                  + ", ".join(f"{k} {sum(r[k]['covered'] for r in sub if r[k]['identifiable'])}/"
+                              f"{sum(r[k]['identifiable'] for r in sub)}" for k in PARAM_NAMES)
                   + "; median |rel err| "
                   + ", ".join(f"{k} {100 * np.median([abs(r[k]['rel_err']) for r in sub]):.2g}%" for k in PARAM_NAMES))
     flagged_ok = all((not r["sigma1"]["identifiable"]) == (r["sigma1"]["rel_half_width"] is None or

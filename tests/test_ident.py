@@ -153,20 +153,29 @@ def short_fit():
 
 
 def test_exact_stage_failure_is_reported_not_hidden(monkeypatch, short_fit):
-    """An exact stage that does not converge (here: no iterations allowed) leaves the penalised
-    estimate, labelled as such; never an exact-looking result."""
+    """An exact stage that does not converge (here: no iterations allowed) leaves the one-step
+    estimate (the exact problem's Gauss-Newton step from the penalised solution), labelled as
+    such; never an exact-looking result. The step takes m and σ0 to within a quarter of the
+    penalised estimate's distance from the exact one (measured: 0.23 and 0.20); σ1, the weakest,
+    it moves past it (2.5x the distance), which is why no interval is claimed for either."""
     import frictionlab.ident.fit as fit_mod
 
-    monkeypatch.setattr(fit_mod, "EXACT_ATTEMPTS", ((0, {}), (0, {"nlp_scaling_method": "none"})))
     short, start, fixed, _ = _short_problem()
+    pen = fit([short], start, fixed=fixed, exact=False)
+    monkeypatch.setattr(fit_mod, "EXACT_ATTEMPTS", ((0, {}), (0, {"nlp_scaling_method": "none"})))
     res = fit([short], start, fixed=fixed)
-    assert res.continuity == "penalised"
-    # the penalised stage, the two exact attempts, and the last one without chattering windows
-    # (fit.chatter_runs), each failed and on the record
-    assert [st["W"] for st in res.jac["stages"]] == [1.0, None, None, None]
-    assert res.jac["stages"][-1]["excluded"] >= 1 and "excluded" not in res.jac
+    assert res.continuity == "one-step"
+    # the penalised stage, the two exact attempts, the one-step, and the last attempt without
+    # chattering windows (fit.chatter_runs), each on the record
+    st_ = res.jac["stages"]
+    assert [s["W"] for s in st_] == [1.0, None, None, None, None]
+    assert st_[3]["status"] == "one-step" and 1 < st_[3]["max_factor"] < fit_mod.ONE_STEP_MAX_FACTOR
+    assert st_[-1]["excluded"] >= 1 and "excluded" not in res.jac
     exact, _ = short_fit
-    assert res.params["sigma0"] != exact.params["sigma0"]
+    for k in ("m", "sigma0"):
+        assert abs(res.params[k] - exact.params[k]) < 0.3 * abs(pen.params[k] - exact.params[k]), k
+    # the one-step's residuals and nodes are the penalised solution's, where it was linearised
+    np.testing.assert_array_equal(res.residuals[0], pen.residuals[0])
 
 
 def test_short_fit_recovers_inertia(short_fit):

@@ -249,15 +249,22 @@ def test_chatter_runs_are_the_pid_log_slow_levels_not_the_reversals(gen, noise):
 
 @pytest.mark.slow
 def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen):
-    """The fault: on these logs (applied noise, seed 0) both exact attempts fail and the estimate
-    was the penalised one, σ0 −12.9 %, Fs +1.6 %. The last attempt leaves out the PID log's
-    chattering slow levels: exact continuity on the rest, named in a note, σ0 and Fs within 1 %."""
-    logs = [gen("issue", d, "applied")[0] for d in ISSUE_DESIGNS]
+    """The fault: on these logs (applied noise, seed 1) both exact attempts fail and the estimate
+    was the penalised one, σ0 −8.5 %, σ2 +2.6 %, Fs +0.93 %, its intervals missing the truth. The
+    one-step estimate (σ0 −0.8 %) starts the last attempt, which leaves out the PID log's
+    chattering slow levels: exact continuity on the rest, named in a note, every estimate within
+    0.01 % (measured: 0.008 % at most) and inside its 95 % interval. (From the penalised
+    parameters instead, that attempt failed on this seed; on seed 0 it converged to a local
+    minimum whose intervals all missed: docs/calibrate.md.)"""
+    logs = [G.simulate(G.ISSUE_AXIS, d, noise="applied", seed=1)[0] for d in ISSUE_DESIGNS]
     out = identify(logs, m_ref=G.ISSUE_AXIS.m)
     assert out["continuity"] == "exact"
     assert any(n.startswith("exact continuity only with these chattering windows left out") for n in out["notes"])
+    assert [s["status"] for s in out["stages"]][-2] == "one-step"
     assert out["stages"][-1]["W"] is None and out["stages"][-1]["status"] in ("Solve_Succeeded",
                                                                                "Solved_To_Acceptable_Level")
     truth = G.ISSUE_AXIS.params()
-    for k in ("sigma0", "Fs", "m", "Fc"):
-        assert abs(out["params"][k]["estimate"] / truth[k] - 1) < 0.01, k
+    for k in ("m", "sigma0", "sigma2", "Fc", "Fs", "vs"):
+        e = out["params"][k]
+        assert abs(e["estimate"] / truth[k] - 1) < 1e-4, k
+        assert e["identifiable"] and e["ci95_low"] <= truth[k] <= e["ci95_high"], (k, e)

@@ -1181,12 +1181,19 @@ def test_without_the_exact_stage_the_estimate_is_the_penalised_one_labelled(exci
     assert pen.continuity == "penalised" and pen.jac["W"] == 1.0
     assert pen.jac["stages"] == [{"W": 1.0, "status": "Solved_To_Acceptable_Level", "iterations": 7}]
     assert pen.iterations == pen.jac["stages"][0]["iterations"] and pen.status == pen.jac["stages"][0]["status"]
-    # an exact attempt that fails on a log without chatter keeps it, on the record, with the
-    # penalised stage's status
+    # an exact attempt that fails on a log without chatter leaves the one-step estimate, on the
+    # record, with the penalised stage's status: the exact problem's Gauss-Newton step from the
+    # penalised solution takes Fc from 8.3e-5 off the exact fit's to 1.4e-6 (measured)
     failed = fit([lg], start, fixed=fixed, exact_attempts=((0, {}),))
-    assert failed.continuity == "penalised" and failed.params == pen.params
-    assert [(s["W"], s["status"]) for s in failed.jac["stages"]] == [(1.0, pen.status), (None, "Maximum_Iterations_Exceeded")]
+    assert failed.continuity == "one-step" and math.isinf(failed.jac["W"])
+    assert [(s["W"], s["status"]) for s in failed.jac["stages"]] == [(1.0, pen.status), (None, "Maximum_Iterations_Exceeded"),
+                                                                     (None, "one-step")]
     assert failed.status == pen.status and "excluded" not in failed.jac
+    exact = fit([lg], start, fixed=fixed)
+    assert abs(failed.params["Fc"] - exact.params["Fc"]) < 0.05 * abs(pen.params["Fc"] - exact.params["Fc"])
+    # linearised at the penalised solution: its residuals and initial states
+    np.testing.assert_array_equal(failed.residuals[0], pen.residuals[0])
+    np.testing.assert_array_equal(failed.x0[0], pen.x0[0])
 
 
 def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_windows(excitation):
@@ -1201,8 +1208,9 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     res = fit([_cut(log, 1700, 2100, "calm"), lg], start, fixed=fixed, exact_attempts=((0, {}),))
     assert res.continuity == "exact"
     st_ = res.jac["stages"]
-    assert [s["W"] for s in st_] == [1.0, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
-    assert [s["iterations"] for s in st_] == [9, 0, 6]              # measured, as in the homotopy test
+    assert [s["W"] for s in st_] == [1.0, None, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
+    assert st_[2]["status"] == "one-step"                   # its parameters start the last attempt
+    assert [s["iterations"] for s in st_] == [9, 0, 0, 6]           # measured, as in the homotopy test
     assert res.iterations == sum(s["iterations"] for s in st_)
     (ex_,) = res.jac["excluded"]
     a, b = round(ex_["t0"] / 1e-3), round(ex_["t1"] / 1e-3) + 1
@@ -2356,3 +2364,69 @@ def test_a_presliding_log_travelling_exactly_ten_quanta_is_fitted_nine_is_not():
         too_few = f"the presliding log spans {top} encoder quanta: too few to fit; crude starts for sigma0, sigma1"
         assert (too_few in notes) is not fitted
         assert p["_evidence"]["presliding_counts"] == top
+
+
+# ---------------------------------------------------------------- the one-step estimate
+
+
+def test_a_penalised_stage_that_ran_out_of_iterations_still_gives_the_one_step_estimate(excitation):
+    """Fc free, the penalised stage capped at 3 of the 7 iterations it needs: its last iterate is
+    linearised, and the exact problem's Gauss-Newton step from there lands within 1e-5 of the
+    exact fit's Fc (the problem is nearly linear in Fc), labelled one-step, with Ipopt's status
+    of the stage that stopped."""
+    from frictionlab.ident.fit import fit
+
+    lg, start, fixed, p = _fc_problem(excitation)
+    exact = fit([lg], start, fixed=fixed)
+    res = fit([lg], start, fixed=fixed, max_iter=3)
+    assert res.continuity == "one-step" and res.status == "Maximum_Iterations_Exceeded"
+    assert [(s["W"], s["status"], s["iterations"]) for s in res.jac["stages"]] == [
+        (1.0, "Maximum_Iterations_Exceeded", 3), (None, "one-step", 0)]
+    assert res.iterations == 3
+    assert res.params["Fc"] == pytest.approx(exact.params["Fc"], rel=1e-5)
+    assert res.params["Fc"] != pytest.approx(start["Fc"], rel=1e-3)
+
+
+def test_a_one_step_that_moves_a_parameter_too_far_is_rejected_and_said(excitation, monkeypatch):
+    """ONE_STEP_MAX_FACTOR at 1 rejects any move: a converged penalised stage then stands as the
+    estimate (labelled penalised), and an unconverged one raises as before, the rejected step on
+    the record with the factor it would have moved."""
+    import frictionlab.ident.fit as fit_mod
+
+    lg, start, fixed, _ = _fc_problem(excitation)
+    monkeypatch.setattr(fit_mod, "ONE_STEP_MAX_FACTOR", 1.0)
+    pen = fit_mod.fit([lg], start, fixed=fixed, exact=False)
+    res = fit_mod.fit([lg], start, fixed=fixed, exact_attempts=((0, {}),))
+    assert res.continuity == "penalised" and res.params == pen.params and res.jac["W"] == 1.0
+    rej = res.jac["stages"][-1]
+    assert rej["status"] == "one-step rejected" and rej["max_factor"] > 1.0
+    with pytest.raises(fit_mod.FitError, match=r"'status': 'one-step rejected', 'iterations': 0, 'max_factor': 1\.\d+"):
+        fit_mod.fit([lg], start, fixed=fixed, max_iter=3)
+
+
+def test_identify_claims_no_interval_where_continuity_is_not_exact(excitation):
+    """Penalised and one-step estimates: every free parameter's interval is unbounded, its std
+    None, flagged, with one sentence naming them and why; the fixed ones stay fixed; the note
+    says which estimate it is."""
+    from frictionlab.ident.identify import ONE_STEP_NOTE, PENALISED_NOTE, UNTRUSTED, continuity_note, identify
+
+    log, truth = excitation
+    p = truth["params"]
+    lg = _cut(log, 0, 400, "exc400")
+    fixed = {k: v for k, v in p.items() if k not in ("Fc", "Fs")}
+    start = ({**p, "Fc": 1.1 * p["Fc"]}, [truth["states"][:, :400]])
+    for opts, cont, note in (({"exact": False}, "penalised", PENALISED_NOTE),
+                             ({"exact_attempts": ((0, {}),)}, "one-step", ONE_STEP_NOTE)):
+        out = identify([lg], fixed=fixed, fit_options=opts, start=start)
+        assert out["continuity"] == cont and note in out["notes"] and continuity_note(cont) == note
+        for k in ("Fc", "Fs"):
+            assert out["params"][k] == {"estimate": out["params"][k]["estimate"], "std": None, "ci95_low": 0.0,
+                                        "ci95_high": None, "identifiable": False}, (cont, k)
+        assert out["weak"][-1] == {"direction": {"Fc": 1.0, "Fs": 1.0}, "log_std": None,
+                                   "sentence": UNTRUSTED.format(names="Fc, Fs", continuity=cont)}
+        assert out["params"]["m"]["std"] == 0.0 and out["params"]["m"]["identifiable"]
+        assert out["model_params"]["Fc"]["ci95_high"] is None
+    assert continuity_note("exact") is None
+    exact = identify([lg], fixed=fixed, start=start)
+    assert exact["continuity"] == "exact" and exact["params"]["Fc"]["identifiable"]
+    assert not any(w["sentence"].startswith("Fc, Fs: no interval") for w in exact["weak"])

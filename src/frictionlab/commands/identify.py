@@ -24,7 +24,7 @@ def register(sub):
 
 
 def run(args):
-    from ..ident.identify import MEASURED_FAILED_NOTE, PENALISED_NOTE, identify
+    from ..ident.identify import MEASURED_FAILED_NOTE, continuity_note, identify
     from ..ident.logs import read_log
     from ..ident.model_toml import model_text
     from ..files import atomic_write
@@ -38,8 +38,9 @@ def run(args):
     # Starts out of bounds go into the model file too: which source gave a value that was replaced.
     notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
              + [n for n in out["notes"] if n.startswith(("start out of bounds", MEASURED_FAILED_NOTE))])
-    if out["continuity"] != "exact":
-        notes.append(PENALISED_NOTE)
+    note = continuity_note(out["continuity"])
+    if note:
+        notes.append(note)
     s_u = (out.get("torque_noise") or {}).get("std_Nm")
     if s_u is not None:
         notes.append(f"torque measurement noise: white, std {s_u:.3g} N·m (estimated)")
@@ -56,12 +57,12 @@ def run(args):
     print(f"  multiple shooting, continuity {out['continuity']}; noise s = {out['s_rad']:.3g} rad")
     if s_u is not None:
         print(f"  torque measured with white noise of std {s_u:.3g} N·m (estimated)")
-    if out["continuity"] != "exact":
-        print(f"  note: {PENALISED_NOTE}")
+    if note:
+        print(f"  note: {note}")
     for n in out["notes"]:
         if n.startswith(MEASURED_FAILED_NOTE):
             print(f"  note: {n}")
-        elif n != PENALISED_NOTE:
+        elif n != note:
             print(f"  start: {n}")
     for c in out["checks"]:
         print(f"  check: {c['sentence']}")

@@ -5,11 +5,14 @@ Multiple shooting: each log is cut into intervals of ``interval`` samples; the s
 equality constraint, and the first node of each log is its own free initial state. Ipopt
 solves it in two stages: continuity as a penalty first (from node states guessed from the data,
 far from continuous), then, warm-started there, as the exact constraint. When the exact stage
-does not converge in any of its ``EXACT_ATTEMPTS``, a last attempt leaves out the windows where the
-model's velocity chatters across zero with the bristle loaded (``chatter_runs``: there the
-Gauss-Newton linearisation of continuity fails), and names them; if that fails too, the penalised
-estimate is returned with ``continuity = "penalised"`` (its bias is documented in docs/calibrate.md),
-never silently. Inside an
+does not converge in any of its ``EXACT_ATTEMPTS`` (or the penalised stage itself does not), the
+exact problem's Gauss-Newton step from the penalised result is taken once (``one_step``: its
+parameter part removes most of the penalty's bias, docs/calibrate.md); from those parameters a
+last attempt leaves out the windows where the model's velocity chatters across zero with the
+bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them.
+If that fails too, the estimate is the one-step one, ``continuity = "one-step"``, or the
+penalised one, ``"penalised"``, where the step moves a parameter by more than
+ONE_STEP_MAX_FACTOR; never silently, and identify claims no interval for either. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
 of |v| at 0 is 0), advanced per sample with the logged torque held, by ``substeps`` RK4 steps.
 The residual is the predicted minus the logged encoder position at every sample, never a
@@ -34,6 +37,7 @@ from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..errors import OptimisationError
 from ..integrate import rk4_step
@@ -72,6 +76,11 @@ CHATTER_CROSSINGS = 2
 CHATTER_LOAD = 0.5
 CHATTER_GAP = 5
 CHATTER_RUN = 3
+#: The one-step estimate (``one_step``) is trusted while it moves every free parameter by at most
+#: this factor from the penalised solution: the largest move where it was checked against the
+#: truth was 1.4x (σ1, measured-noise logs fitted as applied; docs/calibrate.md), against 11x
+#: (σ0) from Olsson's unconverged penalised iterate, where it was wrong by a factor 10.
+ONE_STEP_MAX_FACTOR = 1.5
 #: Samples per torque error of the errors-in-variables fit: the positions see a torque error
 #: through its double integral, so its variation within 5 ms moves them by ~0.1 of the encoder's
 #: rounding noise (Ts²/m·s_u·√(5³/12) at 1 kHz, 1 % of Fs, the paper's axis), and a block of 5
@@ -345,15 +354,33 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         raise FitError(f"output-error fit cannot start: the model diverges at the start ({int(bad.sum())} non-finite "
                        f"residuals or defects with {n} RK4 substeps per sample; start "
                        f"{_fmt_params(p0)}); {FIT_HELP}", status="start", iterations=0)
+
+    def one_step(w_lin):
+        """The exact problem's Gauss-Newton step from ``w_lin``, whole (parameters and nodes), in
+        the bounds: the KKT system [[JᵀJ + λ·diag, Gᵀ], [G, 0]]·(d, ν) = −(Jᵀr, g) at ``w_lin``."""
+        from .uncertainty import _sparse, solver      # uncertainty imports this module
+
+        Jf, rv, Gf, gv = ca.Function("ident_step", [w], [ca.jacobian(rs, w), rs, ca.jacobian(g_cont, w), g_cont])(w_lin)
+        J, G = _sparse(Jf), _sparse(Gf)
+        H = J.T @ J
+        H = (H + FINAL_DAMPING * sp.diags(H.diagonal())).tocsc()
+        A = sp.bmat([[H, G.T], [G, None]], format="csc") if G.shape[0] else H
+        rhs = np.r_[-(J.T @ np.asarray(rv).ravel()), -np.asarray(gv).ravel()]
+        d = solver(A)(rhs[:, None])[:w.shape[0], 0]
+        return np.clip(w_lin + d, lbx, ubx)
+
     ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     # The homotopy raises the continuity weight while Ipopt still converges; the estimate is the
     # last converged stage (its weight is reported), then, if ``exact``, the constrained solve.
     status, final_W = (None, None) if optimise else ("evaluated", math.inf)
+    w_last = None           # the last iterate of a first penalised stage that ran but did not converge
     for weight in homotopy if optimise else ():
         wtry, st = solve(True, weight, wk, max_iter, damping)
         if st["return_status"] not in ok:
             if status is None:
                 status = st["return_status"]
+            if final_W is None and st["iter_count"] > 0 and np.all(np.isfinite(wtry)):
+                w_last = wtry
             break
         wk, status, final_W = wtry, st["return_status"], weight
     # A warm start without a homotopy goes straight to the exact stage.
@@ -365,10 +392,20 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             wk, status, final_W = wtry, st["return_status"], math.inf
             break
         status = status or st["return_status"]
-    if (cut_chatter and exact and optimise and not n_eps and final_W is not None and not math.isinf(final_W)):
+    w_lin = wk if final_W is not None and not math.isinf(final_W) else w_last if final_W is None else None
+    stepped = one_step(w_lin) if exact and optimise and w_lin is not None else None
+    if stepped is not None:
+        move = float(np.max(np.abs(stepped[:nf] - w_lin[:nf]), initial=0.0))
+        trusted = move <= math.log(ONE_STEP_MAX_FACTOR)
+        history.append({"W": None, "status": "one-step" if trusted else "one-step rejected", "iterations": 0,
+                        "max_factor": math.exp(move)})
+        stepped = stepped if trusted else None
+    if cut_chatter and not n_eps and stepped is not None:
         ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
                    fixed=fixed, h_max=h_max, max_iter=max_iter, tol=tol, threads=threads, progress=progress)
-        cut = _exact_without_chatter(logs, p0, wk, ctx)
+        # the one-step parameters with the penalised nodes: the chatter is read at those parameters
+        # (at the penalised ones the windows differ, and the attempt failed on applied seed 1)
+        cut = _exact_without_chatter(logs, p0, np.r_[stepped[:nf], w_lin[nf:]], ctx)
         if isinstance(cut, dict):           # tried and failed: a stage of the record, as the others
             history.append(cut)
         elif cut is not None:
@@ -378,17 +415,18 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             return cut
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
-    if final_W is None:
+    if final_W is None and stepped is None:
         raise FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
                        f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history}); "
                        + ("failed in the exact-continuity stage from the warm start " if warm_exact else
-                          f"failed in the penalised-continuity stage (weight {history[-1]['W'] if history else None}) ")
+                          f"failed in the penalised-continuity stage (weight "
+                          f"{next((h['W'] for h in reversed(history) if h['W'] is not None), None)}) ")
                        + f"from the start {_fmt_params(p0)}; {FIT_HELP}",
                        status=status, iterations=iters)
-    wopt = sol_w
+    wopt = sol_w if stepped is None else w_lin
     popt = dict(p0)
     for i, name in enumerate(free):
-        popt[name] = p0[name] * math.exp(wopt[i])
+        popt[name] = p0[name] * math.exp((wopt if stepped is None else stepped)[i])
     popt.update(fixed)
     jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r, g_cont])
     Jr, Jg, rv, gv = jf(wopt)
@@ -406,16 +444,16 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
            "n_eps": n_eps, "s_u": torque_noise, "eps": np.asarray(wopt[nf + 3 * K:], float), "w": np.asarray(wopt),
            "g": np.asarray(gv).ravel()}
     jac["stages"] = history
-    jac["W"] = final_W
-    continuity = "exact" if math.isinf(final_W) else "penalised"
+    jac["W"] = math.inf if stepped is not None else final_W
+    continuity = "one-step" if stepped is not None else "exact" if math.isinf(final_W) else "penalised"
     return FitResult(params=popt, free=free, status=status, continuity=continuity, iterations=iters, success=True,
                      wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
 
 
 def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
-    """The exact stage from the penalised solution ``wk`` on ``logs`` with their chattering runs
-    left out (each log cut at interval boundaries into segments, each segment its own log with
-    its own initial state, the nodes of the penalised solution as its start); None if nothing
+    """The exact stage from ``wk`` (the one-step parameters, the penalised nodes) on ``logs`` with
+    their chattering runs at ``wk`` left out (each log cut at interval boundaries into segments,
+    each segment its own log with its own initial state, its nodes from ``wk``); None if nothing
     chatters; where that stage does not converge either, its stage record (status, iterations)."""
     M, K, nf, Xphys, P = ctx["M"], ctx["K"], ctx["nf"], ctx["Xphys"], ctx["P"]
     Fx = interval_function(M, ctx["n"], states=True).map(K)

@@ -20,6 +20,14 @@ PENALISED_NOTE = ("continuity is penalised, not exact: the exact multiple-shooti
 MEASURED_FAILED_NOTE = ("the measured-torque (errors-in-variables) fit did not converge; the estimate is the "
                         "applied-torque model's, which replays the sensor noise as a disturbance (biased, its intervals "
                         "without the noise: docs/calibrate.md)")
+ONE_STEP_NOTE = ("continuity is not exact: the exact multiple-shooting stage did not converge; the estimates are one "
+                 "Gauss-Newton step of the exact problem from the penalised stage's result, which removes most of the "
+                 "penalty's bias but not all (docs/calibrate.md, 'The one-step estimate')")
+#: Where continuity is not exact the linearised intervals miss the estimate's bias: none is claimed.
+UNTRUSTED = ("{names}: no interval is claimed: continuity is {continuity}, not exact, and the linearised interval "
+             "would not include the estimate's bias (docs/calibrate.md); what would give one: an exact fit, from "
+             "logs whose constant-velocity levels do not chatter across zero (slower levels under a stiffer "
+             "position loop, or open-loop torque steps), or --fix a parameter you know")
 #: The exact stage converged only with chattering runs left out (fit.chatter_runs): said, with where.
 EXCLUDED_NOTE = ("exact continuity only with these chattering windows left out (the model velocity crosses zero "
                  "there again and again with the bristle loaded, where the Gauss-Newton linearisation fails: "
@@ -91,6 +99,12 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
             unc["weak"].append({"direction": {name: 1.0}, "log_std": None,
                                 "sentence": f"{name} is not identifiable from these data whatever its interval says "
                                             f"(data check); what would pin it: {PINNED_BY[name]}"})
+    untrusted = [n for n in res.free if unc["params"][n]["identifiable"]] if res.continuity != "exact" else []
+    for name in untrusted:
+        unc["params"][name].update(std=None, ci95_low=0.0, ci95_high=None, identifiable=False)
+    if untrusted:
+        unc["weak"].append({"direction": {n: 1.0 for n in untrusted}, "log_std": None,
+                            "sentence": UNTRUSTED.format(names=", ".join(untrusted), continuity=res.continuity)})
     params = {k: {kk: unc["params"][k][kk] for kk in ("estimate", "std", "ci95_low", "ci95_high", "identifiable")}
               for k in PARAM_NAMES}
     rms = float(np.sqrt(np.mean(np.concatenate(res.residuals) ** 2)))
@@ -107,7 +121,7 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
         out["validation_rms_rad"] = float(np.sqrt(np.mean(err**2)))
     out["wall_s"] = time.perf_counter() - t0
     if res.continuity != "exact":
-        notes.append(PENALISED_NOTE)
+        notes.append(continuity_note(res.continuity))
     if res.jac.get("excluded"):
         notes.append(f"{EXCLUDED_NOTE}: " + "; ".join(f"{e['log']} {e['t0']:.3f}-{e['t1']:.3f} s ({e['crossings']} "
                                                       f"crossings)" for e in res.jac["excluded"]))
@@ -130,3 +144,8 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     if not all(math.isfinite(params[k]["estimate"]) for k in PARAM_NAMES):
         raise ConfigError("identify: the fit returned a non-finite estimate")
     return out
+
+
+def continuity_note(continuity: str) -> str | None:
+    """The note a non-exact estimate carries (None for an exact one)."""
+    return {"exact": None, "one-step": ONE_STEP_NOTE}.get(continuity, PENALISED_NOTE)
