@@ -1149,7 +1149,16 @@ def test_a_fit_that_cannot_start_its_penalised_stage_names_status_counts_stage_a
     stage = "{'W': None, 'status': 'Maximum_Iterations_Exceeded', 'iterations': 0}"
     with pytest.raises(FitError, match=re.escape(f"stages [{stage}, {stage}]); failed in the exact-continuity stage "
                                                  f"from the warm start from the start {{m=0.0025")):
-        fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0)
+        fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0, one_step=False)
+    # by default the warm start is where the one-step estimate is linearised (the measured-torque
+    # fit's path): its Gauss-Newton step is the estimate, the residuals the warm start's
+    res = fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0)
+    # (the chatter-cut attempt after it, capped at 0 iterations too, fails)
+    assert res.continuity == "one-step" and [s["status"] for s in res.jac["stages"]] == [
+        "Maximum_Iterations_Exceeded"] * 2 + ["one-step", "Maximum_Iterations_Exceeded"]
+    np.testing.assert_array_equal(res.jac["w"], w)
+    fc = fit([lg], start, fixed=fixed).params["Fc"]
+    assert abs(res.params["Fc"] - fc) < 0.05 * abs(start["Fc"] - fc)     # measured: 0.012 of the way
 
 
 def test_the_homotopy_weights_run_in_order_then_the_exact_stage(excitation, capfd):
@@ -1555,6 +1564,25 @@ def test_measured_fit_stops_after_max_fits_or_a_failed_refit_and_falls_back_when
     assert "vce" not in res.jac and "torque_noise_fits" not in res.jac
 
 
+def test_measured_fit_whose_exact_stage_fails_returns_its_one_step_estimate_without_refits(monkeypatch):
+    """The errors-in-variables fit returns a one-step estimate: no variance components are read
+    at its linearisation point (they would take its defects for torque noise), no refit; the
+    record says so with the s_u it used."""
+    fake = _FakeFits([0.5])
+
+    def one_step_fit(logs, p0, **kw):
+        res = _FakeFits.fit(fake, logs, p0, **kw)
+        if kw.get("torque_noise"):
+            res.continuity = "one-step"
+        return res
+    monkeypatch.setattr(fake, "fit", one_step_fit)
+    res = _run_measured(monkeypatch, fake, s_u=0.01)
+    assert res.continuity == "one-step" and len(fake.calls) == 2 and fake.s_u_seq == [0.5]
+    assert res.jac["torque_noise_fits"] == [{"s_u_fit": 0.01, "s_u_estimate": None, "iterations": 21,
+                                             "continuity": "one-step"}]
+    assert "vce" not in res.jac and "torque_noise_failed" not in res.jac
+
+
 # ---------------------------------------------------------------- model_toml
 
 
@@ -1717,6 +1745,16 @@ def test_identify_reports_the_measured_models_variance_components_or_its_failure
     out, _, _ = _at_truth(excitation, torque_noise="measured")
     assert out["torque_noise"]["converged"] is False and out["torque_noise"]["std_Nm"] is None
     assert out["notes"][-1] == f"{id_mod.MEASURED_FAILED_NOTE}: why"
+
+    def one_step(logs, p0, **kw):
+        res = fit(logs, p0, **kw)
+        res.jac["torque_noise_fits"] = [{"s_u_fit": 0.00456, "s_u_estimate": None, "continuity": "one-step"}]
+        return res
+    monkeypatch.setattr(id_mod, "fit_measured", one_step)
+    out, _, _ = _at_truth(excitation, torque_noise="measured")
+    assert out["torque_noise"]["converged"] is False and out["torque_noise"]["std_Nm"] is None
+    assert out["notes"][-1] == id_mod.MEASURED_ONE_STEP_NOTE.format(s_u=0.00456)
+    assert "0.00456 N·m, not estimated" in out["notes"][-1]
 
 
 def test_identify_checks_the_units_against_a_fixed_inertia_first(excitation):
@@ -2327,7 +2365,7 @@ def test_an_exact_attempts_own_ipopt_options_reach_its_solver(excitation, monkey
     monkeypatch.setattr(ca, "nlpsol", spy)
     with pytest.raises(FitError, match="failed in the exact-continuity stage from the warm start"):
         fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0,
-            exact_attempts=((40, {}), (25, {"nlp_scaling_method": "none"})))
+            exact_attempts=((40, {}), (25, {"nlp_scaling_method": "none"})), one_step=False)
     assert [o.get("nlp_scaling_method") for o in seen] == [None, "none"]
     assert [o["max_iter"] for o in seen] == [0, 0]
 

@@ -24,12 +24,13 @@ def register(sub):
 
 
 def run(args):
-    from ..ident.identify import MEASURED_FAILED_NOTE, continuity_note, identify
+    from ..ident.identify import MEASURED_FAILED_NOTE, MEASURED_ONE_STEP_NOTE, continuity_note, identify
     from ..ident.logs import read_log
     from ..ident.model_toml import model_text
     from ..files import atomic_write
-    from ..ident.params import PARAM_NAMES, parse_fix
+    from ..ident.params import parse_fix
 
+    measured = (MEASURED_FAILED_NOTE, MEASURED_ONE_STEP_NOTE.split("{")[0])    # notes on the torque-noise model
     fixed = parse_fix(args.fix)
     base = scen.load(args.base)             # a bad --base fails before the fit, not after
     logs = [read_log(p) for p in args.logs]
@@ -37,7 +38,7 @@ def run(args):
     out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m, torque_noise=args.torque_noise)
     # Starts out of bounds go into the model file too: which source gave a value that was replaced.
     notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
-             + [n for n in out["notes"] if n.startswith(("start out of bounds", MEASURED_FAILED_NOTE))])
+             + [n for n in out["notes"] if n.startswith(("start out of bounds",) + measured)])
     note = continuity_note(out["continuity"])
     if note:
         notes.append(note)
@@ -60,7 +61,7 @@ def run(args):
     if note:
         print(f"  note: {note}")
     for n in out["notes"]:
-        if n.startswith(MEASURED_FAILED_NOTE):
+        if n.startswith(measured):
             print(f"  note: {n}")
         elif n != note:
             print(f"  start: {n}")

@@ -6,7 +6,7 @@ equality constraint, and the first node of each log is its own free initial stat
 solves it in two stages: continuity as a penalty first (from node states guessed from the data,
 far from continuous), then, warm-started there, as the exact constraint. When the exact stage
 does not converge in any of its ``EXACT_ATTEMPTS`` (or the penalised stage itself does not), the
-exact problem's Gauss-Newton step from the penalised result is taken once (``one_step``: its
+exact problem's Gauss-Newton step from the penalised result is taken once (``gauss_newton_step``: its
 parameter part removes most of the penalty's bias, docs/calibrate.md); from those parameters a
 last attempt leaves out the windows where the model's velocity chatters across zero with the
 bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them.
@@ -76,7 +76,7 @@ CHATTER_CROSSINGS = 2
 CHATTER_LOAD = 0.5
 CHATTER_GAP = 5
 CHATTER_RUN = 3
-#: The one-step estimate (``one_step``) is trusted while it moves every free parameter by at most
+#: The one-step estimate (``gauss_newton_step``) is trusted while it moves every free parameter by at most
 #: this factor from the penalised solution: the largest move where it was checked against the
 #: truth was 1.4x (σ1, measured-noise logs fitted as applied; docs/calibrate.md), against 11x
 #: (σ0) from Olsson's unconverged penalised iterate, where it was wrong by a factor 10.
@@ -206,7 +206,8 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         max_iter: int = 100, tol: float = 1e-9, threads: int = 1, progress: bool = False,
         states: list | None = None, damping: float = DAMPING, exact: bool = True,
         homotopy: tuple = HOMOTOPY, optimise: bool = True, torque_noise: float | None = None,
-        warm: np.ndarray | None = None, cut_chatter: bool = True, exact_attempts: tuple | None = None) -> FitResult:
+        warm: np.ndarray | None = None, cut_chatter: bool = True, exact_attempts: tuple | None = None,
+        one_step: bool = True) -> FitResult:
     """Output-error fit of the free parameters (PARAM_NAMES minus ``fixed``) from start ``p0``.
 
     ``states``: per log, a 3×N array of node guesses (x, v, z) replacing ``state_guess``.
@@ -221,7 +222,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ``cut_chatter``: where every exact attempt fails (applied torque), one more from the penalised
     solution on the logs with their chattering runs (``chatter_runs``) left out; converged, that
     is the estimate, ``jac["excluded"]`` naming what was left out. ``exact_attempts``: replaces
-    EXACT_ATTEMPTS.
+    EXACT_ATTEMPTS. ``one_step``: where no exact attempt converges, the one-step estimate from
+    the penalised result, or from ``warm`` without a homotopy (module docstring); False: the
+    penalised estimate, or the error where there is none.
     """
     t_wall = time.perf_counter()
     fixed = dict(fixed or {})
@@ -355,7 +358,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                        f"residuals or defects with {n} RK4 substeps per sample; start "
                        f"{_fmt_params(p0)}); {FIT_HELP}", status="start", iterations=0)
 
-    def one_step(w_lin):
+    def gauss_newton_step(w_lin):
         """The exact problem's Gauss-Newton step from ``w_lin``, whole (parameters and nodes), in
         the bounds: the KKT system [[JᵀJ + λ·diag, Gᵀ], [G, 0]]·(d, ν) = −(Jᵀr, g) at ``w_lin``."""
         from .uncertainty import _sparse, solver      # uncertainty imports this module
@@ -392,8 +395,10 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             wk, status, final_W = wtry, st["return_status"], math.inf
             break
         status = status or st["return_status"]
-    w_lin = wk if final_W is not None and not math.isinf(final_W) else w_last if final_W is None else None
-    stepped = one_step(w_lin) if exact and optimise and w_lin is not None else None
+    # the point to linearise at where no exact attempt converged: the penalised result, or the warm start
+    w_lin = (wk if final_W is not None and not math.isinf(final_W) else None if final_W is not None
+             else wk if warm_exact else w_last)
+    stepped = gauss_newton_step(w_lin) if one_step and exact and optimise and w_lin is not None else None
     if stepped is not None:
         move = float(np.max(np.abs(stepped[:nf] - w_lin[:nf]), initial=0.0))
         trusted = move <= math.log(ONE_STEP_MAX_FACTOR)
@@ -482,7 +487,7 @@ def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     try:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
                   tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=(), warm=warm,
-                  cut_chatter=False, exact_attempts=EXACT_ATTEMPTS[:1])   # converged, it took 25 (applied seed 0)
+                  cut_chatter=False, exact_attempts=EXACT_ATTEMPTS[:1], one_step=False)   # converged, it took 25 (applied seed 0)
     except FitError as exc:
         return {"W": None, "status": exc.status, "iterations": exc.iterations, "excluded": len(excluded)}
     res.jac["excluded"] = excluded

@@ -32,6 +32,9 @@ UNTRUSTED = ("{names}: no interval is claimed: continuity is {continuity}, not e
 EXCLUDED_NOTE = ("exact continuity only with these chattering windows left out (the model velocity crosses zero "
                  "there again and again with the bristle loaded, where the Gauss-Newton linearisation fails: "
                  "docs/calibrate.md); the estimates and intervals are from the rest of the data")
+MEASURED_ONE_STEP_NOTE = ("the measured-torque (errors-in-variables) fit's exact stage did not converge: its one-step "
+                          "estimate is at the sensor noise std the torque's white floor gives, {s_u:.3g} N·m, not "
+                          "estimated (docs/calibrate.md)")
 #: What the logged torque is: "applied" (the torque the axis got; noise in it moves the axis) or
 #: "measured" (a current measurement: the applied torque plus white sensor noise, estimated).
 TORQUE_NOISE = ("applied", "measured")
@@ -133,6 +136,9 @@ def identify(logs: list[Log], *, fixed: dict | None = None, validate: list[Log] 
     out["s_rad"] = unc["s_rad"]
     out["fit_wall_s"] = res.wall_s
     vc = res.jac.get("vce")
+    fits = res.jac.get("torque_noise_fits") or [{}]
+    if torque_noise == "measured" and not vc and fits[-1].get("continuity") == "one-step":
+        notes.append(MEASURED_ONE_STEP_NOTE.format(s_u=fits[-1]["s_u_fit"]))
     if res.jac.get("torque_noise_failed"):
         notes.append(f"{MEASURED_FAILED_NOTE}: {res.jac['torque_noise_failed']}")
     out["torque_noise"] = {"model": torque_noise, "std_Nm": vc["s_u"] if vc else None,

@@ -99,7 +99,8 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
     """The errors-in-variables fit from s_u (default: ``torque_floor``), refitted warm while the
     variance components move s_u by more than REFIT_TOL; ``jac["vce"]`` holds the last ones and
     ``jac["torque_noise_fits"]`` each fit's s_u. Where the errors-in-variables fit does not
-    converge, the applied-torque model's penalised fit is returned with ``jac["torque_noise_failed"]``
+    converge, its one-step estimate at this s_u is returned (no variance components, no refit), or,
+    where there is none, the applied-torque model's penalised fit with ``jac["torque_noise_failed"]``
     saying so."""
     s_u = torque_floor(logs) if s_u is None else float(s_u)
     history = []
@@ -114,6 +115,13 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
         applied.jac["torque_noise_failed"] = str(exc).split("; what might help")[0]
         return applied
     res.iterations += applied.iterations
+    if res.continuity != "exact":
+        # No variance components at a one-step estimate's linearisation point: its continuity
+        # defects would be read as torque noise (on the issue's measured-noise logs, seed 0, s_u
+        # grew from 1.9 to 6.8 mN·m over three refits, the truth 1.95, and the estimate worsened).
+        res.jac["torque_noise_fits"] = [{"s_u_fit": s_u, "s_u_estimate": None, "iterations": res.iterations,
+                                         "continuity": res.continuity}]
+        return res
     while True:
         vc = variance_components(res)
         history.append({"s_u_fit": s_u, "s_u_estimate": vc["s_u"], "iterations": res.iterations,
