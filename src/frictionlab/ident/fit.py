@@ -360,13 +360,16 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
 
     def gauss_newton_step(w_lin):
         """The exact problem's Gauss-Newton step from ``w_lin``, whole (parameters and nodes), in
-        the bounds: the KKT system [[JᵀJ + λ·diag, Gᵀ], [G, 0]]·(d, ν) = −(Jᵀr, g) at ``w_lin``."""
+        the bounds: the KKT system [[JᵀJ, Gᵀ], [G, 0]]·(d, ν) = −(Jᵀr, g) at ``w_lin``, with the
+        uncertainty's ridge of 1e-12 of the largest diagonal entry. Undamped: with the stages'
+        Levenberg-Marquardt factor (DAMPING) the errors-in-variables step's σ0 was −9.8 % off
+        instead of −0.9 % (measured seed 0); on the applied model the two agree to 0.03 %."""
         from .uncertainty import _sparse, solver      # uncertainty imports this module
 
         Jf, rv, Gf, gv = ca.Function("ident_step", [w], [ca.jacobian(rs, w), rs, ca.jacobian(g_cont, w), g_cont])(w_lin)
         J, G = _sparse(Jf), _sparse(Gf)
         H = J.T @ J
-        H = (H + FINAL_DAMPING * sp.diags(H.diagonal())).tocsc()
+        H = (H + 1e-12 * float(H.diagonal().max()) * sp.identity(H.shape[0])).tocsc()
         A = sp.bmat([[H, G.T], [G, None]], format="csc") if G.shape[0] else H
         rhs = np.r_[-(J.T @ np.asarray(rv).ravel()), -np.asarray(gv).ravel()]
         d = solver(A)(rhs[:, None])[:w.shape[0], 0]
