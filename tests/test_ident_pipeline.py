@@ -40,14 +40,17 @@ def test_calibration_pipeline(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"status", "continuity", "params", "correlation", "residual_rms_rad", "validation_rms_rad",
                         "passivity", "iterations", "wall_s"}
-    # One data set: every identifiable parameter within 20 % of the truth (on this axis the exact
-    # stage may not converge, and the penalised fit's measured bias is ~10 % on sigma0 and ~17 % on
-    # vs, docs/calibrate.md); the four the accuracy targets hold to 2 % are within 2 %.
+    # One data set: every parameter within 20 % of the truth (on this axis the exact stage may not
+    # converge; the penalised fit's measured bias was ~10 % on sigma0 and ~17 % on vs, and where
+    # continuity is not exact no interval is claimed: docs/calibrate.md); the four the accuracy
+    # targets hold to 2 % are within 2 %.
+    exact = out["continuity"] == "exact"
     for k, e in out["params"].items():
-        if e["identifiable"]:
-            assert abs(e["estimate"] / AXIS[k] - 1) < 0.20, (k, e)
+        assert abs(e["estimate"] / AXIS[k] - 1) < 0.20, (k, e)
+        if not exact:
+            assert not e["identifiable"] and e["ci95_high"] is None, (k, e)
     for k in ("m", "Fc", "Fs", "sigma2"):
-        assert out["params"][k]["identifiable"], k
+        assert out["params"][k]["identifiable"] == exact, k
         assert abs(out["params"][k]["estimate"] / AXIS[k] - 1) < 0.02, (k, out["params"][k])
     # Held-out excitation, free-run simulation: the identified model against the paper's nominal
     # model (the model a user would otherwise start from) on the same log.
