@@ -2468,3 +2468,24 @@ def test_identify_claims_no_interval_where_continuity_is_not_exact(excitation):
     exact = identify([lg], fixed=fixed, start=start)
     assert exact["continuity"] == "exact" and exact["params"]["Fc"]["identifiable"]
     assert not any(w["sentence"].startswith("Fc, Fs: no interval") for w in exact["weak"])
+
+
+def test_a_one_step_across_fs_equal_fc_is_rejected(excitation, monkeypatch):
+    """The Gauss-Newton step ignores the inequality Fs >= Fc: with Fs fixed just below the
+    truth's Fc (Fc free, from 1.1x the truth), the penalised stage ends on Fs = Fc and the step
+    crosses it (measured: by 2.7x; the factor rule widened to 10x, so that the inequality alone
+    rejects it); the rejection is said, and the estimate is the penalised one."""
+    import frictionlab.ident.fit as fit_mod
+    from frictionlab.ident.fit import fit
+
+    monkeypatch.setattr(fit_mod, "ONE_STEP_MAX_FACTOR", 10.0)
+
+    lg, start, fixed, p = _fc_problem(excitation)
+    low = {**fixed, "Fs": 0.99 * p["Fc"]}
+    start_low = {**start, "Fs": low["Fs"]}
+    pen = fit([lg], start_low, fixed=low, exact=False)
+    assert pen.params["Fc"] <= low["Fs"] * (1 + 1e-6)         # the penalised stage keeps Fs >= Fc (Ipopt's tol)
+    res = fit([lg], start_low, fixed=low, exact_attempts=((0, {}),), cut_chatter=False)
+    rej = res.jac["stages"][-1]
+    assert rej["status"] == "one-step rejected" and rej["Fs_below_Fc"] is True and 1.5 < rej["max_factor"] < 10
+    assert res.continuity == "penalised" and res.params == pen.params

@@ -219,8 +219,8 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ``warm``: the decision vector of an earlier fit with the same logs, ``p0`` and ``interval``
     (``jac["w"]``; its torque errors in that fit's units of s_u, rescaled by the caller; an
     applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
-    ``cut_chatter``: where every exact attempt fails (applied torque), one more from the penalised
-    solution on the logs with their chattering runs (``chatter_runs``) left out; converged, that
+    ``cut_chatter``: where every exact attempt fails (applied torque), one more from the one-step
+    parameters on the logs with their chattering runs (``chatter_runs``) left out; converged, that
     is the estimate, ``jac["excluded"]`` naming what was left out. ``exact_attempts``: replaces
     EXACT_ATTEMPTS. ``one_step``: where no exact attempt converges, the one-step estimate from
     the penalised result, or from ``warm`` without a homotopy (module docstring); False: the
@@ -404,9 +404,11 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     stepped = gauss_newton_step(w_lin) if one_step and exact and optimise and w_lin is not None else None
     if stepped is not None:
         move = float(np.max(np.abs(stepped[:nf] - w_lin[:nf]), initial=0.0))
-        trusted = move <= math.log(ONE_STEP_MAX_FACTOR)
+        # the step ignores the inequality Fs >= Fc: a step across it is not physical
+        fc, fs = (p0[k] * math.exp(stepped[free.index(k)]) if k in free else p0[k] for k in ("Fc", "Fs"))
+        trusted = move <= math.log(ONE_STEP_MAX_FACTOR) and fs >= fc
         history.append({"W": None, "status": "one-step" if trusted else "one-step rejected", "iterations": 0,
-                        "max_factor": math.exp(move)})
+                        "max_factor": math.exp(move)} | ({} if fs >= fc else {"Fs_below_Fc": True}))
         stepped = stepped if trusted else None
     if cut_chatter and not n_eps and stepped is not None:
         ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
@@ -467,14 +469,14 @@ def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     Fx = interval_function(M, ctx["n"], states=True).map(K)
     xs = np.asarray(ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
                                                                  ca.DM(ctx["Tsrow"]))[2]])(wk))
-    p_pen = {k: ctx["p0"][k] * math.exp(wk[ctx["free"].index(k)]) if k in ctx["free"] else ctx["p0"][k]
-             for k in PARAM_NAMES}
+    p_w = {k: ctx["p0"][k] * math.exp(wk[ctx["free"].index(k)]) if k in ctx["free"] else ctx["p0"][k]
+           for k in PARAM_NAMES}
     nodes = wk[nf:nf + 3 * K].reshape(K, 3)
     segs, keep, excluded = [], [], []
     for lg, f0 in zip(logs, ctx["first"]):
         N = len(lg.t)
         Kl = -(-N // M)
-        runs = chatter_runs(xs[:, f0 * M:f0 * M + N], p_pen, M)
+        runs = chatter_runs(xs[:, f0 * M:f0 * M + N], p_w, M)
         excluded += [{"log": lg.name, "t0": float(lg.t[a * M]), "t1": float(lg.t[min(N, b * M) - 1]),
                       "crossings": c} for a, b, c in runs]
         bounds = [0, *[k for a, b, _ in runs for k in (a, b)], Kl]
