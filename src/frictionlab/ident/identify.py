@@ -26,8 +26,8 @@ ONE_STEP_NOTE = ("continuity is not exact: the exact multiple-shooting stage did
 #: Where continuity is not exact the linearised intervals miss the estimate's bias: none is claimed.
 UNTRUSTED = ("{names}: no interval is claimed: continuity is {continuity}, not exact, and the linearised interval "
              "would not include the estimate's bias (docs/calibrate.md); what would give one: an exact fit, from "
-             "logs whose constant-velocity levels do not chatter across zero (slower levels under a stiffer "
-             "position loop, or open-loop torque steps), or --fix a parameter you know")
+             "constant-velocity levels the position loop holds without reversing (on the issue's PID logs 0.01 "
+             "rad/s and up; below that the velocity chatters across zero), or --fix a parameter you know")
 #: The exact stage converged only with chattering runs left out (fit.chatter_runs): said, with where.
 EXCLUDED_NOTE = ("exact continuity only with these chattering windows left out (the model velocity crosses zero "
                  "there again and again with the bristle loaded, where the Gauss-Newton linearisation fails: "
