@@ -78,8 +78,8 @@ CHATTER_GAP = 5
 CHATTER_RUN = 3
 #: The one-step estimate (``gauss_newton_step``) is trusted while it moves every free parameter by at most
 #: this factor from the penalised solution: the largest move where it was checked against the
-#: truth was 1.4x (σ1, measured-noise logs fitted as applied; docs/calibrate.md), against 11x
-#: (σ0) from Olsson's unconverged penalised iterate, where it was wrong by a factor 10.
+#: truth was 1.4x (σ1, measured-noise logs fitted as applied; docs/calibrate.md), against 15x and
+#: 100x from Olsson's unconverged penalised iterates (σ0 at 11x the truth in a trial without the rule).
 ONE_STEP_MAX_FACTOR = 1.5
 #: Samples per torque error of the errors-in-variables fit: the positions see a torque error
 #: through its double integral, so its variation within 5 ms moves them by ~0.1 of the encoder's
