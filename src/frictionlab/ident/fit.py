@@ -6,7 +6,7 @@ equality constraint, and the first node of each log is its own free initial stat
 solves it in two stages: continuity as a penalty first (from node states guessed from the data,
 far from continuous), then, warm-started there, as the exact constraint. When the exact stage
 does not converge in any of its ``EXACT_ATTEMPTS`` (or the penalised stage itself does not), the
-exact problem's Gauss-Newton step from the penalised result is taken once (``gauss_newton_step``: its
+exact problem's Gauss-Newton step from the penalised result is taken once (the one-step estimate: its
 parameter part removes most of the penalty's bias, docs/calibrate.md); from those parameters a
 last attempt leaves out the windows where the model's velocity chatters across zero with the
 bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them.
@@ -37,7 +37,6 @@ from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
 from ..errors import OptimisationError
 from ..integrate import rk4_step
@@ -76,7 +75,7 @@ CHATTER_CROSSINGS = 2
 CHATTER_LOAD = 0.5
 CHATTER_GAP = 5
 CHATTER_RUN = 3
-#: The one-step estimate (``gauss_newton_step``) is trusted while it moves every free parameter by at most
+#: The one-step estimate (the exact problem's Gauss-Newton step, taken once) is trusted while it moves every free parameter by at most
 #: this factor from the penalised solution: the largest move where it was checked against the
 #: truth was 1.4x (σ1, measured-noise logs fitted as applied; docs/calibrate.md), against 15x and
 #: 100x from Olsson's unconverged penalised iterates (σ0 at 11x the truth in a trial without the rule).
@@ -358,22 +357,27 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                        f"residuals or defects with {n} RK4 substeps per sample; start "
                        f"{_fmt_params(p0)}); {FIT_HELP}", status="start", iterations=0)
 
-    def gauss_newton_step(w_lin):
-        """The exact problem's Gauss-Newton step from ``w_lin``, whole (parameters and nodes), in
-        the bounds: the KKT system [[JᵀJ, Gᵀ], [G, 0]]·(d, ν) = −(Jᵀr, g) at ``w_lin``, with the
-        uncertainty's ridge of 1e-12 of the largest diagonal entry. Undamped: with the stages'
-        Levenberg-Marquardt factor (DAMPING) the errors-in-variables step's σ0 was −9.8 % off
-        instead of −0.9 % (measured seed 0); on the applied model the two agree to 0.03 %."""
-        from .uncertainty import _sparse, solver      # uncertainty imports this module
-
-        Jf, rv, Gf, gv = ca.Function("ident_step", [w], [ca.jacobian(rs, w), rs, ca.jacobian(g_cont, w), g_cont])(w_lin)
-        J, G = _sparse(Jf), _sparse(Gf)
-        H = J.T @ J
-        H = (H + 1e-12 * float(H.diagonal().max()) * sp.identity(H.shape[0])).tocsc()
-        A = sp.bmat([[H, G.T], [G, None]], format="csc") if G.shape[0] else H
-        rhs = np.r_[-(J.T @ np.asarray(rv).ravel()), -np.asarray(gv).ravel()]
-        d = solver(A)(rhs[:, None])[:w.shape[0], 0]
-        return np.clip(w_lin + d, lbx, ubx)
+    def result_at(wv, theta, W, continuity):
+        """The FitResult at decision vector ``wv`` (its residuals, initial states and Jacobians),
+        the parameters from ``theta``; status and counts set by the caller. Called once per fit."""
+        jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r, g_cont])
+        Jr, Jg, rv, gv = jf(wv)
+        rv = np.asarray(rv).ravel() * sig_r
+        Xo = wv[nf:nf + 3 * K].reshape(K, 3).T * scale[:, None]
+        residuals, starts, pos = [], [], 0
+        for lg, f0 in zip(logs, first):
+            N = len(lg.t)
+            residuals.append(rv[pos:pos + N])
+            starts.append(Xo[:, f0].copy())
+            pos += N
+        popt = {**p0, **{name: p0[name] * math.exp(theta[i]) for i, name in enumerate(free)}, **fixed}
+        # Derivatives with respect to θ = log(p/p0) and to the physical node states.
+        jac = {"Jr": Jr.sparse() if hasattr(Jr, "sparse") else Jr, "Jg": Jg, "nf": nf, "K": K, "first": first,
+               "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel(),
+               "n_eps": n_eps, "s_u": torque_noise, "eps": np.asarray(wv[nf + 3 * K:], float), "w": np.asarray(wv),
+               "g": np.asarray(gv).ravel(), "stages": history, "W": W}
+        return FitResult(params=popt, free=free, status=status, continuity=continuity, iterations=0, success=True,
+                         wall_s=0.0, residuals=residuals, x0=starts, jac=jac)
 
     ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     # The homotopy raises the continuity weight while Ipopt still converges; the estimate is the
@@ -401,8 +405,18 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     # the point to linearise at where no exact attempt converged: the penalised result, or the warm start
     w_lin = (wk if final_W is not None and not math.isinf(final_W) else None if final_W is not None
              else wk if warm_exact else w_last)
-    stepped = gauss_newton_step(w_lin) if one_step and exact and optimise and w_lin is not None else None
-    if stepped is not None:
+    stepped = at_lin = None
+    if one_step and exact and optimise and w_lin is not None:
+        # The exact problem's Gauss-Newton step from w_lin, whole (parameters and nodes), in the
+        # bounds: the uncertainty's KKT normal matrix (with its ridge) and the gradient there, at
+        # the point whose Jacobians are also the result's. Undamped: with the stages'
+        # Levenberg-Marquardt factor (DAMPING) the errors-in-variables step's σ0 was −9.8 % off
+        # instead of −0.9 % (measured seed 0); on the applied model the two agree to 0.03 %.
+        from .uncertainty import gauss_newton_rhs, normal_matrix, solver      # uncertainty imports this module
+
+        at_lin = result_at(w_lin, w_lin, math.inf, "one-step")
+        d = solver(normal_matrix(at_lin))(gauss_newton_rhs(at_lin)[:, None])[:w.shape[0], 0]
+        stepped = np.clip(w_lin + d, lbx, ubx)
         move = float(np.max(np.abs(stepped[:nf] - w_lin[:nf]), initial=0.0))
         # the step ignores the inequality Fs >= Fc: a step across it is not physical
         fc, fs = (p0[k] * math.exp(stepped[free.index(k)]) if k in free else p0[k] for k in ("Fc", "Fs"))
@@ -433,31 +447,16 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                           f"{next((h['W'] for h in reversed(history) if h['W'] is not None), None)}) ")
                        + f"from the start {_fmt_params(p0)}; {FIT_HELP}",
                        status=status, iterations=iters)
-    wopt = sol_w if stepped is None else w_lin
-    popt = dict(p0)
-    for i, name in enumerate(free):
-        popt[name] = p0[name] * math.exp((wopt if stepped is None else stepped)[i])
-    popt.update(fixed)
-    jf = ca.Function("ident_jac", [w], [ca.jacobian(r, w), ca.jacobian(g_cont, w), r, g_cont])
-    Jr, Jg, rv, gv = jf(wopt)
-    rv = np.asarray(rv).ravel() * sig_r
-    Xo = wopt[nf:nf + 3 * K].reshape(K, 3).T * scale[:, None]
-    residuals, starts, pos = [], [], 0
-    for lg, f0 in zip(logs, first):
-        N = len(lg.t)
-        residuals.append(rv[pos:pos + N])
-        starts.append(Xo[:, f0].copy())
-        pos += N
-    # Derivatives with respect to θ = log(p/p0) and to the physical node states.
-    jac = {"Jr": Jr.sparse() if hasattr(Jr, "sparse") else Jr, "Jg": Jg, "nf": nf, "K": K, "first": first,
-           "sig_r": sig_r, "node_scale": scale, "gscale": np.asarray(gscale).ravel(),
-           "n_eps": n_eps, "s_u": torque_noise, "eps": np.asarray(wopt[nf + 3 * K:], float), "w": np.asarray(wopt),
-           "g": np.asarray(gv).ravel()}
-    jac["stages"] = history
-    jac["W"] = math.inf if stepped is not None else final_W
-    continuity = "one-step" if stepped is not None else "exact" if math.isinf(final_W) else "penalised"
-    return FitResult(params=popt, free=free, status=status, continuity=continuity, iterations=iters, success=True,
-                     wall_s=time.perf_counter() - t_wall, residuals=residuals, x0=starts, jac=jac)
+    if stepped is not None:
+        res = at_lin
+        res.params = {**p0, **{name: p0[name] * math.exp(stepped[i]) for i, name in enumerate(free)}, **fixed}
+    elif at_lin is not None:        # the step was rejected: the penalised result, where it was linearised
+        res = at_lin
+        res.continuity, res.jac["W"] = "penalised", final_W
+    else:
+        res = result_at(sol_w, sol_w, final_W, "exact" if math.isinf(final_W) else "penalised")
+    res.status, res.iterations, res.wall_s = status, iters, time.perf_counter() - t_wall
+    return res
 
 
 def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from .fit import EPS_BOUND, FitError, FitResult, fit
 from .logs import Log
-from .uncertainty import _sparse, normal_matrix, solver
+from .uncertainty import _sparse, gauss_newton_rhs, normal_matrix, solver
 
 #: Refit when the variance components move s_u by more than this factor (log).
 REFIT_TOL = math.log(1.2)
@@ -61,9 +61,8 @@ def variance_components(res: FitResult, *, iterations: int = 30, rtol: float = 1
     n_e = j["n_eps"]
     Jr = _sparse(j["Jr"])
     nw = Jr.shape[1]
-    exact = j.get("W") is None or not math.isfinite(j["W"])
     r0 = np.concatenate(res.residuals) / j["sig_r"]
-    e0, g0 = np.asarray(j["eps"], float), np.asarray(j["g"], float)
+    e0 = np.asarray(j["eps"], float)
     n, p = r0.size, j["nf"] + 3 * len(j["first"])
     ie = slice(nw - n_e, nw)
     Z = np.random.default_rng(0).choice([-1.0, 1.0], size=(n_e, probes))
@@ -72,14 +71,8 @@ def variance_components(res: FitResult, *, iterations: int = 30, rtol: float = 1
         A = normal_matrix(res, a_r, a_e)
         solve = solver(A)
         # the linearised estimate under these weights: one Gauss-Newton step from the fit's point
-        grad = a_r * (Jr.T @ r0)
-        grad[ie] += a_e * e0
-        if exact:
-            rhs = -np.r_[grad, g0]
-        else:
-            rhs = -(grad + j["W"] * (_sparse(j["Jg"]).T @ g0))
         B = np.zeros((A.shape[0], probes + 1))
-        B[:, 0] = rhs
+        B[:, 0] = gauss_newton_rhs(res, a_r, a_e)
         B[ie, 1:] = Z
         X = solve(B)
         d = X[:nw, 0]

@@ -118,6 +118,23 @@ def normal_matrix(res: FitResult, a_r: float = 1.0, a_e: float = 1.0):
     return H
 
 
+def gauss_newton_rhs(res: FitResult, a_r: float = 1.0, a_e: float = 1.0) -> np.ndarray:
+    """Minus the gradient of the linearised least squares at the fit's point, weighted as
+    ``normal_matrix(res, a_r, a_e)``: the residuals, the torque errors' prior and, for exact
+    continuity, the defects (the KKT rows), else the penalty's. Solved with that matrix, its first
+    entries are one Gauss-Newton step over every decision variable."""
+    j = res.jac
+    Jr = _sparse(j["Jr"])
+    nw, n_e = Jr.shape[1], j.get("n_eps", 0)
+    g0 = np.asarray(j["g"], float)
+    grad = a_r * (Jr.T @ (np.concatenate(res.residuals) / j["sig_r"]))
+    grad[nw - n_e:] += a_e * np.asarray(j["eps"], float)
+    W = j.get("W")
+    if W is None or not math.isfinite(W):
+        return -np.r_[grad, g0]
+    return -(grad + W * (_sparse(j["Jg"]).T @ g0))
+
+
 def theta_covariance(res: FitResult) -> tuple[np.ndarray, int, int]:
     """(JᵀJ)⁻¹ on the free log-parameters alone (nodes and initial states eliminated; multiply by
     s²), the residual count and the number of estimated quantities (parameters and initial states).
