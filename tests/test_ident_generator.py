@@ -248,7 +248,7 @@ def test_chatter_runs_are_the_pid_log_slow_levels_not_the_reversals(gen, noise):
 
 
 @pytest.mark.slow
-def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen):
+def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen, capfd):
     """The fault: on these logs (applied noise, seed 1) both exact attempts fail and the estimate
     was the penalised one, σ0 −8.5 %, σ2 +2.6 %, Fs +0.93 %, its intervals missing the truth. The
     one-step estimate (σ0 −0.8 %) starts the last attempt, which leaves out the PID log's
@@ -258,6 +258,8 @@ def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen):
     minimum whose intervals all missed: docs/calibrate.md.)"""
     logs = [G.simulate(G.ISSUE_AXIS, d, noise="applied", seed=1)[0] for d in ISSUE_DESIGNS]
     out = identify(logs, m_ref=G.ISSUE_AXIS.m)
+    # a trial point where the model diverges (one on this seed) is a rejected step, said nowhere
+    assert "NaN detected" not in capfd.readouterr().err
     assert out["continuity"] == "exact"
     assert any(n.startswith("exact continuity only with these chattering windows left out") for n in out["notes"])
     assert [s["status"] for s in out["stages"]][-2] == "one-step"

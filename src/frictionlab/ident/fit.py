@@ -9,7 +9,8 @@ does not converge in any of its ``EXACT_ATTEMPTS`` (or the penalised stage itsel
 exact problem's Gauss-Newton step from the penalised result is taken once (the one-step estimate: its
 parameter part removes most of the penalty's bias, docs/calibrate.md); from those parameters a
 last attempt leaves out the windows where the model's velocity chatters across zero with the
-bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them.
+bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them:
+a penalised stage on the rest, then the exact one.
 If that fails too, the estimate is the one-step one, ``continuity = "one-step"``, or the
 penalised one, ``"penalised"``, where the step moves a parameter by more than
 ONE_STEP_MAX_FACTOR; never silently, and identify claims no interval for either. Inside an
@@ -218,8 +219,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ``warm``: the decision vector of an earlier fit with the same logs, ``p0`` and ``interval``
     (``jac["w"]``; its torque errors in that fit's units of s_u, rescaled by the caller; an
     applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
-    ``cut_chatter``: where every exact attempt fails (applied torque), one more from the one-step
-    parameters on the logs with their chattering runs (``chatter_runs``) left out; converged, that
+    ``cut_chatter``: where every exact attempt fails (applied torque), one more fit from the one-step
+    parameters (a penalised stage, then the exact attempts) on the logs with their chattering runs
+    (``chatter_runs``) left out; converged, that
     is the estimate, ``jac["excluded"]`` naming what was left out. ``exact_attempts``: replaces
     EXACT_ATTEMPTS. ``one_step``: where no exact attempt converges, the one-step estimate from
     the penalised result, or from ``warm`` without a homotopy (module docstring); False: the
@@ -335,7 +337,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         H = ca.triu(lam_f * (JtJ + damp * ca.diag(ca.diag(JtJ))))
         hess = ca.Function("nlp_hess_l", [w, par, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"],
                            ["triu_hess_gamma_x_x"])
-        opts = {"hess_lag": hess, "print_time": False,
+        # A non-finite trial point is a rejected step (Ipopt backtracks), not news: CasADi's
+        # warning line for each (dozens a fit, on stderr) is off.
+        opts = {"hess_lag": hess, "print_time": False, "show_eval_warnings": False,
                 "ipopt": {"max_iter": int(max_it), "tol": tol, "acceptable_tol": 1e3, "acceptable_iter": 3,
                           "acceptable_obj_change_tol": OBJ_CHANGE_TOL,
                           "print_level": 5 if progress else 0, "sb": "yes", "mu_strategy": "adaptive",
@@ -460,10 +464,11 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
 
 
 def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
-    """The exact stage from ``wk`` (the one-step parameters, the penalised nodes) on ``logs`` with
-    their chattering runs at ``wk`` left out (each log cut at interval boundaries into segments,
-    each segment its own log with its own initial state, its nodes from ``wk``); None if nothing
-    chatters; where that stage does not converge either, its stage record (status, iterations)."""
+    """The fit from ``wk`` (the one-step parameters, the penalised nodes) on ``logs`` with their
+    chattering runs at ``wk`` left out (each log cut at interval boundaries into segments, each
+    segment its own log with its own initial state, its nodes from ``wk``): the penalised stage,
+    then the exact attempts. None if nothing chatters; where it does not converge, its stage
+    record (status, iterations)."""
     M, K, nf, Xphys, P = ctx["M"], ctx["K"], ctx["nf"], ctx["Xphys"], ctx["P"]
     Fx = interval_function(M, ctx["n"], states=True).map(K)
     xs = np.asarray(ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
@@ -488,10 +493,14 @@ def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     if not excluded:
         return None
     warm = np.r_[wk[:nf], nodes[keep].ravel()]
+    # The penalised stage first: the penalised nodes do not fit the one-step parameters, and the exact
+    # stage straight from them ran out of iterations on 11 of the 14 applied-noise seeds 0-13 it
+    # was tried on; with the penalised stage first (20 iterations, then 19) seed 2 converged
+    # (docs/calibrate.md, "The chatter-cut fit").
     try:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
-                  tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=(), warm=warm,
-                  cut_chatter=False, exact_attempts=EXACT_ATTEMPTS[:1], one_step=False)   # converged, it took 25 (applied seed 0)
+                  tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=HOMOTOPY, warm=warm,
+                  cut_chatter=False, one_step=False)
     except FitError as exc:
         return {"W": None, "status": exc.status, "iterations": exc.iterations, "excluded": len(excluded)}
     res.jac["excluded"] = excluded
