@@ -251,8 +251,8 @@ def test_chatter_runs_are_the_pid_log_slow_levels_not_the_reversals(gen, noise):
 def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen, capfd):
     """The fault: on these logs (applied noise, seed 1) both exact attempts fail and the estimate
     was the penalised one, σ0 −8.5 %, σ2 +2.6 %, Fs +0.93 %, its intervals missing the truth. The
-    one-step estimate (σ0 −0.8 %) starts the last attempt, which leaves out the PID log's
-    chattering slow levels: exact continuity on the rest, named in a note, every estimate within
+    one-step estimate (σ0 −0.8 %) starts the last fit, which leaves out the PID log's chattering
+    slow levels: a penalised stage, then exact continuity on the rest, named in a note, every estimate within
     0.01 % (measured: 0.008 % at most) and inside its 95 % interval. (From the penalised
     parameters instead, that attempt failed on this seed; on seed 0 it converged to a local
     minimum whose intervals all missed: docs/calibrate.md.)"""
@@ -262,9 +262,10 @@ def test_exact_stage_converges_without_the_chattering_windows_and_says_so(gen, c
     assert "NaN detected" not in capfd.readouterr().err
     assert out["continuity"] == "exact"
     assert any(n.startswith("exact continuity only with these chattering windows left out") for n in out["notes"])
-    assert [s["status"] for s in out["stages"]][-2] == "one-step"
-    assert out["stages"][-1]["W"] is None and out["stages"][-1]["status"] in ("Solve_Succeeded",
-                                                                               "Solved_To_Acceptable_Level")
+    # the one-step, then on the logs without the chatter a penalised stage and the exact one
+    assert [s["status"] for s in out["stages"]][-3] == "one-step"
+    assert out["stages"][-2]["W"] == 1.0 and out["stages"][-1]["W"] is None
+    assert {s["status"] for s in out["stages"][-2:]} <= {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
     truth = G.ISSUE_AXIS.params()
     for k in ("m", "sigma0", "sigma2", "Fc", "Fs", "vs"):
         e = out["params"][k]
