@@ -1207,8 +1207,8 @@ def test_without_the_exact_stage_the_estimate_is_the_penalised_one_labelled(exci
 
 def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_windows(excitation):
     """A calm log (1.7-2.1 s, no reversal) then 800 samples with the 0.5 s reversal, Fc free, the
-    caller's exact attempt capped at 0 iterations: the last attempt (EXACT_ATTEMPTS' first, not
-    the caller's) on the logs without the chattering run converges; the second log's segments are
+    caller's exact attempt capped at 0 iterations: the last fit (a penalised stage, then
+    EXACT_ATTEMPTS, not the caller's) on the logs without the chattering run converges; the second log's segments are
     whole intervals either side of the run, each its own log, the calm log whole."""
     from frictionlab.ident.fit import CHATTER_CROSSINGS, CHATTER_RUN, fit
 
@@ -1217,9 +1217,9 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     res = fit([_cut(log, 1700, 2100, "calm"), lg], start, fixed=fixed, exact_attempts=((0, {}),))
     assert res.continuity == "exact"
     st_ = res.jac["stages"]
-    assert [s["W"] for s in st_] == [1.0, None, None, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
-    assert st_[2]["status"] == "one-step"                   # its parameters start the last attempt
-    assert [s["iterations"] for s in st_] == [9, 0, 0, 6]           # measured, as in the homotopy test
+    assert [s["W"] for s in st_] == [1.0, None, None, 1.0, None] and st_[1]["status"] == "Maximum_Iterations_Exceeded"
+    assert st_[2]["status"] == "one-step"                   # its parameters start the last fit
+    assert [s["iterations"] for s in st_] == [9, 0, 0, 7, 6]        # measured, as in the homotopy test
     assert res.iterations == sum(s["iterations"] for s in st_)
     (ex_,) = res.jac["excluded"]
     a, b = round(ex_["t0"] / 1e-3), round(ex_["t1"] / 1e-3) + 1
@@ -1230,6 +1230,37 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert [r.size for r in res.residuals] == [400, a, 800 - b] and res.jac["first"] == [0, 20, 20 + a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
     assert 0 < res.wall_s < 600                          # the whole fit's time (a generous hang bound)
+
+
+def test_errors_in_variables_fit_converges_without_the_chattering_windows_and_refits_there(excitation, monkeypatch):
+    """The same logs with the measured-torque model: its first exact stage capped at 0
+    iterations, the chatter-cut fit (torque errors of the kept intervals, from 0) converges, and
+    the variance components' refits run on those segments (the full logs' warm start would not
+    fit them), the windows left out carried to the result."""
+    from frictionlab.ident import torque_noise as tn
+
+    lg, start, fixed, p = _fc_problem(excitation, 800)
+    log, _ = excitation
+    logs = [_cut(log, 1700, 2100, "calm"), lg]
+    calls, fit0 = [], tn.fit
+
+    def capped_first(lgs, p0, **kw):
+        calls.append((len(lgs), kw.get("torque_noise") is not None, kw.get("cut_chatter", True)))
+        if len(calls) == 2:                 # the first errors-in-variables fit
+            kw["exact_attempts"] = ((0, {}),)
+        return fit0(lgs, p0, **kw)
+
+    monkeypatch.setattr(tn, "fit", capped_first)
+    res = tn.fit_measured(logs, start, fixed=fixed)
+    assert res.continuity == "exact" and res.jac["n_eps"] > 0
+    assert [ex_["log"] for ex_ in res.jac["excluded"]] == ["exc800"]
+    assert [x.name for x in res.jac["logs"]] == ["calm", "exc800 [0.000, 0.479] s", "exc800 [0.680, 0.799] s"]
+    # the applied penalised fit, the errors-in-variables one (cut inside), then refits on 3 segments
+    assert calls[:2] == [(2, False, True), (2, True, True)] and len(calls) >= 3
+    assert all(c == (3, True, False) for c in calls[2:])
+    assert len(res.residuals) == 3 and all(f["continuity"] == "exact" for f in res.jac["torque_noise_fits"])
+    # noise-free logs: the variance components put s_u at ~0, and Fc is the truth's
+    assert res.jac["vce"]["s_u"] < 1e-9 and res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
 
 
 # ---------------------------------------------------------------- uncertainty

@@ -219,10 +219,10 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     ``warm``: the decision vector of an earlier fit with the same logs, ``p0`` and ``interval``
     (``jac["w"]``; its torque errors in that fit's units of s_u, rescaled by the caller; an
     applied-torque fit's starts them at 0). With ``homotopy=()`` the exact stage starts there.
-    ``cut_chatter``: where every exact attempt fails (applied torque), one more fit from the one-step
+    ``cut_chatter``: where every exact attempt fails, one more fit from the one-step
     parameters (a penalised stage, then the exact attempts) on the logs with their chattering runs
-    (``chatter_runs``) left out; converged, that
-    is the estimate, ``jac["excluded"]`` naming what was left out. ``exact_attempts``: replaces
+    (``chatter_runs``) left out; converged, that is the estimate, ``jac["excluded"]`` naming what
+    was left out and ``jac["logs"]`` the logs it is on (the segments). ``exact_attempts``: replaces
     EXACT_ATTEMPTS. ``one_step``: where no exact attempt converges, the one-step estimate from
     the penalised result, or from ``warm`` without a homotopy (module docstring); False: the
     penalised estimate, or the error where there is none.
@@ -428,8 +428,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         history.append({"W": None, "status": "one-step" if trusted else "one-step rejected", "iterations": 0,
                         "max_factor": math.exp(move)} | ({} if fs >= fc else {"Fs_below_Fc": True}))
         stepped = stepped if trusted else None
-    if cut_chatter and not n_eps and stepped is not None:
+    if cut_chatter and stepped is not None:
         ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
+                   torque_noise=torque_noise,
                    fixed=fixed, h_max=h_max, max_iter=max_iter, tol=tol, threads=threads, progress=progress)
         # the one-step parameters with the penalised nodes: the chatter is read at those parameters
         # (at the penalised ones the windows differ, and the attempt failed on applied seed 1)
@@ -500,10 +501,13 @@ def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     try:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
                   tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=HOMOTOPY, warm=warm,
-                  cut_chatter=False, one_step=False)
+                  cut_chatter=False, one_step=False, torque_noise=ctx["torque_noise"])
     except FitError as exc:
         return {"W": None, "status": exc.status, "iterations": exc.iterations, "excluded": len(excluded)}
-    res.jac["excluded"] = excluded
+    if res.continuity != "exact":           # its penalised stage converged, no exact attempt did
+        return {"W": None, "status": res.jac["stages"][-1]["status"], "iterations": res.iterations,
+                "excluded": len(excluded)}
+    res.jac["excluded"], res.jac["logs"] = excluded, segs
     return res
 
 

@@ -125,10 +125,18 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
         n_e = res.jac["n_eps"]
         # the same applied torques at the new s_u, inside the bounds
         warm[warm.size - n_e:] = np.clip(warm[warm.size - n_e:] * s_u / vc["s_u"], -0.9 * EPS_BOUND, 0.9 * EPS_BOUND)
+        # on the logs the fit is on: without the chattering windows where it converged only so
+        fit_logs = res.jac.get("logs", logs)
         try:
-            refit = fit(logs, p0, torque_noise=vc["s_u"], warm=warm, homotopy=(), **fit_kw)
+            refit = fit(fit_logs, p0, torque_noise=vc["s_u"], warm=warm, homotopy=(), cut_chatter=False,
+                        one_step=False, **fit_kw)
         except FitError:
             break           # the last converged fit stands, with its variance components
+        if refit.continuity != "exact":
+            break
+        for key in ("logs", "excluded"):
+            if key in res.jac:
+                refit.jac[key] = res.jac[key]
         s_u = vc["s_u"]
         refit.iterations += res.iterations
         res = refit
