@@ -1263,6 +1263,33 @@ def test_errors_in_variables_fit_converges_without_the_chattering_windows_and_re
     assert res.jac["vce"]["s_u"] < 1e-9 and res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
 
 
+def test_errors_in_variables_fit_starts_from_a_penalised_stage_that_ran_out_of_iterations(excitation, monkeypatch):
+    """The applied model's penalised stage capped at 2 iterations (it ran out of its 100 on 3 of
+    the issue's measured-noise seeds 0-8, which then refused): the errors-in-variables fit starts
+    from its last iterate and converges; the iterations are every fit's."""
+    from frictionlab.ident import torque_noise as tn
+    from frictionlab.ident.fit import FitError
+
+    lg, start, fixed, p = _fc_problem(excitation, 800)
+    log, _ = excitation
+    calls, fit0 = [], tn.fit
+
+    def capped_first(lgs, p0, **kw):
+        calls.append(kw.get("torque_noise"))
+        return fit0(lgs, p0, **({**kw, "max_iter": 2} if len(calls) == 1 else kw))
+
+    monkeypatch.setattr(tn, "fit", capped_first)
+    with pytest.raises(FitError) as exc_info:           # the stage alone: an error carrying its last iterate
+        fit0([_cut(log, 1700, 2100, "calm"), lg], start, fixed=fixed, exact=False, max_iter=2)
+    assert exc_info.value.w_last is not None and exc_info.value.iterations == 2
+    res = tn.fit_measured([_cut(log, 1700, 2100, "calm"), lg], start, fixed=fixed)
+    assert calls[0] is None and all(c is not None for c in calls[1:])
+    assert res.continuity == "exact" and "torque_noise_failed" not in res.jac
+    fits = res.jac["torque_noise_fits"]
+    assert res.iterations == fits[-1]["iterations"] > fits[0]["iterations"] > 2
+    assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
+
+
 # ---------------------------------------------------------------- uncertainty
 
 

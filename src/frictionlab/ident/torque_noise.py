@@ -17,6 +17,7 @@ per iteration); the fit is repeated, warm-started, while s_u moves by more than 
 """
 
 import math
+import time
 
 import numpy as np
 
@@ -94,20 +95,34 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
     ``jac["torque_noise_fits"]`` each fit's s_u. Where the errors-in-variables fit does not
     converge, its one-step estimate at this s_u is returned (no variance components, no refit), or,
     where there is none, the applied-torque model's penalised fit with ``jac["torque_noise_failed"]``
-    saying so."""
+    saying so. It starts from that penalised fit, or, where its stage ran out of iterations, from
+    the stage's last iterate. ``iterations`` and ``wall_s`` are every fit's."""
+    t_wall = time.perf_counter()
     s_u = torque_floor(logs) if s_u is None else float(s_u)
     history = []
     # The applied-torque model's penalised fit first, then the errors-in-variables one straight
     # to exact continuity from there: its own penalised stage, with a torque error per block
     # free as well, crawled (100 iterations without convergence on the issue's logs).
-    applied = fit(logs, p0, exact=False, **fit_kw)
     try:
-        res = fit(logs, p0, torque_noise=s_u, warm=applied.jac["w"], homotopy=(), **fit_kw)
+        applied = fit(logs, p0, exact=False, **fit_kw)
+        warm0, iters0 = applied.jac["w"], applied.iterations
     except FitError as exc:
+        # That stage ran out of iterations (3 of the issue's measured-noise seeds 0-8): the
+        # errors-in-variables fit from its last iterate, whose one-step estimate is the fallback.
+        if getattr(exc, "w_last", None) is None:
+            raise
+        applied, warm0, iters0 = None, exc.w_last, exc.iterations
+    try:
+        res = fit(logs, p0, torque_noise=s_u, warm=warm0, homotopy=(), **fit_kw)
+    except FitError as exc:
+        if applied is None:
+            raise
         # Not hidden: the applied model's penalised estimate, labelled, with why (docs/calibrate.md).
         applied.jac["torque_noise_failed"] = str(exc).split("; what might help")[0]
+        applied.wall_s = time.perf_counter() - t_wall
         return applied
-    res.iterations += applied.iterations
+    res.iterations += iters0
+    res.wall_s = time.perf_counter() - t_wall
     if res.continuity != "exact":
         # No variance components at a one-step estimate's linearisation point: its continuity
         # defects would be read as torque noise (on the issue's measured-noise logs, seed 0, s_u
@@ -142,4 +157,5 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
         res = refit
     res.jac["vce"] = vc
     res.jac["torque_noise_fits"] = history
+    res.wall_s = time.perf_counter() - t_wall            # every fit's, as the iterations
     return res
