@@ -501,10 +501,9 @@ def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     if not excluded:
         return None
     warm = np.r_[wk[:nf], nodes[keep].ravel()]
-    # The penalised stage first: the penalised nodes do not fit the one-step parameters, and the exact
-    # stage straight from them ran out of iterations on 11 of the 14 applied-noise seeds 0-13 it
-    # was tried on; with the penalised stage first (20 iterations, then 19) seed 2 converged
-    # (docs/calibrate.md, "The chatter-cut fit").
+    # The penalised stage first: the penalised nodes do not fit the one-step parameters. With the
+    # exact stage straight from them, 6 of the 30 applied-noise data sets ended exact;
+    # with the penalised stage first (~20 iterations), 30 (docs/calibrate.md, "The chatter-cut fit").
     try:
         res = fit(segs, p0, fixed=ctx["fixed"], interval=M, h_max=ctx["h_max"], max_iter=ctx["max_iter"],
                   tol=ctx["tol"], threads=ctx["threads"], progress=ctx["progress"], homotopy=HOMOTOPY, warm=warm,
