@@ -129,7 +129,13 @@ def substeps(Ts: float, h_max: float, p: dict, vmax: float) -> int:
 
 
 class FitError(OptimisationError):
-    """The identification's Ipopt fit did not converge (status, iterations)."""
+    """The identification's Ipopt fit did not converge (status, iterations). ``w_last``: the last
+    finite iterate of a first penalised stage that ran out of iterations (None if there is none),
+    from which the errors-in-variables fit can still start."""
+
+    def __init__(self, message: str, *, status: str, iterations: int, w_last: np.ndarray | None = None):
+        super().__init__(message, status=status, iterations=iterations)
+        self.w_last = w_last
 
 
 @dataclass
@@ -445,13 +451,13 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
     if final_W is None and stepped is None:
-        raise _with_last(FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
+        raise FitError(f"output-error fit did not converge: Ipopt status {status} after {iters} iterations "
                        f"({len(logs)} log(s), {n_res} samples, free {list(free)}; stages {history}); "
                        + ("failed in the exact-continuity stage from the warm start " if warm_exact else
                           f"failed in the penalised-continuity stage (weight "
                           f"{next((h['W'] for h in reversed(history) if h['W'] is not None), None)}) ")
                        + f"from the start {_fmt_params(p0)}; {FIT_HELP}",
-                       status=status, iterations=iters), w_last)
+                       status=status, iterations=iters, w_last=w_last)
     if stepped is not None:
         res = at_lin
         res.params = {**p0, **{name: p0[name] * math.exp(stepped[i]) for i, name in enumerate(free)}, **fixed}
@@ -462,13 +468,6 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
         res = result_at(sol_w, sol_w, final_W, "exact" if math.isinf(final_W) else "penalised")
     res.status, res.iterations, res.wall_s = status, iters, time.perf_counter() - t_wall
     return res
-
-
-def _with_last(exc: FitError, w_last) -> FitError:
-    """``exc`` carrying ``w_last``: the last finite iterate of a first penalised stage that ran out
-    of iterations (None if there is none), from which the errors-in-variables fit can still start."""
-    exc.w_last = w_last
-    return exc
 
 
 def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:

@@ -109,7 +109,7 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
     except FitError as exc:
         # That stage ran out of iterations (3 of the measured-noise seeds 0-8): the
         # errors-in-variables fit from its last iterate, whose one-step estimate is the fallback.
-        if getattr(exc, "w_last", None) is None:
+        if exc.w_last is None:
             raise
         applied, warm0, iters0 = None, exc.w_last, exc.iterations
     try:
@@ -145,10 +145,8 @@ def fit_measured(logs: list[Log], p0: dict, *, s_u: float | None = None, **fit_k
         try:
             refit = fit(fit_logs, p0, torque_noise=vc["s_u"], warm=warm, homotopy=(), cut_chatter=False,
                         one_step=False, **fit_kw)
-        except FitError:
+        except FitError:    # with one_step=False a refit either is exact or raises
             break           # the last converged fit stands, with its variance components
-        if refit.continuity != "exact":
-            break
         for key in ("logs", "excluded"):
             if key in res.jac:
                 refit.jac[key] = res.jac[key]
