@@ -1153,9 +1153,10 @@ def test_a_fit_that_cannot_start_its_penalised_stage_names_status_counts_stage_a
     # by default the warm start is where the one-step estimate is linearised (the measured-torque
     # fit's path): its Gauss-Newton step is the estimate, the residuals the warm start's
     res = fit([lg], start, fixed=fixed, homotopy=(), warm=w, max_iter=0)
-    # (the chatter-cut attempt after it, capped at 0 iterations too, fails)
+    # (the model chatters at the warm start: the first exact attempt, then the chatter-cut one,
+    # capped at 0 iterations too, fails, then the second exact attempt on the whole log)
     assert res.continuity == "one-step" and [s["status"] for s in res.jac["stages"]] == [
-        "Maximum_Iterations_Exceeded"] * 2 + ["one-step", "Maximum_Iterations_Exceeded"]
+        "Maximum_Iterations_Exceeded", "one-step", "Maximum_Iterations_Exceeded", "Maximum_Iterations_Exceeded"]
     np.testing.assert_array_equal(res.jac["w"], w)
     fc = fit([lg], start, fixed=fixed).params["Fc"]
     assert abs(res.params["Fc"] - fc) < 0.05 * abs(start["Fc"] - fc)     # measured: 0.012 of the way
@@ -1230,6 +1231,33 @@ def test_an_exact_stage_that_fails_on_chatter_converges_without_its_chattering_w
     assert [r.size for r in res.residuals] == [400, a, 800 - b] and res.jac["first"] == [0, 20, 20 + a // 20]
     assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
     assert 0 < res.wall_s < 600                          # the whole fit's time (a generous hang bound)
+
+
+def test_where_the_chatter_cut_fit_fails_the_whole_logs_exact_fit_still_runs(excitation, monkeypatch):
+    """The same logs, the first exact attempt capped at 0 iterations and the chatter-cut fit made
+    to fail: the second exact attempt on the whole logs, put after the cut fit because the model
+    chatters at the penalised result, still runs, and its converged fit is the estimate (on every
+    sample, nothing excluded), not the one-step one."""
+    from frictionlab.ident import fit as fit_mod
+
+    lg, start, fixed, p = _fc_problem(excitation, 800)
+    log, _ = excitation
+    logs = [_cut(log, 1700, 2100, "calm"), lg]
+    tried = []
+
+    def failing_cut(logs_, p0, wk, ctx):
+        tried.append(len(fit_mod._chatter_windows(logs_, wk, ctx)[0]))
+        return {"W": None, "status": "Maximum_Iterations_Exceeded", "iterations": 3, "excluded": tried[-1]}
+
+    monkeypatch.setattr(fit_mod, "_exact_without_chatter", failing_cut)
+    res = fit_mod.fit(logs, start, fixed=fixed, exact_attempts=((0, {}), (40, {})))
+    assert tried == [1]
+    assert res.continuity == "exact" and "excluded" not in res.jac and [r.size for r in res.residuals] == [400, 800]
+    assert [s["status"] for s in res.jac["stages"]][1:4] == ["Maximum_Iterations_Exceeded", "one-step",
+                                                              "Maximum_Iterations_Exceeded"]
+    assert res.jac["stages"][-1]["W"] is None and res.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert res.iterations == sum(s["iterations"] for s in res.jac["stages"])
+    assert res.params["Fc"] == pytest.approx(p["Fc"], rel=1e-3)
 
 
 def test_errors_in_variables_fit_converges_without_the_chattering_windows_and_refits_there(excitation, monkeypatch):

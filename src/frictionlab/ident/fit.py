@@ -10,8 +10,10 @@ exact problem's Gauss-Newton step from the penalised result is taken once (the o
 parameter part removes most of the penalty's bias, docs/calibrate.md); from those parameters a
 last attempt leaves out the windows where the model's velocity chatters across zero with the
 bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them:
-a penalised stage on the rest, then the exact one.
-If that fails too, the estimate is the one-step one, ``continuity = "one-step"``, or the
+a penalised stage on the rest, then the exact one. Where the model already chatters at the
+exact stage's start, the first exact attempt gets CHATTER_FIRST_CAP iterations and that cut fit
+comes next, before the other attempts on the whole logs (they did not converge there on any of
+the issue's 30 applied-noise data sets, and took 60 % of the fit's time). If that fails too, the estimate is the one-step one, ``continuity = "one-step"``, or the
 penalised one, ``"penalised"``, where the step moves a parameter by more than
 ONE_STEP_MAX_FACTOR; never silently, and identify claims no interval for either. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
@@ -73,6 +75,9 @@ EXACT_ATTEMPTS = ((40, {}), (25, {"nlp_scaling_method": "none"}))
 #: (gaps under CHATTER_GAP intervals joined) is left out of a last exact attempt; a clean
 #: reversal crosses once and stays in.
 CHATTER_CROSSINGS = 2
+#: The first exact attempt's iteration cap where the model chatters at its start (before the
+#: chatter-cut fit): converged, that attempt took 8-17 iterations.
+CHATTER_FIRST_CAP = 20
 CHATTER_LOAD = 0.5
 CHATTER_GAP = 5
 CHATTER_RUN = 3
@@ -406,12 +411,28 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     # A warm start without a homotopy goes straight to the exact stage.
     warm_exact = optimise and warm is not None and not homotopy
     attempts = EXACT_ATTEMPTS if exact_attempts is None else exact_attempts
-    for cap, extra in attempts if exact and optimise and (final_W is not None or warm_exact) else ():
-        wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
-        if st["return_status"] in ok:
-            wk, status, final_W = wtry, st["return_status"], math.inf
-            break
-        status = status or st["return_status"]
+    ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
+               torque_noise=torque_noise,
+               fixed=fixed, h_max=h_max, max_iter=max_iter, tol=tol, threads=threads, progress=progress)
+
+    def exact_stage(tries):
+        nonlocal wk, status, final_W
+        for cap, extra in tries if not (final_W is not None and math.isinf(final_W)) else ():
+            wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
+            if st["return_status"] in ok:
+                wk, status, final_W = wtry, st["return_status"], math.inf
+                return
+            status = status or st["return_status"]
+
+    can_exact = exact and optimise and (final_W is not None or warm_exact)
+    # Where the model already chatters at the exact stage's start, the first attempt on the whole
+    # logs gets CHATTER_FIRST_CAP iterations, then the chatter-cut fit goes before the other
+    # attempts, which run only if it fails: on the issue's 30 applied-noise data sets the attempts
+    # on the whole logs never converged (61 of the 106 s of seed 0), on `frictionlab experiment`'s
+    # logs (which chatter too) the first one converges in 8-17 iterations.
+    cut_first = can_exact and cut_chatter and one_step and bool(_chatter_windows(logs, wk, ctx)[0])
+    if can_exact:
+        exact_stage([(min(cap, CHATTER_FIRST_CAP), x) for cap, x in attempts[:1]] if cut_first else attempts)
     # the point to linearise at where no exact attempt converged: the penalised result, or the warm start
     w_lin = (wk if final_W is not None and not math.isinf(final_W) else None if final_W is not None
              else wk if warm_exact else w_last)
@@ -435,9 +456,6 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
                         "max_factor": math.exp(move)} | ({} if fs >= fc else {"Fs_below_Fc": True}))
         stepped = stepped if trusted else None
     if cut_chatter and stepped is not None:
-        ctx = dict(M=M, K=K, n=n, nf=nf, Xphys=Xphys, P=P, w=w, U=U, Tsrow=Tsrow, p0=p0, free=free, first=first,
-                   torque_noise=torque_noise,
-                   fixed=fixed, h_max=h_max, max_iter=max_iter, tol=tol, threads=threads, progress=progress)
         # the one-step parameters with the penalised nodes: the chatter is read at those parameters
         # (at the penalised ones the windows differ, and the attempt failed on applied seed 1)
         cut = _exact_without_chatter(logs, p0, np.r_[stepped[:nf], w_lin[nf:]], ctx)
@@ -448,6 +466,10 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             cut.iterations = sum(h["iterations"] for h in cut.jac["stages"])
             cut.wall_s = time.perf_counter() - t_wall
             return cut
+    if cut_first:
+        exact_stage(attempts[1:])
+        if final_W is not None and math.isinf(final_W):     # the whole logs' exact fit after all: not the one-step
+            stepped = at_lin = None
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
     if final_W is None and stepped is None:
@@ -470,26 +492,41 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     return res
 
 
+def _chatter_windows(logs, wk, ctx: dict) -> tuple[list[dict], list[list]]:
+    """The chattering runs (``chatter_runs``) of the model at decision vector ``wk`` (its parameters
+    and nodes, the logged torques): the windows, named, and per log its runs of intervals. The
+    states function is built once per fit (``ctx``)."""
+    M, K, Xphys, P = ctx["M"], ctx["K"], ctx["Xphys"], ctx["P"]
+    if "states_fn" not in ctx:
+        Fx = interval_function(M, ctx["n"], states=True).map(K)
+        ctx["states_fn"] = ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
+                                                                       ca.DM(ctx["Tsrow"]))[2]])
+    xs = np.asarray(ctx["states_fn"](wk))
+    p_w = {k: ctx["p0"][k] * math.exp(wk[ctx["free"].index(k)]) if k in ctx["free"] else ctx["p0"][k]
+           for k in PARAM_NAMES}
+    excluded, runs_of = [], []
+    for lg, f0 in zip(logs, ctx["first"]):
+        N = len(lg.t)
+        runs = chatter_runs(xs[:, f0 * M:f0 * M + N], p_w, M)
+        excluded += [{"log": lg.name, "t0": float(lg.t[a * M]), "t1": float(lg.t[min(N, b * M) - 1]),
+                      "crossings": c} for a, b, c in runs]
+        runs_of.append(runs)
+    return excluded, runs_of
+
+
 def _exact_without_chatter(logs, p0, wk, ctx: dict) -> FitResult | dict | None:
     """The fit from ``wk`` (the one-step parameters, the penalised nodes) on ``logs`` with their
     chattering runs at ``wk`` left out (each log cut at interval boundaries into segments, each
     segment its own log with its own initial state, its nodes from ``wk``): the penalised stage,
     then the exact attempts. None if nothing chatters; where it does not converge, its stage
     record (status, iterations)."""
-    M, K, nf, Xphys, P = ctx["M"], ctx["K"], ctx["nf"], ctx["Xphys"], ctx["P"]
-    Fx = interval_function(M, ctx["n"], states=True).map(K)
-    xs = np.asarray(ca.Function("ident_states", [ctx["w"]], [Fx(Xphys, ca.repmat(P, 1, K), ca.DM(ctx["U"]),
-                                                                 ca.DM(ctx["Tsrow"]))[2]])(wk))
-    p_w = {k: ctx["p0"][k] * math.exp(wk[ctx["free"].index(k)]) if k in ctx["free"] else ctx["p0"][k]
-           for k in PARAM_NAMES}
+    M, K, nf = ctx["M"], ctx["K"], ctx["nf"]
+    excluded, runs_of = _chatter_windows(logs, wk, ctx)
     nodes = wk[nf:nf + 3 * K].reshape(K, 3)
-    segs, keep, excluded = [], [], []
-    for lg, f0 in zip(logs, ctx["first"]):
+    segs, keep = [], []
+    for lg, f0, runs in zip(logs, ctx["first"], runs_of):
         N = len(lg.t)
         Kl = -(-N // M)
-        runs = chatter_runs(xs[:, f0 * M:f0 * M + N], p_w, M)
-        excluded += [{"log": lg.name, "t0": float(lg.t[a * M]), "t1": float(lg.t[min(N, b * M) - 1]),
-                      "crossings": c} for a, b, c in runs]
         bounds = [0, *[k for a, b, _ in runs for k in (a, b)], Kl]
         for a, b in zip(bounds[::2], bounds[1::2]):
             if b > a and min(N, b * M) - a * M >= MIN_ROWS:
