@@ -4,6 +4,7 @@
     python scripts/bench_identify.py --datasets 50         # Monte Carlo: median errors, coverage
     python scripts/bench_identify.py --counts 4096 --datasets 5 --start-at-truth   # what a 2^12 encoder can see
     python scripts/bench_identify.py --summarise rows.json more.json   # re-read stored rows, no fit
+    python scripts/bench_identify.py --truth paper --threads 1,2,1,2   # fit threads side by side, each data set
     PYTHONPATH=src:tests python scripts/bench_identify.py --generator scipy --noise measured --datasets 3
         # logs of the tests' independent generator (tests/ident_generator.py; its axis m = 0.0023)
 
@@ -48,12 +49,12 @@ def one_scipy(name, seed, counts, Ts, noise, fixed=None, noise_frac=0.005, **ide
     return identify(logs, m_ref=axis.m, fixed=fixed, **identify_kw)
 
 
-def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False, torque_noise="applied"):
+def one(plant, seed, counts, Ts, fixed=None, start_at_truth=False, torque_noise="applied", fit_options=None):
     setup = Setup(Ts=Ts, encoder_counts=counts, torque_noise_std=TORQUE_NOISE_FRACTION * plant.friction.Fs)
     runs = [make_experiment(plant, k, setup, seed=seed, states=start_at_truth) for k in KINDS]
     logs = [lg for lg, _ in runs]
     if not start_at_truth:
-        return identify(logs, m_ref=plant.m, fixed=fixed, torque_noise=torque_noise)
+        return identify(logs, m_ref=plant.m, fixed=fixed, torque_noise=torque_noise, fit_options=fit_options)
     # Local identifiability at the truth: no fit, the information at the true parameters and
     # node states (what the data can see, whether or not a fit from the data's own starts
     # converges); its estimates are the truth, so only the intervals and flags mean anything.
@@ -85,7 +86,11 @@ def main(argv=None):
                     help="scipy generator: the torque noise's std as a fraction of Fs (default 0.005)")
     ap.add_argument("--torque-noise", choices=TORQUE_NOISE, default="applied",
                     help="identify's model of the logged torque (as identify --torque-noise)")
+    ap.add_argument("--threads", default="1", metavar="N[,N...]",
+                    help="the fit's threads (identify --threads); several: each data set is fitted once per count, "
+                         "in turn, and its row gets every fit's wall time, side by side in one run")
     a = ap.parse_args(argv)
+    threads = [int(x) for x in a.threads.split(",")]
     if a.summarise:
         # A data set (truth, counts, start, seed) stored twice counts once: the later file's row.
         keyed = {(r["truth"], r["counts"], r.get("start_at_truth", False), r["seed"]): r
@@ -109,9 +114,11 @@ def main(argv=None):
         for seed in seeds:
             t0 = time.perf_counter()
             try:
-                out = (one_scipy(name, seed, a.counts, a.Ts, a.noise, parse_fix(a.fix), a.noise_frac,
-                                 torque_noise=a.torque_noise) if a.generator == "scipy"
-                       else one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth, a.torque_noise))
+                outs = [one_scipy(name, seed, a.counts, a.Ts, a.noise, parse_fix(a.fix), a.noise_frac,
+                                  torque_noise=a.torque_noise, fit_options={"threads": th}) if a.generator == "scipy"
+                        else one(plant, seed, a.counts, a.Ts, parse_fix(a.fix), a.start_at_truth, a.torque_noise,
+                                 {"threads": th}) for th in threads]
+                out = outs[0]
             except ConfigError as exc:          # a fit that does not converge is a row, not a crash
                 print(f"{label:<7} seed {seed:<3} failed: {exc}", flush=True)
                 rows.append({"truth": label, "seed": seed, "counts": a.counts, "failed": str(exc),
@@ -123,6 +130,13 @@ def main(argv=None):
                    "torque_noise": a.torque_noise, "torque_noise_std_Nm": tn.get("std_Nm"),
                    "iterations": out["iterations"], "fit_wall_s": out["fit_wall_s"],
                    "total_wall_s": time.perf_counter() - t0, "status": out["status"], "continuity": out["continuity"]}
+            if len(threads) > 1:
+                row["fit_wall_s_by_threads"] = {str(th): o["fit_wall_s"] for th, o in zip(threads, outs)}
+                row["same_estimate_by_threads"] = all(o["params"] == out["params"] for o in outs)
+                print(f"{label:<7} seed {seed:<3} fit wall by threads: " + ", ".join(
+                    f"{th}: {o['fit_wall_s']:.1f} s ({out['fit_wall_s'] / o['fit_wall_s']:.2f}x)"
+                    for th, o in zip(threads, outs)) + f"; the same estimate: {row['same_estimate_by_threads']}",
+                      flush=True)
             for k in PARAM_NAMES:
                 e = out["params"][k]
                 lo, hi = e["ci95_low"], e["ci95_high"]

@@ -165,12 +165,14 @@ def test_exact_stage_failure_is_reported_not_hidden(monkeypatch, short_fit):
     monkeypatch.setattr(fit_mod, "EXACT_ATTEMPTS", ((0, {}), (0, {"nlp_scaling_method": "none"})))
     res = fit([short], start, fixed=fixed)
     assert res.continuity == "one-step"
-    # the penalised stage, the two exact attempts, the one-step, and the last attempt without
-    # chattering windows (fit.chatter_runs), each on the record
+    # the penalised stage, the first exact attempt, the one-step, the last attempt without
+    # chattering windows (fit.chatter_runs; before the second exact attempt, because the model
+    # chatters at the penalised solution), and the second exact attempt, each on the record
     st_ = res.jac["stages"]
     assert [s["W"] for s in st_] == [1.0, None, None, None, None]
-    assert st_[3]["status"] == "one-step" and 1 < st_[3]["max_factor"] < fit_mod.ONE_STEP_MAX_FACTOR
-    assert st_[-1]["excluded"] >= 1 and "excluded" not in res.jac
+    assert st_[1]["status"] == st_[4]["status"] == "Maximum_Iterations_Exceeded"
+    assert st_[2]["status"] == "one-step" and 1 < st_[2]["max_factor"] < fit_mod.ONE_STEP_MAX_FACTOR
+    assert st_[3]["excluded"] >= 1 and "excluded" not in res.jac
     exact, _ = short_fit
     for k in ("m", "sigma0"):
         assert abs(res.params[k] - exact.params[k]) < 0.3 * abs(pen.params[k] - exact.params[k]), k

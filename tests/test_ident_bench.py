@@ -14,9 +14,11 @@ def test_bench_identify_runs(tmp_path, capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     out = tmp_path / "rows.json"
-    assert mod.main(["--truth", "paper", "--datasets", "1", "--json", str(out)]) == 0
+    assert mod.main(["--truth", "paper", "--datasets", "1", "--json", str(out), "--threads", "1,2"]) == 0
     rows = json.loads(out.read_text())
     assert len(rows) == 1 and rows[0]["iterations"] > 0
+    # the fit once per thread count, side by side: the same estimate (CasADi's map is deterministic)
+    assert set(rows[0]["fit_wall_s_by_threads"]) == {"1", "2"} and rows[0]["same_estimate_by_threads"] is True
     text = capsys.readouterr().out
     for k in ("m", "sigma0", "sigma1", "sigma2", "Fc", "Fs", "vs"):
         assert k in text

@@ -5,7 +5,6 @@ the applied torque itself with the noise in it ("applied")."""
 
 import math
 
-import numpy as np
 import pytest
 
 import ident_generator as G
@@ -110,8 +109,11 @@ def test_a_measured_fit_that_does_not_converge_returns_the_applied_estimate_sayi
 def test_cli_passes_the_torque_noise_model_and_reports_its_estimate(tmp_path, capsys, monkeypatch):
     import json
 
+    import os
+
     import frictionlab.ident.identify as ident_mod
     from frictionlab.cli import main
+    from frictionlab.errors import EXIT_ERROR
     from frictionlab.ident.logs import write_log
 
     a = A.params()
@@ -132,6 +134,13 @@ def test_cli_passes_the_torque_noise_model_and_reports_its_estimate(tmp_path, ca
     assert "torque measurement noise: white, std 0.0039 N·m" in (tmp_path / "m.toml").read_text()
     assert main([*argv, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["torque_noise"]["std_Nm"] == 0.0039
+    # the fit's threads: one per core by default, else as given; 0 is refused by name, before any fit
+    assert seen["fit_options"] == {"threads": os.cpu_count() or 1}
+    assert main([*argv, "--threads", "2"]) == 0 and seen["fit_options"] == {"threads": 2}
+    capsys.readouterr()
+    seen.clear()
+    assert main([*argv, "--threads", "0"]) == EXIT_ERROR and not seen
+    assert capsys.readouterr().err == "frictionlab identify: error: --threads = 0 is invalid: must be an integer >= 1\n"
 
 
 def test_bench_torque_noise_runs(capsys):

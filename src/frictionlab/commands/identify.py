@@ -3,9 +3,11 @@ with intervals, identifiability and a scenario TOML every command reads."""
 
 import json
 import math
+import os
 from pathlib import Path
 
 from .. import scenario as scen
+from ..errors import ConfigError
 
 
 def register(sub):
@@ -20,6 +22,9 @@ def register(sub):
     p.add_argument("--torque-noise", choices=("applied", "measured"), default="applied",
                    help="what the logged torque is: the applied torque (default; its noise moves the axis) or a "
                         "measurement of it with white sensor noise, whose std is estimated (docs/calibrate.md)")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="threads of the fit's model evaluations (default: one per core; the estimate does not "
+                        "depend on it: 1.4-1.6x faster with 2 than 1 on 2 cores, docs/calibrate.md)")
     p.set_defaults(func=run)
 
 
@@ -31,11 +36,15 @@ def run(args):
     from ..ident.params import parse_fix
 
     measured = (MEASURED_FAILED_NOTE, MEASURED_ONE_STEP_NOTE.split("{")[0])    # notes on the torque-noise model
+    threads = (os.cpu_count() or 1) if args.threads is None else args.threads
+    if threads < 1:
+        raise ConfigError(f"--threads = {threads!r} is invalid: must be an integer >= 1")
     fixed = parse_fix(args.fix)
     base = scen.load(args.base)             # a bad --base fails before the fit, not after
     logs = [read_log(p) for p in args.logs]
     val = [read_log(p) for p in args.validate] if args.validate else None
-    out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m, torque_noise=args.torque_noise)
+    out = identify(logs, fixed=fixed, validate=val, m_ref=base.plant.m, torque_noise=args.torque_noise,
+                   fit_options={"threads": threads})
     # Starts out of bounds go into the model file too: which source gave a value that was replaced.
     notes = ([c["sentence"] for c in out["checks"] if not c["ok"]] + [w["sentence"] for w in out["weak"]]
              + [n for n in out["notes"] if n.startswith(("start out of bounds",) + measured)])

@@ -12,8 +12,9 @@ last attempt leaves out the windows where the model's velocity chatters across z
 bristle loaded (``chatter_runs``: there the linearisation of continuity fails), and names them:
 a penalised stage on the rest, then the exact one. Where the model already chatters at the
 exact stage's start, the first exact attempt gets CHATTER_FIRST_CAP iterations and that cut fit
-comes next, before the other attempts on the whole logs (they did not converge there on any of
-the issue's 30 applied-noise data sets, and took 60 % of the fit's time). If that fails too, the estimate is the one-step one, ``continuity = "one-step"``, or the
+comes next, before the other attempts on the whole logs (on the issue's applied-noise logs they
+failed and took 60 % of the fit's time). If that fails too, the estimate is the one-step one,
+``continuity = "one-step"``, or the
 penalised one, ``"penalised"``, where the step moves a parameter by more than
 ONE_STEP_MAX_FACTOR; never silently, and identify claims no interval for either. Inside an
 interval the model is the exact LuGre of ``model.plant`` (|v| not smoothed; CasADi's derivative
@@ -427,9 +428,9 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
     can_exact = exact and optimise and (final_W is not None or warm_exact)
     # Where the model already chatters at the exact stage's start, the first attempt on the whole
     # logs gets CHATTER_FIRST_CAP iterations, then the chatter-cut fit goes before the other
-    # attempts, which run only if it fails: on the issue's 30 applied-noise data sets the attempts
-    # on the whole logs never converged (61 of the 106 s of seed 0), on `frictionlab experiment`'s
-    # logs (which chatter too) the first one converges in 8-17 iterations.
+    # attempts, which run only if it fails: on the issue's applied-noise logs the attempts on the
+    # whole logs failed (61 of the 106 s of seed 0); on `frictionlab experiment`'s logs, which
+    # chatter too, the first one converges in 8-17 iterations (docs/calibrate.md, "Fit time").
     cut_first = can_exact and cut_chatter and one_step and bool(_chatter_windows(logs, wk, ctx)[0])
     if can_exact:
         exact_stage([(min(cap, CHATTER_FIRST_CAP), x) for cap, x in attempts[:1]] if cut_first else attempts)
