@@ -418,7 +418,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
 
     def exact_stage(tries):
         nonlocal wk, status, final_W
-        for cap, extra in tries if not (final_W is not None and math.isinf(final_W)) else ():
+        for cap, extra in tries if final_W != math.inf else ():     # none once one converged
             wtry, st = solve(False, 0.0, wk, min(max_iter, cap), FINAL_DAMPING, extra)
             if st["return_status"] in ok:
                 wk, status, final_W = wtry, st["return_status"], math.inf
@@ -469,7 +469,7 @@ def fit(logs: list[Log], p0: dict, *, fixed: dict | None = None, interval: int =
             return cut
     if cut_first:
         exact_stage(attempts[1:])
-        if final_W is not None and math.isinf(final_W):     # the whole logs' exact fit after all: not the one-step
+        if final_W == math.inf:             # the whole logs' exact fit after all: not the one-step
             stepped = at_lin = None
     sol_w = wk
     iters = sum(h["iterations"] for h in history)
